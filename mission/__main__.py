@@ -1,0 +1,5 @@
+"""``python -m mission`` runs the CLI."""
+
+from mission.cli import main
+
+main()

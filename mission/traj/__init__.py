@@ -1,0 +1,1 @@
+"""Discrete-time optimal trajectory generation through waypoints (paper Section III)."""
