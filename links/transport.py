@@ -1,0 +1,254 @@
+"""One bound UDP socket per MAVLink link, addressed the way MAVSDK spells connection URLs.
+
+Both ends use it: the vehicle (``sim.autopilot``) and the ground side (``mission.fly``). MAVLink
+over UDP needs ONE socket that both sends and receives, because a peer learns where to answer
+from the source address of what it receives (MAVSDK does exactly that).
+
+URLs (MAVSDK v2+ spelling, ``cpp/src/mavsdk/core/cli_arg.cpp``)::
+
+    udpin://HOST:PORT    bind HOST:PORT; send nothing until a peer talks; answer every peer
+    udpout://HOST:PORT   bind an ephemeral port (or ``bind=``); send to HOST:PORT from the start,
+                         and also answer any other peer that talks to this socket
+    HOST:PORT            the same as udpout:// (the vehicle's ``--udp`` / ``--gcs`` form)
+
+API (stable)::
+
+    ep = UdpEndpoint.open("udpin://127.0.0.1:14540")   # ground side, PX4 SITL convention
+    got = ep.recv(timeout_s=1.0)                        # (bytes, (host, port)) or None
+    ep.send(frame)                                      # to every current peer; returns count
+    ep.send_to(frame, addr); ep.peers(); ep.local_address; ep.close()  (or use ``with``)
+
+Learned peers are forgotten after ``peer_timeout_s`` (10 s, as MAVSDK does) without traffic from
+them; the fixed remote of ``udpout`` is never forgotten. Sends never block: a full socket buffer
+drops the datagram and counts it (``send_errors``), as UDP would anyway.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+from links.errors import AddressError
+
+__all__ = ["Address", "UdpEndpoint", "UdpUrl", "parse_url"]
+
+Address = tuple[str, int]
+_MAX_DATAGRAM = 65535
+
+
+@dataclass(frozen=True, slots=True)
+class UdpUrl:
+    """A parsed connection URL: ``mode`` is "udpin" (bind here) or "udpout" (send there)."""
+
+    mode: Literal["udpin", "udpout"]
+    host: str
+    port: int
+
+    @property
+    def address(self) -> Address:
+        """``(host, port)`` as the socket module takes it."""
+        return (self.host, self.port)
+
+
+def parse_url(url: str) -> UdpUrl:
+    """Parse ``udpin://host:port``, ``udpout://host:port`` or ``host:port``.
+
+    Raises
+    ------
+    AddressError
+        For any other scheme, a missing or non-numeric port, or a port outside 0..65535.
+    """
+    text = url.strip()
+    mode: Literal["udpin", "udpout"] = "udpout"
+    if "://" in text:
+        scheme, _, rest = text.partition("://")
+        scheme = scheme.lower()
+        if scheme == "udpin":
+            mode = "udpin"
+        elif scheme == "udpout":
+            mode = "udpout"
+        else:
+            raise AddressError(
+                f"unsupported connection URL {url!r}: use udpin://HOST:PORT, udpout://HOST:PORT "
+                "or HOST:PORT"
+            )
+        text = rest
+    host, sep, port_text = text.rpartition(":")
+    if not sep or not host or not port_text.isdigit():
+        raise AddressError(f"bad address {url!r}: expected HOST:PORT, e.g. 127.0.0.1:14540")
+    port = int(port_text)
+    if not 0 <= port <= 65535:
+        raise AddressError(f"bad port in {url!r}: must be within 0..65535")
+    if mode == "udpout" and port == 0:
+        raise AddressError(f"bad address {url!r}: a destination needs a non-zero port")
+    return UdpUrl(mode, host, port)
+
+
+class UdpEndpoint:
+    """One bound, non-blocking UDP socket with a fixed remote (optional) and learned peers.
+
+    Thread safety: ``send*`` may be called from any thread; ``recv`` from one thread at a time.
+    """
+
+    def __init__(
+        self,
+        sock: socket.socket,
+        remote: Address | None = None,
+        *,
+        peer_timeout_s: float = 10.0,
+    ) -> None:
+        self._sock = sock
+        self._remote = remote
+        self._peer_timeout_s = peer_timeout_s
+        self._peers: dict[Address, float] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+        #: Datagrams sent, datagrams that could not be sent, datagrams received.
+        self.sent = 0
+        self.send_errors = 0
+        self.received = 0
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def open(
+        cls, url: str, *, bind: str | None = None, peer_timeout_s: float = 10.0
+    ) -> UdpEndpoint:
+        """Open the endpoint a URL describes (see the module docstring).
+
+        ``bind`` ("HOST:PORT") chooses the local address of a ``udpout`` endpoint; by default it
+        is an ephemeral port on the loopback interface if the remote is loopback, else on all
+        interfaces.
+
+        Raises
+        ------
+        AddressError
+            Malformed URL, or the address cannot be bound (in use, not local).
+        """
+        parsed = parse_url(url)
+        if parsed.mode == "udpin":
+            local = parsed.address
+            remote: Address | None = None
+        else:
+            remote = parsed.address
+            if bind is not None:
+                b = parse_url(f"udpin://{bind}")
+                local = b.address
+            else:
+                loop = parsed.host.startswith("127.") or parsed.host == "localhost"
+                local = ("127.0.0.1" if loop else "0.0.0.0", 0)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            sock.bind(local)
+        except OSError as err:
+            sock.close()
+            raise AddressError(
+                f"cannot bind UDP {local[0]}:{local[1]}: {err.strerror}; choose another port"
+            ) from None
+        except (TypeError, ValueError) as err:
+            sock.close()
+            raise AddressError(f"bad address {url!r}: {err}") from None
+        sock.setblocking(False)
+        if remote is not None:
+            try:
+                remote = (socket.gethostbyname(remote[0]), remote[1])
+            except OSError:
+                sock.close()
+                raise AddressError(f"cannot resolve host {remote[0]!r} in {url!r}") from None
+        return cls(sock, remote, peer_timeout_s=peer_timeout_s)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def local_address(self) -> Address:
+        """The bound ``(host, port)`` (the ephemeral port is filled in)."""
+        host, port = self._sock.getsockname()[:2]
+        return (str(host), int(port))
+
+    @property
+    def remote(self) -> Address | None:
+        """The fixed remote of a ``udpout`` endpoint, else None."""
+        return self._remote
+
+    def peers(self) -> list[Address]:
+        """Where :meth:`send` goes now: the fixed remote plus peers heard from recently."""
+        now = time.monotonic()
+        with self._lock:
+            stale = [a for a, t in self._peers.items() if now - t > self._peer_timeout_s]
+            for a in stale:
+                del self._peers[a]
+            out = [] if self._remote is None else [self._remote]
+            out.extend(a for a in self._peers if a != self._remote)
+        return out
+
+    def fileno(self) -> int:
+        """The socket's file descriptor (for ``select``)."""
+        return self._sock.fileno()
+
+    # ------------------------------------------------------------------ I/O
+    def send(self, data: bytes) -> int:
+        """Send one datagram to every current peer; returns how many peers it went to."""
+        n = 0
+        for addr in self.peers():
+            if self.send_to(data, addr):
+                n += 1
+        return n
+
+    def send_to(self, data: bytes, addr: Address) -> bool:
+        """Send one datagram to ``addr``; False (and counted) if the OS refused it."""
+        try:
+            self._sock.sendto(data, addr)
+        except OSError:
+            self.send_errors += 1
+            return False
+        self.sent += 1
+        return True
+
+    def recv(self, timeout_s: float = 0.0) -> tuple[bytes, Address] | None:
+        """Wait up to ``timeout_s`` for one datagram; learns its sender as a peer.
+
+        Returns ``(data, (host, port))`` or None on timeout (or when closed).
+        """
+        if self._closed:
+            return None
+        got = self._recv_nowait()
+        if got is not None or timeout_s <= 0.0:
+            return got
+        try:
+            ready, _, _ = select.select([self._sock], [], [], timeout_s)
+        except (OSError, ValueError):
+            return None
+        if not ready:
+            return None
+        return self._recv_nowait()
+
+    def _recv_nowait(self) -> tuple[bytes, Address] | None:
+        try:
+            data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:
+            # ICMP port-unreachable from an earlier send, or the socket was closed.
+            return None
+        peer: Address = (str(addr[0]), int(addr[1]))
+        with self._lock:
+            self._peers[peer] = time.monotonic()
+        self.received += 1
+        return data, peer
+
+    def close(self) -> None:
+        """Close the socket (idempotent)."""
+        self._closed = True
+        with contextlib.suppress(OSError):
+            self._sock.close()
+
+    def __enter__(self) -> UdpEndpoint:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
