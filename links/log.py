@@ -1,0 +1,1020 @@
+"""MCAP telemetry logs that Foxglove opens without setup, and their crash-recovery path.
+
+One module writes both the ground station's log (``uavmission fly``) and the vehicle's
+ground-truth log (``uavmission sim --log``); the conventions are those of ``notes/mcap.md`` and
+``shared/FORMATS.md`` section 4:
+
+* ``/mavlink/<NAME>`` -- every MAVLink message received, decoded by pymavlink to a ``json``
+  message with a ``jsonschema`` schema named ``mavlink.<NAME>`` that is generated from
+  pymavlink's message definition (field names, C types, array lengths, units). The payload also
+  carries ``_src_system`` / ``_src_component`` and ``_raw``: the base64 of the complete raw
+  frame, so the stream can be re-sent byte for byte. NaN/inf floats (legal in MAVLink, illegal in
+  JSON) are written as ``null``; ``_raw`` keeps the exact bits. Messages the ground *sent* go to
+  ``/mavlink_tx/<NAME>`` with the same schema, so a replay of ``/mavlink`` re-emits only what the
+  vehicle said.
+* Foxglove channels, protobuf-encoded by the official ``foxglove-sdk`` message classes with the
+  SDK's embedded FileDescriptorSet as schema (schema encoding ``protobuf``, names
+  ``foxglove.<Type>``): ``/tf`` (FrameTransform ``map`` -> ``base_link``), ``/uav/pose``
+  (PoseInFrame), ``/uav/gps`` (LocationFix), ``/plan/path`` and ``/uav/trail`` (PosesInFrame),
+  ``/world/scene`` (SceneUpdate: waypoints, obstacles, room bounds), ``/log`` (Log).
+  Foxglove's 3D panel is ENU/FLU; the vehicle is NED/FRD, so positions map as
+  (x, y, z)_ENU = (E, N, -D) and attitudes as q_ENU<-FLU = q_P * q_NED<-FRD * q_S, where
+  P (NED -> ENU, a 180 deg turn about (1, 1, 0)/sqrt 2) and S = diag(1, -1, -1) (FLU -> FRD,
+  180 deg about x) are both proper rotations.
+* ``/uav/state`` -- json, schema ``uav.State``: the numeric channel for Foxglove's Plot panel.
+* The plan is attached (``plan.json``, ``application/json``); a metadata record ``uavmission``
+  holds {"version", "role", "vehicle", "start_time_utc"}.
+
+``log_time`` (= ``publish_time``) is the vehicle's clock in nanoseconds: ``time_boot_ms * 1e6``
+for MAVLink messages that carry it, and for those that do not, the receive instant mapped onto the
+vehicle clock through the offset seen on the last timed message (messages that arrive before any
+timed one wait in a short queue until the offset is known).
+
+Crash safety: the official ``mcap`` writer is used chunked (lz4), fully indexed, with chunk and
+data-section CRCs. A background thread closes the open chunk and flushes the file every
+``flush_period_s`` (0.5 s by default) whenever something new was logged, so a SIGKILLed process
+loses at most that much. Such a file has no summary section; ``recover_log`` reads it linearly
+with the official stream reader (CRCs checked), keeps every complete chunk and record, and writes
+a complete, indexed copy (``python -m links.log recover IN.mcap OUT.mcap``).
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import datetime as _dt
+import json
+import math
+import struct
+import sys
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from importlib import metadata as _metadata
+from pathlib import Path
+from typing import Any, Literal
+
+from mcap.exceptions import EndOfFile, McapError
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.writer import CompressionType, Writer
+
+from links.errors import LogFormatError
+
+__all__ = [
+    "STATE_SCHEMA",
+    "McapLogger",
+    "RecoveryReport",
+    "enu_from_ned",
+    "mavlink_json_schema",
+    "mavlink_payload",
+    "q_enu_flu_from_ned_frd",
+    "recover_log",
+]
+
+Role = Literal["ground", "vehicle"]
+
+try:
+    _VERSION = _metadata.version("uavmission")
+except _metadata.PackageNotFoundError:  # running from a bare checkout
+    _VERSION = "0+unknown"
+
+# --------------------------------------------------------------------------------------------
+# MAVLink -> JSON schema and payload
+# --------------------------------------------------------------------------------------------
+
+_INT_RANGES: dict[str, tuple[int, int]] = {
+    "int8_t": (-(2**7), 2**7 - 1),
+    "uint8_t": (0, 2**8 - 1),
+    "int16_t": (-(2**15), 2**15 - 1),
+    "uint16_t": (0, 2**16 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint32_t": (0, 2**32 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
+    "uint64_t": (0, 2**64 - 1),
+    "uint8_t_mavlink_version": (0, 2**8 - 1),
+}
+_FLOAT_TYPES = frozenset({"float", "double"})
+
+
+def _field_layout(msg_cls: Any) -> list[tuple[str, str, int]]:
+    """(name, C type, array length) in wire-definition order.
+
+    pymavlink aligns ``fieldtypes`` with ``fieldnames`` (definition order) but ``array_lengths``
+    with ``ordered_fieldnames`` (wire order); joining by name keeps them straight.
+    """
+    types = dict(zip(msg_cls.fieldnames, msg_cls.fieldtypes, strict=True))
+    lengths = dict(zip(msg_cls.ordered_fieldnames, msg_cls.array_lengths, strict=True))
+    return [(name, types[name], int(lengths.get(name, 0))) for name in msg_cls.fieldnames]
+
+
+def mavlink_json_schema(msg_cls: Any) -> dict[str, Any]:
+    """JSON schema of ``/mavlink/<NAME>`` built from a pymavlink message class definition.
+
+    Integers carry their C range, ``char[N]`` becomes a string of at most N characters, other
+    arrays have exactly N items, and floats may be ``null`` (the JSON spelling of NaN/inf).
+    """
+    units = getattr(msg_cls, "fieldunits_by_name", {}) or {}
+    enums = getattr(msg_cls, "fieldenums_by_name", {}) or {}
+    props: dict[str, Any] = {}
+    for name, ctype, length in _field_layout(msg_cls):
+        if ctype in _FLOAT_TYPES:
+            item: dict[str, Any] = {"type": ["number", "null"]}
+        elif ctype == "char":
+            item = {"type": "string"}
+        else:
+            lo, hi = _INT_RANGES[ctype]
+            item = {"type": "integer", "minimum": lo, "maximum": hi}
+        if ctype == "char":
+            prop: dict[str, Any] = dict(item)
+            if length:
+                prop["maxLength"] = length
+        elif length:
+            prop = {"type": "array", "items": item, "minItems": length, "maxItems": length}
+        else:
+            prop = item
+        desc = [f"{ctype}[{length}]" if length else ctype]
+        if name in units:
+            desc.append(f"unit {units[name]}")
+        if name in enums:
+            desc.append(f"enum {enums[name]}")
+        prop["description"] = ", ".join(desc)
+        props[name] = prop
+    props["_src_system"] = {"type": "integer", "minimum": 0, "maximum": 255}
+    props["_src_component"] = {"type": "integer", "minimum": 0, "maximum": 255}
+    props["_raw"] = {
+        "type": "string",
+        "contentEncoding": "base64",
+        "description": "the complete raw MAVLink frame as received",
+    }
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"mavlink.{msg_cls.msgname}",
+        "description": f"MAVLink {msg_cls.msgname} (id {msg_cls.id}), decoded by pymavlink",
+        "type": "object",
+        "properties": props,
+        "required": [*msg_cls.fieldnames, "_src_system", "_src_component", "_raw"],
+        "additionalProperties": False,
+    }
+
+
+def _json_float(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def _decode_layout(msg_cls: Any) -> list[tuple[str, int]]:
+    """Per field: 0 plain, 1 float scalar, 2 float array, 3 char/bytes."""
+    out = []
+    for name, ctype, length in _field_layout(msg_cls):
+        if ctype in _FLOAT_TYPES:
+            out.append((name, 2 if length else 1))
+        elif ctype == "char":
+            out.append((name, 3))
+        else:
+            out.append((name, 3 if length else 0))
+    return out
+
+
+_LAYOUT_CACHE: dict[type, list[tuple[str, int]]] = {}
+
+
+def mavlink_payload(msg: Any, raw: bytes | None = None) -> dict[str, Any]:
+    """The JSON payload of a decoded pymavlink message (see module docstring)."""
+    cls = type(msg)
+    layout = _LAYOUT_CACHE.get(cls)
+    if layout is None:
+        layout = _LAYOUT_CACHE[cls] = _decode_layout(cls)
+    d: dict[str, Any] = {}
+    for name, kind in layout:
+        v = getattr(msg, name)
+        if kind == 1:
+            if v != v or v in (math.inf, -math.inf):
+                v = None
+        elif kind == 2:
+            v = [_json_float(x) for x in v]
+        elif kind == 3:
+            if isinstance(v, bytes | bytearray):
+                # char[] that is not valid text, or a uint8_t[] pymavlink returned as bytes.
+                v = v.decode("latin-1") if _is_char_field(cls, name) else list(v)
+        d[name] = v
+    d["_src_system"] = int(msg.get_srcSystem())
+    d["_src_component"] = int(msg.get_srcComponent())
+    d["_raw"] = base64.b64encode(bytes(raw if raw is not None else msg.get_msgbuf())).decode()
+    return d
+
+
+def _is_char_field(cls: Any, name: str) -> bool:
+    return dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))[name] == "char"
+
+
+# --------------------------------------------------------------------------------------------
+# uav.State
+# --------------------------------------------------------------------------------------------
+
+
+def _vec(n: int, nullable: bool = False) -> dict[str, Any]:
+    v: dict[str, Any] = {
+        "type": "array",
+        "items": {"type": "number"},
+        "minItems": n,
+        "maxItems": n,
+    }
+    if nullable:
+        return {"oneOf": [v, {"type": "null"}]}
+    return v
+
+
+_NUM_OR_NULL = {"type": ["number", "null"]}
+
+#: JSON schema of ``/uav/state`` (schema name ``uav.State``), the channel for plots.
+STATE_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "uav.State",
+    "description": "Vehicle state in local NED (metres, seconds, SI), one sample per message",
+    "type": "object",
+    "properties": {
+        "t_s": {"type": "number", "description": "vehicle clock, s"},
+        "position_ned_m": _vec(3),
+        "velocity_ned_m_s": _vec(3),
+        "attitude_q_wxyz": _vec(4),
+        "mode": {"type": "string"},
+        "armed": {"type": "boolean"},
+        "thrust_newton": _NUM_OR_NULL,
+        "battery_remaining_pct": _NUM_OR_NULL,
+        "setpoint_position_ned_m": _vec(3, nullable=True),
+        "tracking_error_m": _NUM_OR_NULL,
+        "altitude_m": {"type": "number", "description": "-D, for plots"},
+        "speed_m_s": {"type": "number"},
+        "mission_seq": {"type": ["integer", "null"]},
+    },
+    "required": [
+        "t_s",
+        "position_ned_m",
+        "velocity_ned_m_s",
+        "attitude_q_wxyz",
+        "mode",
+        "armed",
+        "thrust_newton",
+        "battery_remaining_pct",
+        "setpoint_position_ned_m",
+        "tracking_error_m",
+    ],
+}
+
+# --------------------------------------------------------------------------------------------
+# Frames: NED/FRD -> ENU/FLU
+# --------------------------------------------------------------------------------------------
+
+_H = math.sqrt(0.5)
+_Q_P = (0.0, _H, _H, 0.0)  # wxyz: NED -> ENU, 180 deg about (1, 1, 0)/sqrt(2)
+_Q_S = (0.0, 1.0, 0.0, 0.0)  # wxyz: FLU -> FRD, 180 deg about x
+
+
+def _qmul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def q_enu_flu_from_ned_frd(q_wxyz: Sequence[float]) -> tuple[float, float, float, float]:
+    """Attitude of the FLU body in ENU from the attitude of the FRD body in NED (wxyz)."""
+    return _qmul(_qmul(_Q_P, [float(x) for x in q_wxyz]), _Q_S)
+
+
+def enu_from_ned(p_ned: Sequence[float]) -> tuple[float, float, float]:
+    """(x, y, z)_ENU = (E, N, -D)."""
+    return (float(p_ned[1]), float(p_ned[0]), -float(p_ned[2]))
+
+
+# --------------------------------------------------------------------------------------------
+# The logger
+# --------------------------------------------------------------------------------------------
+
+
+def _fg():
+    """foxglove.messages, imported on first use (it loads a compiled extension)."""
+    import foxglove.messages as fg
+
+    return fg
+
+
+_LEVEL_NAMES = ("Unknown", "Debug", "Info", "Warning", "Error", "Fatal")
+
+
+class _Levels:
+    """foxglove LogLevel members by number (the pyo3 enum cannot be built from an int)."""
+
+    def __getitem__(self, level: int) -> Any:
+        return getattr(_fg().LogLevel, _LEVEL_NAMES[level if 0 <= level <= 5 else 0])
+
+
+_LEVELS = _Levels()
+
+
+def _stamp(fg: Any, t_ns: int) -> Any:
+    return fg.Timestamp(sec=int(t_ns // 1_000_000_000), nsec=int(t_ns % 1_000_000_000))
+
+
+class McapLogger:
+    """Thread-safe MCAP writer for one flight (ground) or one simulator run (vehicle).
+
+    Parameters
+    ----------
+    path : output file (parent directories are created; an existing file is replaced).
+    role : ``"ground"`` or ``"vehicle"`` (metadata ``uavmission.role``).
+    plan_json_bytes : the plan.json the flight follows; attached, and drawn as ``/plan/path``
+        and ``/world/scene`` (waypoints; obstacles and bounds when the plan carries a map).
+    vehicle : free text stored in the metadata (autopilot, address, ...).
+    metadata : extra key/value strings for the ``uavmission`` metadata record.
+    flush_period_s : the most a SIGKILL can lose; also the chunk length in time.
+    trail_period_s : decimation of ``/uav/trail`` (a pose every this many seconds).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        role: Role,
+        plan_json_bytes: bytes | None = None,
+        *,
+        vehicle: str = "",
+        metadata: dict[str, str] | None = None,
+        flush_period_s: float = 0.5,
+        trail_period_s: float = 0.2,
+        chunk_size: int = 4 * 1024 * 1024,
+    ) -> None:
+        if role not in ("ground", "vehicle"):
+            raise ValueError(f"role must be 'ground' or 'vehicle', got {role!r}")
+        self.path = Path(path)
+        self.role: Role = role
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")  # closed in close()
+        self._writer = Writer(
+            self._file,
+            chunk_size=chunk_size,
+            compression=CompressionType.LZ4,
+            enable_crcs=True,
+            enable_data_crcs=True,
+        )
+        self._writer.start(profile="", library=f"uavmission {_VERSION}")
+        self._lock = threading.RLock()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._mav_channels: dict[tuple[str, type], int] = {}
+        self._counts: dict[str, int] = {}
+        self._closed = False
+        self._dirty = False
+        self._first_log_time_ns: int | None = None
+        self._last_log_time_ns = 0
+        # Vehicle clock estimate: vehicle_ns = monotonic_ns + offset (from time_boot_ms).
+        self._clock_offset_ns: int | None = None
+        self._pending: list[tuple[int, Any, bytes | None, str]] = []
+        self._pending_since_ns: int | None = None
+        self._trail: list[tuple[float, float, float]] = []
+        self._trail_last_ns: int | None = None
+        self._trail_published_ns: int | None = None
+        self._trail_period_ns = int(trail_period_s * 1e9)
+        self._plan: dict[str, Any] | None = None
+        self._plan_published_ns: int | None = None
+        self._mission_seq: int | None = None
+
+        meta = {
+            "version": _VERSION,
+            "role": role,
+            "vehicle": vehicle,
+            "start_time_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds"),
+        }
+        meta.update(metadata or {})
+        self._writer.add_metadata("uavmission", {k: str(v) for k, v in meta.items()})
+        if plan_json_bytes is not None:
+            self._plan = json.loads(plan_json_bytes)
+            now = time.time_ns()
+            self._writer.add_attachment(
+                create_time=now,
+                log_time=0,
+                name="plan.json",
+                media_type="application/json",
+                data=bytes(plan_json_bytes),
+            )
+        self._writer.flush()
+        self._flush_period_s = float(flush_period_s)
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
+        self._flusher.start()
+
+    # ---- context manager ----------------------------------------------------------------
+    def __enter__(self) -> McapLogger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- registration -------------------------------------------------------------------
+    def _schema_id(self, name: str, encoding: str, data: bytes) -> int:
+        sid = self._schemas.get(name)
+        if sid is None:
+            sid = self._schemas[name] = self._writer.register_schema(name, encoding, data)
+        return sid
+
+    def _channel_id(
+        self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes, enc: str
+    ) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schema_id(schema_name, schema_encoding, schema_data)
+            cid = self._channels[topic] = self._writer.register_channel(topic, enc, sid)
+        return cid
+
+    def _write(self, cid: int, topic: str, t_ns: int, data: bytes) -> None:
+        self._writer.add_message(cid, log_time=t_ns, publish_time=t_ns, data=data)
+        self._counts[topic] = self._counts.get(topic, 0) + 1
+        self._dirty = True
+        if self._first_log_time_ns is None:
+            self._first_log_time_ns = t_ns
+        if t_ns > self._last_log_time_ns:
+            self._last_log_time_ns = t_ns
+
+    def _write_fg(self, topic: str, msg: Any, t_ns: int) -> None:
+        cid = self._channels.get(topic)
+        if cid is None:
+            schema = type(msg).get_schema()
+            cid = self._channel_id(topic, schema.name, schema.encoding, schema.data, "protobuf")
+        self._write(cid, topic, t_ns, msg.encode())
+
+    def _write_json(self, topic: str, schema: dict[str, Any], payload: Any, t_ns: int) -> None:
+        cid = self._channels.get(topic)
+        if cid is None:
+            data = json.dumps(schema).encode()
+            cid = self._channel_id(topic, schema["title"], "jsonschema", data, "json")
+        self._write(cid, topic, t_ns, json.dumps(payload, separators=(",", ":")).encode())
+
+    # ---- MAVLink ------------------------------------------------------------------------
+    def log_mavlink(
+        self,
+        msg: Any,
+        log_time_ns: int | None = None,
+        *,
+        raw: bytes | None = None,
+        received_monotonic_ns: int | None = None,
+        direction: Literal["rx", "tx"] = "rx",
+    ) -> None:
+        """Log one pymavlink message on ``/mavlink/<NAME>`` (``/mavlink_tx/<NAME>`` if sent).
+
+        ``log_time_ns`` defaults to the vehicle clock (see module docstring); ``raw`` defaults to
+        ``msg.get_msgbuf()`` (the received frame); ``received_monotonic_ns`` is the
+        ``time.monotonic_ns()`` of reception (default: now).
+        """
+        if msg.get_type() == "BAD_DATA":
+            return
+        mono = time.monotonic_ns() if received_monotonic_ns is None else received_monotonic_ns
+        with self._lock:
+            if self._closed:
+                return
+            boot_ms = getattr(msg, "time_boot_ms", None)
+            if log_time_ns is None and boot_ms is not None and direction == "rx":
+                log_time_ns = int(boot_ms) * 1_000_000
+                self._clock_offset_ns = log_time_ns - mono
+                if self._pending:
+                    self._drain_pending()
+            if log_time_ns is None:
+                if self._clock_offset_ns is None:
+                    self._pending.append((mono, msg, raw, direction))
+                    if self._pending_since_ns is None:
+                        self._pending_since_ns = mono
+                    return
+                log_time_ns = max(0, mono + self._clock_offset_ns)
+            self._log_mavlink_at(msg, int(log_time_ns), raw, direction)
+
+    def _drain_pending(self, offset_ns: int | None = None) -> None:
+        off = self._clock_offset_ns if offset_ns is None else offset_ns
+        assert off is not None
+        pending, self._pending, self._pending_since_ns = self._pending, [], None
+        for mono, msg, raw, direction in pending:
+            self._log_mavlink_at(msg, max(0, mono + off), raw, direction)
+
+    def _log_mavlink_at(self, msg: Any, t_ns: int, raw: bytes | None, direction: str) -> None:
+        cls = type(msg)
+        key = (direction, cls)
+        cid = self._mav_channels.get(key)
+        name = msg.get_type()
+        topic = f"/mavlink/{name}" if direction == "rx" else f"/mavlink_tx/{name}"
+        if cid is None:
+            schema = mavlink_json_schema(cls)
+            cid = self._channel_id(
+                topic, schema["title"], "jsonschema", json.dumps(schema).encode(), "json"
+            )
+            self._mav_channels[key] = cid
+        payload = mavlink_payload(msg, raw)
+        self._write(cid, topic, t_ns, json.dumps(payload, separators=(",", ":")).encode())
+        if direction != "rx":
+            return
+        if name == "STATUSTEXT":
+            self._log_text_at(t_ns, msg.text, _SEVERITY_TO_LEVEL.get(msg.severity, 2), "vehicle")
+        elif name == "GLOBAL_POSITION_INT" and self.role == "ground":
+            self._log_gps_at(t_ns, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+        elif name == "MISSION_CURRENT":
+            self._mission_seq = int(msg.seq)
+
+    # ---- text and events ----------------------------------------------------------------
+    def log_text(
+        self, log_time_ns: int | None, text: str, level: str = "info", name: str = "uavmission"
+    ) -> None:
+        """An event on ``/log`` (foxglove.Log); ``level`` is debug/info/warning/error/fatal."""
+        lv = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}.get(level, 0)
+        with self._lock:
+            if self._closed:
+                return
+            t = self._now_vehicle_ns() if log_time_ns is None else int(log_time_ns)
+            self._log_text_at(t, text, lv, name)
+
+    def _log_text_at(self, t_ns: int, text: str, level: int, name: str) -> None:
+        fg = _fg()
+        msg = fg.Log(timestamp=_stamp(fg, t_ns), level=_LEVELS[level], message=str(text), name=name)
+        self._write_fg("/log", msg, t_ns)
+
+    def _now_vehicle_ns(self) -> int:
+        if self._clock_offset_ns is None:
+            return self._last_log_time_ns
+        return max(0, time.monotonic_ns() + self._clock_offset_ns)
+
+    def vehicle_time_ns(self) -> int:
+        """The current vehicle-clock estimate in ns (the last log time if none is known)."""
+        with self._lock:
+            return self._now_vehicle_ns()
+
+    # ---- GPS ----------------------------------------------------------------------------
+    def log_gps(self, log_time_ns: int, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        """A LocationFix on ``/uav/gps`` (altitude in metres, as the source gives it)."""
+        with self._lock:
+            if not self._closed:
+                self._log_gps_at(int(log_time_ns), lat_deg, lon_deg, alt_m)
+
+    def _log_gps_at(self, t_ns: int, lat: float, lon: float, alt: float) -> None:
+        fg = _fg()
+        msg = fg.LocationFix(
+            timestamp=_stamp(fg, t_ns),
+            frame_id="gps",
+            latitude=float(lat),
+            longitude=float(lon),
+            altitude=float(alt),
+            position_covariance=[0.0] * 9,
+            position_covariance_type=fg.LocationFixPositionCovarianceType.Unknown,
+        )
+        self._write_fg("/uav/gps", msg, t_ns)
+
+    # ---- state --------------------------------------------------------------------------
+    def log_state(
+        self,
+        log_time_ns: int,
+        *,
+        position_ned_m: Sequence[float],
+        velocity_ned_m_s: Sequence[float],
+        attitude_q_wxyz: Sequence[float],
+        mode: str,
+        armed: bool,
+        thrust_newton: float | None = None,
+        battery_remaining_pct: float | None = None,
+        setpoint_position_ned_m: Sequence[float] | None = None,
+        tracking_error_m: float | None = None,
+        geodetic: tuple[float, float, float] | None = None,
+    ) -> None:
+        """Log one state sample: ``/uav/state``, ``/tf``, ``/uav/pose``, and the trail.
+
+        ``geodetic`` = (lat_deg, lon_deg, alt_amsl_m) also logs ``/uav/gps`` (the vehicle's
+        ground-truth log uses it; the ground logs GPS from GLOBAL_POSITION_INT instead).
+        """
+        t = int(log_time_ns)
+        p = [float(x) for x in position_ned_m]
+        v = [float(x) for x in velocity_ned_m_s]
+        q = [float(x) for x in attitude_q_wxyz]
+        state = {
+            "t_s": t * 1e-9,
+            "position_ned_m": [_json_float(x) for x in p],
+            "velocity_ned_m_s": [_json_float(x) for x in v],
+            "attitude_q_wxyz": [_json_float(x) for x in q],
+            "mode": str(mode),
+            "armed": bool(armed),
+            "thrust_newton": None if thrust_newton is None else _json_float(float(thrust_newton)),
+            "battery_remaining_pct": None
+            if battery_remaining_pct is None
+            else _json_float(float(battery_remaining_pct)),
+            "setpoint_position_ned_m": None
+            if setpoint_position_ned_m is None
+            else [_json_float(float(x)) for x in setpoint_position_ned_m],
+            "tracking_error_m": None
+            if tracking_error_m is None
+            else _json_float(float(tracking_error_m)),
+            "altitude_m": -p[2],
+            "speed_m_s": math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2),
+            "mission_seq": self._mission_seq,
+        }
+        if not all(math.isfinite(x) for x in (*p, *q)):
+            # A pose Foxglove cannot draw; the numeric channel still records it (as nulls).
+            with self._lock:
+                if not self._closed:
+                    self._write_json("/uav/state", STATE_SCHEMA, state, t)
+            return
+        fg = _fg()
+        stamp = _stamp(fg, t)
+        x, y, z = enu_from_ned(p)
+        qw, qx, qy, qz = q_enu_flu_from_ned_frd(q)
+        pos = fg.Vector3(x=x, y=y, z=z)
+        rot = fg.Quaternion(x=qx, y=qy, z=qz, w=qw)
+        tf = fg.FrameTransform(
+            timestamp=stamp,
+            parent_frame_id="map",
+            child_frame_id="base_link",
+            translation=pos,
+            rotation=rot,
+        )
+        pose = fg.PoseInFrame(
+            timestamp=stamp, frame_id="map", pose=fg.Pose(position=pos, orientation=rot)
+        )
+        with self._lock:
+            if self._closed:
+                return
+            self._write_json("/uav/state", STATE_SCHEMA, state, t)
+            self._write_fg("/tf", tf, t)
+            self._write_fg("/uav/pose", pose, t)
+            if geodetic is not None:
+                self._log_gps_at(t, *geodetic)
+            if self._trail_last_ns is None or t - self._trail_last_ns >= self._trail_period_ns:
+                self._trail.append((x, y, z))
+                self._trail_last_ns = t
+            if self._trail_published_ns is None or t - self._trail_published_ns >= 1_000_000_000:
+                self._publish_trail(t)
+            if self._plan is not None and (
+                self._plan_published_ns is None or t - self._plan_published_ns >= 10_000_000_000
+            ):
+                self._publish_plan(t)
+
+    def _publish_trail(self, t_ns: int) -> None:
+        fg = _fg()
+        ident = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        poses = [
+            fg.Pose(position=fg.Vector3(x=a, y=b, z=c), orientation=ident)
+            for a, b, c in self._trail[-5000:]
+        ]
+        msg = fg.PosesInFrame(timestamp=_stamp(fg, t_ns), frame_id="map", poses=poses)
+        self._write_fg("/uav/trail", msg, t_ns)
+        self._trail_published_ns = t_ns
+
+    def _publish_plan(self, t_ns: int) -> None:
+        """``/plan/path`` and ``/world/scene`` from the attached plan (re-sent every 10 s so a
+        seek in Foxglove finds them)."""
+        assert self._plan is not None
+        self._plan_published_ns = t_ns
+        fg = _fg()
+        stamp = _stamp(fg, t_ns)
+        ident = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        traj = self._plan.get("trajectory") or {}
+        pts = traj.get("position") or []
+        step = max(1, len(pts) // 2000)
+        poses = [
+            fg.Pose(position=fg.Vector3(**_xyz(enu_from_ned(p))), orientation=ident)
+            for p in pts[::step]
+        ]
+        if pts and (len(pts) - 1) % step:
+            poses.append(
+                fg.Pose(position=fg.Vector3(**_xyz(enu_from_ned(pts[-1]))), orientation=ident)
+            )
+        self._write_fg(
+            "/plan/path", fg.PosesInFrame(timestamp=stamp, frame_id="map", poses=poses), t_ns
+        )
+        self._write_fg(
+            "/world/scene", fg.SceneUpdate(entities=_scene_entities(fg, self._plan, stamp)), t_ns
+        )
+
+    # ---- attachments --------------------------------------------------------------------
+    def attach(self, name: str, media_type: str, data: bytes, log_time_ns: int = 0) -> None:
+        """Add an attachment (e.g. an exported ``.plan``)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._writer.add_attachment(
+                create_time=time.time_ns(),
+                log_time=int(log_time_ns),
+                name=name,
+                media_type=media_type,
+                data=bytes(data),
+            )
+            self._dirty = True
+
+    # ---- flushing and closing -----------------------------------------------------------
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self._flush_period_s):
+            self.flush(only_if_dirty=True)
+
+    def flush(self, only_if_dirty: bool = False) -> None:
+        """Close the open chunk and push everything to the OS (survives a SIGKILL)."""
+        with self._lock:
+            if self._closed:
+                return
+            if (
+                self._pending
+                and self._pending_since_ns is not None
+                and time.monotonic_ns() - self._pending_since_ns > 5_000_000_000
+            ):
+                # No timed message in 5 s: stamp the queue with the logger's own clock.
+                self._clock_offset_ns = self._clock_offset_ns or -self._pending[0][0]
+                self._drain_pending()
+            if only_if_dirty and not self._dirty:
+                return
+            self._writer.flush()
+            self._dirty = False
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        """Messages written per topic so far."""
+        with self._lock:
+            return dict(self._counts)
+
+    def close(self) -> None:
+        """Write the final trail, the summary section and indexes; close the file. Idempotent."""
+        self._stop.set()
+        if self._flusher.is_alive() and threading.current_thread() is not self._flusher:
+            self._flusher.join(timeout=5)
+        with self._lock:
+            if self._closed:
+                return
+            if self._pending:
+                if self._clock_offset_ns is None:
+                    self._clock_offset_ns = -self._pending[0][0]
+                self._drain_pending()
+            if self._trail and self._trail_published_ns != self._last_log_time_ns:
+                self._publish_trail(self._last_log_time_ns)
+            self._writer.finish()
+            self._file.close()
+            self._closed = True
+
+
+def _xyz(p: Sequence[float]) -> dict[str, float]:
+    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+
+
+_SEVERITY_TO_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
+
+
+def _scene_entities(fg: Any, plan: dict[str, Any], stamp: Any) -> list[Any]:
+    """Waypoints (spheres + labels), and, when the plan carries a map, its bounds and obstacles."""
+    ident = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+    entities = []
+    wps = plan.get("waypoints") or []
+    spheres, texts = [], []
+    for i, w in enumerate(wps):
+        pos = fg.Vector3(**_xyz(enu_from_ned(w)))
+        spheres.append(
+            fg.SpherePrimitive(
+                pose=fg.Pose(position=pos, orientation=ident),
+                size=fg.Vector3(x=0.2, y=0.2, z=0.2),
+                color=fg.Color(r=1.0, g=0.6, b=0.0, a=1.0),
+            )
+        )
+        x, y, z = enu_from_ned(w)
+        texts.append(
+            fg.TextPrimitive(
+                pose=fg.Pose(position=fg.Vector3(x=x, y=y, z=z + 0.25), orientation=ident),
+                billboard=True,
+                font_size=14.0,
+                scale_invariant=True,
+                color=fg.Color(r=1.0, g=1.0, b=1.0, a=1.0),
+                text=f"WP{i}",
+            )
+        )
+    if wps:
+        entities.append(
+            fg.SceneEntity(
+                timestamp=stamp, frame_id="map", id="waypoints", spheres=spheres, texts=texts
+            )
+        )
+    cubes, cylinders, lines = _map_primitives(fg, plan.get("map"), ident)
+    if cubes or cylinders or lines:
+        entities.append(
+            fg.SceneEntity(
+                timestamp=stamp,
+                frame_id="map",
+                id="obstacles",
+                cubes=cubes,
+                cylinders=cylinders,
+                lines=lines,
+            )
+        )
+    return entities
+
+
+def _iter_obstacles(m: dict[str, Any]) -> Iterable[dict[str, Any]]:
+    for key, kind in (("obstacles", ""), ("boxes", "box"), ("cylinders", "cylinder")):
+        for ob in m.get(key) or []:
+            if isinstance(ob, dict):
+                yield {"type": kind, **ob}
+
+
+def _map_primitives(fg: Any, m: Any, ident: Any) -> tuple[list[Any], list[Any], list[Any]]:
+    """Best-effort drawing of a map dict: axis-aligned boxes {min,max} (NED), vertical
+    cylinders {center|centre, radius, d_min/d_max or height}, and ``bounds`` {min,max}."""
+    cubes: list[Any] = []
+    cylinders: list[Any] = []
+    lines: list[Any] = []
+    if not isinstance(m, dict):
+        return cubes, cylinders, lines
+    grey = fg.Color(r=0.6, g=0.6, b=0.65, a=0.8)
+    for ob in _iter_obstacles(m):
+        try:
+            kind = str(ob.get("type") or ob.get("kind") or ob.get("shape") or "").lower()
+            lo_key = next((k for k in ("min_ned_m", "min", "lo") if k in ob), None)
+            if lo_key is not None or kind.startswith("box"):
+                hi_key = lo_key.replace("min", "max").replace("lo", "hi") if lo_key else "max"
+                lo = [float(v) for v in ob[lo_key or "min"]]
+                hi = [float(v) for v in ob[hi_key]]
+                c = [(a + b) / 2 for a, b in zip(lo, hi, strict=True)]
+                size = [abs(b - a) for a, b in zip(lo, hi, strict=True)]
+                cubes.append(
+                    fg.CubePrimitive(
+                        pose=fg.Pose(
+                            position=fg.Vector3(**_xyz(enu_from_ned(c))), orientation=ident
+                        ),
+                        size=fg.Vector3(x=size[1], y=size[0], z=size[2]),
+                        color=grey,
+                    )
+                )
+            elif kind.startswith("cyl") or "radius" in ob:
+                cen = ob.get("center_ne_m") or ob.get("center") or ob.get("centre")
+                r = float(ob["radius_m"] if "radius_m" in ob else ob["radius"])
+                d_lo = float(ob.get("d_min_m", ob.get("d_min", ob.get("top_d", -3.0))))
+                d_hi = float(ob.get("d_max_m", ob.get("d_max", ob.get("bottom_d", 0.0))))
+                cd = (d_lo + d_hi) / 2 if len(cen) < 3 else float(cen[2])
+                p = enu_from_ned([float(cen[0]), float(cen[1]), cd])
+                cylinders.append(
+                    fg.CylinderPrimitive(
+                        pose=fg.Pose(position=fg.Vector3(**_xyz(p)), orientation=ident),
+                        size=fg.Vector3(x=2 * r, y=2 * r, z=abs(d_hi - d_lo)),
+                        bottom_scale=1.0,
+                        top_scale=1.0,
+                        color=grey,
+                    )
+                )
+        except (KeyError, TypeError, ValueError, StopIteration):
+            continue  # an obstacle shape this drawing does not know: skip it, never fail a log
+    b = m.get("bounds") or m.get("bounds_ned_m")
+    try:
+        if isinstance(b, dict):
+            lo = [float(v) for v in (b.get("min") or b.get("min_ned_m"))]
+            hi = [float(v) for v in (b.get("max") or b.get("max_ned_m"))]
+        elif isinstance(b, list) and len(b) == 3:  # [[n0,n1],[e0,e1],[d0,d1]]
+            lo = [float(r[0]) for r in b]
+            hi = [float(r[1]) for r in b]
+        else:
+            lo = hi = []
+        if lo and hi:
+            corners = [
+                enu_from_ned([n, e, d])
+                for n in (lo[0], hi[0])
+                for e in (lo[1], hi[1])
+                for d in (lo[2], hi[2])
+            ]
+            edges = [0, 1, 0, 2, 0, 4, 1, 3, 1, 5, 2, 3, 2, 6, 3, 7, 4, 5, 4, 6, 5, 7, 6, 7]
+            lines.append(
+                fg.LinePrimitive(
+                    type=fg.LinePrimitiveLineType.LineList,
+                    pose=fg.Pose(position=fg.Vector3(x=0.0, y=0.0, z=0.0), orientation=ident),
+                    thickness=0.02,
+                    points=[fg.Point3(**_xyz(corners[i])) for i in edges],
+                    color=fg.Color(r=0.3, g=0.8, b=1.0, a=1.0),
+                )
+            )
+    except (TypeError, ValueError, IndexError):
+        pass
+    return cubes, cylinders, lines
+
+
+# --------------------------------------------------------------------------------------------
+# Recovery of a log whose writer was killed
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class RecoveryReport:
+    """What ``recover_log`` kept.
+
+    ``complete`` is True when the source already had its footer (nothing was lost);
+    ``lost_bytes`` is the size of the unreadable tail (a chunk cut by the kill).
+    """
+
+    messages: int
+    channels: int
+    attachments: int
+    metadata: int
+    complete: bool
+    lost_bytes: int
+    last_log_time_ns: int
+
+
+def recover_log(src: str | Path, dst: str | Path) -> RecoveryReport:
+    """Rewrite a (possibly truncated) MCAP log into a complete, indexed one.
+
+    The source is read linearly with the official ``mcap`` stream reader with CRC checks on;
+    every record up to the first incomplete or corrupt one is kept (a chunk is kept or dropped
+    whole, so no message is half-kept), and the copy is written with the official writer.
+    Raises ``LogFormatError`` if the source is not an MCAP file at all.
+    """
+    src = Path(src)
+    dst = Path(dst)
+    if src.resolve() == dst.resolve():
+        raise LogFormatError("recover_log needs a different output path than its input")
+    size = src.stat().st_size
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    kept: list[Any] = []
+    complete = False
+    good_offset = 8
+    with open(src, "rb") as f:
+        head = f.read(8)
+        if head != b"\x89MCAP0\r\n":
+            raise LogFormatError(f"{src} is not an MCAP file (bad magic)")
+        f.seek(0)
+        reader = StreamReader(f, skip_magic=False, validate_crcs=True)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message | Attachment | Metadata):
+                    kept.append(rec)
+                good_offset = f.tell()
+            complete = True
+        except (EndOfFile, McapError, CRCValidationError, struct.error, ValueError, RuntimeError):
+            pass
+        except Exception as err:  # lz4 raises its own error types on a cut frame
+            if "lz4" not in type(err).__module__.lower():
+                raise
+    n_msgs = 0
+    last_t = 0
+    with open(dst, "wb") as out:
+        w = Writer(out, compression=CompressionType.LZ4, enable_data_crcs=True)
+        w.start(library=f"uavmission {_VERSION} recover_log")
+        schema_map: dict[int, int] = {}
+        channel_map: dict[int, int] = {}
+        for sid, s in schemas.items():
+            schema_map[sid] = w.register_schema(s.name, s.encoding, s.data)
+        for cid, c in channels.items():
+            channel_map[cid] = w.register_channel(
+                c.topic, c.message_encoding, schema_map.get(c.schema_id, 0), c.metadata
+            )
+        n_att = n_meta = 0
+        for rec in kept:
+            if isinstance(rec, Message):
+                if rec.channel_id not in channel_map:
+                    continue
+                w.add_message(
+                    channel_map[rec.channel_id],
+                    log_time=rec.log_time,
+                    publish_time=rec.publish_time,
+                    data=rec.data,
+                    sequence=rec.sequence,
+                )
+                n_msgs += 1
+                last_t = max(last_t, rec.log_time)
+            elif isinstance(rec, Attachment):
+                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+                n_att += 1
+            else:
+                w.add_metadata(rec.name, rec.metadata)
+                n_meta += 1
+        w.finish()
+    return RecoveryReport(
+        messages=n_msgs,
+        channels=len(channel_map),
+        attachments=n_att,
+        metadata=n_meta,
+        complete=complete,
+        lost_bytes=0 if complete else max(0, size - good_offset),
+        last_log_time_ns=last_t,
+    )
+
+
+def _main(argv: list[str]) -> int:
+    if len(argv) != 3 or argv[0] != "recover":
+        print("usage: python -m links.log recover IN.mcap OUT.mcap", file=sys.stderr)
+        return 2
+    try:
+        rep = recover_log(argv[1], argv[2])
+    except (OSError, LogFormatError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    state = "complete (nothing lost)" if rep.complete else f"truncated, {rep.lost_bytes} B lost"
+    print(
+        f"{argv[2]}: {rep.messages} messages on {rep.channels} channels, "
+        f"{rep.attachments} attachments, {rep.metadata} metadata; source {state}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    with contextlib.suppress(BrokenPipeError):
+        sys.exit(_main(sys.argv[1:]))
