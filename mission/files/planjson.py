@@ -1,0 +1,334 @@
+"""plan.json: the project's versioned, self-describing exchange format for a planned trajectory.
+
+Layout (version 1; all positions local NED in metres, SI units, ``null`` for absent values)::
+
+    {"format": "uavmission.plan", "version": 1, "frame": "local_ned",
+     "origin": null | {"lat_deg", "lon_deg", "alt_amsl_m"},
+     "waypoints": [[n, e, d], ...], "waypoint_times_s": [...], "waypoint_indices": [...],
+     "h_s": 0.01, "mass_kg": 1.5, "gravity_m_s2": 9.81,
+     "weights": {"Q": 12x12, "Q_axis": 4x4, "R": 3x3, "S": 3x3, "terminal": 12x12,
+                 "state_order": "[b(3), v(3), a(3), z(3)]", "cost": "..."},
+     "initial_state": {"position_ned_m", "velocity_ned_m_s", "acceleration_ned_m_s2",
+                       "jerk_ned_m_s3"},
+     "terminal_rest": true,
+     "trajectory": {"t": [...], "position": [[...]], "velocity", "acceleration", "jerk", "snap",
+                    "thrust": [...], "thrust_direction": [[...]], "yaw": [...]},
+     "metrics": {...},
+     "baselines": {"cubic_spline_not_a_knot": {"trajectory": {...}, "metrics": {...}}, ...},
+     "generator": {...}, "map": {...} (optional), "planner": {...} (optional)}
+
+:func:`write_plan` and :func:`read_plan` are symmetric; ``read_plan`` validates everything it
+reads and raises :class:`mission.errors.InputError` with a one-line message otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mission.errors import InputError
+from mission.types import GeoOrigin, Trajectory
+
+FloatArray = NDArray[np.float64]
+
+FORMAT = "uavmission.plan"
+VERSION = 1
+FRAME = "local_ned"
+
+_TRAJ_KEYS = (
+    ("t", "t_s", 1),
+    ("position", "position_ned_m", 3),
+    ("velocity", "velocity_ned_m_s", 3),
+    ("acceleration", "acceleration_ned_m_s2", 3),
+    ("jerk", "jerk_ned_m_s3", 3),
+    ("snap", "snap_ned_m_s4", 3),
+    ("thrust", "thrust_newton", 1),
+    ("thrust_direction", "thrust_direction_ned", 3),
+)
+
+
+@dataclass(frozen=True, slots=True)
+class PlanBaseline:
+    """A comparison trajectory stored beside the optimal one (same sampling and thrust formula)."""
+
+    trajectory: Trajectory
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class PlanDocument:
+    """Everything in a plan.json (see the module docstring for the on-disk layout).
+
+    Attributes
+    ----------
+    waypoints_ned_m : (k, 3).
+    waypoint_times_s : (k,) due times.
+    waypoint_indices : (k,) sample indices m_j.
+    h_s, mass_kg, gravity_m_s2 : sampling step and the thrust's mass and gravity.
+    weights : {"Q", "Q_axis", "R", "S", "terminal", ...} as nested lists (JSON-ready).
+    initial_state_ned : (4, 3) rows p, v, a, j at t = 0.
+    terminal_rest : whether v = a = j = 0 was demanded at the end.
+    trajectory : the optimal trajectory samples.
+    metrics : scalar figures of the optimal trajectory.
+    baselines : name -> PlanBaseline.
+    origin : WGS-84 origin of the local frame, or None.
+    generator : free-form description of how it was produced (solver, timing, version).
+    map, planner : optional content added by the planner.
+    """
+
+    waypoints_ned_m: FloatArray
+    waypoint_times_s: FloatArray
+    waypoint_indices: NDArray[np.int64]
+    h_s: float
+    mass_kg: float
+    gravity_m_s2: float
+    weights: dict[str, Any]
+    initial_state_ned: FloatArray
+    terminal_rest: bool
+    trajectory: Trajectory
+    metrics: dict[str, Any] = field(default_factory=dict)
+    baselines: dict[str, PlanBaseline] = field(default_factory=dict)
+    origin: GeoOrigin | None = None
+    generator: dict[str, Any] = field(default_factory=dict)
+    map: dict[str, Any] | None = None
+    planner: dict[str, Any] | None = None
+
+
+def _finite_or_none(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite_or_none(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite_or_none(v) for v in x]
+    if isinstance(x, np.generic):
+        return _finite_or_none(x.item())
+    if isinstance(x, np.ndarray):
+        return _finite_or_none(x.tolist())
+    return x
+
+
+def trajectory_to_dict(traj: Trajectory) -> dict[str, Any]:
+    """The ``trajectory`` object of plan.json (keys t, position, ..., thrust_direction, yaw)."""
+    out: dict[str, Any] = {key: getattr(traj, attr).tolist() for key, attr, _ in _TRAJ_KEYS}
+    out["yaw"] = traj.yaw_rad.tolist()
+    out["waypoint_indices"] = traj.waypoint_indices.tolist()
+    return out
+
+
+def _array(obj: dict[str, Any], key: str, where: str, tail: int | None) -> FloatArray:
+    if key not in obj:
+        raise InputError(f"plan.json: {where} lacks key {key!r}")
+    try:
+        arr = np.asarray(obj[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"plan.json: {where}.{key} is not a numeric array") from None
+    want_ndim = 1 if tail in (None, 1) else 2
+    if arr.ndim != want_ndim or (want_ndim == 2 and arr.shape[1] != tail):
+        shape = "(K,)" if want_ndim == 1 else f"(K, {tail})"
+        raise InputError(f"plan.json: {where}.{key} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"plan.json: {where}.{key} contains NaN, inf or null")
+    return arr
+
+
+def trajectory_from_dict(
+    obj: Any, where: str, mass_kg: float, gravity_m_s2: float, indices: NDArray[np.int64]
+) -> Trajectory:
+    """Parse and validate a ``trajectory`` object (all arrays of one length, t increasing)."""
+    if not isinstance(obj, dict):
+        raise InputError(f"plan.json: {where} must be an object")
+    arrays = {attr: _array(obj, key, where, tail) for key, attr, tail in _TRAJ_KEYS}
+    n = arrays["t_s"].shape[0]
+    if n < 1:
+        raise InputError(f"plan.json: {where}.t is empty")
+    for key, attr, _ in _TRAJ_KEYS:
+        if arrays[attr].shape[0] != n:
+            rows = arrays[attr].shape[0]
+            raise InputError(f"plan.json: {where}.{key} has {rows} rows, t has {n}")
+    if n > 1 and np.any(np.diff(arrays["t_s"]) <= 0.0):
+        raise InputError(f"plan.json: {where}.t must be strictly increasing")
+    yaw = np.asarray(obj.get("yaw") or np.zeros(n), dtype=np.float64)
+    if yaw.shape != (n,) or not np.all(np.isfinite(yaw)):
+        raise InputError(f"plan.json: {where}.yaw must be {n} finite numbers")
+    wpi = obj.get("waypoint_indices")
+    idx = indices if wpi is None else np.asarray(wpi, dtype=np.int64)
+    if idx.size and (idx.min() < 0 or idx.max() >= n):
+        raise InputError(f"plan.json: {where}.waypoint_indices outside the {n} samples")
+    return Trajectory(
+        **arrays,
+        waypoint_indices=idx,
+        mass_kg=mass_kg,
+        gravity_m_s2=gravity_m_s2,
+        yaw_rad=yaw,
+    )
+
+
+def plan_to_dict(doc: PlanDocument) -> dict[str, Any]:
+    """The JSON object of a plan document."""
+    out: dict[str, Any] = {
+        "format": FORMAT,
+        "version": VERSION,
+        "frame": FRAME,
+        "origin": None
+        if doc.origin is None
+        else {
+            "lat_deg": doc.origin.lat_deg,
+            "lon_deg": doc.origin.lon_deg,
+            "alt_amsl_m": doc.origin.alt_amsl_m,
+        },
+        "waypoints": np.asarray(doc.waypoints_ned_m).tolist(),
+        "waypoint_times_s": np.asarray(doc.waypoint_times_s).tolist(),
+        "waypoint_indices": np.asarray(doc.waypoint_indices).tolist(),
+        "h_s": doc.h_s,
+        "mass_kg": doc.mass_kg,
+        "gravity_m_s2": doc.gravity_m_s2,
+        "weights": doc.weights,
+        "initial_state": {
+            "position_ned_m": doc.initial_state_ned[0].tolist(),
+            "velocity_ned_m_s": doc.initial_state_ned[1].tolist(),
+            "acceleration_ned_m_s2": doc.initial_state_ned[2].tolist(),
+            "jerk_ned_m_s3": doc.initial_state_ned[3].tolist(),
+        },
+        "terminal_rest": bool(doc.terminal_rest),
+        "trajectory": trajectory_to_dict(doc.trajectory),
+        "metrics": doc.metrics,
+        "baselines": {
+            name: {"trajectory": trajectory_to_dict(b.trajectory), "metrics": b.metrics}
+            for name, b in doc.baselines.items()
+        },
+        "generator": doc.generator,
+    }
+    if doc.map is not None:
+        out["map"] = doc.map
+    if doc.planner is not None:
+        out["planner"] = doc.planner
+    return _finite_or_none(out)
+
+
+def write_plan(path: str | Path, doc: PlanDocument) -> Path:
+    """Write ``doc`` as plan.json (UTF-8, strict JSON: non-finite numbers become null)."""
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        text = json.dumps(plan_to_dict(doc), allow_nan=False, separators=(",", ":"))
+        p.write_text(text + "\n", encoding="utf-8")
+    except OSError as err:
+        raise InputError(f"cannot write plan file {p}: {err.strerror or err}") from None
+    return p
+
+
+def _number(obj: dict[str, Any], key: str, positive: bool = True) -> float:
+    val = obj.get(key)
+    if not isinstance(val, int | float) or isinstance(val, bool) or not math.isfinite(val):
+        raise InputError(f"plan.json: {key!r} must be a finite number")
+    if positive and val <= 0:
+        raise InputError(f"plan.json: {key!r} must be > 0, got {val}")
+    return float(val)
+
+
+def plan_from_dict(obj: Any) -> PlanDocument:
+    """Validate and parse a plan.json object (the inverse of :func:`plan_to_dict`)."""
+    if not isinstance(obj, dict):
+        raise InputError("plan.json: top level must be a JSON object")
+    if obj.get("format") != FORMAT:
+        raise InputError(f"plan.json: 'format' must be {FORMAT!r}, got {obj.get('format')!r}")
+    if obj.get("version") != VERSION:
+        raise InputError(
+            f"plan.json: version {obj.get('version')!r} is not supported (this reader: {VERSION})"
+        )
+    if obj.get("frame") != FRAME:
+        raise InputError(f"plan.json: 'frame' must be {FRAME!r}, got {obj.get('frame')!r}")
+    h = _number(obj, "h_s")
+    mass = _number(obj, "mass_kg")
+    g = _number(obj, "gravity_m_s2")
+    wps = _array(obj, "waypoints", "plan", 3)
+    k = wps.shape[0]
+    if k < 1:
+        raise InputError("plan.json: 'waypoints' is empty")
+    times = _array(obj, "waypoint_times_s", "plan", None)
+    try:
+        idx = np.asarray(obj.get("waypoint_indices"), dtype=np.int64)
+    except (TypeError, ValueError):
+        raise InputError("plan.json: 'waypoint_indices' must be integers") from None
+    if times.shape != (k,) or idx.shape != (k,):
+        raise InputError(f"plan.json: waypoint_times_s and waypoint_indices need {k} entries")
+    weights = obj.get("weights")
+    if not isinstance(weights, dict) or not {"Q", "R", "S"} <= set(weights):
+        raise InputError("plan.json: 'weights' must be an object with Q, R and S")
+    init = obj.get("initial_state")
+    if not isinstance(init, dict):
+        raise InputError("plan.json: 'initial_state' must be an object")
+    x0 = np.vstack(
+        [
+            _array({"v": [init.get(key)]}, "v", f"initial_state.{key}", 3)
+            for key in (
+                "position_ned_m",
+                "velocity_ned_m_s",
+                "acceleration_ned_m_s2",
+                "jerk_ned_m_s3",
+            )
+        ]
+    )
+    if not isinstance(obj.get("terminal_rest"), bool):
+        raise InputError("plan.json: 'terminal_rest' must be true or false")
+    traj = trajectory_from_dict(obj.get("trajectory"), "trajectory", mass, g, idx)
+    base_obj = obj.get("baselines") or {}
+    if not isinstance(base_obj, dict):
+        raise InputError("plan.json: 'baselines' must be an object")
+    baselines: dict[str, PlanBaseline] = {}
+    for name, b in base_obj.items():
+        if not isinstance(b, dict):
+            raise InputError(f"plan.json: baselines.{name} must be an object")
+        bt = trajectory_from_dict(b.get("trajectory"), f"baselines.{name}.trajectory", mass, g, idx)
+        baselines[name] = PlanBaseline(bt, dict(b.get("metrics") or {}))
+    origin = None
+    if obj.get("origin") is not None:
+        o = obj["origin"]
+        try:
+            origin = GeoOrigin(float(o["lat_deg"]), float(o["lon_deg"]), float(o["alt_amsl_m"]))
+        except (KeyError, TypeError, ValueError) as err:
+            raise InputError(f"plan.json: bad 'origin' ({err})") from None
+    for opt in ("map", "planner"):
+        if obj.get(opt) is not None and not isinstance(obj[opt], dict):
+            raise InputError(f"plan.json: {opt!r} must be an object")
+    return PlanDocument(
+        waypoints_ned_m=wps,
+        waypoint_times_s=times,
+        waypoint_indices=idx,
+        h_s=h,
+        mass_kg=mass,
+        gravity_m_s2=g,
+        weights=weights,
+        initial_state_ned=x0,
+        terminal_rest=obj["terminal_rest"],
+        trajectory=traj,
+        metrics=dict(obj.get("metrics") or {}),
+        baselines=baselines,
+        origin=origin,
+        generator=dict(obj.get("generator") or {}),
+        map=obj.get("map"),
+        planner=obj.get("planner"),
+    )
+
+
+def read_plan(path: str | Path) -> PlanDocument:
+    """Read and validate a plan.json; :class:`InputError` (one line) on anything malformed."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"plan file not found: {p}") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"cannot read plan file {p}: {err}") from None
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise InputError(f"{p} is not JSON: {err.msg} at line {err.lineno}") from None
+    return plan_from_dict(obj)

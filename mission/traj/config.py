@@ -1,0 +1,166 @@
+"""Configuration of the trajectory generator: weights, limits, timing (a docstring per field)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mission.errors import InputError
+
+FloatArray = NDArray[np.float64]
+
+Solver = Literal["auto", "riccati", "banded"]
+
+
+def _q_default() -> tuple[float, float, float, float]:
+    return (0.0, 0.0, 1.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class TrajWeights:
+    """Weights of Problem 2 in per-axis form (the same on N, E and D, so the cost is separable).
+
+    The paper's 12x12 ``Q`` is ``kron(Q_axis, I_3)`` in its state order ``[b, v, a, z]``; its
+    ``R`` is ``r I_3`` and its ``S`` is ``s I_3``.
+
+    Attributes
+    ----------
+    q_diag : diagonal of ``Q_axis`` on ``(p, v, a, j)``; used when ``q_axis`` is None. The
+        position weight is 0 by default: penalising ``p`` pulls the path towards the origin of
+        the local frame, which has no physical meaning.
+    r : snap weight ``R`` (> 0).
+    s : waypoint penalty ``S`` (>= 0), applied at every waypoint index m_j.
+    s_terminal : terminal-rest penalty on ``(v, a, j)`` at the last waypoint (>= 0); used when
+        ``TrajConfig.terminal_rest`` is on.
+    q_axis : optional full symmetric PSD 4x4 ``Q_axis`` (row-major nested tuples).
+    """
+
+    q_diag: tuple[float, float, float, float] = field(default_factory=_q_default)
+    r: float = 1.0
+    s: float = 1e8
+    s_terminal: float = 1e8
+    q_axis: tuple[tuple[float, ...], ...] | None = None
+
+    def q_matrix(self) -> FloatArray:
+        """``Q_axis`` (4, 4) as an array."""
+        if self.q_axis is not None:
+            return np.array(self.q_axis, dtype=np.float64)
+        return np.diag(np.asarray(self.q_diag, dtype=np.float64))
+
+    def validate(self) -> None:
+        """Raise :class:`InputError` unless Q is symmetric PSD, R > 0, S >= 0 (all finite)."""
+        try:
+            q = self.q_matrix()
+        except (TypeError, ValueError) as err:
+            raise InputError(f"weight Q must be 4 numbers or a 4x4 matrix: {err}") from None
+        if q.shape != (4, 4):
+            raise InputError(f"weight Q must be 4x4 per axis (p, v, a, j), got shape {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise InputError("weight Q contains NaN or inf; use finite numbers")
+        if not np.allclose(q, q.T, rtol=0.0, atol=1e-12 * max(1.0, float(np.abs(q).max()))):
+            raise InputError("weight Q must be symmetric")
+        lam_min = float(np.linalg.eigvalsh(q).min())
+        if lam_min < -1e-12 * max(1.0, float(np.abs(q).max())):
+            raise InputError(
+                f"weight Q must be positive semi-definite (smallest eigenvalue {lam_min:.3g})"
+            )
+        for name, val, strict in (("R", self.r, True), ("S", self.s, False)):
+            if not np.isfinite(val) or val < 0.0 or (strict and val == 0.0):
+                bound = "> 0" if strict else ">= 0"
+                raise InputError(f"weight {name} must be finite and {bound}, got {val!r}")
+        if not np.isfinite(self.s_terminal) or self.s_terminal < 0.0:
+            raise InputError(f"terminal weight must be finite and >= 0, got {self.s_terminal!r}")
+        if self.s / self.r > 1e14 or self.s_terminal / self.r > 1e14:
+            raise InputError("S/R above 1e14 is numerically meaningless; use S/R <= 1e12")
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleLimits:
+    """Limits the feasibility check compares the trajectory with.
+
+    Attributes
+    ----------
+    max_thrust_newton : maximum total thrust; ``None`` means ``thrust_to_weight * m g``.
+    thrust_to_weight : used when ``max_thrust_newton`` is None (2.0: a typical quadrotor).
+    min_thrust_newton : minimum total thrust (rotors cannot pull; 0 by default).
+    max_tilt_deg : maximum angle between the thrust direction and straight up.
+    max_speed_m_s : maximum speed.
+    """
+
+    max_thrust_newton: float | None = None
+    thrust_to_weight: float = 2.0
+    min_thrust_newton: float = 0.0
+    max_tilt_deg: float = 45.0
+    max_speed_m_s: float = 12.0
+
+
+@dataclass(frozen=True, slots=True)
+class TrajConfig:
+    """Everything the optimal trajectory generator needs besides the waypoints.
+
+    Attributes
+    ----------
+    h_s : sample step h of eq. 8 (s).
+    mass_kg : vehicle mass m for the thrust of eq. 22.
+    gravity_m_s2 : g.
+    speed_m_s : cruise speed of the time allocation (used only when waypoints carry no times).
+    accel_m_s2 : acceleration of the trapezoidal time allocation (``inf``: constant speed).
+    min_segment_time_s : lower bound of an allocated segment time (repeated waypoints).
+    weights : Q, R, S and the terminal-rest weight.
+    terminal_rest : drive v = a = j = 0 at the last waypoint (landing/hover); False is the
+        paper's free end.
+    initial_state_ned : (4, 3) rows ``p, v, a, j`` at t = 0 (NED, SI); None = at rest on the
+        first waypoint.
+    limits : vehicle limits for the feasibility check.
+    stretch_to_feasible : scale all waypoint times up until the feasibility check passes.
+    max_stretch : largest time-scale factor the stretch may use.
+    solver : ``"riccati"`` (the paper's sweep, compiled), ``"banded"`` (banded KKT by LAPACK,
+        accurate for any S), or ``"auto"`` (Riccati while S/R <= ``riccati_max_s_over_r``).
+    riccati_max_s_over_r : threshold of ``"auto"``.
+    """
+
+    h_s: float = 0.01
+    mass_kg: float = 1.5
+    gravity_m_s2: float = 9.81
+    speed_m_s: float = 2.0
+    accel_m_s2: float = 2.0
+    min_segment_time_s: float = 0.5
+    weights: TrajWeights = field(default_factory=TrajWeights)
+    terminal_rest: bool = True
+    initial_state_ned: tuple[tuple[float, float, float], ...] | None = None
+    limits: VehicleLimits = field(default_factory=VehicleLimits)
+    stretch_to_feasible: bool = False
+    max_stretch: float = 10.0
+    solver: Solver = "auto"
+    riccati_max_s_over_r: float = 1e9
+
+    def validate(self) -> None:
+        """Raise :class:`InputError` on any out-of-range field (one line, says how to fix)."""
+        for name in ("h_s", "mass_kg", "gravity_m_s2", "speed_m_s", "min_segment_time_s"):
+            val = getattr(self, name)
+            if not isinstance(val, int | float) or not np.isfinite(val) or val <= 0.0:
+                raise InputError(f"{name} must be a positive finite number, got {val!r}")
+        if not (self.accel_m_s2 > 0.0):
+            raise InputError(f"accel_m_s2 must be > 0 (inf allowed), got {self.accel_m_s2!r}")
+        if self.h_s > 1.0:
+            raise InputError(f"h_s = {self.h_s} s is too coarse; use a step <= 1 s (e.g. 0.01)")
+        if self.solver not in ("auto", "riccati", "banded"):
+            raise InputError(f"solver must be auto, riccati or banded, got {self.solver!r}")
+        if not np.isfinite(self.max_stretch) or self.max_stretch < 1.0:
+            raise InputError(f"max_stretch must be >= 1, got {self.max_stretch!r}")
+        self.weights.validate()
+        if self.initial_state_ned is not None:
+            x0 = np.asarray(self.initial_state_ned, dtype=np.float64)
+            if x0.shape != (4, 3) or not np.all(np.isfinite(x0)):
+                raise InputError("initial_state_ned must be 4 finite rows (p, v, a, j) of 3 (NED)")
+
+    def resolved_solver(self) -> Literal["riccati", "banded"]:
+        """The solver ``"auto"`` resolves to for these weights."""
+        if self.solver != "auto":
+            return self.solver
+        w = self.weights
+        ratio = max(w.s, w.s_terminal if self.terminal_rest else 0.0) / w.r
+        return "riccati" if ratio <= self.riccati_max_s_over_r else "banded"

@@ -1,0 +1,288 @@
+"""Backward Riccati sweep and forward rollout for Problem 2 (paper eqs. 11-21).
+
+Cost convention (the one everything in ``mission.traj`` uses, stated once)
+-------------------------------------------------------------------------
+Problem 2 minimises, per axis (the cost is separable over N, E, D because ``Q``, ``R`` and ``S``
+are the same diagonal blocks on each axis, i.e. ``Q_12 = kron(Q_axis, I_3)`` after reordering)::
+
+    J = h * sum_{i=0}^{N} 1/2 (x_i' Q x_i + R u_i^2)
+        + 1/2 sum_j S_j (C x_{m_j} - y_j)^2  +  1/2 (x_N - x_T)' S_T (x_N - x_T)
+
+subject to ``x_{i+1} = A_d x_i + B_d u_i`` and ``x_0 = x_init``; ``N = m_k``. ``S_T`` is the
+terminal-rest penalty on ``(v, a, j)`` (zero for the paper's free end). ``u_N`` does not move any
+state, so it is zero at the optimum. Dividing ``J`` by ``h`` gives an equivalent problem with
+stage weights ``Q, R`` and waypoint weights ``S/h`` -- this is where the paper's ``1/h`` of eqs.
+18-20 comes from, and with it eqs. 16-18 are exactly the Riccati recursion of ``J/h``::
+
+    P_N     = Q + C' (S/h) C + S_T/h,               eta_N = -C' (S/h) y_k - (S_T/h) x_T
+    s_i     = R + B' P_{i+1} B
+    G_i     = B' P_{i+1} A / s_i                  (feedback gain, Remark 2)
+    P_i     = Q + [C' (S/h) C]_{i = m_j} + A' P_{i+1} A - s_i G_i' G_i          (eqs. 16, 18)
+    eta_i   = (A - B G_i)' eta_{i+1} - [C' (S/h) y_j]_{i = m_j}               (eqs. 17, 18)
+    u_i     = -G_i x_i - B' eta_{i+1} / s_i                                   (eq. 21)
+
+Our ``P_N`` keeps the ``Q`` term that eq. 19 drops: the sum in Problem 2 runs to ``i = m_k``, so
+the last state is weighted by ``Q`` too (with the default ``Q`` this changes nothing measurable,
+but it makes the recursion the exact optimum of the stated cost, which the KKT oracle checks).
+
+The gains ``G_i`` and ``s_i`` depend only on ``h``, the weights and the waypoint *indices*, not on
+the waypoint values, so one backward sweep of the 4-state system serves all three axes (the
+``eta`` sweep and the rollout carry the three axes as three columns).
+
+Numerics: for large ``S/R`` the update ``A'PA - s G'G`` subtracts nearly equal large numbers
+(``P`` near a waypoint is ~``S/h`` in the position direction) and the relative error of the
+states grows roughly like ``eps * S / R`` times a problem-dependent factor; see
+:mod:`mission.traj.kkt` for the banded KKT formulation that stays accurate for any ``S``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from mission.traj.model import N_STATE, discretize
+
+FloatArray = NDArray[np.float64]
+
+
+@numba.njit(cache=True, fastmath=False)
+def _backward_gains(
+    a: FloatArray, b: FloatArray, q: FloatArray, r: float, p_n: FloatArray, w_diag: FloatArray
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+    """Gains ``G_i`` (N, 4) and ``s_i`` (N,) of the backward sweep; ``w_diag[i]`` adds S/h at i."""
+    n = w_diag.shape[0] - 1
+    gains = np.empty((n, 4))
+    s_out = np.empty(n)
+    p = p_n.copy()
+    pa = np.empty((4, 4))
+    apa = np.empty((4, 4))
+    pb = np.empty(4)
+    bpa = np.empty(4)
+    for i in range(n - 1, -1, -1):
+        # pb = P b, s = r + b' P b
+        s = r
+        for row in range(4):
+            acc = 0.0
+            for col in range(4):
+                acc += p[row, col] * b[col]
+            pb[row] = acc
+            s += b[row] * acc
+        # pa = P A
+        for row in range(4):
+            for col in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += p[row, m] * a[m, col]
+                pa[row, col] = acc
+        # bpa = b' P A = (P b)' A  (P symmetric)
+        for col in range(4):
+            acc = 0.0
+            for m in range(4):
+                acc += pb[m] * a[m, col]
+            bpa[col] = acc
+        # apa = A' P A
+        for row in range(4):
+            for col in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += a[m, row] * pa[m, col]
+                apa[row, col] = acc
+        for col in range(4):
+            gains[i, col] = bpa[col] / s
+        s_out[i] = s
+        for row in range(4):
+            for col in range(row, 4):
+                val = q[row, col] + apa[row, col] - bpa[row] * bpa[col] / s
+                if row == 0 and col == 0:
+                    val += w_diag[i]
+                p[row, col] = val
+                p[col, row] = val
+    return gains, s_out
+
+
+@numba.njit(cache=True, fastmath=False)
+def _eta_and_rollout(
+    a: FloatArray,
+    b: FloatArray,
+    gains: FloatArray,
+    s_arr: FloatArray,
+    eta_n: FloatArray,
+    w_lin: FloatArray,
+    x0: FloatArray,
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+    """eta sweep (3 columns) then forward rollout; returns states (N+1, 4, 3), snap (N+1, 3).
+
+    ``w_lin[i, c]`` is ``(S/h) y`` at waypoint indices (zero elsewhere), per axis ``c``.
+    """
+    n = gains.shape[0]
+    ncol = x0.shape[1]
+    eta = np.empty((n + 1, 4, ncol))
+    for row in range(4):
+        for c in range(ncol):
+            eta[n, row, c] = eta_n[row, c]
+    acl = np.empty((4, 4))
+    for i in range(n - 1, -1, -1):
+        # closed-loop A - b G_i
+        for row in range(4):
+            for col in range(4):
+                acl[row, col] = a[row, col] - b[row] * gains[i, col]
+        for c in range(ncol):
+            for row in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += acl[m, row] * eta[i + 1, m, c]
+                eta[i, row, c] = acc
+            eta[i, 0, c] -= w_lin[i, c]
+    xs = np.empty((n + 1, 4, ncol))
+    us = np.zeros((n + 1, ncol))
+    for row in range(4):
+        for c in range(ncol):
+            xs[0, row, c] = x0[row, c]
+    for i in range(n):
+        for c in range(ncol):
+            beta = 0.0
+            gx = 0.0
+            for m in range(4):
+                beta += b[m] * eta[i + 1, m, c]
+                gx += gains[i, m] * xs[i, m, c]
+            u = -gx - beta / s_arr[i]
+            us[i, c] = u
+            for row in range(4):
+                acc = b[row] * u
+                for m in range(4):
+                    acc += a[row, m] * xs[i, m, c]
+                xs[i + 1, row, c] = acc
+    return xs, us
+
+
+@dataclass(frozen=True, slots=True)
+class LqProblem:
+    """One instance of Problem 2 in per-axis form (the three axes share everything but data).
+
+    Attributes
+    ----------
+    h_s : step.
+    q_axis : (4, 4) PSD stage weight on ``[p, v, a, j]`` of one axis.
+    r : snap weight (> 0).
+    n_steps : N = m_k.
+    waypoint_indices : (k,) m_j in [0, N].
+    waypoint_weights : (k,) S_j (un-scaled; the solvers divide by h).
+    waypoint_positions : (k, 3) y_j in NED metres.
+    terminal_weight : (4, 4) S_T on x_N (zero matrix = the paper's free end).
+    terminal_target : (4, 3) x_T per axis (only the entries S_T weights matter).
+    x0 : (4, 3) initial state per axis.
+    """
+
+    h_s: float
+    q_axis: FloatArray
+    r: float
+    n_steps: int
+    waypoint_indices: NDArray[np.int64]
+    waypoint_weights: FloatArray
+    waypoint_positions: FloatArray
+    terminal_weight: FloatArray
+    terminal_target: FloatArray
+    x0: FloatArray
+
+    def scaled_penalties(self) -> tuple[FloatArray, FloatArray]:
+        """``(w_diag (N+1,), w_lin (N+1, 3))``: ``sum S_j/h`` and ``sum S_j y_j / h`` per index."""
+        w_diag = np.zeros(self.n_steps + 1)
+        w_lin = np.zeros((self.n_steps + 1, 3))
+        np.add.at(w_diag, self.waypoint_indices, self.waypoint_weights / self.h_s)
+        np.add.at(
+            w_lin,
+            self.waypoint_indices,
+            (self.waypoint_weights / self.h_s)[:, None] * self.waypoint_positions,
+        )
+        return w_diag, w_lin
+
+
+def cost(problem: LqProblem, states: FloatArray, snap: FloatArray) -> float:
+    """The Problem-2 cost ``J`` (not divided by h) of a state/snap history (N+1, 4, 3)/(N+1, 3)."""
+    h = problem.h_s
+    stage = (
+        0.5
+        * h
+        * (
+            np.einsum("iac,ab,ibc->", states, problem.q_axis, states)
+            + problem.r * float(np.sum(snap[: problem.n_steps] ** 2))
+        )
+    )
+    miss = states[problem.waypoint_indices, 0, :] - problem.waypoint_positions
+    wp = 0.5 * float(np.sum(problem.waypoint_weights[:, None] * miss**2))
+    dx = states[-1] - problem.terminal_target
+    term = 0.5 * float(np.einsum("ac,ab,bc->", dx, problem.terminal_weight, dx))
+    return float(stage + wp + term)
+
+
+def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
+    """Solve Problem 2 by the Riccati sweep (compiled); returns states (N+1, 4, 3), snap (N+1, 3).
+
+    ``snap[N]`` is 0 (it moves nothing). See the module docstring for the equations.
+    """
+    a, b = discretize(problem.h_s)
+    b1 = np.ascontiguousarray(b[:, 0])
+    w_diag, w_lin = problem.scaled_penalties()
+    h = problem.h_s
+    c = np.zeros((N_STATE, N_STATE))
+    c[0, 0] = 1.0
+    p_n = problem.q_axis + w_diag[-1] * c + problem.terminal_weight / h
+    eta_n = -(problem.terminal_weight / h) @ problem.terminal_target
+    eta_n[0, :] -= w_lin[-1]
+    if problem.n_steps == 0:
+        x = problem.x0[None, :, :].copy()
+        return x, np.zeros((1, 3))
+    gains, s_arr = _backward_gains(a, b1, problem.q_axis, float(problem.r), p_n, w_diag)
+    return _eta_and_rollout(
+        a, b1, gains, s_arr, np.ascontiguousarray(eta_n), w_lin, np.ascontiguousarray(problem.x0)
+    )
+
+
+def solve_riccati_numpy_12(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
+    """Plain-numpy Riccati in the paper's literal 12-state form (eqs. 15-21), for benchmarks.
+
+    Builds ``A_d`` (12x12), ``B_d`` (12x3), ``Q`` (12x12), ``R`` (3x3), ``S`` (3x3) with the
+    paper's state order ``[b, v, a, z]`` and runs the recursion step by step in Python with
+    ``numpy`` matrix products. Same cost convention as :func:`solve_riccati` (``P_N`` keeps Q).
+    """
+    a4, b4 = discretize(problem.h_s)
+    eye3 = np.eye(3)
+    a = np.kron(a4, eye3)
+    b = np.kron(b4, eye3)
+    q = np.kron(problem.q_axis, eye3)
+    r = problem.r * eye3
+    c = np.kron(np.eye(4)[:1], eye3)  # (3, 12)
+    h = problem.h_s
+    n = problem.n_steps
+    w_diag, w_lin = problem.scaled_penalties()
+    s_t = np.kron(problem.terminal_weight, eye3) / h
+    x_t = problem.terminal_target.reshape(-1)  # [p(3), v(3), a(3), j(3)] order
+    p = q + w_diag[n] * (c.T @ c) + s_t
+    eta = -(s_t @ x_t) - c.T @ w_lin[n]
+    gains: list[FloatArray] = [np.empty(0)] * n
+    ks: list[FloatArray] = [np.empty(0)] * n
+    etas: list[FloatArray] = [np.empty(0)] * (n + 1)
+    etas[n] = eta
+    for i in range(n - 1, -1, -1):
+        k_i = np.linalg.solve(r + b.T @ p @ b, b.T)  # Remark 2: K_i = [R + B'PB]^-1 B'
+        m_i = b @ k_i  # eq. 15
+        pa = p @ a
+        gains[i] = k_i @ pa
+        ks[i] = k_i
+        eta = a.T @ (eta - p @ (m_i @ eta))  # eq. 17
+        p = a.T @ pa + q - a.T @ p @ m_i @ pa  # eq. 16
+        if w_diag[i] != 0.0:
+            p = p + w_diag[i] * (c.T @ c)  # eq. 18
+            eta = eta - c.T @ w_lin[i]
+        p = 0.5 * (p + p.T)
+        etas[i] = eta
+    x = np.empty((n + 1, 12))
+    u = np.zeros((n + 1, 3))
+    x[0] = problem.x0.reshape(-1)
+    for i in range(n):
+        u[i] = -(gains[i] @ x[i] + ks[i] @ etas[i + 1])  # Remark 2 / eq. 21
+        x[i + 1] = a @ x[i] + b @ u[i]
+    return x.reshape(n + 1, 4, 3), u
