@@ -1,0 +1,333 @@
+"""``uavmission export`` and ``uavmission import``: plan.json <-> QGC `.plan` / WPL `.waypoints`.
+
+This module is the glue between the local-NED world of plan.json and the WGS-84 world of mission
+files: it converts with ``links.geo`` (pymap3d, exact on the WGS-84 ellipsoid), which
+``mission.files`` may not import (import-linter: planning stays free of ``links``).
+
+Origin rule of ``export``: ``--home`` if given, else plan.json's ``origin``, else PX4 SITL's home
+(47.397742, 8.545594, 488 m AMSL) with a note on stderr. Altitudes in the files are relative to
+that home (frame 3), home itself is AMSL. ``import`` makes the file's home the plan's origin.
+
+What ``import`` cannot express in plan.json (how the mission ends, the speeds, the autopilot) is
+kept in plan.json's free-form ``generator.mission`` so that export -> import -> export gives the
+same file byte for byte.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import typer
+
+from mission.errors import InputError
+from mission.files.mission_items import FlightPath, Mission, flight_path, mission_from_path
+from mission.files.planjson import PlanDocument, read_plan, write_plan
+from mission.files.qgc_plan import read_plan_file, write_plan_file
+from mission.files.wpl import read_wpl, write_wpl
+from mission.types import PX4_SITL_HOME, GeoOrigin
+
+__all__ = [
+    "detect_format",
+    "export_text",
+    "mission_from_plan",
+    "parse_home",
+    "plan_from_mission",
+    "read_mission_file",
+    "register",
+]
+
+Format = Literal["plan", "waypoints"]
+_FIRMWARE = {"px4": 12, "ardupilot": 3, "generic": 0}
+#: Upper bound of trajectory samples an import produces (km-scale missions get a coarser h).
+MAX_IMPORT_SAMPLES = 20_000
+
+
+def _note(text: str) -> None:
+    print(f"note: {text}", file=sys.stderr)
+
+
+def parse_home(text: str) -> GeoOrigin:
+    """``LAT,LON,ALT_AMSL`` in degrees, degrees, metres -> GeoOrigin (InputError if bad)."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 3:
+        raise InputError(
+            f"--home {text!r}: expected LAT,LON,ALT_AMSL (degrees, degrees, metres), "
+            "e.g. 47.397742,8.545594,488"
+        )
+    try:
+        return GeoOrigin(*values)
+    except ValueError as err:
+        raise InputError(f"--home {text!r}: {err}") from None
+
+
+def _origin_for_export(doc: PlanDocument, home: GeoOrigin | None) -> GeoOrigin:
+    if home is not None:
+        return home
+    if doc.origin is not None:
+        return doc.origin
+    h = PX4_SITL_HOME
+    _note(
+        f"plan.json has no origin and no --home was given: using PX4 SITL's home "
+        f"{h.lat_deg},{h.lon_deg},{h.alt_amsl_m:g} (AMSL); pass --home LAT,LON,ALT_AMSL to "
+        "place the mission elsewhere"
+    )
+    return h
+
+
+def mission_from_plan(
+    doc: PlanDocument,
+    origin: GeoOrigin,
+    *,
+    end: Literal["land", "rtl"] | None = None,
+    firmware: str | None = None,
+) -> Mission:
+    """The mission flying plan.json's waypoints from ``origin`` (no LOCAL_NED item ever)."""
+    from links.geo import ned_to_geodetic
+
+    saved = doc.generator.get("mission") if isinstance(doc.generator, dict) else None
+    saved = saved if isinstance(saved, dict) else {}
+    lla = ned_to_geodetic(origin, doc.waypoints_ned_m)
+    rows = np.column_stack([lla[:, 0], lla[:, 1], lla[:, 2] - origin.alt_amsl_m])
+    if end is None:
+        end = "rtl" if saved.get("end") == "rtl" else "land"
+    if firmware is None:
+        fw = int(saved.get("firmware_type", 12))
+    else:
+        fw = _FIRMWARE[firmware]
+    hover = saved.get("hover_speed_m_s")
+    if not isinstance(hover, int | float) or not math.isfinite(hover) or hover <= 0:
+        # QGC uses hoverSpeed for its time estimates: the plan's mean speed over the path.
+        traj = doc.trajectory
+        length = float(np.sum(np.linalg.norm(np.diff(traj.position_ned_m, axis=0), axis=1)))
+        hover = round(length / traj.duration_s, 2) if traj.duration_s > 0 else 5.0
+        hover = hover if hover > 0 else 5.0
+    return mission_from_path(
+        origin.lat_deg,
+        origin.lon_deg,
+        origin.alt_amsl_m,
+        rows.tolist(),
+        end=end,
+        hover_speed_m_s=float(hover),
+        firmware_type=fw,
+    )
+
+
+def export_text(mission: Mission, fmt: Format) -> str:
+    """The file text of a mission in the given format."""
+    return write_plan_file(mission) if fmt == "plan" else write_wpl(mission)
+
+
+def detect_format(path: Path, text: str) -> Format:
+    """By suffix (.plan; .waypoints/.txt), else by content (JSON object; 'QGC WPL' header)."""
+    suffix = path.suffix.lower()
+    if suffix == ".plan":
+        return "plan"
+    if suffix in (".waypoints", ".txt"):
+        return "waypoints"
+    if suffix == ".mission":
+        raise InputError(
+            f"{path}: legacy QGC .mission files are not supported; open and save "
+            "it as .plan in QGroundControl"
+        )
+    head = text.lstrip("\ufeff").lstrip()
+    if head.startswith("{"):
+        return "plan"
+    if head.startswith("QGC WPL"):
+        return "waypoints"
+    raise InputError(
+        f"{path}: not a mission file: expected a QGroundControl .plan (JSON) or a "
+        "'QGC WPL 110' .waypoints file"
+    )
+
+
+def read_mission_file(path: str | Path) -> Mission:
+    """Read a `.plan` or `.waypoints` file; errors name the file and the JSON path or line."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{p}: not a text file (not UTF-8)") from None
+    except OSError as err:
+        raise InputError(f"{p}: cannot read ({err.strerror})") from None
+    fmt = detect_format(p, text)
+    try:
+        return read_plan_file(text) if fmt == "plan" else read_wpl(text)
+    except InputError as err:
+        raise InputError(f"{p}: {err}") from None
+
+
+def _weights_json(weights: Any) -> dict[str, Any]:
+    """plan.json's weights block: the paper's 12x12 Q, R, S (state order b, v, a, z)."""
+    q_axis = weights.q_matrix()
+    eye = np.eye(3)
+    terminal = weights.s_terminal * np.kron(np.diag([0.0, 1.0, 1.0, 1.0]), eye)
+    return {
+        "Q": np.kron(q_axis, eye).tolist(),
+        "Q_axis": q_axis.tolist(),
+        "R": (weights.r * eye).tolist(),
+        "S": (weights.s * eye).tolist(),
+        "terminal": terminal.tolist(),
+        "state_order": "[b(3), v(3), a(3), z(3)] with Q = kron(Q_axis, I3)",
+    }
+
+
+def _auto_step(points_ned: np.ndarray, speed_m_s: float, accel_m_s2: float) -> float:
+    """h = 0.01 s unless the mission is so long that it would exceed MAX_IMPORT_SAMPLES."""
+    length = float(np.sum(np.linalg.norm(np.diff(points_ned, axis=0), axis=1)))
+    est_s = length / speed_m_s + len(points_ned) * (2 * speed_m_s / accel_m_s2 + 0.5)
+    return max(0.01, math.ceil(est_s / MAX_IMPORT_SAMPLES * 100) / 100)
+
+
+def plan_from_mission(
+    mission: Mission,
+    *,
+    source: str = "",
+    speed_m_s: float | None = None,
+    h_s: float | None = None,
+    path: FlightPath | None = None,
+) -> tuple[PlanDocument, FlightPath]:
+    """plan.json content for a mission: local NED waypoints about its home, and a trajectory."""
+    from links.geo import geodetic_to_ned
+    from mission.traj import TrajConfig, generate
+    from mission.types import Waypoints
+
+    fp = flight_path(mission) if path is None else path
+    if not math.isfinite(mission.home_alt_amsl_m):
+        raise InputError(
+            "the planned home has no altitude (null in plannedHomePosition): set the home "
+            "altitude in QGroundControl and save again"
+        )
+    try:
+        origin = GeoOrigin(mission.home_lat_deg, mission.home_lon_deg, mission.home_alt_amsl_m)
+    except ValueError as err:
+        raise InputError(f"planned home: {err}") from None
+    lla = np.array(
+        [(lat, lon, mission.home_alt_amsl_m + rel) for lat, lon, rel in fp.points_deg_rel_m]
+    )
+    ned = geodetic_to_ned(origin, lla)
+    speed = float(speed_m_s) if speed_m_s is not None else float(mission.hover_speed_m_s)
+    if not (math.isfinite(speed) and speed > 0):
+        raise InputError(f"speed must be > 0 m/s, got {speed}")
+    base = TrajConfig()
+    h = _auto_step(ned, speed, base.accel_m_s2) if h_s is None else float(h_s)
+    config = TrajConfig(h_s=h, speed_m_s=speed)
+    result = generate(Waypoints(ned), config)
+    traj = result.trajectory
+    doc = PlanDocument(
+        waypoints_ned_m=ned,
+        waypoint_times_s=result.waypoint_times_s,
+        waypoint_indices=traj.waypoint_indices,
+        h_s=config.h_s,
+        mass_kg=config.mass_kg,
+        gravity_m_s2=config.gravity_m_s2,
+        weights=_weights_json(config.weights),
+        initial_state_ned=np.vstack([ned[0], np.zeros((3, 3))]),
+        terminal_rest=config.terminal_rest,
+        trajectory=traj,
+        metrics=result.metrics(),
+        origin=origin,
+        generator={
+            "source": "uavmission import",
+            "file": source,
+            "speed_m_s": speed,
+            "h_s": h,
+            "mission": {
+                "end": fp.end,
+                "hover_speed_m_s": mission.hover_speed_m_s,
+                "cruise_speed_m_s": mission.cruise_speed_m_s,
+                "firmware_type": mission.firmware_type,
+            },
+            "notes": list(fp.notes),
+        },
+    )
+    return doc, fp
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``export`` and ``import`` to the root app."""
+
+    @app.command("export")
+    def export_cmd(
+        plan: Annotated[Path, typer.Argument(help="plan.json to export.")],
+        output: Annotated[Path, typer.Option("--output", "-o", help="File to write.")],
+        fmt: Annotated[
+            str, typer.Option("--format", "-f", help="plan (QGC .plan) or waypoints.")
+        ] = "plan",
+        home: Annotated[
+            str | None,
+            typer.Option(help="LAT,LON,ALT_AMSL of the local origin (overrides plan.json)."),
+        ] = None,
+        end: Annotated[
+            str | None, typer.Option(help="land (default) or rtl: how the mission ends.")
+        ] = None,
+        firmware: Annotated[
+            str | None,
+            typer.Option(help="px4 (default), ardupilot or generic (.plan firmwareType)."),
+        ] = None,
+    ) -> None:
+        """Export plan.json as a QGroundControl .plan or a QGC WPL 110 .waypoints mission."""
+        if fmt not in ("plan", "waypoints"):
+            raise InputError(f"--format {fmt!r}: use plan or waypoints")
+        if end is not None and end not in ("land", "rtl"):
+            raise InputError(f"--end {end!r}: use land or rtl")
+        if firmware is not None and firmware not in _FIRMWARE:
+            raise InputError(f"--firmware {firmware!r}: use px4, ardupilot or generic")
+        doc = read_plan(plan)
+        origin = _origin_for_export(doc, parse_home(home) if home is not None else None)
+        mission = mission_from_plan(doc, origin, end=end, firmware=firmware)  # type: ignore[arg-type]
+        text = export_text(mission, fmt)  # type: ignore[arg-type]
+        try:
+            output.parent.mkdir(parents=True, exist_ok=True)
+            with open(output, "w", encoding="utf-8", newline="\n") as f:
+                f.write(text)
+        except OSError as err:
+            raise InputError(f"cannot write {output}: {err.strerror}") from None
+        last = "RTL" if mission.items[-1].command == 20 else "land"
+        print(
+            f"wrote {output} ({fmt}, {len(mission.items)} items: takeoff, "
+            f"{len(mission.items) - 2} waypoints, {last}; home "
+            f"{origin.lat_deg:.7f},{origin.lon_deg:.7f},{origin.alt_amsl_m:.2f} m AMSL)"
+        )
+
+    @app.command("import")
+    def import_cmd(
+        mission_file: Annotated[Path, typer.Argument(help="A QGC .plan or a .waypoints file.")],
+        output: Annotated[Path, typer.Option("--output", "-o", help="plan.json to write.")],
+        speed: Annotated[
+            float | None,
+            typer.Option(
+                help="Cruise speed in m/s for the time allocation (default: the file's "
+                "hoverSpeed; 5 m/s for .waypoints)."
+            ),
+        ] = None,
+        h_s: Annotated[
+            float | None,
+            typer.Option("--h", help="Sample step in s (default 0.01; coarser for km-scale)."),
+        ] = None,
+    ) -> None:
+        """Import a mission file as plan.json: NED waypoints about its home and a trajectory."""
+        mission = read_mission_file(mission_file)
+        try:
+            doc, fp = plan_from_mission(mission, source=mission_file.name, speed_m_s=speed, h_s=h_s)
+        except InputError as err:
+            raise InputError(f"{mission_file}: {err}") from None
+        for n in fp.notes:
+            _note(n)
+        write_plan(output, doc)
+        m = doc.metrics
+        print(
+            f"wrote {output}: {len(doc.waypoints_ned_m)} waypoints (ends with {fp.end}), origin "
+            f"{doc.origin.lat_deg:.7f},{doc.origin.lon_deg:.7f},{doc.origin.alt_amsl_m:.2f} m "  # type: ignore[union-attr]
+            f"AMSL; trajectory {doc.trajectory.duration_s:.1f} s at h = {doc.h_s:g} s, peak "
+            f"thrust {m.get('peak_thrust_newton', float('nan')):.2f} N"
+        )
