@@ -1,0 +1,88 @@
+"""Controller gains, scaled from the airframe so one set works across vehicles."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.airframes.params import AirframeParams
+from sim.errors import SimError
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerGains:
+    """Gains of eq. 25 and of the finite-time attitude law (SIM_NOTES §1.2-1.3).
+
+    Attributes
+    ----------
+    position_gain_n_m : (3,) P diagonal [N/m] (default 16 m, Lee 2010's k_x).
+    velocity_gain_n_s_m : (3,) L_v diagonal [N s/m] (default 5.6 m, Lee 2010's k_v).
+    p : Hoelder exponent, 1 < p < 2 (finite time needs 1 - 1/p > 0).
+    kappa : sliding-surface gain kappa [1/s].
+    k_p : Morse-function gain [N m].
+    L_nm : (3, 3) Hoelder damping matrix L (``20^p Jbar^(p-1) J``).
+    morse_weights : (3,) distinct a_i of K = diag(a_i) (the code's 1.2, 1.1, 1.0).
+    eps_s : regulariser added to s^T s (required: kappa J zdot ~ |omega|/|s|^(2-2/p)).
+    eps_psi : regulariser added to Psi^T L Psi [N m rad/s]. The Hoelder damping
+        L Psi/(Psi^T L Psi)^(1-1/p) has unbounded gain as Psi -> 0; sampled, and behind motor
+        lag, that gain chatters (x500 hover drifted 2.4 cm from the asymmetric motor lag
+        rectifying the chatter). The default, mean(diag L) (1e-3 rad/s)^2, caps it: the law is
+        finite-time down to |Psi| ~ 1e-3 rad/s and exponential below.
+    tilt_max_rad : limit on the thrust direction's tilt (safety, PX4-like; not in eq. 25).
+    position_error_max_m : the position error fed to eq. 25 is clipped to this norm (safety).
+    min_vertical_thrust_fraction : F_d's down component is kept >= this times m g, so the
+        commanded direction never points the rotors down (safety).
+    desired_rate_max_rad_s, desired_rate_dot_max_rad_s2 : norms that clip the differenced
+        Omega_d and its derivative (setpoint jumps would otherwise spike them).
+    """
+
+    position_gain_n_m: tuple[float, float, float]
+    velocity_gain_n_s_m: tuple[float, float, float]
+    p: float
+    kappa: float
+    k_p: float
+    L_nm: tuple[tuple[float, float, float], ...]
+    morse_weights: tuple[float, float, float] = (1.2, 1.1, 1.0)
+    eps_s: float = 1e-8
+    eps_psi: float = 0.0
+    tilt_max_rad: float = math.radians(45.0)
+    position_error_max_m: float = 2.0
+    min_vertical_thrust_fraction: float = 0.1
+    desired_rate_max_rad_s: float = 20.0
+    desired_rate_dot_max_rad_s2: float = 400.0
+
+    def __post_init__(self) -> None:
+        if not 1.0 < self.p < 2.0:
+            raise SimError(f"attitude gain p must satisfy 1 < p < 2 for finite time, got {self.p}")
+        a = self.morse_weights
+        if len(set(a)) != 3 or min(a) <= 0:
+            raise SimError(f"morse_weights must be three distinct positive numbers, got {a}")
+        if min(self.position_gain_n_m) <= 0 or min(self.velocity_gain_n_s_m) <= 0:
+            raise SimError("position and velocity gains must be positive")
+        if self.kappa <= 0 or self.k_p <= 0 or self.eps_s <= 0:
+            raise SimError("kappa, k_p and eps_s must be positive")
+
+    @staticmethod
+    def for_airframe(
+        airframe: AirframeParams, p: float = 1.2, kappa: float = 3.0
+    ) -> ControllerGains:
+        """Default gains: P = 16 m, L_v = 5.6 m; p = 1.2, kappa = 3, k_p = 2 Jbar,
+        L = 20^p Jbar^(p-1) J (J-scaled, SIM_NOTES §1.3)."""
+        m = airframe.mass_kg
+        J = airframe.inertia
+        jbar = float(np.mean(np.diag(J)))
+        L = (20.0**p) * jbar ** (p - 1.0) * J
+        return ControllerGains(
+            position_gain_n_m=(16.0 * m,) * 3,
+            velocity_gain_n_s_m=(5.6 * m,) * 3,
+            p=p,
+            kappa=kappa,
+            k_p=2.0 * jbar,
+            L_nm=tuple(tuple(float(x) for x in row) for row in L),
+            eps_psi=float(np.mean(np.diag(L))) * 1e-6,
+        )

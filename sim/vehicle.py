@@ -1,0 +1,748 @@
+"""The vehicle: dynamics + eq. 25 + finite-time attitude law + mixer, behind one step API.
+
+``Vehicle.step(setpoint)`` advances exactly one physics step of ``1 / rate_hz`` seconds and
+returns the new ``TrueState``; ``setpoint=None`` means motors off (disarmed). ``Vehicle.track``
+runs a whole reference trajectory in one compiled loop (offline tracking, ``uavmission
+simulate``). The closed loop of one step is a single numba kernel, ``closed_loop_step``, on a flat
+state vector; this module is the only one in ``sim`` that sees ``links.messages``.
+
+Setpoint semantics (PX4 TrajectorySetpoint), per axis: finite position -> position control with
+velocity and acceleration as feed-forward (NaN feed-forward = 0); NaN position with finite
+velocity -> velocity control; only acceleration finite -> acceleration only; nothing finite on
+an axis -> ``SetpointError``. Yaw: finite ``yaw_rad`` -> heading; NaN yaw with finite
+``yaw_rate_rad_s`` -> the heading reference integrates the rate; both NaN -> hold the heading
+the vehicle had when it entered that mode.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+
+from links.messages import Setpoint
+from sim.airframes import AirframeParams, load_airframe
+from sim.control.attitude import fts_torque
+from sim.control.gains import ControllerGains
+from sim.control.position import collective_thrust, desired_attitude, position_force
+from sim.dynamics import ground_contact, lgvi_step
+from sim.errors import NumericalError, SetpointError, SimError
+from sim.mixer import lag_coefficient, mix, motor_lag
+from sim.so3 import exp_so3, log_so3, quat_from_rotation, rotation_angle, rotation_z, yaw_of
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["Disturbances", "TrackResult", "TrueState", "Vehicle"]
+
+# ---- flat state vector x (one per vehicle) ------------------------------------------------
+X_POS, X_VEL, X_R, X_OM, X_ROT, X_ACC, X_GUST = 0, 3, 6, 15, 18, 22, 25
+X_LANDED, X_T, X_F, X_NEWTON = 28, 29, 30, 31
+NX = 32
+# ---- controller memory c -------------------------------------------------------------------
+C_RDP, C_OMDP, C_COUNT, C_YAWREF, C_YAWMODE, C_RD, C_ATTERR = 0, 9, 12, 13, 14, 15, 24
+NC = 25
+YAW_NONE, YAW_ABS, YAW_RATE, YAW_HOLD = 0.0, 1.0, 2.0, 3.0
+# ---- parameter vector prm ------------------------------------------------------------------
+PM_M, PM_G, PM_H, PM_FMAX, PM_AUP, PM_ADOWN, PM_FLOOR, PM_CRD, PM_CBD = range(9)
+PM_WIND, PM_GSTD, PM_GA = 9, 12, 13
+PM_P, PM_KAPPA, PM_KP, PM_EPS, PM_TILT, PM_PEMAX, PM_MINV, PM_OMDMAX, PM_DOMDMAX = range(14, 23)
+PM_EPSPSI = 23
+NPRM = 24
+# ---- kernel status codes -------------------------------------------------------------------
+ST_OK, ST_NEWTON, ST_NONFINITE, ST_SETPOINT = 0, 1, 2, 3
+
+
+@njit(cache=True)
+def _clip_norm(v: FloatArray, vmax: float) -> FloatArray:
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if n > vmax:
+        return v * (vmax / n)
+    return v
+
+
+@njit(cache=True)
+def closed_loop_step(
+    x: FloatArray,
+    c: FloatArray,
+    sp: FloatArray,
+    armed: bool,
+    gust_noise: FloatArray,
+    prm: FloatArray,
+    J: FloatArray,
+    Jinv: FloatArray,
+    L: FloatArray,
+    K: FloatArray,
+    P: FloatArray,
+    Lv: FloatArray,
+    A: FloatArray,
+    Ainv: FloatArray,
+) -> int:
+    """One closed-loop step in place: control at k, mixer, motor lag, LGVI to k+1, ground.
+
+    Returns a status code (``ST_*``); the state is left untouched unless it is ``ST_OK``.
+    """
+    m = prm[PM_M]
+    g = prm[PM_G]
+    h = prm[PM_H]
+    pos = x[X_POS : X_POS + 3].copy()
+    vel = x[X_VEL : X_VEL + 3].copy()
+    R = x[X_R : X_R + 9].copy().reshape(3, 3)
+    Om = x[X_OM : X_OM + 3].copy()
+    rotors = x[X_ROT : X_ROT + 4].copy()
+
+    # ---- control (eq. 25, desired attitude, finite-time attitude law) ----
+    cmd = np.zeros(4)
+    if armed:
+        Fd, ok = position_force(
+            pos, vel, sp, m, g, P, Lv, prm[PM_PEMAX], prm[PM_TILT], prm[PM_MINV]
+        )
+        if not ok:
+            return ST_SETPOINT
+        mode = c[C_YAWMODE]
+        if math.isfinite(sp[9]):
+            c[C_YAWREF] = sp[9]
+            c[C_YAWMODE] = YAW_ABS
+        elif math.isfinite(sp[10]):
+            if mode == YAW_NONE:
+                c[C_YAWREF] = yaw_of(R)
+            c[C_YAWREF] += sp[10] * h
+            c[C_YAWMODE] = YAW_RATE
+        else:
+            if mode != YAW_HOLD:
+                c[C_YAWREF] = yaw_of(R)
+            c[C_YAWMODE] = YAW_HOLD
+        Rdp = c[C_RDP : C_RDP + 9].copy().reshape(3, 3)
+        Rd = desired_attitude(Fd, c[C_YAWREF], Rdp)
+        f = collective_thrust(R, Fd)
+        # Omega_d, Omegadot_d by backward differences of R_d (SIM_NOTES §1.2); the first samples
+        # are 0 (the first Omegadot_d would be Omega_d / h, a spike: pitfall 10).
+        Omd = np.zeros(3)
+        dOmd = np.zeros(3)
+        count = c[C_COUNT]
+        if count >= 1.0:
+            Omd = _clip_norm(log_so3(Rdp.T @ Rd) / h, prm[PM_OMDMAX])
+        if count >= 2.0:
+            dOmd = _clip_norm((Omd - c[C_OMDP : C_OMDP + 3]) / h, prm[PM_DOMDMAX])
+        tau = fts_torque(
+            R,
+            Om,
+            Rd,
+            Omd,
+            dOmd,
+            J,
+            L,
+            K,
+            prm[PM_P],
+            prm[PM_KAPPA],
+            prm[PM_KP],
+            prm[PM_EPS],
+            prm[PM_EPSPSI],
+        )
+        cmd = mix(f, tau, Ainv, prm[PM_FMAX])
+        c[C_RDP : C_RDP + 9] = Rd.ravel()
+        c[C_RD : C_RD + 9] = Rd.ravel()
+        c[C_OMDP : C_OMDP + 3] = Omd
+        c[C_COUNT] = min(count + 1.0, 2.0)
+        c[C_ATTERR] = rotation_angle(Rd.T @ R)
+    else:
+        # Disarmed: rotors spin down; the controller restarts from scratch when re-armed.
+        c[C_COUNT] = 0.0
+        c[C_YAWMODE] = YAW_NONE
+        c[C_ATTERR] = 0.0
+
+    # ---- rotors: first-order lag, then the wrench they actually produce ----
+    rotors = motor_lag(rotors, cmd, prm[PM_AUP], prm[PM_ADOWN])
+    wrench = A @ rotors
+    f_act = wrench[0]
+    M = wrench[1:4].copy()
+
+    # ---- aerodynamic disturbances (only if enabled: coefficients are 0 otherwise) ----
+    F_ext = np.zeros(3)
+    if prm[PM_GSTD] > 0.0:
+        a = prm[PM_GA]
+        b = prm[PM_GSTD] * math.sqrt(1.0 - a * a)
+        for i in range(3):
+            x[X_GUST + i] = a * x[X_GUST + i] + b * gust_noise[i]
+    if prm[PM_CBD] > 0.0 or prm[PM_CRD] > 0.0:
+        vrel = vel - prm[PM_WIND : PM_WIND + 3] - x[X_GUST : X_GUST + 3]
+        r3 = R[:, 2].copy()
+        vpar = r3 * (r3[0] * vrel[0] + r3[1] * vrel[1] + r3[2] * vrel[2])
+        F_ext = -prm[PM_CBD] * vrel - prm[PM_CRD] * (f_act / (m * g)) * (vrel - vpar)
+
+    # ---- LGVI step (eqs. 27-28 + rotational part) and the floor ----
+    pos1, vel1, R1, Om1, iters = lgvi_step(pos, vel, R, Om, f_act, M, F_ext, m, g, J, Jinv, h)
+    if iters < 0:
+        return ST_NEWTON
+    landed = ground_contact(pos1, vel1, R1, Om1, f_act, m, g, prm[PM_FLOOR])
+    acc = (vel1 - vel) / h
+    for arr in (pos1, vel1, Om1, acc, rotors):
+        for i in range(arr.shape[0]):
+            if not math.isfinite(arr[i]):
+                return ST_NONFINITE
+    for i in range(3):
+        for j in range(3):
+            if not math.isfinite(R1[i, j]):
+                return ST_NONFINITE
+    x[X_POS : X_POS + 3] = pos1
+    x[X_VEL : X_VEL + 3] = vel1
+    x[X_R : X_R + 9] = R1.ravel()
+    x[X_OM : X_OM + 3] = Om1
+    x[X_ROT : X_ROT + 4] = rotors
+    x[X_ACC : X_ACC + 3] = acc
+    x[X_LANDED] = 1.0 if landed else 0.0
+    x[X_T] += h
+    x[X_F] = f_act
+    x[X_NEWTON] = iters
+    return ST_OK
+
+
+@njit(cache=True)
+def track_loop(
+    x: FloatArray,
+    c: FloatArray,
+    sps: FloatArray,
+    gust_noise: FloatArray,
+    prm: FloatArray,
+    J: FloatArray,
+    Jinv: FloatArray,
+    L: FloatArray,
+    K: FloatArray,
+    P: FloatArray,
+    Lv: FloatArray,
+    A: FloatArray,
+    Ainv: FloatArray,
+    out_x: FloatArray,
+    out_c: FloatArray,
+) -> tuple[int, int]:
+    """Run ``len(sps)`` armed closed-loop steps; record x and c after each. -> (status, step)."""
+    for k in range(sps.shape[0]):
+        st = closed_loop_step(x, c, sps[k], True, gust_noise[k], prm, J, Jinv, L, K, P, Lv, A, Ainv)
+        if st != ST_OK:
+            return st, k
+        out_x[k] = x
+        out_c[k] = c
+    return ST_OK, sps.shape[0]
+
+
+_STATUS_MESSAGES = {
+    ST_NEWTON: "the LGVI Newton solve did not converge (body rate too large for the step?)",
+    ST_NONFINITE: "the simulated state became non-finite",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Disturbances:
+    """Optional, seeded disturbances (all off by default; ``Vehicle(disturbances=None)`` is the
+    paper's ideal model with no aerodynamics at all).
+
+    Attributes
+    ----------
+    wind_ned_m_s : constant wind velocity [m/s, NED] (acts through the drag terms).
+    gust_std_m_s : standard deviation of the gust velocity per axis [m/s] (first-order
+        Gauss-Markov process around the constant wind).
+    gust_time_constant_s : correlation time of the gusts [s].
+    rotor_drag : in-plane rotor drag ``-c_rd (f / m g) (v_rel - r3 r3^T v_rel)`` using the
+        airframe's ``rotor_drag_coefficient_n_s_m``.
+    body_drag : isotropic body drag ``-c_bd v_rel`` using ``body_drag_coefficient_n_s_m``.
+    position_noise_std_m, velocity_noise_std_m_s, attitude_noise_std_rad, gyro_noise_std_rad_s :
+        white Gaussian noise added to ``TrueState.reported()`` only (the truth is untouched).
+    """
+
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std_m_s: float = 0.0
+    gust_time_constant_s: float = 2.0
+    rotor_drag: bool = True
+    body_drag: bool = True
+    position_noise_std_m: float = 0.0
+    velocity_noise_std_m_s: float = 0.0
+    attitude_noise_std_rad: float = 0.0
+    gyro_noise_std_rad_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        w = np.asarray(self.wind_ned_m_s, dtype=np.float64)
+        if w.shape != (3,) or not np.all(np.isfinite(w)):
+            raise SimError(
+                f"wind must be three finite numbers N,E,D [m/s], got {self.wind_ned_m_s}"
+            )
+        for name in (
+            "gust_std_m_s",
+            "position_noise_std_m",
+            "velocity_noise_std_m_s",
+            "attitude_noise_std_rad",
+            "gyro_noise_std_rad_s",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise SimError(f"disturbance {name} must be finite and >= 0, got {v}")
+        if not (math.isfinite(self.gust_time_constant_s) and self.gust_time_constant_s > 0.0):
+            raise SimError("gust_time_constant_s must be > 0")
+
+    @property
+    def has_sensor_noise(self) -> bool:
+        """True if any reported-state noise is on."""
+        return (
+            self.position_noise_std_m
+            + self.velocity_noise_std_m_s
+            + self.attitude_noise_std_rad
+            + self.gyro_noise_std_rad_s
+        ) > 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class TrueState:
+    """The simulated truth after a step (arrays are fresh copies the caller may keep).
+
+    Attributes
+    ----------
+    t_s : simulation time [s] (0 at construction / reset).
+    position_ned_m, velocity_ned_m_s, acceleration_ned_m_s2 : (3,) NED; acceleration is the
+        kinematic ``(v_{k+1} - v_k) / h`` (an accelerometer reads ``R^T (a - g e3)``).
+    attitude_q_wxyz : (4,) body-to-NED unit quaternion, w >= 0.
+    rotation_matrix : (3, 3) body (FRD) to NED.
+    angular_velocity_frd_rad_s : (3,) body rate.
+    thrust_newton : collective thrust f the rotors produced over the last step [N].
+    rotor_thrust_newton : (4,) per-rotor thrust after the motor lag [N].
+    landed : resting on the floor with vertical thrust below the weight.
+    """
+
+    t_s: float
+    position_ned_m: FloatArray
+    velocity_ned_m_s: FloatArray
+    acceleration_ned_m_s2: FloatArray
+    attitude_q_wxyz: FloatArray
+    rotation_matrix: FloatArray
+    angular_velocity_frd_rad_s: FloatArray
+    thrust_newton: float
+    rotor_thrust_newton: FloatArray
+    landed: bool
+    _noise: FloatArray | None = field(default=None, repr=False, compare=False)
+
+    def reported(self) -> TrueState:
+        """What sensors report: the truth plus this step's seeded noise (the truth if none)."""
+        if self._noise is None:
+            return self
+        n = self._noise
+        R = self.rotation_matrix @ exp_so3(n[6:9])
+        return replace(
+            self,
+            position_ned_m=self.position_ned_m + n[0:3],
+            velocity_ned_m_s=self.velocity_ned_m_s + n[3:6],
+            attitude_q_wxyz=quat_from_rotation(R),
+            rotation_matrix=R,
+            angular_velocity_frd_rad_s=self.angular_velocity_frd_rad_s + n[9:12],
+            _noise=None,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class TrackResult:
+    """Recorded offline tracking run; row k is the state after step k (time ``t_s[k]``).
+
+    Attributes
+    ----------
+    t_s : (N,) [s]; position_ned_m, velocity_ned_m_s : (N, 3) flown;
+    desired_position_ned_m, desired_velocity_ned_m_s : (N, 3) reference at ``t_s``;
+    rotation : (N, 3, 3); angular_velocity_frd_rad_s : (N, 3);
+    thrust_newton : (N,) collective produced; rotor_thrust_newton : (N, 4);
+    attitude_error_rad : (N,) angle of ``R_d^T R`` at the start of each step.
+    """
+
+    t_s: FloatArray
+    position_ned_m: FloatArray
+    velocity_ned_m_s: FloatArray
+    desired_position_ned_m: FloatArray
+    desired_velocity_ned_m_s: FloatArray
+    rotation: FloatArray
+    angular_velocity_frd_rad_s: FloatArray
+    thrust_newton: FloatArray
+    rotor_thrust_newton: FloatArray
+    attitude_error_rad: FloatArray
+
+    @property
+    def position_error_m(self) -> FloatArray:
+        """(N,) Euclidean position error [m]."""
+        return np.linalg.norm(self.position_ned_m - self.desired_position_ned_m, axis=1)
+
+    def metrics(self) -> dict[str, float]:
+        """RMS / max position error, thrust peak / mean, control effort, attitude error."""
+        e = self.position_error_m
+        f = self.thrust_newton
+        dt = np.diff(self.t_s, prepend=self.t_s[0] - (self.t_s[1] - self.t_s[0]))
+        return {
+            "rms_position_error_m": float(np.sqrt(np.mean(e**2))),
+            "max_position_error_m": float(np.max(e)),
+            "final_position_error_m": float(e[-1]),
+            "peak_thrust_newton": float(np.max(f)),
+            "mean_thrust_newton": float(np.mean(f)),
+            "thrust_energy_n2_s": float(np.sum(f**2 * dt)),
+            "thrust_impulse_n_s": float(np.sum(f * dt)),
+            "rms_attitude_error_rad": float(np.sqrt(np.mean(self.attitude_error_rad**2))),
+            "max_attitude_error_rad": float(np.max(self.attitude_error_rad)),
+            "duration_s": float(self.t_s[-1] - self.t_s[0] + dt[0]),
+        }
+
+
+def _vec3(value: ArrayLike, what: str) -> FloatArray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SetpointError(f"{what} must be three numbers, got {value!r}") from None
+    if arr.shape != (3,):
+        raise SetpointError(f"{what} must have shape (3,), got shape {arr.shape}")
+    if np.any(np.isinf(arr)):
+        raise SetpointError(f"{what} must be finite or NaN (not commanded), got {arr.tolist()}")
+    return arr
+
+
+class Vehicle:
+    """A simulated quadrotor: LGVI dynamics, eq. 25 + finite-time attitude control, mixer.
+
+    Parameters
+    ----------
+    airframe : AirframeParams or str
+        Parameters, or a preset name / TOML path for ``load_airframe``.
+    rate_hz : float
+        Physics and control rate; one ``step`` advances ``1 / rate_hz`` seconds.
+    disturbances : Disturbances or None
+        None = the ideal model (no aerodynamics, no noise).
+    seed : int
+        Seeds every random draw (gusts, sensor noise): two vehicles with equal seeds and inputs
+        produce identical states.
+    position_ned_m, yaw_rad :
+        Initial pose, at rest and level. Above the floor the rotors start at hover thrust (the
+        vehicle is hovering there); on the floor they start stopped.
+    gains : ControllerGains or None
+        None = ``ControllerGains.for_airframe(airframe)``.
+    gravity_m_s2, floor_d_m :
+        Gravity and the D coordinate of the floor plane (default 0).
+    """
+
+    def __init__(
+        self,
+        airframe: AirframeParams | str = "x500",
+        rate_hz: float = 500.0,
+        disturbances: Disturbances | None = None,
+        seed: int = 0,
+        position_ned_m: ArrayLike = (0.0, 0.0, 0.0),
+        yaw_rad: float = 0.0,
+        gains: ControllerGains | None = None,
+        gravity_m_s2: float = 9.81,
+        floor_d_m: float = 0.0,
+    ) -> None:
+        if not isinstance(airframe, AirframeParams):
+            airframe = load_airframe(airframe)
+        if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 1e5):
+            raise SimError(f"rate_hz must be within [1, 1e5], got {rate_hz}")
+        if not (math.isfinite(gravity_m_s2) and gravity_m_s2 > 0.0):
+            raise SimError(f"gravity must be > 0, got {gravity_m_s2}")
+        if not math.isfinite(floor_d_m):
+            raise SimError(f"floor_d_m must be finite, got {floor_d_m}")
+        self._airframe = airframe
+        self._rate_hz = float(rate_hz)
+        self._h = 1.0 / self._rate_hz
+        self._dist = disturbances
+        self._seed = int(seed)
+        self._gains = gains if gains is not None else ControllerGains.for_airframe(airframe)
+        self._g = float(gravity_m_s2)
+        self._floor = float(floor_d_m)
+        self._build_params()
+        self.reset(position_ned_m, yaw_rad)
+
+    # ---- construction helpers ----
+    def _build_params(self) -> None:
+        a, gn, d, h = self._airframe, self._gains, self._dist, self._h
+        prm = np.zeros(NPRM)
+        prm[PM_M] = a.mass_kg
+        prm[PM_G] = self._g
+        prm[PM_H] = h
+        prm[PM_FMAX] = a.rotor_thrust_max_newton
+        prm[PM_AUP] = lag_coefficient(a.motor_time_constant_up_s, h)
+        prm[PM_ADOWN] = lag_coefficient(a.motor_time_constant_down_s, h)
+        prm[PM_FLOOR] = self._floor
+        if d is not None:
+            prm[PM_CRD] = a.rotor_drag_coefficient_n_s_m if d.rotor_drag else 0.0
+            prm[PM_CBD] = a.body_drag_coefficient_n_s_m if d.body_drag else 0.0
+            prm[PM_WIND : PM_WIND + 3] = d.wind_ned_m_s
+            prm[PM_GSTD] = d.gust_std_m_s
+            prm[PM_GA] = math.exp(-h / d.gust_time_constant_s)
+        prm[PM_P] = gn.p
+        prm[PM_KAPPA] = gn.kappa
+        prm[PM_KP] = gn.k_p
+        prm[PM_EPS] = gn.eps_s
+        prm[PM_EPSPSI] = gn.eps_psi
+        prm[PM_TILT] = gn.tilt_max_rad
+        prm[PM_PEMAX] = gn.position_error_max_m
+        prm[PM_MINV] = gn.min_vertical_thrust_fraction
+        prm[PM_OMDMAX] = gn.desired_rate_max_rad_s
+        prm[PM_DOMDMAX] = gn.desired_rate_dot_max_rad_s2
+        self._prm = prm
+        J = np.ascontiguousarray(a.inertia)
+        A = np.ascontiguousarray(a.allocation)
+        self._mats = (
+            J,
+            np.ascontiguousarray(np.linalg.inv(J)),
+            np.ascontiguousarray(np.array(gn.L_nm, dtype=np.float64)),
+            np.array(gn.morse_weights, dtype=np.float64),
+            np.array(gn.position_gain_n_m, dtype=np.float64),
+            np.array(gn.velocity_gain_n_s_m, dtype=np.float64),
+            A,
+            np.ascontiguousarray(np.linalg.inv(A)),
+        )
+        self._nan_sp = np.full(11, np.nan)
+        self._zero3 = np.zeros(3)
+
+    def reset(self, position_ned_m: ArrayLike = (0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> TrueState:
+        """Place the vehicle at rest, level, at ``position_ned_m`` with heading ``yaw_rad``.
+
+        Re-seeds the random streams (so a reset vehicle repeats itself exactly).
+        """
+        pos = np.asarray(position_ned_m, dtype=np.float64)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise SimError(f"initial position must be three finite numbers, got {position_ned_m!r}")
+        if not math.isfinite(yaw_rad):
+            raise SimError(f"initial yaw must be finite, got {yaw_rad}")
+        pos = pos.copy()
+        pos[2] = min(pos[2], self._floor)  # never start below the floor
+        x = np.zeros(NX)
+        x[X_POS : X_POS + 3] = pos
+        x[X_R : X_R + 9] = rotation_z(float(yaw_rad)).ravel()
+        airborne = pos[2] < self._floor
+        if airborne:
+            x[X_ROT : X_ROT + 4] = mix(
+                self._airframe.mass_kg * self._g, self._zero3, self._mats[7], self._prm[PM_FMAX]
+            )
+            x[X_F] = float(np.sum(x[X_ROT : X_ROT + 4]))
+        x[X_LANDED] = 0.0 if airborne else 1.0
+        self._x = x
+        self._c = np.zeros(NC)
+        self._c[C_RDP : C_RDP + 9] = x[X_R : X_R + 9]
+        self._c[C_RD : C_RD + 9] = x[X_R : X_R + 9]
+        self._rng = np.random.default_rng(self._seed)
+        self._noise: FloatArray | None = None
+        self._gust_noise = np.zeros(3)
+        self._draw_noise()
+        return self.state
+
+    def _draw_noise(self) -> None:
+        d = self._dist
+        if d is None:
+            return
+        if d.gust_std_m_s > 0.0:
+            self._gust_noise = self._rng.standard_normal(3)
+        if d.has_sensor_noise:
+            std = np.repeat(
+                [
+                    d.position_noise_std_m,
+                    d.velocity_noise_std_m_s,
+                    d.attitude_noise_std_rad,
+                    d.gyro_noise_std_rad_s,
+                ],
+                3,
+            )
+            self._noise = std * self._rng.standard_normal(12)
+
+    # ---- public API ----
+    @property
+    def airframe(self) -> AirframeParams:
+        """The airframe parameters."""
+        return self._airframe
+
+    @property
+    def rate_hz(self) -> float:
+        """Physics/control rate [Hz]."""
+        return self._rate_hz
+
+    @property
+    def dt_s(self) -> float:
+        """Step length 1 / rate_hz [s]."""
+        return self._h
+
+    @property
+    def gains(self) -> ControllerGains:
+        """The controller gains in use."""
+        return self._gains
+
+    @property
+    def desired_rotation(self) -> FloatArray:
+        """R_d of the last armed step (3, 3)."""
+        return self._c[C_RD : C_RD + 9].reshape(3, 3).copy()
+
+    @property
+    def attitude_error_rad(self) -> float:
+        """Angle of R_d^T R at the start of the last armed step [rad]."""
+        return float(self._c[C_ATTERR])
+
+    @property
+    def newton_iterations(self) -> int:
+        """Newton iterations of the last step's implicit solve."""
+        return int(self._x[X_NEWTON])
+
+    @property
+    def state(self) -> TrueState:
+        """The current true state (fresh arrays)."""
+        x = self._x
+        R = x[X_R : X_R + 9].reshape(3, 3).copy()
+        return TrueState(
+            t_s=float(x[X_T]),
+            position_ned_m=x[X_POS : X_POS + 3].copy(),
+            velocity_ned_m_s=x[X_VEL : X_VEL + 3].copy(),
+            acceleration_ned_m_s2=x[X_ACC : X_ACC + 3].copy(),
+            attitude_q_wxyz=quat_from_rotation(R),
+            rotation_matrix=R,
+            angular_velocity_frd_rad_s=x[X_OM : X_OM + 3].copy(),
+            thrust_newton=float(x[X_F]),
+            rotor_thrust_newton=x[X_ROT : X_ROT + 4].copy(),
+            landed=bool(x[X_LANDED] > 0.5),
+            _noise=self._noise,
+        )
+
+    def setpoint_vector(self, setpoint: Setpoint) -> FloatArray:
+        """Validate a ``Setpoint`` into the kernel's (11,) vector; raises ``SetpointError``."""
+        try:
+            pos = setpoint.position_ned_m
+            vel = setpoint.velocity_ned_m_s
+            acc = setpoint.acceleration_ned_m_s2
+            yaw = float(setpoint.yaw_rad)
+            rate = float(setpoint.yaw_rate_rad_s)
+        except (AttributeError, TypeError, ValueError):
+            raise SetpointError(f"expected a links.messages.Setpoint, got {setpoint!r}") from None
+        sp = np.empty(11)
+        sp[0:3] = _vec3(pos, "setpoint position_ned_m")
+        sp[3:6] = _vec3(vel, "setpoint velocity_ned_m_s")
+        sp[6:9] = _vec3(acc, "setpoint acceleration_ned_m_s2")
+        if math.isinf(yaw) or math.isinf(rate):
+            raise SetpointError("setpoint yaw_rad / yaw_rate_rad_s must be finite or NaN")
+        sp[9] = yaw
+        sp[10] = rate
+        bad = [
+            "NED"[i]
+            for i in range(3)
+            if math.isnan(sp[i]) and math.isnan(sp[3 + i]) and math.isnan(sp[6 + i])
+        ]
+        if bad:
+            raise SetpointError(
+                f"setpoint commands nothing on axis {','.join(bad)}: give a position, velocity "
+                "or acceleration (NaN everywhere is only valid for yaw)"
+            )
+        return sp
+
+    def step(self, setpoint: Setpoint | None) -> TrueState:
+        """Advance one physics step of ``1 / rate_hz`` s; ``None`` = disarmed (motors off).
+
+        Raises ``SetpointError`` for a malformed setpoint and ``NumericalError`` if the
+        integration fails (the state is then left at the last good step).
+        """
+        if setpoint is None:
+            sp, armed = self._nan_sp, False
+        else:
+            sp, armed = self.setpoint_vector(setpoint), True
+        self._step_vector(sp, armed)
+        return self.state
+
+    def step_vector(self, sp: FloatArray, armed: bool = True) -> None:
+        """Fast path: advance one step with an already validated (11,) setpoint vector
+        ``[pos(3), vel(3), acc(3), yaw, yaw_rate]``; read ``state`` afterwards if needed."""
+        self._step_vector(np.asarray(sp, dtype=np.float64), armed)
+
+    def _step_vector(self, sp: FloatArray, armed: bool) -> None:
+        st = closed_loop_step(self._x, self._c, sp, armed, self._gust_noise, self._prm, *self._mats)
+        if st != ST_OK:
+            self._raise(st)
+        self._draw_noise()
+
+    def _raise(self, st: int) -> None:
+        if st == ST_SETPOINT:
+            raise SetpointError("setpoint commands nothing on some axis")
+        raise NumericalError(
+            f"{_STATUS_MESSAGES.get(st, 'unknown failure')} at t = {self._x[X_T]:.4f} s"
+        )
+
+    def track(
+        self,
+        t_s: ArrayLike,
+        position_ned_m: ArrayLike,
+        velocity_ned_m_s: ArrayLike | None = None,
+        acceleration_ned_m_s2: ArrayLike | None = None,
+        yaw_rad: ArrayLike | float | None = None,
+        start_at_rest: bool = True,
+    ) -> TrackResult:
+        """Track a sampled reference trajectory in one compiled loop (offline tracking).
+
+        The reference (``t_s`` (K,) increasing, positions (K, 3), optional velocities and
+        accelerations as feed-forward, yaw (K,) or a constant; default 0) is linearly
+        interpolated at the vehicle's step times from ``t_s[0]`` to ``t_s[-1]``. With
+        ``start_at_rest`` the vehicle is first reset, hovering at rest at the first sample.
+        """
+        t = np.asarray(t_s, dtype=np.float64)
+        p = np.asarray(position_ned_m, dtype=np.float64)
+        if t.ndim != 1 or t.size < 2 or p.shape != (t.size, 3):
+            raise SetpointError(
+                "trajectory needs t_s (K,) and position (K, 3) with K >= 2, "
+                f"got {t.shape} and {p.shape}"
+            )
+        if not np.all(np.diff(t) > 0):
+            raise SetpointError("trajectory times must be strictly increasing")
+        arrays = [p]
+        for arr, name in ((velocity_ned_m_s, "velocity"), (acceleration_ned_m_s2, "acceleration")):
+            if arr is None:
+                arrays.append(np.zeros_like(p))
+            else:
+                a = np.asarray(arr, dtype=np.float64)
+                if a.shape != p.shape:
+                    raise SetpointError(
+                        f"trajectory {name} must have shape {p.shape}, got {a.shape}"
+                    )
+                arrays.append(a)
+        if yaw_rad is None:
+            yaw = np.zeros(t.size)
+        else:
+            yaw = np.broadcast_to(np.asarray(yaw_rad, dtype=np.float64), t.shape).astype(np.float64)
+        for a in [*arrays, t, yaw]:
+            if not np.all(np.isfinite(a)):
+                raise SetpointError("trajectory contains NaN or inf")
+        if start_at_rest:
+            self.reset(p[0], float(yaw[0]))
+        h = self._h
+        n = math.floor((t[-1] - t[0]) / h + 1e-9)
+        if n < 1:
+            raise SetpointError("trajectory is shorter than one simulation step")
+        tk = t[0] + h * np.arange(n + 1)  # step k uses the reference at tk[k], ends at tk[k+1]
+
+        def interp(a: FloatArray, times: FloatArray) -> FloatArray:
+            return np.stack([np.interp(times, t, a[:, i]) for i in range(a.shape[1])], axis=1)
+
+        sps = np.empty((n, 11))
+        sps[:, 0:3] = interp(arrays[0], tk[:-1])
+        sps[:, 3:6] = interp(arrays[1], tk[:-1])
+        sps[:, 6:9] = interp(arrays[2], tk[:-1])
+        sps[:, 9] = np.interp(tk[:-1], t, np.unwrap(yaw))
+        sps[:, 10] = np.nan
+        gust = np.zeros((n, 3))
+        if self._dist is not None and self._dist.gust_std_m_s > 0.0:
+            gust = self._rng.standard_normal((n, 3))
+        out_x = np.empty((n, NX))
+        out_c = np.empty((n, NC))
+        st, k = track_loop(self._x, self._c, sps, gust, self._prm, *self._mats, out_x, out_c)
+        if st != ST_OK:
+            raise NumericalError(f"{_STATUS_MESSAGES.get(st, 'failure')} at step {k} of tracking")
+        return TrackResult(
+            t_s=tk[1:].copy(),
+            position_ned_m=out_x[:, X_POS : X_POS + 3].copy(),
+            velocity_ned_m_s=out_x[:, X_VEL : X_VEL + 3].copy(),
+            desired_position_ned_m=interp(arrays[0], tk[1:]),
+            desired_velocity_ned_m_s=interp(arrays[1], tk[1:]),
+            rotation=out_x[:, X_R : X_R + 9].reshape(n, 3, 3).copy(),
+            angular_velocity_frd_rad_s=out_x[:, X_OM : X_OM + 3].copy(),
+            thrust_newton=out_x[:, X_F].copy(),
+            rotor_thrust_newton=out_x[:, X_ROT : X_ROT + 4].copy(),
+            attitude_error_rad=out_c[:, C_ATTERR].copy(),
+        )
+
+
+def hover_setpoint(position_ned_m: Sequence[float], yaw_rad: float = 0.0) -> Setpoint:
+    """Convenience: hold ``position_ned_m`` at heading ``yaw_rad`` (zero feed-forward)."""
+    return Setpoint.hold(np.asarray(position_ned_m, dtype=np.float64), yaw_rad)
