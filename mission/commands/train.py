@@ -1,0 +1,125 @@
+"""``uavmission train``: train the DQN waypoint planner on random maps (paper Sec. II-B)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mission.errors import InputError
+
+
+def parse_density(text: str) -> tuple[float, float]:
+    """``"0.1-0.25"`` -> (0.1, 0.25); ``"0.2"`` -> (0.2, 0.2)."""
+    try:
+        parts = [float(x) for x in text.split("-")] if "-" in text.strip("-") else [float(text)]
+    except ValueError:
+        raise InputError(
+            f"--density must be a number or a range like 0.1-0.25, got {text!r}"
+        ) from None
+    lo, hi = (parts[0], parts[-1])
+    if len(parts) > 2 or not 0.0 <= lo <= hi <= 0.6:
+        raise InputError(f"--density must be within 0..0.6 with low <= high, got {text!r}")
+    return lo, hi
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``train`` command to the root app."""
+
+    @app.command()
+    def train(
+        size: Annotated[int, typer.Option(help="random map size (cells along N and E)")] = 16,
+        density: Annotated[
+            str, typer.Option(help="blocked fraction, or a range low-high")
+        ] = "0.1-0.25",
+        steps: Annotated[int, typer.Option(help="environment steps to train for")] = 300_000,
+        seed: Annotated[int, typer.Option(help="seed of everything random")] = 1,
+        out: Annotated[Path, typer.Option(help="model file to write")] = Path("dqn.pt"),
+        resume: Annotated[bool, typer.Option(help="continue from OUT.ckpt")] = False,
+        eval_every: Annotated[
+            int, typer.Option(help="steps between held-out evaluations")
+        ] = 25_000,
+        eval_maps: Annotated[int, typer.Option(help="held-out maps per evaluation")] = 50,
+        learning_starts: Annotated[int, typer.Option(help="steps before learning starts")] = 5_000,
+    ) -> None:
+        """Train the DQN planner on seeded random maps, with held-out evaluation and checkpoints."""
+        from dataclasses import replace
+
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        from mission.plan.costs import load_move_costs
+        from mission.plan.dqn import DqnConfig, TrainProgress
+        from mission.plan.dqn import train as train_dqn
+        from mission.plan.evaluation import held_out_problems, run_grid_planners
+        from mission.plan.policy import dqn_grid_planner
+
+        if steps < 1 or size < 6 or size > 64:
+            raise InputError("--steps must be >= 1 and --size within 6..64")
+        lo, hi = parse_density(density)
+        if out.suffix != ".pt":
+            raise InputError(f"--out must name a .pt file, got {out}")
+        base = DqnConfig()
+        cfg = replace(
+            base,
+            seed=seed,
+            total_timesteps=steps,
+            learning_starts=min(learning_starts, steps),
+            eval_every=eval_every,
+            eval_maps=eval_maps,
+            world=replace(base.world, size=size, density_min=lo, density_max=hi),
+        )
+        costs = load_move_costs(0.5)
+        # Periodic evaluation: held-out seeds 500000.. (never drawn in training, disjoint from
+        # the benchmark's default seeds 0..).
+        problems = held_out_problems(eval_maps, 500_000, size, (lo, hi))
+        console = Console()
+
+        def evaluate(net: object) -> dict[str, float]:
+            stats = run_grid_planners(problems, costs, {"dqn": dqn_grid_planner(net, cfg, costs)})
+            return stats["dqn"].summary()
+
+        columns = (
+            TextColumn("[bold]train"),
+            BarColumn(),
+            TextColumn("{task.completed:>7.0f}/{task.total:.0f} steps"),
+            TextColumn("ep {task.fields[episodes]}  succ {task.fields[succ]:.2f}"),
+            TextColumn(
+                "loss {task.fields[loss]:.4f}  eps {task.fields[eps]:.2f}"
+                "  {task.fields[rate]:.0f}/s"
+            ),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+        )
+        with Progress(*columns, console=console, transient=False) as bar:
+            task = bar.add_task(
+                "train", total=steps, episodes=0, succ=0.0, loss=float("nan"), eps=1.0, rate=0.0
+            )
+
+            def show(p: TrainProgress) -> None:
+                bar.update(
+                    task,
+                    completed=p.global_step,
+                    episodes=p.episodes,
+                    succ=p.success_rate,
+                    loss=p.loss,
+                    eps=p.epsilon,
+                    rate=p.steps_per_s,
+                )
+                if p.eval is not None:
+                    e = p.eval
+                    bar.console.print(
+                        f"step {p.global_step}: held-out success {e['success_rate']:.3f}, "
+                        f"cost ratio median {e['ratio_median']:.3f} p90 {e['ratio_p90']:.3f}, "
+                        f"collisions {e['collisions']:.0f} -> checkpoint {out}"
+                    )
+
+            train_dqn(cfg, costs, out, evaluate=evaluate, progress=show, resume=resume)
+        console.print(f"model written to {out}")

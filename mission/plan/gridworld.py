@@ -1,0 +1,265 @@
+"""The grid world of Problem 1 with Gymnasium's ``reset(seed)``/``step`` protocol (numpy only).
+
+An episode is one planning problem: a map, a start cell and a goal cell. The agent moves one of
+the 26 unit moves per step; moves into inflated obstacles, out of the map and into cells already
+visited in this episode are masked (``info["action_mask"]``), so an episode never collides and
+never loops. It ends when the goal is reached (``terminated``), when no move is left (a dead end,
+``terminated`` with a penalty) or after ``max_steps`` (``truncated``).
+
+Observation (egocentric, so one model serves maps of any size; it holds no search result):
+
+* ``grid`` (3, 2r+1, 2r+1, 2r_d+1) float32 crop centred on the agent: inflated obstacles (the
+  outside of the map counts as obstacle), the goal cell if it is in view, cells visited so far;
+* ``vector`` (34,) float32: goal offset in cells divided by the map size (3), its Euclidean
+  length in cells / size (1), the unit direction to the goal (3), the previous move one-hot
+  (26 moves + "none", 27).
+
+Reward: minus the move's cost from the cost table (so the return is -F of eq. 1), in units of
+one straight horizontal move, plus potential-based shaping ``gamma * Phi(s') - Phi(s)`` with
+``Phi = -(Euclidean distance to goal) * (least cost per cell)``; shaping of this form leaves the
+optimal policy unchanged (Ng, Harada & Russell 1999) and only speeds learning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mission.maps.generator import random_map
+from mission.maps.grid import MOVES, N_MOVES, allowed_moves, connected_components
+from mission.maps.model import MapSpec
+from mission.plan.costs import NO_MOVE, MoveCosts
+
+Cell = tuple[int, int, int]
+#: Map seeds below this are reserved for evaluation and benchmarks; training draws above it.
+HELD_OUT_SEEDS = 1_000_000
+VECTOR_SIZE = 3 + 1 + 3 + N_MOVES + 1
+
+
+@dataclass(frozen=True, slots=True)
+class WorldConfig:
+    """Settings of the grid world (part of every model file)."""
+
+    size: int = 16
+    """random maps: cells along N and E (height max(4, size // 2))"""
+    density_min: float = 0.1
+    """random maps: least fraction of interior cells blocked after inflation"""
+    density_max: float = 0.25
+    """random maps: largest fraction of interior cells blocked after inflation"""
+    shapes: tuple[str, ...] = ("box", "cylinder")
+    """random maps: obstacle kinds"""
+    crop_radius: int = 4
+    """observation: half-width of the egocentric crop along N and E, cells"""
+    crop_radius_d: int = 3
+    """observation: half-height of the egocentric crop along D, cells"""
+    max_steps_factor: float = 3.0
+    """episode limit: this many times the Chebyshev distance start-goal, plus 10 steps"""
+    episodes_per_map: int = 4
+    """training: episodes (new start and goal) played on one random map before drawing another"""
+    min_separation: float = 0.25
+    """training: least start-goal distance as a fraction of the map's horizontal size"""
+    dead_end_penalty: float = 20.0
+    """reward on reaching a cell with no unvisited free neighbour, in straight-move units"""
+    gamma: float = 0.99
+    """discount used by the shaping term (must equal the learner's gamma)"""
+
+    @property
+    def crop_shape(self) -> tuple[int, int, int]:
+        """Spatial shape of the observation crop."""
+        r, rd = self.crop_radius, self.crop_radius_d
+        return 2 * r + 1, 2 * r + 1, 2 * rd + 1
+
+
+@dataclass(frozen=True, slots=True)
+class Problem:
+    """One planning problem: the inflated grid plus start and goal cells."""
+
+    blocked: NDArray[np.bool_]
+    allowed: NDArray[np.bool_]
+    start: Cell
+    goal: Cell
+    spec: MapSpec | None = None
+
+
+def make_problem(spec: MapSpec, start: Cell, goal: Cell) -> Problem:
+    """Rasterise a map into a ``Problem`` (inflated occupancy and allowed moves)."""
+    blocked = spec.blocked()
+    return Problem(
+        blocked=blocked, allowed=allowed_moves(blocked), start=start, goal=goal, spec=spec
+    )
+
+
+class GridWorld:
+    """Gymnasium-like environment over random (or given) maps; see the module docstring."""
+
+    def __init__(self, config: WorldConfig, costs: MoveCosts) -> None:
+        self.config = config
+        self.costs = costs
+        self.unit_cost = float(np.min(costs.straight[np.abs(MOVES).sum(axis=1) == 1]))
+        self.np_random = np.random.default_rng()
+        self._episodes_on_map = 0
+        self._map: tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int32]] | None = None
+        self.problem: Problem | None = None
+
+    # -- Gymnasium protocol -------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[tuple[NDArray[np.float32], NDArray[np.float32]], dict[str, Any]]:
+        """Start an episode; ``options={"problem": Problem}`` plays a given problem.
+
+        ``seed`` re-seeds the environment's only random generator (as in Gymnasium).
+        """
+        if seed is not None:
+            self.np_random = np.random.default_rng(seed)
+            self._episodes_on_map = 0
+            self._map = None
+        if options and "problem" in options:
+            self.problem = options["problem"]
+        else:
+            self.problem = self._random_problem()
+        p = self.problem
+        r, rd = self.config.crop_radius, self.config.crop_radius_d
+        pad = ((r, r), (r, r), (rd, rd))
+        self._blocked_pad = np.pad(p.blocked, pad, constant_values=True).astype(np.float32)
+        self._visited_pad = np.zeros_like(self._blocked_pad)
+        self._goal_pad = np.zeros_like(self._blocked_pad)
+        self._goal_pad[p.goal[0] + r, p.goal[1] + r, p.goal[2] + rd] = 1.0
+        self.cell = p.start
+        self.prev = NO_MOVE
+        self.steps = 0
+        self.cost = 0.0
+        self.moves: list[int] = []
+        self._visit(self.cell)
+        cheb = int(np.max(np.abs(np.subtract(p.goal, p.start))))
+        self.max_steps = int(self.config.max_steps_factor * cheb) + 10
+        self._norm = float(max(p.blocked.shape))
+        return self._obs(), self._info()
+
+    def step(
+        self, action: int
+    ) -> tuple[tuple[NDArray[np.float32], NDArray[np.float32]], float, bool, bool, dict[str, Any]]:
+        """Apply a move; a masked move is a programming error (``ValueError``)."""
+        a = int(action)
+        mask = self.action_mask()
+        if not mask[a]:
+            raise ValueError(f"move {a} is masked at cell {self.cell}")
+        assert self.problem is not None
+        move_cost = float(self.costs.table[self.prev, a])
+        phi_before = self._potential(self.cell)
+        self.cell = (
+            self.cell[0] + int(MOVES[a, 0]),
+            self.cell[1] + int(MOVES[a, 1]),
+            self.cell[2] + int(MOVES[a, 2]),
+        )
+        self.prev = a
+        self.steps += 1
+        self.cost += move_cost
+        self.moves.append(a)
+        self._visit(self.cell)
+        at_goal = self.cell == self.problem.goal
+        phi_after = 0.0 if at_goal else self._potential(self.cell)
+        reward = -move_cost / self.unit_cost + self.config.gamma * phi_after - phi_before
+        terminated = at_goal
+        dead_end = False
+        if not at_goal and not self.action_mask().any():
+            terminated = dead_end = True
+            reward -= self.config.dead_end_penalty
+        truncated = not terminated and self.steps >= self.max_steps
+        info = self._info()
+        info["dead_end"] = dead_end
+        info["success"] = at_goal
+        return self._obs(), float(reward), terminated, truncated, info
+
+    # -- helpers ------------------------------------------------------------------------------
+    def action_mask(self) -> NDArray[np.bool_]:
+        """Moves allowed now: into free cells, without corner cutting, not yet visited."""
+        assert self.problem is not None
+        allowed = self.problem.allowed[self.cell]
+        r, rd = self.config.crop_radius, self.config.crop_radius_d
+        nxt = np.asarray(self.cell) + MOVES + np.array([r, r, rd])
+        unvisited = self._visited_pad[nxt[:, 0], nxt[:, 1], nxt[:, 2]] == 0.0
+        return np.asarray(allowed & unvisited)
+
+    def _visit(self, cell: Cell) -> None:
+        r, rd = self.config.crop_radius, self.config.crop_radius_d
+        self._visited_pad[cell[0] + r, cell[1] + r, cell[2] + rd] = 1.0
+
+    def _potential(self, cell: Cell) -> float:
+        assert self.problem is not None
+        dist = float(np.linalg.norm(np.subtract(self.problem.goal, cell)))
+        return -dist * self.costs.min_cost_per_cell / self.unit_cost
+
+    def _obs(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        assert self.problem is not None
+        r, rd = self.config.crop_radius, self.config.crop_radius_d
+        i, j, k = self.cell
+        sl = (slice(i, i + 2 * r + 1), slice(j, j + 2 * r + 1), slice(k, k + 2 * rd + 1))
+        grid = np.stack([self._blocked_pad[sl], self._goal_pad[sl], self._visited_pad[sl]])
+        offset = np.subtract(self.problem.goal, self.cell).astype(np.float32)
+        dist = float(np.linalg.norm(offset))
+        vec = np.zeros(VECTOR_SIZE, dtype=np.float32)
+        vec[0:3] = offset / self._norm
+        vec[3] = dist / self._norm
+        vec[4:7] = offset / dist if dist > 0 else 0.0
+        vec[7 + self.prev] = 1.0
+        return grid, vec
+
+    def _info(self) -> dict[str, Any]:
+        return {"action_mask": self.action_mask(), "cell": self.cell, "steps": self.steps}
+
+    def _random_problem(self) -> Problem:
+        cfg = self.config
+        rng = self.np_random
+        if self._map is None or self._episodes_on_map >= cfg.episodes_per_map:
+            seed = int(rng.integers(HELD_OUT_SEEDS, 2**31 - 1))
+            spec = random_map(seed, cfg.size, (cfg.density_min, cfg.density_max), cfg.shapes)
+            blocked = spec.blocked()
+            self._map = (blocked, allowed_moves(blocked), connected_components(blocked))
+            self._episodes_on_map = 0
+        self._episodes_on_map += 1
+        blocked, allowed, comp = self._map
+        free = np.argwhere(~blocked)
+        min_sep = cfg.min_separation * max(blocked.shape[0], blocked.shape[1])
+        idx = np.indices(blocked.shape).transpose(1, 2, 3, 0)
+        for _ in range(50):
+            s = tuple(int(x) for x in free[int(rng.integers(len(free)))])
+            ok = (comp == comp[s]) & (np.linalg.norm(idx - np.asarray(s), axis=-1) >= min_sep)
+            cand = np.argwhere(ok)
+            if len(cand):
+                g = tuple(int(x) for x in cand[int(rng.integers(len(cand)))])
+                return Problem(blocked, allowed, s, g)  # type: ignore[arg-type]
+        self._map = None  # this map has no usable pair: draw another
+        self._episodes_on_map = cfg.episodes_per_map
+        return self._random_problem()
+
+
+def greedy_heuristic_moves(problem: Problem, costs: MoveCosts, max_steps: int) -> list[int] | None:
+    """The simple baseline: take the unvisited allowed move minimising move cost + distance-to-go.
+
+    Returns the move list if it reaches the goal, ``None`` if it gets stuck or runs out of steps.
+    """
+    cell = np.asarray(problem.start)
+    goal = np.asarray(problem.goal)
+    visited = {tuple(cell)}
+    prev = NO_MOVE
+    moves: list[int] = []
+    per_cell = costs.min_cost_per_cell
+    for _ in range(max_steps):
+        if tuple(cell) == problem.goal:
+            return moves
+        cand = np.flatnonzero(problem.allowed[tuple(cell)])
+        nxt = cell + MOVES[cand]
+        fresh = np.array([tuple(n) not in visited for n in nxt], dtype=bool)
+        cand, nxt = cand[fresh], nxt[fresh]
+        if cand.size == 0:
+            return None
+        score = costs.table[prev, cand] + per_cell * np.linalg.norm(nxt - goal, axis=1)
+        best = int(np.argmin(score))
+        prev = int(cand[best])
+        cell = nxt[best]
+        visited.add(tuple(cell))
+        moves.append(prev)
+    return moves if tuple(cell) == problem.goal else None
