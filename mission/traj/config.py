@@ -16,7 +16,11 @@ Solver = Literal["auto", "riccati", "banded"]
 
 
 def _q_default() -> tuple[float, float, float, float]:
-    return (0.0, 0.0, 1.0, 0.0)
+    # Acceleration and jerk weights chosen on a tuning set (seed 99, 200 random cases, see
+    # bench/trajectory.py): with R = 1 they set the time scales sqrt(q_j/q_a) = 2 s (below
+    # it the path rounds acceleration peaks like a min-jerk path) and sqrt(R/q_j) = 0.02 s
+    # (snap smoothing). Pure snap (Q = 0) reproduces the min-snap polynomial's peak thrust.
+    return (0.0, 0.0, 500.0, 2000.0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -218,6 +218,15 @@ def cost(problem: LqProblem, states: FloatArray, snap: FloatArray) -> float:
     return float(stage + wp + term)
 
 
+def warm_up() -> None:
+    """Load (or JIT-compile) the compiled kernels so later timings measure the solve only."""
+    a, b = discretize(0.01)
+    b1 = np.ascontiguousarray(b[:, 0])
+    q = np.eye(4)
+    gains, s_arr = _backward_gains(a, b1, q, 1.0, q, np.zeros(3))
+    _eta_and_rollout(a, b1, gains, s_arr, np.zeros((4, 3)), np.zeros((3, 3)), np.zeros((4, 3)))
+
+
 def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
     """Solve Problem 2 by the Riccati sweep (compiled); returns states (N+1, 4, 3), snap (N+1, 3).
 
