@@ -1,0 +1,337 @@
+"""Arming and flight-mode state machine of the simulated vehicle (PX4 ``commander`` semantics).
+
+The transition rules are data: ``MODE_REQUIREMENTS`` says what each mode needs before it may be
+entered, ``ARM_CHECKS`` what arming needs, and ``REQUIREMENT_TEXT`` the reason PX4-style
+STATUSTEXT gives when a request is refused. ``Commander`` applies them, runs the auto-disarm
+timers (``COM_DISARM_LAND``, ``COM_DISARM_PRFLT``) and the failsafes (offboard setpoint loss per
+``COM_OF_LOSS_T`` / ``COM_FAIL_ACT_T`` / ``COM_OBL_RC_ACT``; low battery per ``COM_LOW_BAT_ACT``).
+
+It is pure logic on the vehicle's clock: no I/O, no threads. Each call returns its outcome; side
+effects other rooms must see (STATUSTEXT, "mode entered") are queued as :class:`Event` s, and
+every *entry* into a mode bumps :attr:`Commander.mode_epoch`. Re-selecting the current mode is
+accepted and changes nothing (no epoch bump), so a mission is never restarted by it.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections import deque
+from dataclasses import dataclass
+
+from links.messages import FlightMode
+from sim.params import ParamTable
+
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 magic that forces (kill / in-air disarm).
+FORCE_MAGIC = 21196
+
+
+class Result(enum.IntEnum):
+    """MAV_RESULT of a request (same numbers as MAVLink)."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+
+
+class LandedState(enum.IntEnum):
+    """MAV_LANDED_STATE (same numbers as MAVLink)."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class Severity(enum.IntEnum):
+    """MAV_SEVERITY of a STATUSTEXT."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
+
+
+class Requirement(enum.Enum):
+    """A condition a transition may need."""
+
+    LANDED = "landed"
+    HOME = "home"
+    GLOBAL_POSITION = "global_position"
+    MISSION = "mission"
+    OFFBOARD_SIGNAL = "offboard_signal"
+    BATTERY = "battery"
+    MODE_ARMABLE = "mode_armable"
+
+
+@dataclass(frozen=True, slots=True)
+class Conditions:
+    """What the commander needs to know about the vehicle, sampled at each call."""
+
+    landed: bool
+    home_valid: bool = True
+    global_position_valid: bool = True
+    mission_valid: bool = False
+    offboard_signal: bool = False
+    battery_fraction: float = 1.0
+
+    def holds(self, req: Requirement, mode: FlightMode, params: ParamTable) -> bool:
+        """Whether requirement ``req`` is met now (``mode``: the mode arming would happen in)."""
+        if req is Requirement.LANDED:
+            return self.landed
+        if req is Requirement.HOME:
+            return self.home_valid
+        if req is Requirement.GLOBAL_POSITION:
+            return self.global_position_valid or int(params.get("COM_ARM_WO_GPS")) == 1
+        if req is Requirement.MISSION:
+            return self.mission_valid
+        if req is Requirement.OFFBOARD_SIGNAL:
+            return self.offboard_signal
+        if req is Requirement.BATTERY:
+            return self.battery_fraction > params.real("BAT_CRIT_THR")
+        if req is Requirement.MODE_ARMABLE:
+            needs = MODE_REQUIREMENTS.get(mode)
+            return needs is not None and all(
+                self.holds(r, mode, params) for r in needs if r is not Requirement.LANDED
+            )
+        raise AssertionError(req)
+
+
+#: Modes a client may select, and what each needs (PX4 commander's mode requirements).
+#: POSCTL, ALTCTL and MANUAL have no sticks here; they behave as position hold.
+MODE_REQUIREMENTS: dict[FlightMode, frozenset[Requirement]] = {
+    FlightMode.HOLD: frozenset(),
+    FlightMode.POSCTL: frozenset(),
+    FlightMode.ALTCTL: frozenset(),
+    FlightMode.MANUAL: frozenset(),
+    FlightMode.TAKEOFF: frozenset({Requirement.HOME}),
+    FlightMode.LAND: frozenset(),
+    FlightMode.RTL: frozenset({Requirement.HOME}),
+    FlightMode.MISSION: frozenset({Requirement.MISSION}),
+    FlightMode.OFFBOARD: frozenset({Requirement.OFFBOARD_SIGNAL}),
+}
+
+#: What arming needs (PX4 pre-arm checks that make sense for a simulated vehicle).
+ARM_CHECKS: tuple[Requirement, ...] = (
+    Requirement.LANDED,
+    Requirement.GLOBAL_POSITION,
+    Requirement.HOME,
+    Requirement.BATTERY,
+    Requirement.MODE_ARMABLE,
+)
+
+#: Reason texts, phrased as PX4 phrases them.
+REQUIREMENT_TEXT: dict[Requirement, str] = {
+    Requirement.LANDED: "vehicle is in the air",
+    Requirement.HOME: "home position not set",
+    Requirement.GLOBAL_POSITION: "no global position estimate",
+    Requirement.MISSION: "no valid mission available",
+    Requirement.OFFBOARD_SIGNAL: "no offboard setpoints received (stream at >= 2 Hz first)",
+    Requirement.BATTERY: "battery level below critical",
+    Requirement.MODE_ARMABLE: "current mode is not ready",
+}
+
+
+class EventKind(enum.Enum):
+    """What happened (consumers: the autopilot's emitters and the navigator)."""
+
+    STATUSTEXT = "statustext"
+    MODE_ENTERED = "mode_entered"
+    ARMED = "armed"
+    DISARMED = "disarmed"
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """One event; ``text`` and ``severity`` are set for STATUSTEXT."""
+
+    kind: EventKind
+    t_s: float
+    text: str = ""
+    severity: Severity = Severity.INFO
+    mode: FlightMode = FlightMode.UNKNOWN
+
+
+class Commander:
+    """Arming state, flight mode, auto-disarm timers and failsafes.
+
+    Parameters
+    ----------
+    params
+        The live parameter table (read at each decision).
+    initial_mode
+        PX4 SITL boots a multicopter without RC into HOLD (AUTO.LOITER).
+    """
+
+    def __init__(self, params: ParamTable, initial_mode: FlightMode = FlightMode.HOLD) -> None:
+        self.params = params
+        self.armed = False
+        self.mode = initial_mode
+        #: Bumped on every entry into a mode (not on re-selection of the current one).
+        self.mode_epoch = 0
+        #: Bumped on every arming.
+        self.arm_epoch = 0
+        self.events: deque[Event] = deque(maxlen=256)
+        self._armed_at_s = 0.0
+        self._flew_since_arming = False
+        self._landed_since_s: float | None = None
+        self._failsafe_hold_since_s: float | None = None
+        self._failsafe_action: FlightMode | None = None
+        self._battery_warned = 0  # 0 none, 1 low, 2 critical
+
+    # ------------------------------------------------------------------ helpers
+    def _say(self, now_s: float, text: str, severity: Severity = Severity.INFO) -> None:
+        self.events.append(Event(EventKind.STATUSTEXT, now_s, text[:50], severity))
+
+    def _enter(self, mode: FlightMode, now_s: float) -> None:
+        self.mode = mode
+        self.mode_epoch += 1
+        self.events.append(Event(EventKind.MODE_ENTERED, now_s, mode=mode))
+
+    def _unmet(
+        self,
+        needs: frozenset[Requirement] | tuple[Requirement, ...],
+        mode: FlightMode,
+        cond: Conditions,
+    ) -> Requirement | None:
+        for req in needs:
+            if not cond.holds(req, mode, self.params):
+                return req
+        return None
+
+    @property
+    def flew_since_arming(self) -> bool:
+        """True once the vehicle has left the ground since it was armed."""
+        return self._flew_since_arming
+
+    @property
+    def in_failsafe(self) -> bool:
+        """True while a failsafe hold is counting down to its action."""
+        return self._failsafe_hold_since_s is not None
+
+    # ------------------------------------------------------------------ requests
+    def request_mode(self, mode: FlightMode, cond: Conditions, now_s: float) -> Result:
+        """A client asks for ``mode`` (DO_SET_MODE). Re-selection is a no-op ACCEPTED."""
+        needs = MODE_REQUIREMENTS.get(mode)
+        if needs is None:
+            self._say(now_s, f"Mode {mode.name} not supported", Severity.WARNING)
+            return Result.DENIED
+        if mode is self.mode:
+            return Result.ACCEPTED
+        unmet = self._unmet(needs, mode, cond)
+        if unmet is not None:
+            self._say(
+                now_s,
+                f"Switching to {mode.name} denied: {REQUIREMENT_TEXT[unmet]}",
+                Severity.CRITICAL,
+            )
+            return Result.TEMPORARILY_REJECTED
+        self._clear_failsafe()
+        self._enter(mode, now_s)
+        return Result.ACCEPTED
+
+    def force_mode(self, mode: FlightMode, now_s: float) -> None:
+        """Internal transition (takeoff done → HOLD, mission RTL item → RTL, ...)."""
+        if mode is not self.mode:
+            self._enter(mode, now_s)
+
+    def request_arm(self, cond: Conditions, now_s: float, *, force: bool = False) -> Result:
+        """Arm, after the pre-arm checks (skipped with ``force``). Already armed → ACCEPTED."""
+        if self.armed:
+            return Result.ACCEPTED
+        if not force:
+            for req in ARM_CHECKS:
+                if not cond.holds(req, self.mode, self.params):
+                    self._say(now_s, f"Arming denied: {REQUIREMENT_TEXT[req]}", Severity.CRITICAL)
+                    return Result.TEMPORARILY_REJECTED
+        self.armed = True
+        self.arm_epoch += 1
+        self._armed_at_s = now_s
+        self._flew_since_arming = not cond.landed
+        self._landed_since_s = now_s if cond.landed else None
+        self.events.append(Event(EventKind.ARMED, now_s))
+        self._say(now_s, "Armed by external command")
+        return Result.ACCEPTED
+
+    def request_disarm(self, cond: Conditions, now_s: float, *, force: bool = False) -> Result:
+        """Disarm; in the air only with ``force`` (kill). Already disarmed → ACCEPTED."""
+        if not self.armed:
+            return Result.ACCEPTED
+        if not cond.landed and not force:
+            self._say(now_s, "Disarming denied: not landed", Severity.CRITICAL)
+            return Result.DENIED
+        self._disarm(now_s, "Disarmed by external command" if not force else "Killed")
+        return Result.ACCEPTED
+
+    def _disarm(self, now_s: float, why: str) -> None:
+        self.armed = False
+        self._clear_failsafe()
+        self.events.append(Event(EventKind.DISARMED, now_s))
+        self._say(now_s, why)
+
+    def _clear_failsafe(self) -> None:
+        self._failsafe_hold_since_s = None
+        self._failsafe_action = None
+
+    # ------------------------------------------------------------------ periodic
+    def update(self, cond: Conditions, now_s: float) -> None:
+        """Run the timers and failsafes; call at a steady rate on the vehicle's clock."""
+        p = self.params
+        if not self.armed:
+            self._landed_since_s = None
+            return
+        # -- takeoff / touchdown bookkeeping
+        if not cond.landed:
+            self._flew_since_arming = True
+            self._landed_since_s = None
+        elif self._landed_since_s is None:
+            self._landed_since_s = now_s
+        # -- auto-disarm (PX4 COM_DISARM_LAND after a flight, COM_DISARM_PRFLT before one)
+        if cond.landed and self._landed_since_s is not None:
+            landed_for = now_s - self._landed_since_s
+            if self._flew_since_arming:
+                limit = p.real("COM_DISARM_LAND")
+                if limit > 0.0 and landed_for >= limit:
+                    self._disarm(now_s, "Disarmed by landing")
+                    return
+            else:
+                limit = p.real("COM_DISARM_PRFLT")
+                if limit > 0.0 and now_s - self._armed_at_s >= limit:
+                    self._disarm(now_s, "Disarmed: no takeoff after arming")
+                    return
+        # -- offboard setpoint loss: HOLD now, the COM_OBL_RC_ACT action after COM_FAIL_ACT_T
+        if self.mode is FlightMode.OFFBOARD and not cond.offboard_signal:
+            self._say(now_s, "Failsafe: offboard signal lost, holding", Severity.CRITICAL)
+            action = {3: FlightMode.RTL, 4: FlightMode.LAND, 5: FlightMode.HOLD}.get(
+                int(p.get("COM_OBL_RC_ACT")), FlightMode.LAND
+            )
+            self._enter(FlightMode.HOLD, now_s)
+            self._failsafe_hold_since_s = now_s
+            self._failsafe_action = action
+        if self._failsafe_hold_since_s is not None:
+            if self.mode is not FlightMode.HOLD:
+                self._clear_failsafe()
+            elif now_s - self._failsafe_hold_since_s >= p.real("COM_FAIL_ACT_T"):
+                action = self._failsafe_action or FlightMode.LAND
+                self._clear_failsafe()
+                if action is not FlightMode.HOLD and not cond.landed:
+                    self._say(now_s, f"Failsafe: {action.name}", Severity.CRITICAL)
+                    self._enter(action, now_s)
+        # -- battery
+        frac = cond.battery_fraction
+        if frac <= p.real("BAT_CRIT_THR") and self._battery_warned < 2:
+            self._battery_warned = 2
+            self._say(now_s, "Critical battery level", Severity.CRITICAL)
+            act = int(p.get("COM_LOW_BAT_ACT"))
+            if not cond.landed and act in (2, 3):
+                target = FlightMode.LAND if act == 2 else FlightMode.RTL
+                self._enter(target, now_s)
+        elif frac <= p.real("BAT_LOW_THR") and self._battery_warned < 1:
+            self._battery_warned = 1
+            self._say(now_s, "Low battery level", Severity.WARNING)

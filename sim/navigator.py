@@ -1,0 +1,346 @@
+"""The navigator: turns the commander's mode into a setpoint for the vehicle, every step.
+
+Like PX4's ``navigator`` + ``flight_mode_manager``: on each *entry* into a mode (the commander's
+``mode_epoch`` changes) it builds that mode's flight task; it follows the task until done, then
+makes the PX4 follow-up transition (takeoff → HOLD). Modes:
+
+* HOLD / POSCTL / ALTCTL / MANUAL: brake to the stopping point and hold it (idle on the ground);
+  DO_REPOSITION flies to a point first.
+* TAKEOFF: climb vertically at MPC_TKO_SPEED to MIS_TAKEOFF_ALT above home (or the commanded
+  AMSL altitude), then HOLD. Landed state TAKEOFF during the climb.
+* LAND: descend at the PX4 speed schedule, touchdown, idle (the commander disarms).
+* RTL: climb to RTL_RETURN_ALT if lower, fly home at cruise speed, descend and land.
+* MISSION: :class:`sim.mission_exec.MissionExecutor`.
+* OFFBOARD: the latest SET_POSITION_TARGET_* setpoint, as given (NaN = not commanded).
+
+Yaw in the auto modes is slewed at MPC_YAWRAUTO_MAX toward its target.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from links.geo import GeoOrigin
+from links.messages import FlightMode, Setpoint
+from sim.commander import Commander, LandedState
+from sim.flight_tasks import (
+    FlightTask,
+    HoldTask,
+    IdleTask,
+    LandTask,
+    NavContext,
+    PathTask,
+    TakeoffTask,
+    make_path,
+)
+from sim.mission_exec import MissionEvents, MissionExecutor
+from sim.pathgen import PathGenerator, straight_line_path
+
+FloatArray = NDArray[np.float64]
+HOLD_LIKE = frozenset({FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.MANUAL})
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle to (-pi, pi]."""
+    return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
+
+
+@dataclass(frozen=True, slots=True)
+class NavOutput:
+    """One navigator step: the setpoint (None = motors off), landed state, mission progress."""
+
+    setpoint: Setpoint | None
+    landed_state: LandedState
+    mission: MissionEvents
+
+
+class _RtlTask(FlightTask):
+    """AUTO.RTL: climb to the return altitude, fly home, (delay), land."""
+
+    def __init__(
+        self,
+        ctx: NavContext,
+        home_ned_m: FloatArray,
+        cruise_m_s: float,
+        generator: PathGenerator | None,
+    ) -> None:
+        p = ctx.params
+        self.home = home_ned_m.copy()
+        self.generator = generator
+        self.cruise = cruise_m_s
+        return_z = float(home_ned_m[2]) - p.real("RTL_RETURN_ALT")
+        self.return_z = min(return_z, float(ctx.position_ned_m[2]))  # never descend to return
+        self.phase = "climb"
+        self.sub: FlightTask | None = None
+        self.delay_until_s: float | None = None
+        self.yaw = ctx.yaw_rad
+        horizontal = float(np.hypot(*(home_ned_m[:2] - ctx.position_ned_m[:2])))
+        if horizontal < max(p.real("NAV_ACC_RAD"), 1.0):
+            self.phase = "land"
+            self.sub = LandTask(np.array([home_ned_m[0], home_ned_m[1], 0.0]), self.yaw)
+        self.landed_state = None
+
+    def update(self, ctx: NavContext) -> Setpoint | None:
+        for _ in range(4):
+            if self.sub is None:
+                self._start_phase(ctx)
+            assert self.sub is not None
+            sp = self.sub.update(ctx)
+            if self.phase == "delay":
+                if self.delay_until_s is not None and ctx.t_s >= self.delay_until_s:
+                    self.phase, self.sub = "land", None
+                    continue
+                return sp
+            if self.sub.done and self.phase != "land":
+                self.phase = {"climb": "return", "return": "delay"}[self.phase]
+                self.sub = None
+                continue
+            self.landed_state = self.sub.landed_state
+            return sp
+        return None
+
+    def _start_phase(self, ctx: NavContext) -> None:
+        p = ctx.params
+        here = ctx.position_ned_m.copy()
+        if self.phase == "climb":
+            target = here.copy()
+            target[2] = self.return_z
+            if here[2] - self.return_z < 0.5:  # already high enough
+                self.phase = "return"
+                self._start_phase(ctx)
+                return
+            path = straight_line_path(
+                np.vstack([here, target]),
+                p.real("MPC_Z_VEL_MAX_UP"),
+                None,
+                accel_max_m_s2=2.0,
+                vertical_speed_max_m_s=p.real("MPC_Z_VEL_MAX_UP"),
+            )
+            self.sub = PathTask(path, ctx.t_s, self.yaw)
+        elif self.phase == "return":
+            target = np.array([self.home[0], self.home[1], self.return_z])
+            d = target[:2] - here[:2]
+            if float(np.hypot(d[0], d[1])) > 2.0:
+                self.yaw = math.atan2(float(d[1]), float(d[0]))
+            path = make_path(self.generator, np.vstack([here, target]), self.cruise, ctx)
+            self.sub = PathTask(path, ctx.t_s, self.yaw)
+        elif self.phase == "delay":
+            self.sub = HoldTask(np.array([self.home[0], self.home[1], here[2]]), self.yaw)
+            self.delay_until_s = ctx.t_s + max(0.0, p.real("RTL_LAND_DELAY"))
+        else:
+            self.sub = LandTask(np.array([self.home[0], self.home[1], 0.0]), self.yaw)
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "land" and self.sub is not None and self.sub.done
+
+
+class Navigator:
+    """Mode → flight task → setpoint; owns home, the offboard setpoint and the mission executor.
+
+    Parameters
+    ----------
+    commander
+        The live commander (its params are the vehicle's parameter table).
+    origin
+        WGS-84 origin of the local NED frame (the EKF origin; home starts there).
+    path_generator
+        Injected smooth-path generator for the auto modes (None: built-in profile).
+    """
+
+    def __init__(
+        self, commander: Commander, origin: GeoOrigin, path_generator: PathGenerator | None = None
+    ) -> None:
+        self.commander = commander
+        self.params = commander.params
+        self.origin = origin
+        self.path_generator = path_generator
+        self.home_ned_m = np.zeros(3)
+        self.home_valid = True
+        self.executor = MissionExecutor(origin, lambda: self.home_ned_m, path_generator)
+        self.takeoff_target_amsl_m: float | None = None
+        self._task: FlightTask = IdleTask()
+        self._mode_epoch = -1
+        self._arm_epoch = commander.arm_epoch
+        self._mode = commander.mode
+        self._yaw_sp: float | None = None
+        self._last_t_s: float | None = None
+        self._offboard: Setpoint | None = None
+        self._offboard_times: deque[float] = deque(maxlen=3)
+        self._reposition: tuple[FloatArray, float] | None = None
+
+    # ------------------------------------------------------------------ inputs
+    def set_home(self, position_ned_m: FloatArray) -> None:
+        """Home = here (PX4 sets it at arming)."""
+        self.home_ned_m = np.asarray(position_ned_m, dtype=np.float64).copy()
+        self.home_valid = True
+
+    def offboard_setpoint(self, sp: Setpoint, now_s: float) -> None:
+        """A SET_POSITION_TARGET_* arrived (already converted to local NED)."""
+        self._offboard = sp
+        self._offboard_times.append(now_s)
+
+    def offboard_signal(self, now_s: float) -> bool:
+        """PX4's offboard-signal check: the last setpoint is fresher than COM_OF_LOSS_T and
+        they come at >= 2 Hz (the last interval is below 0.5 s)."""
+        if not self._offboard_times:
+            return False
+        timeout = max(self.params.real("COM_OF_LOSS_T"), 0.05)
+        if now_s - self._offboard_times[-1] > timeout:
+            return False
+        if len(self._offboard_times) >= 2:
+            gap = self._offboard_times[-1] - self._offboard_times[-2]
+            return gap <= max(0.5, timeout)
+        return True
+
+    def reposition(self, target_ned_m: FloatArray, speed_m_s: float | None) -> None:
+        """DO_REPOSITION: fly to ``target`` and hold there (applied in HOLD)."""
+        self._reposition = (
+            np.asarray(target_ned_m, dtype=np.float64).copy(),
+            speed_m_s if speed_m_s and speed_m_s > 0 else self.params.real("MPC_XY_CRUISE"),
+        )
+        self._mode_epoch = -1  # rebuild the HOLD task at the next update
+
+    def reset_mode_task(self) -> None:
+        """Rebuild the current mode's task at the next update (a new takeoff target, ...)."""
+        self._mode_epoch = -1
+
+    # ------------------------------------------------------------------ stepping
+    def _takeoff_target(self, ctx: NavContext) -> FloatArray:
+        target = ctx.position_ned_m.copy()
+        if self.takeoff_target_amsl_m is not None and math.isfinite(self.takeoff_target_amsl_m):
+            target[2] = self.origin.alt_amsl_m - self.takeoff_target_amsl_m
+        else:
+            target[2] = float(self.home_ned_m[2]) - self.params.real("MIS_TAKEOFF_ALT")
+        return target
+
+    def _build_task(self, mode: FlightMode, ctx: NavContext) -> FlightTask:
+        if mode in HOLD_LIKE:
+            if self._reposition is not None and not ctx.landed:
+                target, speed = self._reposition
+                self._reposition = None
+                path = make_path(
+                    self.path_generator, np.vstack([ctx.position_ned_m, target]), speed, ctx
+                )
+                d = target[:2] - ctx.position_ned_m[:2]
+                yaw = (
+                    math.atan2(float(d[1]), float(d[0]))
+                    if float(np.hypot(*d)) > 2.0
+                    else ctx.yaw_rad
+                )
+                return PathTask(path, ctx.t_s, yaw)
+            self._reposition = None
+            if ctx.landed:
+                return IdleTask()
+            return HoldTask(HoldTask.stopping_point(ctx), ctx.yaw_rad)
+        if mode is FlightMode.TAKEOFF:
+            if not ctx.armed:
+                return IdleTask()
+            target = self._takeoff_target(ctx)
+            if not ctx.landed and ctx.position_ned_m[2] <= target[2] + 0.3:
+                return HoldTask(ctx.position_ned_m, ctx.yaw_rad)  # already high enough
+            return TakeoffTask(ctx, target, ctx.yaw_rad)
+        if mode is FlightMode.LAND:
+            if ctx.landed:
+                return IdleTask()
+            return LandTask(ctx.position_ned_m, ctx.yaw_rad)
+        if mode is FlightMode.RTL:
+            if ctx.landed:
+                return IdleTask()
+            cruise = self.executor.speed_override_m_s or self.params.real("MPC_XY_CRUISE")
+            return _RtlTask(ctx, self.home_ned_m, cruise, self.path_generator)
+        return IdleTask()
+
+    def update(self, ctx: NavContext) -> NavOutput:
+        """One navigator step at ``ctx.t_s``."""
+        cmd = self.commander
+        dt = 0.0 if self._last_t_s is None else max(0.0, ctx.t_s - self._last_t_s)
+        self._last_t_s = ctx.t_s
+        mode = cmd.mode
+        entered = cmd.mode_epoch != self._mode_epoch
+        rearmed = cmd.arm_epoch != self._arm_epoch
+        if entered or rearmed:
+            if self._mode is FlightMode.MISSION and mode is not FlightMode.MISSION:
+                self.executor.pause()
+            if mode is FlightMode.MISSION and (entered or rearmed):
+                self.executor.on_enter()
+            self._mode_epoch = cmd.mode_epoch
+            self._arm_epoch = cmd.arm_epoch
+            self._mode = mode
+            if mode is not FlightMode.MISSION and mode is not FlightMode.OFFBOARD:
+                self._task = self._build_task(mode, ctx)
+            self._yaw_sp = ctx.yaw_rad
+        events = MissionEvents()
+        if not ctx.armed:
+            self._yaw_sp = ctx.yaw_rad
+            if mode is FlightMode.MISSION:
+                _, events = self.executor.update(ctx)
+            state = LandedState.ON_GROUND if ctx.landed else LandedState.IN_AIR
+            return NavOutput(None, state, events)
+        if mode is FlightMode.OFFBOARD:
+            return NavOutput(self._offboard_output(ctx, dt), self._landed_state(None, ctx), events)
+        if mode is FlightMode.MISSION:
+            self._task, events = self.executor.update(ctx)
+            if events.request_rtl:
+                cmd.force_mode(FlightMode.RTL, ctx.t_s)
+        # A landed vehicle whose task is idle (e.g. after LAND) gets a fresh task if re-armed.
+        sp = self._task.update(ctx)
+        if mode is FlightMode.TAKEOFF and self._task.done:
+            cmd.force_mode(FlightMode.HOLD, ctx.t_s)
+        if mode in HOLD_LIKE and isinstance(self._task, PathTask) and self._task.done:
+            self._task = HoldTask(self._task.end_ned_m, self._task.yaw_rad)
+        return NavOutput(self._slew_yaw(sp, ctx, dt), self._landed_state(self._task, ctx), events)
+
+    def _landed_state(self, task: FlightTask | None, ctx: NavContext) -> LandedState:
+        hint = task.landed_state if task is not None else None
+        if hint is LandedState.TAKEOFF and ctx.landed:
+            return LandedState.TAKEOFF
+        if hint is not None:
+            return hint
+        return LandedState.ON_GROUND if ctx.landed else LandedState.IN_AIR
+
+    def _slew_yaw(self, sp: Setpoint | None, ctx: NavContext, dt: float) -> Setpoint | None:
+        if sp is None:
+            self._yaw_sp = ctx.yaw_rad
+            return None
+        target = sp.yaw_rad if math.isfinite(sp.yaw_rad) else ctx.yaw_rad
+        if self._yaw_sp is None:
+            self._yaw_sp = ctx.yaw_rad
+        max_step = math.radians(self.params.real("MPC_YAWRAUTO_MAX")) * dt
+        err = wrap_pi(target - self._yaw_sp)
+        self._yaw_sp = wrap_pi(self._yaw_sp + max(-max_step, min(max_step, err)))
+        return Setpoint(
+            sp.t_s,
+            sp.position_ned_m,
+            sp.velocity_ned_m_s,
+            sp.acceleration_ned_m_s2,
+            self._yaw_sp,
+            math.nan,
+        )
+
+    def _offboard_output(self, ctx: NavContext, dt: float) -> Setpoint | None:
+        sp = self._offboard
+        if sp is None:
+            return HoldTask(ctx.position_ned_m, ctx.yaw_rad).update(ctx)
+        yaw = sp.yaw_rad
+        if not math.isfinite(yaw):
+            if self._yaw_sp is None:
+                self._yaw_sp = ctx.yaw_rad
+            if math.isfinite(sp.yaw_rate_rad_s):
+                self._yaw_sp = wrap_pi(self._yaw_sp + sp.yaw_rate_rad_s * dt)
+            yaw = self._yaw_sp
+        else:
+            self._yaw_sp = yaw
+        return Setpoint(
+            ctx.t_s,
+            sp.position_ned_m,
+            sp.velocity_ned_m_s,
+            sp.acceleration_ned_m_s2,
+            yaw,
+            sp.yaw_rate_rad_s,
+        )
