@@ -116,3 +116,67 @@ def greedy_planner(costs: MoveCosts, world: WorldConfig) -> GridPlanner:
         return (moves or []), moves is not None
 
     return plan
+
+
+def evaluate_planners(
+    n_maps: int = 200,
+    seed: int = 0,
+    size: int = 16,
+    density: float | tuple[float, float] = (0.1, 0.25),
+    model_path: str | None = None,
+    pipeline: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, dict[str, float]]:
+    """The benchmark behind ``uavmission evaluate`` and ``bench/planner.py``.
+
+    Returns a dict of summaries: ``dqn`` (greedy DQN alone, no fallback), ``greedy`` (the
+    heuristic baseline), and with ``pipeline`` also ``pipeline`` (DQN + fallback + waypoints +
+    trajectory + verification, as ``plan`` runs it; its cost ratio is F of the final trajectory
+    over F of the exact path's final trajectory).
+    """
+    from mission.plan.costs import load_move_costs
+    from mission.plan.pipeline import load_planner_model, plan_on_map
+    from mission.plan.policy import dqn_grid_planner
+    from mission.plan.verify import verify_trajectory
+
+    costs = load_move_costs(0.5)
+    net, cfg = load_planner_model(model_path)
+    problems = held_out_problems(n_maps, seed, size, density)
+    planners: dict[str, GridPlanner] = {
+        "dqn": dqn_grid_planner(net, cfg, costs),
+        "greedy": greedy_planner(costs, cfg.world),
+    }
+    stats: dict[str, PlannerStats] = {name: PlannerStats(name) for name in planners}
+    pipe = PlannerStats("pipeline")
+    fallbacks = 0
+    for i, p in enumerate(problems):
+        for name, st in run_grid_planners([p], costs, planners).items():
+            stats[name].success += st.success
+            stats[name].collisions += st.collisions
+            stats[name].ratios += st.ratios
+            stats[name].latency_s += st.latency_s
+        if pipeline:
+            spec = p.spec
+            assert spec is not None and spec.start_ned_m is not None and spec.goal_ned_m is not None
+            try:
+                r = plan_on_map(
+                    spec, spec.start_ned_m, spec.goal_ned_m, "dqn", model_path, costs=costs
+                )
+                exact = plan_on_map(spec, spec.start_ned_m, spec.goal_ned_m, "astar", costs=costs)
+            except Exception:  # a failure here is exactly what the benchmark must count
+                pipe.success.append(False)
+            else:
+                pipe.success.append(True)
+                pipe.latency_s.append(r.latency_s)
+                pipe.ratios.append(r.F_ns / exact.F_ns)
+                fallbacks += r.fallback_reason is not None
+                # Independent re-check of the returned trajectory, sampled 4x finer.
+                again = verify_trajectory(spec, p.blocked, r.result.trajectory)
+                pipe.collisions += 0 if again.ok else 1
+        if progress:
+            progress(i + 1, len(problems))
+    out = {name: st.summary() for name, st in stats.items()}
+    if pipeline:
+        out["pipeline"] = pipe.summary()
+        out["pipeline"]["fallbacks"] = float(fallbacks)
+    return out

@@ -1,0 +1,296 @@
+"""Map + start/goal -> verified waypoints and trajectory (the whole of Problem 1, then Problem 2).
+
+Steps (``plan_on_map``):
+
+1. check start and goal (inside the room, clear of obstacles, in a free cell, connected);
+2. grid path: the DQN's greedy masked rollout, or exact A*; a DQN rollout that dead-ends or
+   runs out of steps falls back to A* and says why (``PlanResult.fallback_reason``);
+3. waypoints: start point, the path's cell centres, goal point; pruned by line of sight;
+4. trajectory: ``mission.traj.generate`` through the waypoints;
+5. verification of the *smooth* trajectory (``mission.plan.verify``); a failing segment is
+   repaired by putting back the grid points pruning removed there, and, once a segment is back
+   to single grid moves, by slowing the whole trajectory down (re-timing, x1.25 per round);
+6. if the DQN path still cannot be made clear, fall back to A* and repeat 3-5; a plan that
+   cannot be verified is never returned (``PlanningError``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mission.errors import PlanningError
+from mission.maps.grid import connected_components
+from mission.maps.model import MapSpec, check_point
+from mission.plan.astar import GridPath, astar, path_from_moves
+from mission.plan.costs import MoveCosts, load_move_costs, segment_costs
+from mission.plan.gridworld import Problem, make_problem
+from mission.plan.simplify import prune_line_of_sight
+from mission.plan.verify import Verification, verify_trajectory
+from mission.types import Waypoints
+
+FloatArray = NDArray[np.float64]
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "data" / "dqn_16.pt"
+MAX_REPAIRS = 12
+#: Extra grid margins (m) tried by the exact-search fallback when a path cannot be verified.
+FALLBACK_MARGINS_M = (0.0, 0.1, 0.2)
+
+
+@dataclass(frozen=True, slots=True)
+class PlanResult:
+    """A verified plan.
+
+    Attributes
+    ----------
+    waypoints : the sparse waypoints the trajectory passes through.
+    result : the trajectory generator's result (``mission.traj.TrajectoryResult``).
+    grid_path : the grid path the waypoints come from.
+    planner : ``"dqn"`` or ``"astar"`` (what produced ``grid_path``).
+    requested_planner : what the caller asked for.
+    fallback_reason : why the DQN was not used, or None.
+    F_ns : F of eq. (1) on the final trajectory: sum of segment thrust impulses (N s).
+    grid_cost_ns : F of the grid path from the move cost table (N s).
+    verification : the final collision check (always ok).
+    repairs : repair rounds applied to the trajectory.
+    latency_s : wall time of the whole pipeline.
+    """
+
+    waypoints: Waypoints
+    result: Any
+    grid_path: GridPath
+    planner: str
+    requested_planner: str
+    fallback_reason: str | None
+    F_ns: float
+    grid_cost_ns: float
+    verification: Verification
+    repairs: int
+    latency_s: float
+    notes: list[str] = field(default_factory=list)
+
+
+_MODELS: dict[str, tuple[Any, Any]] = {}
+
+
+def load_planner_model(path: Path | str | None = None) -> tuple[Any, Any]:
+    """Load (and cache) a DQN model file; ``ModelError`` if it is unusable."""
+    from mission.plan.dqn import load_model  # torch only when the DQN is used
+
+    p = Path(path) if path is not None else DEFAULT_MODEL
+    key = str(p.resolve())
+    if key not in _MODELS:
+        net, cfg, _ = load_model(p)
+        _MODELS[key] = (net, cfg)
+    return _MODELS[key]
+
+
+def _trajectory(points: FloatArray, traj_config: Any, time_scale: float) -> Any:
+    from mission.traj import generate, make_schedule
+
+    wp = Waypoints(position_ned_m=points)
+    if time_scale != 1.0:
+        sched = make_schedule(wp, traj_config)
+        wp = Waypoints(position_ned_m=points, times_s=sched.times_s * time_scale)
+    return generate(wp, traj_config)
+
+
+def waypoints_from_path(
+    spec: MapSpec,
+    blocked: NDArray[np.bool_],
+    path: GridPath,
+    start_ned_m: FloatArray,
+    goal_ned_m: FloatArray,
+    traj_config: Any,
+) -> tuple[FloatArray, Any, Verification, int]:
+    """Steps 3-5 of the module docstring for one path; ``PlanningError`` if unrepairable."""
+    centres = spec.cell_center(path.cells)
+    dense = np.vstack([start_ned_m, centres, goal_ned_m])
+    # The start and goal points lie in the first and last cells; their centres stay as
+    # candidates so that a repair can put them back.
+    keep = prune_line_of_sight(spec, blocked, dense)
+    scale = 1.0
+    for repairs in range(MAX_REPAIRS + 1):
+        pts = _dedupe(dense[keep])
+        res = _trajectory(pts, traj_config, scale)
+        check = verify_trajectory(spec, blocked, res.trajectory)
+        if check.ok:
+            return pts, res, check, repairs
+        if repairs == MAX_REPAIRS:
+            break
+        grown = {int(k) for k in keep}
+        kept_pts = dense[keep]
+        for seg in check.bad_segments:
+            # Map the trajectory segment back to path indices (dedupe may have merged points).
+            i0 = _index_of(kept_pts, keep, pts[seg])
+            i1 = _index_of(kept_pts, keep, pts[min(seg + 1, len(pts) - 1)])
+            if i1 - i0 > 1:
+                # Put back the skipped path point farthest from the chord: the corner that
+                # smoothing cut (one point per round keeps the waypoints sparse).
+                grown.add(_farthest_from_chord(dense, i0, i1))
+        new_keep = np.array(sorted(grown), dtype=np.int64)
+        if len(new_keep) == len(keep):
+            scale *= 1.25  # nothing left to put back: re-time (slower, smaller overshoot)
+        keep = new_keep
+    raise PlanningError(
+        f"the smooth trajectory still clips an obstacle after {MAX_REPAIRS} repairs "
+        f"(min clearance {check.min_clearance_m:.3f} m); increase the map margin_m"
+    )
+
+
+def _farthest_from_chord(points: FloatArray, i0: int, i1: int) -> int:
+    a, b = points[i0], points[i1]
+    mid = points[i0 + 1 : i1]
+    ab = b - a
+    t = np.clip((mid - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    d = np.linalg.norm(mid - (a + t[:, None] * ab), axis=1)
+    return i0 + 1 + int(np.argmax(d))
+
+
+def _index_of(kept_pts: FloatArray, keep: NDArray[np.int64], point: FloatArray) -> int:
+    d = np.linalg.norm(kept_pts - point, axis=1)
+    return int(keep[int(np.argmin(d))])
+
+
+def _dedupe(points: FloatArray) -> FloatArray:
+    """Drop consecutive points closer than 1 cm (start point on its cell centre, etc.)."""
+    out = [points[0]]
+    for p in points[1:]:
+        if np.linalg.norm(p - out[-1]) > 1e-2:
+            out.append(p)
+    if len(out) == 1:
+        out.append(points[-1])
+    return np.asarray(out)
+
+
+def check_problem(spec: MapSpec, start_ned_m: FloatArray, goal_ned_m: FloatArray) -> Problem:
+    """Step 1: validate start and goal and build the grid problem."""
+    check_point(spec, start_ned_m, "start")
+    check_point(spec, goal_ned_m, "goal")
+    s, g = spec.cell_of(start_ned_m), spec.cell_of(goal_ned_m)
+    problem = make_problem(spec, s, g)
+    comp = connected_components(problem.blocked)
+    if comp[s] != comp[g]:
+        raise PlanningError(
+            f"the goal {list(map(float, goal_ned_m))} is unreachable from the start "
+            f"{list(map(float, start_ned_m))}: obstacles (inflated by "
+            f"{spec.inflation_m:.2f} m) separate them"
+        )
+    return problem
+
+
+def plan_on_map(
+    spec: MapSpec,
+    start_ned_m: FloatArray | tuple[float, float, float],
+    goal_ned_m: FloatArray | tuple[float, float, float],
+    planner: str = "dqn",
+    model_path: Path | str | None = None,
+    traj_config: Any = None,
+    costs: MoveCosts | None = None,
+) -> PlanResult:
+    """Plan verified waypoints and trajectory on a map (see the module docstring).
+
+    Raises
+    ------
+    InputError : start or goal outside the map or in an obstacle.
+    PlanningError : the goal is unreachable, or no verifiable trajectory exists.
+    ModelError : the DQN model file is missing, corrupt or incompatible.
+    """
+    from mission.traj import TrajConfig
+    from mission.traj.riccati import warm_up
+
+    warm_up()  # one-off numba load/JIT stays out of the measured latency
+    if planner == "dqn":
+        load_planner_model(model_path)  # likewise the one-off model load
+    t0 = time.perf_counter()
+    if planner not in ("dqn", "astar"):
+        raise PlanningError(f"planner must be 'dqn' or 'astar', got {planner!r}")
+    traj_config = traj_config if traj_config is not None else TrajConfig()
+    costs = costs or load_move_costs(spec.resolution_m)
+    start = np.asarray(start_ned_m, dtype=np.float64)
+    goal = np.asarray(goal_ned_m, dtype=np.float64)
+    problem = check_problem(spec, start, goal)
+    fallback: str | None = None
+    path: GridPath | None = None
+    used = planner
+    if planner == "dqn":
+        from mission.plan.dqn import greedy_rollout
+
+        net, cfg = load_planner_model(model_path)
+        moves, ok = greedy_rollout(net, cfg.world, costs, problem)
+        if ok:
+            path = path_from_moves(problem.start, moves, costs)
+        else:
+            fallback = (
+                f"the DQN rollout did not reach the goal ({len(moves)} moves: dead end or step "
+                "limit); fell back to exact search"
+            )
+    if path is not None:
+        try:
+            pts, res, check, repairs = waypoints_from_path(
+                spec, problem.blocked, path, start, goal, traj_config
+            )
+        except PlanningError as err:
+            fallback = f"the DQN plan could not be verified ({err}); fell back to exact search"
+            path = None
+    if path is None:
+        used = "astar"
+        pts, res, check, repairs, path = _exact_fallback(
+            spec, problem, costs, start, goal, traj_config
+        )
+    impulse, _ = segment_costs(res.trajectory)
+    return PlanResult(
+        waypoints=Waypoints(position_ned_m=pts),
+        result=res,
+        grid_path=path,
+        planner=used,
+        requested_planner=planner,
+        fallback_reason=fallback,
+        F_ns=float(impulse.sum()),
+        grid_cost_ns=path.cost,
+        verification=check,
+        repairs=repairs,
+        latency_s=time.perf_counter() - t0,
+    )
+
+
+def _exact_fallback(
+    spec: MapSpec,
+    problem: Problem,
+    costs: MoveCosts,
+    start: FloatArray,
+    goal: FloatArray,
+    traj_config: Any,
+) -> tuple[FloatArray, Any, Verification, int, GridPath]:
+    """A* path, verified; if no repair clears it, re-plan on a grid inflated by a larger margin.
+
+    The grid only guarantees that cell *centres* keep radius + margin; a straight or smooth
+    segment between two free centres can pass up to half a cell closer to an obstacle. A larger
+    grid margin moves the whole path away from it.
+    """
+    last: PlanningError | None = None
+    for extra in FALLBACK_MARGINS_M:
+        if extra == 0.0:
+            p, sp = problem, spec
+        else:
+            sp = replace(spec, margin_m=spec.margin_m + extra)
+            p = make_problem(sp, problem.start, problem.goal)
+            if p.blocked[problem.start] or p.blocked[problem.goal]:
+                continue
+        try:
+            path = astar(p.allowed, costs, p.start, p.goal)
+            pts, res, _, repairs = waypoints_from_path(
+                sp, p.blocked, path, start, goal, traj_config
+            )
+        except PlanningError as err:
+            last = err
+            continue
+        # The final check is always against the map as given (radius + its own margin).
+        final = verify_trajectory(spec, problem.blocked, res.trajectory)
+        if final.ok:
+            return pts, res, final, repairs, path
+    raise PlanningError(f"no verifiable trajectory found, even by exact search: {last}")
