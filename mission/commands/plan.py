@@ -308,6 +308,27 @@ def register(app: typer.Typer) -> None:
             str | None,
             typer.Option("--scenario", help="Built-in scenario's reference waypoints (indoor)."),
         ] = None,
+        map_file: Annotated[
+            Path | None, typer.Option("--map", help="Map file (JSON): plan waypoints on it.")
+        ] = None,
+        random_map_seed: Annotated[
+            int | None, typer.Option("--random-map", help="Plan on the seeded random map.")
+        ] = None,
+        start: Annotated[
+            str | None, typer.Option("--start", help="Start N,E,D [m] (default: the map's).")
+        ] = None,
+        goal: Annotated[
+            str | None, typer.Option("--goal", help="Goal N,E,D [m] (default: the map's).")
+        ] = None,
+        planner: Annotated[
+            str,
+            typer.Option(
+                "--planner", help="dqn | astar on a map; none = scenario reference waypoints."
+            ),
+        ] = "dqn",
+        model: Annotated[
+            Path | None, typer.Option("--model", help="DQN model file (default: shipped).")
+        ] = None,
         h: Annotated[float, typer.Option("--h", help="Sample step h [s].")] = 0.01,
         speed: Annotated[
             float, typer.Option("--speed", help="Cruise speed of the time allocation [m/s].")
@@ -335,16 +356,22 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Generate the optimal trajectory through waypoints, compare baselines, write plan.json."""
         from mission.files.planjson import write_plan
+        from mission.plan import mapplan
         from mission.scenarios import scenario_waypoints
 
-        if waypoints is not None and scenario is not None:
-            raise InputError("give either --waypoints FILE or --scenario NAME, not both")
+        if planner not in ("dqn", "astar", "none"):
+            raise InputError(f"--planner must be dqn, astar or none, got {planner!r}")
+        if waypoints is not None and (scenario, map_file, random_map_seed) != (None, None, None):
+            raise InputError("give --waypoints FILE or a map (--map/--scenario/--random-map)")
+        spec = None
+        if waypoints is None and not (scenario is not None and planner == "none"):
+            spec = mapplan.resolve_map(map_file, scenario, random_map_seed)
         if waypoints is not None:
             wps = load_waypoints_file(waypoints)
-        elif scenario is not None:
+        elif spec is None and scenario is not None:
             wps = scenario_waypoints(scenario)
-        else:
-            raise InputError("give --waypoints FILE or --scenario indoor")
+        elif spec is None:
+            raise InputError("give --waypoints FILE, --map FILE, --scenario indoor or --random-map")
         weights = _parse_q(q)
         if r is not None:
             weights = replace(weights, r=r)
@@ -359,10 +386,32 @@ def register(app: typer.Typer) -> None:
             terminal_rest=not free_end,
             stretch_to_feasible=stretch,
         )
-        doc, results = build_plan_document(wps, config)
         console = Console()
         if not console.is_terminal:
             console = Console(width=120)
+        map_plan = None
+        if spec is not None:
+            if planner == "none":
+                raise InputError("--planner none only applies to --scenario (reference waypoints)")
+            map_plan = mapplan.plan_map_waypoints(
+                spec,
+                mapplan.parse_point(start, "start"),
+                mapplan.parse_point(goal, "goal"),
+                planner,
+                model,
+                config,
+            )
+            wps = map_plan.waypoints
+            for line in map_plan.messages:
+                console.print(line)
+        doc, results = build_plan_document(
+            wps,
+            config,
+            map_doc=map_plan.map_doc if map_plan else None,
+            planner_doc=map_plan.planner_doc if map_plan else None,
+        )
+        if spec is not None:
+            mapplan.reverify(spec, results[0].trajectory)
         console.print(comparison_table(results))
         opt = results[0]
         for f in opt.findings:
@@ -373,4 +422,7 @@ def register(app: typer.Typer) -> None:
         console.print(f"wrote {path} ({opt.trajectory.t_s.size} samples, {len(wps)} waypoints)")
         if plot is not None:
             for p in write_plots(plot, results, wps):
+                console.print(f"wrote {p}")
+            if spec is not None:
+                p = mapplan.write_map_plot(plot, spec, results[0].trajectory, wps)
                 console.print(f"wrote {p}")
