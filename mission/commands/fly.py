@@ -1,0 +1,375 @@
+"""``uavmission fly``: fly a plan against a MAVLink vehicle, the built-in one by default.
+
+``uavmission fly [PLAN.json] --udp [ADDR] [--mode offboard|mission] [--log FILE.mcap]
+[--speed K] [--timeout S]``
+
+* Without PLAN the built-in default scenario (the indoor room of paper Fig. 3) is planned first
+  with the ``plan`` pipeline, and the resulting plan.json is written beside the log.
+* ``--udp`` alone starts the built-in vehicle (``uavmission sim``) as a child process on
+  loopback: the ground binds an ephemeral UDP port first and the vehicle is told to send there,
+  so there is no port race and nothing else on the machine is disturbed. ``--speed K`` runs that
+  vehicle K times faster than real time (the setpoints follow its clock).
+* ``--udp ADDR`` flies an existing vehicle: ``127.0.0.1:14540`` / ``udpin://HOST:PORT`` (listen
+  there, PX4 SITL convention: the vehicle speaks first) or ``udpout://HOST:PORT`` (send first).
+* ``--serial DEV --baud N`` is the same session over a serial radio (pymavlink's serial port).
+
+The log defaults to ``runs/flight-<UTC timestamp>.mcap``; the built-in vehicle writes its own
+ground-truth log beside it (``...-vehicle.mcap``) when it supports ``--log``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from mission.errors import FlightError, InputError
+
+__all__ = ["default_plan", "register"]
+
+#: The hand-made reference waypoints of the indoor scenario (notes/indoor.md), the fallback
+#: default plan while ``mission.commands.plan`` offers no reusable planning function.
+INDOOR_WAYPOINTS_NED_M = (
+    (0.6, 1.3, -1.0),
+    (1.6, 2.6, -1.2),
+    (2.2, 4.4, -1.25),
+    (4.5, 4.2, -1.4),
+    (6.6, 2.2, -1.0),
+)
+
+
+def _note(text: str) -> None:
+    print(f"note: {text}", file=sys.stderr, flush=True)
+
+
+def default_plan(out_path: Path) -> tuple[Path, str]:
+    """Plan the built-in default scenario into ``out_path``; returns (path, how it was made).
+
+    In order of preference: the ``plan`` pipeline's scenario planner (the DQN on the indoor
+    map) when ``mission.commands.plan`` offers one (``plan_scenario``); else the pipeline's
+    :func:`build_plan_document` through the scenario's reference waypoints, with the indoor map
+    attached for the log's scene; else (while neither exists) the trajectory generator through
+    the hand-made waypoints of notes/indoor.md.
+    """
+    try:
+        from mission.commands import plan as plan_cmd
+    except ModuleNotFoundError as err:
+        if err.name != "mission.commands.plan":
+            raise
+        plan_cmd = None
+    planner = getattr(plan_cmd, "plan_scenario", None)
+    if callable(planner):
+        result = planner("indoor", out_path)
+        return Path(result) if isinstance(result, str | Path) else out_path, (
+            "the plan pipeline (plan_scenario indoor)"
+        )
+    build = getattr(plan_cmd, "build_plan_document", None)
+    if callable(build):
+        from mission.files.planjson import write_plan
+        from mission.scenarios import scenario_waypoints
+
+        map_doc = None
+        try:
+            from mission.maps.io import indoor_map, map_to_dict
+
+            map_doc = map_to_dict(indoor_map())
+        except ImportError:
+            pass
+        doc, _results = build(scenario_waypoints("indoor"), baselines=False, map_doc=map_doc)
+        return write_plan(out_path, doc), (
+            "the plan pipeline (build_plan_document) through the indoor reference waypoints"
+        )
+    return _fallback_indoor_plan(out_path), "indoor hand-made waypoints (no planner function yet)"
+
+
+def _fallback_indoor_plan(out_path: Path) -> Path:
+    import numpy as np
+
+    from mission.files.planjson import PlanDocument, write_plan
+    from mission.traj import TrajConfig, generate
+    from mission.types import Waypoints
+
+    wps = np.array(INDOOR_WAYPOINTS_NED_M, dtype=np.float64)
+    config = TrajConfig(speed_m_s=1.0, accel_m_s2=1.0)
+    result = generate(Waypoints(wps), config)
+    traj = result.trajectory
+    doc = PlanDocument(
+        waypoints_ned_m=wps,
+        waypoint_times_s=result.waypoint_times_s,
+        waypoint_indices=traj.waypoint_indices,
+        h_s=config.h_s,
+        mass_kg=config.mass_kg,
+        gravity_m_s2=config.gravity_m_s2,
+        weights={
+            "Q": np.kron(config.weights.q_matrix(), np.eye(3)).tolist(),
+            "R": (config.weights.r * np.eye(3)).tolist(),
+            "S": (config.weights.s * np.eye(3)).tolist(),
+        },
+        initial_state_ned=np.vstack([wps[0], np.zeros((3, 3))]),
+        terminal_rest=config.terminal_rest,
+        trajectory=traj,
+        metrics=result.metrics(),
+        origin=None,
+        generator={"source": "uavmission fly (default indoor scenario, hand-made waypoints)"},
+    )
+    return write_plan(out_path, doc)
+
+
+def _load_plan(path: Path) -> Any:
+    from mission.files.planjson import read_plan
+    from mission.fly import FlightPlan
+
+    doc = read_plan(path)
+    return FlightPlan(
+        trajectory=doc.trajectory,
+        waypoints_ned_m=doc.waypoints_ned_m,
+        origin=doc.origin,
+        plan_json_bytes=path.read_bytes(),
+        name=path.stem,
+    )
+
+
+def _timestamp() -> str:
+    return _dt.datetime.now(_dt.UTC).strftime("%Y%m%d-%H%M%S")
+
+
+class BuiltinVehicle:
+    """The built-in vehicle (``uavmission sim``) as a child process sending to ``port``."""
+
+    def __init__(self, port: int, speed: float, plan_path: Path, log_dir: Path, stem: str):
+        self.port = port
+        cmd = [
+            sys.executable,
+            "-m",
+            "mission",
+            "sim",
+            "--udp",
+            f"127.0.0.1:{port}",
+            "--speed",
+            f"{speed:g}",
+        ]
+        extra = _sim_options(plan_path, log_dir / f"{stem}-vehicle.mcap")
+        cmd += extra
+        self.output_path = log_dir / f"{stem}-vehicle.txt"
+        self._out = open(self.output_path, "w")  # closed in stop()
+        self.cmd = cmd
+        # Its own session: the terminal's Ctrl-C reaches only the ground, which then lands the
+        # vehicle before stopping it.
+        self.proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=self._out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+
+    def check_alive(self) -> None:
+        code = self.proc.poll()
+        if code is not None:
+            tail = self.output_path.read_text(errors="replace").strip().splitlines()[-3:]
+            raise FlightError(
+                f"the built-in vehicle exited with code {code}: {' | '.join(tail) or 'no output'}"
+            )
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.terminate()
+                try:
+                    self.proc.wait(timeout=3)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait(timeout=3)
+        self._out.close()
+
+
+def _sim_options(plan_path: Path, vehicle_log: Path) -> list[str]:
+    """Options the built-in vehicle understands (asked from its own --help, so a vehicle
+    without them still starts): start above the plan's first waypoint, ground-truth log."""
+    try:
+        out = subprocess.run(
+            [sys.executable, "-m", "mission", "sim", "--help"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env={**os.environ, "COLUMNS": "200"},
+        ).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        return []
+    opts: list[str] = []
+    if "--log" in out:
+        opts += ["--log", str(vehicle_log)]
+    if "--plan" in out:
+        opts += ["--plan", str(plan_path)]
+    return opts
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``fly`` to the root app."""
+
+    @app.command("fly")
+    def fly_command(
+        targets: Annotated[
+            list[str] | None,
+            typer.Argument(
+                help="[PLAN.json] [ADDR]: the plan (default: plan the built-in indoor scenario) "
+                "and, after --udp, the vehicle's address (127.0.0.1:14540, udpin://HOST:PORT, "
+                "udpout://HOST:PORT; default: start the built-in vehicle on loopback)",
+                metavar="[PLAN.json] [ADDR]",
+                show_default=False,
+            ),
+        ] = None,
+        udp: Annotated[
+            bool,
+            typer.Option(
+                "--udp",
+                help="fly over UDP: alone, against the built-in vehicle started on loopback; "
+                "with ADDR, against an existing vehicle",
+            ),
+        ] = False,
+        serial: Annotated[
+            str | None, typer.Option("--serial", help="serial device of a radio, e.g. /dev/ttyUSB0")
+        ] = None,
+        baud: Annotated[int, typer.Option("--baud", help="serial baud rate")] = 57600,
+        mode: Annotated[
+            str, typer.Option("--mode", help="offboard (stream the trajectory) or mission")
+        ] = "offboard",
+        log: Annotated[
+            Path | None, typer.Option("--log", help="MCAP log; default runs/flight-<time>.mcap")
+        ] = None,
+        speed: Annotated[
+            float,
+            typer.Option(
+                "--speed", help="built-in vehicle: run K times faster than real time (0.1..20)"
+            ),
+        ] = 1.0,
+        timeout: Annotated[
+            float, typer.Option("--timeout", help="seconds to wait for the vehicle's heartbeat")
+        ] = 15.0,
+        rate: Annotated[
+            float, typer.Option("--rate", help="setpoint rate on the vehicle's clock, Hz (>= 50)")
+        ] = 50.0,
+        quiet: Annotated[bool, typer.Option("--quiet", help="no live status line")] = False,
+    ) -> None:
+        """Fly a plan over MAVLink (offboard setpoints or a mission), logging to MCAP."""
+        from links.transport import UdpEndpoint
+        from mission.fly import FlightOptions, fly
+
+        if mode not in ("offboard", "mission"):
+            raise InputError(f"--mode must be offboard or mission, got {mode!r}")
+        if not (0.1 <= speed <= 20.0 and math.isfinite(speed)):
+            raise InputError(f"--speed must be within 0.1..20, got {speed}")
+        if not (timeout > 0 and math.isfinite(timeout)):
+            raise InputError(f"--timeout must be > 0 s, got {timeout}")
+        plan, addr = _split_targets(targets or [])
+        if addr is not None and not udp:
+            raise InputError(f"the address {addr} needs --udp in front of it: --udp {addr}")
+        if serial is not None and udp:
+            raise InputError("use either --udp or --serial, not both")
+        if serial is None and not udp:
+            raise InputError(
+                "say how to reach the vehicle: --udp (built-in vehicle), --udp ADDR or --serial DEV"
+            )
+        stem = f"flight-{_timestamp()}"
+        log_path = log if log is not None else Path("runs") / f"{stem}.mcap"
+        if log_path.suffix != ".mcap":
+            raise InputError(f"--log must end in .mcap, got {log_path}")
+        if log is not None:
+            stem = log_path.stem
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        if plan is None:
+            made, how = default_plan(log_path.with_name(f"{stem}-plan.json"))
+            _note(f"planned the default indoor scenario with {how}: {made}")
+            plan = made
+        elif not plan.is_file():
+            raise InputError(f"plan file {plan} does not exist; make one with uavmission plan")
+        flight_plan = _load_plan(plan)
+        builtin = udp and addr is None
+        opts = FlightOptions(
+            mode=mode,  # type: ignore[arg-type]
+            setpoint_rate_hz=rate,
+            clock_rate=speed if builtin else 1.0,
+            connect_timeout_s=timeout,
+            status=not quiet,
+        )
+        opts.validate()
+        if serial is not None:
+            _fly_serial(serial, baud, flight_plan, log_path, opts)
+            return
+        vehicle = None
+        if builtin:
+            endpoint = UdpEndpoint.open("udpin://127.0.0.1:0")
+            port = endpoint.local_address[1]
+            url = f"udpin://127.0.0.1:{port}"
+            try:
+                vehicle = BuiltinVehicle(port, speed, plan, log_path.parent, stem)
+            except OSError as err:
+                endpoint.close()
+                raise FlightError(f"cannot start the built-in vehicle: {err}") from None
+            desc = f"built-in uavmission sim (child pid {vehicle.proc.pid}, speed {speed:g})"
+        else:
+            assert addr is not None
+            url = addr if "://" in addr else f"udpin://{addr}"
+            endpoint = UdpEndpoint.open(url)
+            desc = url
+        _note(f"flying {plan} ({mode}) via {url}; log {log_path}")
+        try:
+            summary = fly(
+                url,
+                flight_plan,
+                log_path,
+                opts,
+                endpoint=endpoint,
+                vehicle_description=desc,
+                on_summary=_print_summary,
+            )
+        except FlightError:
+            if vehicle is not None:
+                vehicle.check_alive()
+            raise
+        finally:
+            if vehicle is not None:
+                vehicle.stop()
+        del summary
+
+
+_ADDRESS = re.compile(r"^(udpin://|udpout://|udp://)?[\w.\-]+:\w+$")
+
+
+def _split_targets(targets: list[str]) -> tuple[Path | None, str | None]:
+    """The positional words: at most one plan file and one vehicle address, in any order."""
+    plan: Path | None = None
+    addr: str | None = None
+    for word in targets:
+        if "://" in word or (_ADDRESS.match(word) and not word.endswith(".json")):
+            if addr is not None:
+                raise InputError(f"two vehicle addresses given ({addr}, {word}); give one")
+            addr = word
+        else:
+            if plan is not None:
+                raise InputError(f"two plan files given ({plan}, {word}); give one")
+            plan = Path(word)
+    return plan, addr
+
+
+def _print_summary(summary: Any) -> None:
+    print("\n".join(summary.lines()), flush=True)
+
+
+def _fly_serial(dev: str, baud: int, plan: Any, log_path: Path, opts: Any) -> None:
+    """The same session over a serial port (pymavlink's serial link carries the bytes)."""
+    raise FlightError(
+        f"--serial {dev} at {baud} baud: serial links are not implemented yet; use --udp "
+        "(e.g. through mavproxy --master={dev} --out=udp:127.0.0.1:14540)"
+    )
