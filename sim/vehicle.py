@@ -40,8 +40,8 @@ __all__ = ["Disturbances", "TrackResult", "TrueState", "Vehicle"]
 
 # ---- flat state vector x (one per vehicle) ------------------------------------------------
 X_POS, X_VEL, X_R, X_OM, X_ROT, X_ACC, X_GUST = 0, 3, 6, 15, 18, 22, 25
-X_LANDED, X_T, X_F, X_NEWTON = 28, 29, 30, 31
-NX = 32
+X_LANDED, X_T, X_F, X_NEWTON, X_PI = 28, 29, 30, 31, 32
+NX = 35
 # ---- controller memory c -------------------------------------------------------------------
 C_RDP, C_OMDP, C_COUNT, C_YAWREF, C_YAWMODE, C_RD, C_ATTERR = 0, 9, 12, 13, 14, 15, 24
 NC = 25
@@ -92,6 +92,7 @@ def closed_loop_step(
     vel = x[X_VEL : X_VEL + 3].copy()
     R = x[X_R : X_R + 9].copy().reshape(3, 3)
     Om = x[X_OM : X_OM + 3].copy()
+    Pi = x[X_PI : X_PI + 3].copy()
     rotors = x[X_ROT : X_ROT + 4].copy()
 
     # ---- control (eq. 25, desired attitude, finite-time attitude law) ----
@@ -174,10 +175,11 @@ def closed_loop_step(
         F_ext = -prm[PM_CBD] * vrel - prm[PM_CRD] * (f_act / (m * g)) * (vrel - vpar)
 
     # ---- LGVI step (eqs. 27-28 + rotational part) and the floor ----
-    pos1, vel1, R1, Om1, iters = lgvi_step(pos, vel, R, Om, f_act, M, F_ext, m, g, J, Jinv, h)
+    pos1, vel1, R1, Pi1, iters = lgvi_step(pos, vel, R, Pi, f_act, M, F_ext, m, g, J, Jinv, h)
     if iters < 0:
         return ST_NEWTON
-    landed = ground_contact(pos1, vel1, R1, Om1, f_act, m, g, prm[PM_FLOOR])
+    landed = ground_contact(pos1, vel1, R1, Pi1, f_act, m, g, prm[PM_FLOOR])
+    Om1 = Jinv @ Pi1
     acc = (vel1 - vel) / h
     for arr in (pos1, vel1, Om1, acc, rotors):
         for i in range(arr.shape[0]):
@@ -191,6 +193,7 @@ def closed_loop_step(
     x[X_VEL : X_VEL + 3] = vel1
     x[X_R : X_R + 9] = R1.ravel()
     x[X_OM : X_OM + 3] = Om1
+    x[X_PI : X_PI + 3] = Pi1
     x[X_ROT : X_ROT + 4] = rotors
     x[X_ACC : X_ACC + 3] = acc
     x[X_LANDED] = 1.0 if landed else 0.0
