@@ -53,41 +53,38 @@ def _note(text: str) -> None:
 def default_plan(out_path: Path) -> tuple[Path, str]:
     """Plan the built-in default scenario into ``out_path``; returns (path, how it was made).
 
-    In order of preference: the ``plan`` pipeline's scenario planner (the DQN on the indoor
-    map) when ``mission.commands.plan`` offers one (``plan_scenario``); else the pipeline's
-    :func:`build_plan_document` through the scenario's reference waypoints, with the indoor map
-    attached for the log's scene; else (while neither exists) the trajectory generator through
-    the hand-made waypoints of notes/indoor.md.
+    This is ``uavmission plan --scenario indoor`` through the plan pipeline's reusable
+    functions: the shipped DQN plans verified waypoints on the indoor map
+    (``mission.plan.mapplan.plan_map_waypoints``, which falls back to exact search if the DQN
+    fails), ``mission.commands.plan.build_plan_document`` generates the optimal trajectory, and
+    the map goes into plan.json (so the log shows the room). Should the pipeline be missing,
+    the trajectory generator runs through the hand-made waypoints of notes/indoor.md.
     """
     try:
-        from mission.commands import plan as plan_cmd
-    except ModuleNotFoundError as err:
-        if err.name != "mission.commands.plan":
-            raise
-        plan_cmd = None
-    planner = getattr(plan_cmd, "plan_scenario", None)
-    if callable(planner):
-        result = planner("indoor", out_path)
-        return Path(result) if isinstance(result, str | Path) else out_path, (
-            "the plan pipeline (plan_scenario indoor)"
-        )
-    build = getattr(plan_cmd, "build_plan_document", None)
-    if callable(build):
-        from mission.files.planjson import write_plan
-        from mission.scenarios import scenario_waypoints
+        from mission.commands.plan import build_plan_document
+        from mission.plan import mapplan
+    except ImportError as err:
+        _note(f"the plan pipeline is unavailable ({err}); using the hand-made waypoints")
+        return _fallback_indoor_plan(out_path), "the indoor hand-made waypoints"
+    from mission.files.planjson import write_plan
+    from mission.traj import TrajConfig
 
-        map_doc = None
-        try:
-            from mission.maps.io import indoor_map, map_to_dict
-
-            map_doc = map_to_dict(indoor_map())
-        except ImportError:
-            pass
-        doc, _results = build(scenario_waypoints("indoor"), baselines=False, map_doc=map_doc)
-        return write_plan(out_path, doc), (
-            "the plan pipeline (build_plan_document) through the indoor reference waypoints"
-        )
-    return _fallback_indoor_plan(out_path), "indoor hand-made waypoints (no planner function yet)"
+    config = TrajConfig()
+    spec = mapplan.resolve_map(None, "indoor", None)
+    assert spec is not None
+    map_plan = mapplan.plan_map_waypoints(spec, None, None, "dqn", None, config)
+    for line in map_plan.messages:
+        _note(line)
+    doc, results = build_plan_document(
+        map_plan.waypoints,
+        config,
+        baselines=False,
+        map_doc=map_plan.map_doc,
+        planner_doc=map_plan.planner_doc,
+    )
+    mapplan.reverify(spec, results[0].trajectory)
+    used = map_plan.planner_doc.get("used", "dqn")
+    return write_plan(out_path, doc), f"the plan pipeline (planner {used} on the indoor map)"
 
 
 def _fallback_indoor_plan(out_path: Path) -> Path:
@@ -364,7 +361,10 @@ def _split_targets(targets: list[str]) -> tuple[Path | None, str | None]:
 
 
 def _print_summary(summary: Any) -> None:
-    print("\n".join(summary.lines()), flush=True)
+    lines = summary.lines()
+    if len(lines) == 2 and summary.outcome.startswith("failed"):
+        lines = lines[1:]  # nothing flown: the error line says the rest
+    print("\n".join(lines), flush=True)
 
 
 def _fly_serial(dev: str, baud: int, plan: Any, log_path: Path, opts: Any) -> None:
