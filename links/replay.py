@@ -175,7 +175,7 @@ def _open_mcap(p: Path) -> ReplayLog:
         try:
             reader = make_reader(f, validate_crcs=True)
             summary = reader.get_summary()
-        except (McapError, struct.error, ValueError, EOFError):
+        except (McapError, struct.error, ValueError, EOFError, OSError):
             summary = None  # no footer: a killed writer; take the recovery path below
         if summary is not None and summary.chunk_indexes:
             try:
@@ -187,8 +187,8 @@ def _open_mcap(p: Path) -> ReplayLog:
                 raise LogFormatError(
                     f"{p}: CRC check failed ({err}): the file is corrupt"
                 ) from None
-            except (McapError, struct.error, ValueError) as err:
-                raise LogFormatError(f"{p}: unreadable MCAP ({err})") from None
+            except Exception as err:  # lz4/zstd raise their own types on corrupt chunk data
+                raise LogFormatError(f"{p}: unreadable MCAP ({err}): the file is corrupt") from None
             return log
     _recover_mcap(p, log)
     return log
@@ -233,8 +233,8 @@ def _recover_mcap(p: Path, log: ReplayLog) -> None:
             pass
         except CRCValidationError as err:
             stop_reason = f"CRC mismatch ({err})"
-        except (McapError, struct.error, ValueError) as err:
-            stop_reason = f"unreadable record ({err})"
+        except Exception as err:  # struct/lz4/zstd errors on a torn or corrupt record
+            stop_reason = f"unreadable record ({type(err).__name__}: {err})"
         read_to = f.tell()
     log.messages.sort(key=lambda m: m.log_time_ns)  # stable: file order among equal times
     if not complete:
@@ -509,8 +509,17 @@ def summarize(
     er = track.tracking_error_m
     th, th_t = track.thrust_newton, track.thrust_t_s
     counts: dict[str, int] = {}
+    first_last: dict[str, tuple[int, int]] = {}
     for m in msgs:
         counts[m.topic] = counts.get(m.topic, 0) + 1
+        a, _ = first_last.get(m.topic, (m.log_time_ns, m.log_time_ns))
+        first_last[m.topic] = (a, m.log_time_ns)
+
+    def rate_hz(topic: str) -> float:
+        # (count - 1) intervals over the channel's own span: exact for a periodic channel.
+        a, b = first_last[topic]
+        return (counts[topic] - 1) / ((b - a) * 1e-9) if b > a else 0.0
+
     span = max((msgs[-1].log_time_ns - msgs[0].log_time_ns) * 1e-9, 1e-9)
     t_lo = (msgs[0].log_time_ns - log.t0_ns) * 1e-9
     t_hi = (msgs[-1].log_time_ns - log.t0_ns) * 1e-9
@@ -537,7 +546,7 @@ def summarize(
         if track.battery_pct.size
         else None,
         messages_per_channel=tuple(
-            (t, c, c / span) for t, c in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
+            (t, c, rate_hz(t)) for t, c in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
         ),
         has_plan=planned_path_ned_m is not None,
         metadata=dict(log.metadata),

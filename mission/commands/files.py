@@ -38,6 +38,7 @@ __all__ = [
     "plan_from_mission",
     "read_mission_file",
     "register",
+    "weights_json",
 ]
 
 Format = Literal["plan", "waypoints"]
@@ -166,7 +167,7 @@ def read_mission_file(path: str | Path) -> Mission:
         raise InputError(f"{p}: {err}") from None
 
 
-def _weights_json(weights: Any) -> dict[str, Any]:
+def weights_json(weights: Any) -> dict[str, Any]:
     """plan.json's weights block: the paper's 12x12 Q, R, S (state order b, v, a, z)."""
     q_axis = weights.q_matrix()
     eye = np.eye(3)
@@ -230,7 +231,7 @@ def plan_from_mission(
         h_s=config.h_s,
         mass_kg=config.mass_kg,
         gravity_m_s2=config.gravity_m_s2,
-        weights=_weights_json(config.weights),
+        weights=weights_json(config.weights),
         initial_state_ned=np.vstack([ned[0], np.zeros((3, 3))]),
         terminal_rest=config.terminal_rest,
         trajectory=traj,

@@ -1,0 +1,135 @@
+"""``uavmission replay LOG``: summary, plots, CSV and UDP re-streaming of an MCAP or tlog.
+
+The work is done in ``links.replay``; this command only validates the stored plan (with
+``mission.files.planjson``) and wires the options. With no action option it prints the summary.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mission.errors import InputError
+
+__all__ = ["parse_speed", "register"]
+
+
+def parse_speed(text: str) -> float | None:
+    """``--speed``: a positive factor (4 = four times real time) or ``max`` (None)."""
+    if text.strip().lower() == "max":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise InputError(f"--speed {text!r}: use a positive factor (e.g. 4) or max")
+    return v
+
+
+def _planned_path(log: object) -> object:
+    """The plan's trajectory positions from the ``plan.json`` attachment, validated."""
+    from mission.files.planjson import plan_from_dict
+
+    data = getattr(log, "attachments", {}).get("plan.json")
+    if data is None:
+        return None
+    try:
+        doc = plan_from_dict(json.loads(data))
+    except (InputError, ValueError) as err:
+        print(
+            f"note: the attached plan.json is not usable ({err}); no plan comparison",
+            file=sys.stderr,
+        )
+        return None
+    return doc.trajectory.position_ned_m
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``replay`` to the root app."""
+
+    @app.command("replay")
+    def replay_cmd(
+        log_file: Annotated[Path, typer.Argument(help="An MCAP log (fly --log) or a .tlog.")],
+        summary: Annotated[bool, typer.Option("--summary", help="Print the summary.")] = False,
+        plot: Annotated[Path | None, typer.Option(help="Write PNG plots into this folder.")] = None,
+        csv: Annotated[Path | None, typer.Option(help="Write one CSV per channel here.")] = None,
+        udp: Annotated[
+            str | None,
+            typer.Option(help="Re-stream the logged MAVLink to HOST:PORT (e.g. 127.0.0.1:14550)."),
+        ] = None,
+        speed: Annotated[
+            str, typer.Option(help="Re-stream speed factor, or max (no pacing).")
+        ] = "1",
+        start: Annotated[
+            float | None, typer.Option(help="Window start, s after the first message.")
+        ] = None,
+        end: Annotated[
+            float | None, typer.Option(help="Window end, s after the first message.")
+        ] = None,
+        as_json: Annotated[
+            bool, typer.Option("--json", help="Print the summary as JSON instead of text.")
+        ] = False,
+    ) -> None:
+        """Summarise, plot, export or re-stream a flight log (MCAP or MAVLink .tlog)."""
+        from links import replay
+
+        rate = parse_speed(speed)
+        if start is not None and end is not None and end < start:
+            raise InputError(f"--end {end} is before --start {start}")
+        log = replay.open_log(log_file)
+        for n in log.notes:
+            print(f"note: {n}", file=sys.stderr)
+        path = _planned_path(log)
+        do_summary = summary or as_json or (plot is None and csv is None and udp is None)
+        if do_summary:
+            s = replay.summarize(log, start, end, planned_path_ned_m=path)  # type: ignore[arg-type]
+            if as_json:
+                print(json.dumps(s.as_dict(), indent=2, default=list))
+            else:
+                print(replay.summary_text(s), end="")
+        if plot is not None:
+            files = replay.write_plots(log, plot, start, end, planned_path_ned_m=path)  # type: ignore[arg-type]
+            print(f"plots: {', '.join(str(f) for f in files)}")
+        if csv is not None:
+            files = replay.write_csv(log, csv, start, end)
+            print(f"csv: {len(files)} files in {csv}")
+        if udp is not None:
+            _restream(replay, log, udp, rate, start, end)
+
+
+def _restream(
+    replay: object,
+    log: object,
+    udp: str,
+    rate: float | None,
+    start: float | None,
+    end: float | None,
+) -> None:
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn
+
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("[bold]replay[/] {task.fields[where]}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} frames, log t = {task.fields[t]:.1f} s"),
+        console=console,
+        transient=not console.is_terminal,
+    ) as progress:
+        task = progress.add_task("replay", total=None, where=udp, t=0.0)
+
+        def report(sent: int, total: int, t_s: float) -> None:
+            progress.update(task, completed=sent, total=total, t=t_s)
+
+        stats = replay.restream(log, udp, rate, start, end, progress=report)  # type: ignore[attr-defined]
+    speed = "max" if rate is None else f"{rate:g}x"
+    print(
+        f"re-streamed {stats.frames} MAVLink frames ({stats.bytes_sent} bytes, "
+        f"{stats.log_span_s:.2f} s of log) to {udp} in {stats.wall_s:.2f} s at {speed}"
+    )
