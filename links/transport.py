@@ -108,6 +108,8 @@ class UdpEndpoint:
         self._peers: dict[Address, float] = {}
         self._lock = threading.Lock()
         self._closed = False
+        host, port = sock.getsockname()[:2]
+        self._local: Address = (str(host), int(port))
         #: Datagrams sent, datagrams that could not be sent, datagrams received.
         self.sent = 0
         self.send_errors = 0
@@ -167,8 +169,7 @@ class UdpEndpoint:
     @property
     def local_address(self) -> Address:
         """The bound ``(host, port)`` (the ephemeral port is filled in)."""
-        host, port = self._sock.getsockname()[:2]
-        return (str(host), int(port))
+        return self._local
 
     @property
     def remote(self) -> Address | None:

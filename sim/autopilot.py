@@ -292,6 +292,9 @@ class Autopilot:
         self._threads: list[threading.Thread] = []
         self._truth_sink = truth_sink
         self._vehicle_factory = vehicle_factory or self._default_vehicle_factory
+        # Compile (or load from numba's cache) the physics kernel before anything is timed.
+        warm = self._make_vehicle((0.0, 0.0, -5.0), 0.0)
+        warm.step(Setpoint.hold(np.array([0.0, 0.0, -5.0]), 0.0))
         self.vehicle = self._make_vehicle((0.0, 0.0, 0.0), 0.0)
         self.dt_s = float(self.vehicle.dt_s)
         self.commander = Commander(self.params)
