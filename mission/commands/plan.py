@@ -89,6 +89,8 @@ def load_waypoints_file(path: str | Path) -> Waypoints:
         [float(c) for c in rows[0]]
     except ValueError:
         rows = rows[1:]  # header
+    if len({len(r) for r in rows}) > 1:
+        raise InputError(f"{p}: CSV rows must all have 3 (n,e,d) or 4 (n,e,d,t) columns")
     try:
         table = np.array([[float(c) for c in r] for r in rows], dtype=np.float64)
     except ValueError:
