@@ -75,7 +75,7 @@ def _check_qgc_master_and_release(doc: dict) -> None:
             for i, x in enumerate(v):
                 walk(x, f"{path}[{i}]")
 
-    for i, it in enumerate(doc["mission"]["items"]):
+    for i in range(len(doc["mission"]["items"])):
         null_ok.update(f".mission.items[{i}].params[{j}]" for j in range(7))
     null_ok.update(f".mission.plannedHomePosition[{j}]" for j in range(3))
     walk(doc, "")
