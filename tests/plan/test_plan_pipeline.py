@@ -1,0 +1,92 @@
+"""The planning pipeline: the shipped model on the indoor room, and every plan collision-free."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mission.errors import InputError, PlanningError
+from mission.maps import Box, Cylinder, MapSpec, indoor_map, random_map
+from mission.plan.pipeline import DEFAULT_MODEL, plan_on_map
+from mission.plan.simplify import prune_line_of_sight, segment_is_clear
+
+
+def independent_clearance_m(spec: MapSpec, points: np.ndarray) -> np.ndarray:
+    """Oracle: distance to obstacles and walls written out per obstacle kind, per point."""
+    out = np.empty(len(points))
+    lo, hi = np.array(spec.bounds_min_ned_m), np.array(spec.bounds_max_ned_m)
+    for i, p in enumerate(points):
+        best = float(np.min(np.concatenate([p - lo, hi - p])))
+        for ob in spec.obstacles:
+            if isinstance(ob, Box):
+                q = np.clip(p, ob.min_ned_m, ob.max_ned_m)  # closest point of the box
+                best = min(best, float(np.linalg.norm(p - q)))
+            elif isinstance(ob, Cylinder):
+                c = np.array(ob.center_ne_m)
+                r_vec = p[:2] - c
+                r = float(np.linalg.norm(r_vec))
+                ne = c + (r_vec / r * min(r, ob.radius_m) if r > 0 else 0.0)
+                q = np.array([ne[0], ne[1], np.clip(p[2], ob.d_min_m, ob.d_max_m)])
+                best = min(best, float(np.linalg.norm(p - q)))
+        out[i] = best
+    return out
+
+
+def test_shipped_model_plans_the_indoor_room() -> None:
+    assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size <= 5_000_000
+    m = indoor_map()
+    r = plan_on_map(m, m.start_ned_m, m.goal_ned_m, planner="dqn")
+    assert r.verification.ok
+    assert r.planner == "dqn" and r.fallback_reason is None
+    traj = r.result.trajectory
+    assert np.allclose(traj.position_ned_m[0], m.start_ned_m, atol=1e-6)
+    assert np.linalg.norm(traj.position_ned_m[-1] - np.array(m.goal_ned_m)) < 0.01
+    clr = independent_clearance_m(m, traj.position_ned_m)
+    assert clr.min() >= m.vehicle_radius_m - 1e-9
+    exact = plan_on_map(m, m.start_ned_m, m.goal_ned_m, planner="astar")
+    # Issue target: within 5 % of the exact optimum (grid cost, like for like).
+    assert r.grid_cost_ns <= 1.05 * exact.grid_cost_ns
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 999_999), planner=st.sampled_from(["dqn", "astar"]))
+def test_every_returned_plan_is_collision_free(seed: int, planner: str) -> None:
+    spec = random_map(seed, 12, (0.1, 0.3))
+    r = plan_on_map(spec, spec.start_ned_m, spec.goal_ned_m, planner=planner)
+    traj = r.result.trajectory
+    # Resample finer than h by linear interpolation, then check with the oracle.
+    p = traj.position_ned_m
+    mid = 0.5 * (p[1:] + p[:-1])
+    pts = np.vstack([p, mid])
+    assert independent_clearance_m(spec, pts).min() >= spec.vehicle_radius_m - 1e-9
+    assert spec.inside_bounds(pts).all()
+    # Constraint (3): no sample in a blocked cell.
+    blocked = spec.blocked()
+    cells = np.floor((pts - np.array(spec.bounds_min_ned_m)) / spec.resolution_m).astype(int)
+    assert not blocked[cells[:, 0], cells[:, 1], cells[:, 2]].any()
+
+
+def test_pruning_keeps_line_of_sight() -> None:
+    m = indoor_map()
+    r = plan_on_map(m, m.start_ned_m, m.goal_ned_m, planner="astar")
+    centres = m.cell_center(r.grid_path.cells)
+    keep = prune_line_of_sight(m, m.blocked(), centres)
+    assert keep[0] == 0 and keep[-1] == len(centres) - 1 and len(keep) < len(centres)
+    for a, b in itertools.pairwise(keep):
+        assert segment_is_clear(m, m.blocked(), centres[a], centres[b])
+
+
+def test_bad_start_goal_and_unreachable() -> None:
+    m = indoor_map()
+    with pytest.raises(InputError, match="inside an obstacle"):
+        plan_on_map(m, (3.5, 2.5, -1.0), m.goal_ned_m, planner="astar")
+    with pytest.raises(InputError, match="outside the map"):
+        plan_on_map(m, m.start_ned_m, (6.6, 2.2, 1.0), planner="astar")
+    wall = Box((3.9, 0.0, -3.0), (4.1, 6.0, 0.0), name="wall")
+    closed = MapSpec(m.bounds_min_ned_m, m.bounds_max_ned_m, 0.5, (*m.obstacles, wall))
+    with pytest.raises(PlanningError, match="unreachable"):
+        plan_on_map(closed, m.start_ned_m, m.goal_ned_m, planner="dqn")
