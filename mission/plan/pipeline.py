@@ -79,8 +79,12 @@ _MODELS: dict[str, tuple[Any, Any]] = {}
 
 def load_planner_model(path: Path | str | None = None) -> tuple[Any, Any]:
     """Load (and cache) a DQN model file; ``ModelError`` if it is unusable."""
+    import torch
+
     from mission.plan.dqn import load_model  # torch only when the DQN is used
 
+    # Batch-1 inference: one thread is fastest; more threads only contend on a loaded machine.
+    torch.set_num_threads(1)
     p = Path(path) if path is not None else DEFAULT_MODEL
     key = str(p.resolve())
     if key not in _MODELS:
