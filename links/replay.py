@@ -587,7 +587,14 @@ def _protobuf_decoder() -> Callable[[str, bytes, bytes], dict[str, Any] | None] 
             cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
             cache[schema_name] = cls
         msg = cls.FromString(data)
-        return json_format.MessageToDict(msg, preserving_proto_field_name=True)
+        try:  # protobuf >= 5.26: keep zero-valued fields so every row has every column
+            return json_format.MessageToDict(
+                msg, preserving_proto_field_name=True, always_print_fields_with_no_presence=True
+            )
+        except TypeError:
+            return json_format.MessageToDict(
+                msg, preserving_proto_field_name=True, including_default_value_fields=True
+            )
 
     return decode
 
