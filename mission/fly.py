@@ -98,6 +98,7 @@ class FlightPlan:
     origin: GeoOrigin | None = None
     plan_json_bytes: bytes | None = None
     name: str = "plan"
+    cruise_speed_m_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,7 +118,8 @@ class FlightOptions:
     acceptance_radius_m : the offboard approach to the first waypoint, and the mission's
         NAV_WAYPOINT acceptance radius (param2).
     final_hold_s : vehicle seconds to hold the last setpoint before landing.
-    mission_speed_m_s : DO_CHANGE_SPEED of the mission; None = the plan's peak speed.
+    mission_speed_m_s : DO_CHANGE_SPEED of the mission; None = the plan's cruise speed (the
+        speed its time allocation used), else its peak speed.
     log_sent : also log what the ground sends (``/mavlink_tx/*``).
     status : show the live status line (rich) on stderr.
     """
@@ -180,8 +182,10 @@ class FlightSummary:
             )
         else:
             err = (
-                f"path deviation (vs planned path): RMS {self.rms_tracking_error_m:.3f} m, "
-                f"max {self.max_tracking_error_m:.3f} m over {self.tracking_samples} samples"
+                f"path deviation (vs the planned trajectory's path): RMS "
+                f"{self.rms_tracking_error_m:.3f} m, max {self.max_tracking_error_m:.3f} m over "
+                f"{self.tracking_samples} samples; vs the straight waypoint legs: max "
+                f"{self.max_path_deviation_m:.3f} m"
             )
         out = [
             f"outcome: {self.outcome} ({self.mode}, {self.autopilot})",
@@ -649,6 +653,7 @@ class _Session:
         self.t0_vehicle_s: float | None = None  # playback start on the vehicle's clock
         self.track_err: list[float] = []
         self.flight_positions: list[FloatArray] = []
+        self.armed_positions: list[FloatArray] = []
         self.armed_since_s: float | None = None
         self.armed_time_s = 0.0
         self.energy_j = 0.0
@@ -657,6 +662,10 @@ class _Session:
         self.streamer: SetpointStreamer | None = None
         self.current_setpoint: tuple[FloatArray, FloatArray, FloatArray, float] | None = None
         self.last_error_m = math.nan
+        self.watchdog: Callable[[], None] | None = None
+        #: Mission seqs [first waypoint, land) during which the path deviation is measured.
+        self.mission_range: tuple[int, int] | None = None
+        self.startup_allowance_s = 0.0
         link.on_state = self._on_state
 
     # ---- telemetry callback (rx thread) -------------------------------------------------
@@ -673,10 +682,17 @@ class _Session:
                 err = float(np.linalg.norm(p - ref))
                 self.track_err.append(err)
                 sp_pos = ref
-        if self.phase in ("trajectory", "mission", "hold") and tel.armed:
+        in_mission = (
+            self.phase == "mission"
+            and self.mission_range is not None
+            and self.mission_range[0] <= tel.mission_seq < self.mission_range[1]
+        )
+        if (self.phase in ("trajectory", "hold") or in_mission) and tel.armed:
             self.flight_positions.append(p)
             if self.opts.mode == "mission":
                 err = float(path_deviation_m(p[None, :], self.path_local)[0])
+        if tel.armed and self.phase in ("trajectory", "hold", "mission", "landing"):
+            self.armed_positions.append(p)
         if err is not None:
             self.last_error_m = err
         # Armed time and battery energy, on the vehicle's clock.
@@ -723,6 +739,8 @@ class _Session:
             armed = "ARMED" if tel.armed else "disarmed"
             seq = tel.mission_seq
         t = link.vehicle_time_s()
+        if not math.isfinite(t):
+            t = 0.0
         tt = (
             ""
             if self.t0_vehicle_s is None or not math.isfinite(t)
@@ -736,6 +754,8 @@ class _Session:
         )
 
     def check_link(self) -> None:
+        if self.watchdog is not None:
+            self.watchdog()
         s = self.link.silence_s()
         if s > self.opts.link_timeout_s and math.isfinite(s):
             raise FlightError(
@@ -768,8 +788,10 @@ class _Session:
     # ---- connection and health ----------------------------------------------------------
     def connect(self) -> None:
         link = self.link
-        deadline = time.monotonic() + self.opts.connect_timeout_s
+        deadline = time.monotonic() + self.opts.connect_timeout_s + self.startup_allowance_s
         while link.target is None or link.tel.heartbeat_count == 0:
+            if self.watchdog is not None:
+                self.watchdog()
             if time.monotonic() > deadline:
                 host, port = link.endpoint.local_address
                 remote = link.endpoint.remote
@@ -1109,7 +1131,7 @@ class _Session:
             raise InputError("every waypoint must be at least 0.3 m above home to fly a mission")
         m = mission_from_path(*tel.home_lla, rows, end="land", firmware_type=tel.autopilot)
         items = list(m.items)
-        speed = self.opts.mission_speed_m_s
+        speed = self.opts.mission_speed_m_s or self.plan.cruise_speed_m_s
         if speed is None:
             vmax = float(np.max(np.linalg.norm(self.traj.velocity_ned_m_s, axis=1)))
             speed = max(0.5, vmax)
@@ -1117,23 +1139,31 @@ class _Session:
         items = [
             replace(it, param2=radius) if it.command == MavCmd.NAV_WAYPOINT else it for it in items
         ]
-        # Fly at the plan's speed, not the autopilot's cruise (PX4 5 m/s): right after takeoff.
-        items.insert(
-            1,
-            MissionItem(
-                MavCmd.DO_CHANGE_SPEED,
-                MavFrame.MISSION,
-                1.0,
-                float(speed),
-                -1.0,
-                0.0,
-                0.0,
-                0.0,
-                math.nan,
-            ),
+        # Fly at the plan's speed, not the autopilot's cruise (PX4 5 m/s): right after takeoff,
+        # then the first waypoint itself (a multicopter's NAV_TAKEOFF climbs vertically where
+        # it stands, which need not be above the plan's first waypoint).
+        first = MissionItem(
+            MavCmd.NAV_WAYPOINT, items[0].frame, 0.0, radius, 0.0, math.nan, *rows[0]
         )
+        speed_item = MissionItem(
+            MavCmd.DO_CHANGE_SPEED,
+            MavFrame.MISSION,
+            1.0,
+            float(speed),
+            -1.0,
+            0.0,
+            0.0,
+            0.0,
+            math.nan,
+        )
+        items[1:1] = [speed_item, first]
         m = replace(m, items=tuple(items))
-        return list(upload_items(m, "ardupilot" if self.ardupilot else "px4"))
+        out = list(upload_items(m, "ardupilot" if self.ardupilot else "px4"))
+        offset = len(out) - len(items)  # ArduPilot's home row
+        # Measure from the first waypoint reached (its successor current) until the land item
+        # becomes current: the legs of the plan, not the climb or the way to its start.
+        self.mission_range = (offset + 3, offset + len(items) - 1)
+        return out
 
     def upload_mission(self, items: Sequence[Any]) -> None:
         link = self.link
@@ -1260,16 +1290,16 @@ class _Session:
             flight_time = self.armed_time_s + tel.position_time_s - self.armed_since_s
         else:
             flight_time = self.armed_time_s
-        if self.opts.mode == "offboard":
-            errs = np.asarray(self.track_err)
-        else:
-            pts = np.asarray(self.flight_positions).reshape(-1, 3)
-            errs = path_deviation_m(pts, self.path_local) if pts.size else np.zeros(0)
         pts = np.asarray(self.flight_positions).reshape(-1, 3)
-        dev = path_deviation_m(pts, self.path_local) if pts.size else np.zeros(0)
-        if pts.size:
+        # Offboard: against the trajectory (it was commanded); mission: against the straight
+        # waypoint legs (what a mission flies).
+        dev_path = path_deviation_m(pts, self.path_local) if pts.size else np.zeros(0)
+        dev_legs = path_deviation_m(pts, self.waypoints_local) if pts.size else np.zeros(0)
+        errs = np.asarray(self.track_err) if self.opts.mode == "offboard" else dev_path
+        around = np.asarray(self.armed_positions).reshape(-1, 3)
+        if around.size:
             miss = tuple(
-                float(np.min(np.linalg.norm(pts - w, axis=1))) for w in self.waypoints_local
+                float(np.min(np.linalg.norm(around - w, axis=1))) for w in self.waypoints_local
             )
         else:
             miss = ()
@@ -1288,7 +1318,7 @@ class _Session:
             flight_time_s=float(flight_time),
             rms_tracking_error_m=float(np.sqrt(np.mean(errs**2))) if errs.size else math.nan,
             max_tracking_error_m=float(np.max(errs)) if errs.size else math.nan,
-            max_path_deviation_m=float(np.max(dev)) if dev.size else math.nan,
+            max_path_deviation_m=float(np.max(dev_legs)) if dev_legs.size else math.nan,
             waypoint_miss_m=miss,
             tracking_samples=int(errs.size),
             peak_thrust_newton=float(thrust),
@@ -1316,13 +1346,18 @@ def fly(
     endpoint: UdpEndpoint | None = None,
     vehicle_description: str = "",
     on_summary: Callable[[FlightSummary], None] | None = None,
+    watchdog: Callable[[], None] | None = None,
+    startup_allowance_s: float = 0.0,
 ) -> FlightSummary:
     """Fly ``plan`` against the vehicle at ``url`` (MAVSDK-style URL), logging to ``log_path``.
 
     ``endpoint`` may be an already bound endpoint (the CLI binds first, then starts the
-    built-in vehicle pointing at it). Returns the summary of a completed flight; raises
-    ``FlightError`` (or ``FlightInterrupted``) otherwise, after calling ``on_summary`` with
-    what was measured up to the failure. The log is closed in every case.
+    built-in vehicle pointing at it). ``watchdog`` is called in every wait loop and may raise
+    (the CLI uses it to notice a child vehicle that died); ``startup_allowance_s`` extends the
+    wait for the first HEARTBEAT (a child process needs time to import and compile). Returns
+    the summary of a completed flight; raises ``FlightError`` (or ``FlightInterrupted``)
+    otherwise, after calling ``on_summary`` with what was measured up to the failure. The log
+    is closed in every case.
     """
     opts = options or FlightOptions()
     opts.validate()
@@ -1339,6 +1374,8 @@ def fly(
     )
     link = VehicleLink(ep, logger, clock_rate=opts.clock_rate, log_sent=opts.log_sent)
     session = _Session(link, plan, opts, logger)
+    session.watchdog = watchdog
+    session.startup_allowance_s = startup_allowance_s
     link.start()
     outcome = "completed"
     try:

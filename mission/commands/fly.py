@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-import os
 import re
 import signal
 import subprocess
@@ -131,7 +130,12 @@ def _load_plan(path: Path) -> Any:
         origin=doc.origin,
         plan_json_bytes=path.read_bytes(),
         name=path.stem,
+        cruise_speed_m_s=_positive(doc.generator.get("speed_m_s")),
     )
+
+
+def _positive(x: Any) -> float | None:
+    return float(x) if isinstance(x, int | float) and math.isfinite(x) and x > 0 else None
 
 
 def _timestamp() -> str:
@@ -153,8 +157,8 @@ class BuiltinVehicle:
             "--speed",
             f"{speed:g}",
         ]
-        extra = _sim_options(plan_path, log_dir / f"{stem}-vehicle.mcap")
-        cmd += extra
+        self.log_path = log_dir / f"{stem}-vehicle.mcap"
+        cmd += _sim_options(self.log_path)
         self.output_path = log_dir / f"{stem}-vehicle.txt"
         self._out = open(self.output_path, "w")  # closed in stop()
         self.cmd = cmd
@@ -191,25 +195,11 @@ class BuiltinVehicle:
         self._out.close()
 
 
-def _sim_options(plan_path: Path, vehicle_log: Path) -> list[str]:
-    """Options the built-in vehicle understands (asked from its own --help, so a vehicle
-    without them still starts): start above the plan's first waypoint, ground-truth log."""
-    try:
-        out = subprocess.run(
-            [sys.executable, "-m", "mission", "sim", "--help"],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            env={**os.environ, "COLUMNS": "200"},
-        ).stdout
-    except (OSError, subprocess.TimeoutExpired):
-        return []
-    opts: list[str] = []
-    if "--log" in out:
-        opts += ["--log", str(vehicle_log)]
-    if "--plan" in out:
-        opts += ["--plan", str(plan_path)]
-    return opts
+def _sim_options(vehicle_log: Path) -> list[str]:
+    """The built-in vehicle's options for a private loopback flight: no ground-station link
+    (nothing goes to QGroundControl's 14550), an ephemeral local port (no clash with another
+    vehicle on 14580), and its ground-truth log beside the flight log."""
+    return ["--gcs", "none", "--bind", "127.0.0.1:0", "--log", str(vehicle_log)]
 
 
 def register(app: typer.Typer) -> None:
@@ -330,6 +320,8 @@ def register(app: typer.Typer) -> None:
                 endpoint=endpoint,
                 vehicle_description=desc,
                 on_summary=_print_summary,
+                watchdog=vehicle.check_alive if vehicle is not None else None,
+                startup_allowance_s=60.0 if vehicle is not None else 0.0,
             )
         except FlightError:
             if vehicle is not None:
