@@ -31,8 +31,9 @@ class ControllerGains:
     eps_psi : regulariser added to Psi^T L Psi [N m rad/s]. The Hoelder damping
         L Psi/(Psi^T L Psi)^(1-1/p) has unbounded gain as Psi -> 0; sampled, and behind motor
         lag, that gain chatters (x500 hover drifted 2.4 cm from the asymmetric motor lag
-        rectifying the chatter). The default, mean(diag L) (1e-3 rad/s)^2, caps it: the law is
-        finite-time down to |Psi| ~ 1e-3 rad/s and exponential below.
+        rectifying the chatter). The default, mean(diag L) psi0^2, caps it: the law is
+        finite-time down to |Psi| ~ psi0 and exponential below (psi0 = 1e-3 rad/s, 1e-2 for
+        airframes with motor time constants above 10 ms; see ``for_airframe``).
     tilt_max_rad : limit on the thrust direction's tilt (safety, PX4-like; not in eq. 25).
     position_error_max_m : the position error fed to eq. 25 is clipped to this norm (safety).
     min_vertical_thrust_fraction : F_d's down component is kept >= this times m g, so the
@@ -75,6 +76,12 @@ class ControllerGains:
         L = 20^p Jbar^(p-1) J (J-scaled, SIM_NOTES §1.3)."""
         m = airframe.mass_kg
         J = airframe.inertia
+        # Regulariser scales |s| ~ s0 and |Psi| ~ psi0 below which the Hoelder gains stop
+        # growing. A slow motor (x500: 12.5/25 ms) cannot follow the growing gain: measured on
+        # the 1 m helix at 200 Hz, s0 = 1e-4 chattered to 14.7 mm steady error, s0 = 1e-3,
+        # psi0 = 1e-2 gives 2.1 mm; vehicles without slow motors keep the tiny values.
+        slow_motor = max(airframe.motor_time_constant_up_s, airframe.motor_time_constant_down_s)
+        s0, psi0 = (1e-3, 1e-2) if slow_motor > 0.01 else (1e-4, 1e-3)
         jbar = float(np.mean(np.diag(J)))
         L = (20.0**p) * jbar ** (p - 1.0) * J
         return ControllerGains(
@@ -84,5 +91,6 @@ class ControllerGains:
             kappa=kappa,
             k_p=2.0 * jbar,
             L_nm=tuple(tuple(float(x) for x in row) for row in L),
-            eps_psi=float(np.mean(np.diag(L))) * 1e-6,
+            eps_s=s0**2,
+            eps_psi=float(np.mean(np.diag(L))) * psi0**2,
         )
