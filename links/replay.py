@@ -51,7 +51,9 @@ __all__ = [
     "Summary",
     "open_log",
     "parse_udp_target",
+    "align_to_plan",
     "planned_path_from_plan_json",
+    "planned_trajectory_from_plan_json",
     "restream",
     "summarize",
     "write_csv",
@@ -315,6 +317,9 @@ class Summary:
     tracking_max_m: float | None
     path_deviation_rms_m: float | None
     path_deviation_max_m: float | None
+    plan_time_offset_s: float | None  # when the plan's t = 0 was, in log seconds
+    plan_error_rms_m: float | None  # |p(t) - plan(t - offset)|
+    plan_error_max_m: float | None
     thrust_mean_newton: float | None
     thrust_max_newton: float | None
     thrust_rms_newton: float | None
@@ -437,8 +442,10 @@ def extract_track(messages: Sequence[LogMessage], t0_ns: int) -> Track:
     )
 
 
-def planned_path_from_plan_json(data: bytes) -> FloatArray | None:
-    """The planned trajectory's positions (K, 3) NED from plan.json bytes (waypoints if none)."""
+def planned_trajectory_from_plan_json(
+    data: bytes,
+) -> tuple[FloatArray | None, FloatArray] | None:
+    """(t_s or None, positions (K, 3) NED) of plan.json's trajectory (its waypoints if none)."""
     try:
         doc = json.loads(data)
     except ValueError:
@@ -447,15 +454,49 @@ def planned_path_from_plan_json(data: bytes) -> FloatArray | None:
         return None
     traj = doc.get("trajectory")
     pts = traj.get("position") if isinstance(traj, dict) else None
+    t = traj.get("t") if isinstance(traj, dict) else None
     if not pts:
-        pts = doc.get("waypoints")
+        pts, t = doc.get("waypoints"), None
     try:
         a = np.asarray(pts, dtype=np.float64)
+        ta = None if t is None else np.asarray(t, dtype=np.float64)
     except (TypeError, ValueError):
         return None
     if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] == 0:
         return None
-    return a
+    if ta is not None and (ta.shape != (a.shape[0],) or np.any(np.diff(ta) <= 0)):
+        ta = None
+    return ta, a
+
+
+def planned_path_from_plan_json(data: bytes) -> FloatArray | None:
+    """The planned trajectory's positions (K, 3) NED from plan.json bytes (waypoints if none)."""
+    got = planned_trajectory_from_plan_json(data)
+    return None if got is None else got[1]
+
+
+def align_to_plan(
+    t_s: FloatArray, position_ned_m: FloatArray, plan_t_s: FloatArray, plan_ned_m: FloatArray
+) -> tuple[float, FloatArray]:
+    """Time offset tau of the plan's clock in the log, and the error |p(t) - plan(t - tau)|.
+
+    The log does not say when the plan's t = 0 was (setpoints may stream before the mode
+    switch), so tau is the offset that minimises the RMS error: a 0.05 s grid over every offset
+    that overlaps the plan with the flight, refined on a 1 ms grid around the best. The plan is
+    held at its ends outside [0, T] (the vehicle waits at the start, hovers at the end).
+    """
+
+    def rms(tau: float) -> float:
+        q = np.column_stack([np.interp(t_s - tau, plan_t_s, plan_ned_m[:, i]) for i in range(3)])
+        return float(np.sqrt(np.mean(np.sum((position_ned_m - q) ** 2, axis=1))))
+
+    lo, hi = float(t_s[0] - plan_t_s[-1]), float(t_s[-1] - plan_t_s[0])
+    grid = np.arange(lo, hi + 0.05, 0.05)
+    best = float(grid[int(np.argmin([rms(x) for x in grid]))])
+    fine = np.arange(best - 0.05, best + 0.0505, 0.001)
+    tau = float(fine[int(np.argmin([rms(x) for x in fine]))])
+    q = np.column_stack([np.interp(t_s - tau, plan_t_s, plan_ned_m[:, i]) for i in range(3)])
+    return tau, np.linalg.norm(position_ned_m - q, axis=1)
 
 
 def distance_to_polyline(points: FloatArray, polyline: FloatArray) -> FloatArray:
@@ -483,6 +524,7 @@ def summarize(
     start_s: float | None = None,
     end_s: float | None = None,
     planned_path_ned_m: FloatArray | None = None,
+    planned_t_s: FloatArray | None = None,
 ) -> Summary:
     """Summary of the log (or of [start_s, end_s] seconds from its first message).
 
@@ -499,8 +541,14 @@ def summarize(
         )
     track = extract_track(msgs, log.t0_ns)
     if planned_path_ned_m is None and "plan.json" in log.attachments:
-        planned_path_ned_m = planned_path_from_plan_json(log.attachments["plan.json"])
+        got = planned_trajectory_from_plan_json(log.attachments["plan.json"])
+        if got is not None:
+            planned_t_s, planned_path_ned_m = got
     p = track.position_ned_m
+    offset = plan_rms = plan_max = None
+    if planned_path_ned_m is not None and planned_t_s is not None and len(p) > 1:
+        offset, plan_err = align_to_plan(track.t_s, p, planned_t_s, planned_path_ned_m)
+        plan_rms, plan_max = float(np.sqrt(np.mean(plan_err**2))), float(np.max(plan_err))
     distance = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else None
     dev_rms = dev_max = None
     if planned_path_ned_m is not None and len(p):
@@ -537,6 +585,9 @@ def summarize(
         tracking_max_m=float(np.max(er)) if er.size else None,
         path_deviation_rms_m=dev_rms,
         path_deviation_max_m=dev_max,
+        plan_time_offset_s=offset,
+        plan_error_rms_m=plan_rms,
+        plan_error_max_m=plan_max,
         thrust_mean_newton=float(np.mean(th)) if th.size else None,
         thrust_max_newton=float(np.max(th)) if th.size else None,
         thrust_rms_newton=float(np.sqrt(np.mean(th**2))) if th.size else None,
@@ -658,6 +709,7 @@ def write_plots(
     start_s: float | None = None,
     end_s: float | None = None,
     planned_path_ned_m: FloatArray | None = None,
+    planned_t_s: FloatArray | None = None,
 ) -> list[Path]:
     """PNG plots: 3D path vs plan, error over time, thrust over time (those the log allows)."""
     import matplotlib
@@ -670,7 +722,9 @@ def write_plots(
     msgs = log.window(start_s, end_s)
     track = extract_track(msgs, log.t0_ns)
     if planned_path_ned_m is None and "plan.json" in log.attachments:
-        planned_path_ned_m = planned_path_from_plan_json(log.attachments["plan.json"])
+        got = planned_trajectory_from_plan_json(log.attachments["plan.json"])
+        if got is not None:
+            planned_t_s, planned_path_ned_m = got
     written: list[Path] = []
     p = track.position_ned_m
 
@@ -703,6 +757,9 @@ def write_plots(
     ax.set_ylabel("error [m]")
     ax.set_title("tracking error")
     ax.grid(True, alpha=0.3)
+    if planned_path_ned_m is not None and planned_t_s is not None and len(p) > 1:
+        tau, e = align_to_plan(track.t_s, p, planned_t_s, planned_path_ned_m)
+        ax.plot(track.t_s, e, label=f"error vs plan (plan t=0 at {tau:.2f} s)")
     if ax.lines:
         ax.legend()
     else:
@@ -841,6 +898,12 @@ def summary_text(s: Summary) -> str:
     print(
         f"deviation from planned path: rms {f(s.path_deviation_rms_m, 'm')}, "
         f"max {f(s.path_deviation_max_m, 'm')}{plan}",
+        file=buf,
+    )
+    print(
+        f"tracking error vs the plan (time-aligned, plan t=0 at "
+        f"{f(s.plan_time_offset_s, 's')}): rms {f(s.plan_error_rms_m, 'm')}, "
+        f"max {f(s.plan_error_max_m, 'm')}",
         file=buf,
     )
     print(

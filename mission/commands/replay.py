@@ -10,7 +10,7 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -32,13 +32,16 @@ def parse_speed(text: str) -> float | None:
     return v
 
 
-def _planned_path(log: object) -> object:
-    """The plan's trajectory positions from the ``plan.json`` attachment, validated."""
+def _planned(log: Any) -> tuple[Any, Any]:
+    """(t_s, positions) of the plan's trajectory from the ``plan.json`` attachment, validated.
+
+    An attachment ``mission.files.planjson`` rejects is dropped (no plan comparison, a note).
+    """
     from mission.files.planjson import plan_from_dict
 
-    data = getattr(log, "attachments", {}).get("plan.json")
+    data = log.attachments.get("plan.json")
     if data is None:
-        return None
+        return None, None
     try:
         doc = plan_from_dict(json.loads(data))
     except (InputError, ValueError) as err:
@@ -46,8 +49,9 @@ def _planned_path(log: object) -> object:
             f"note: the attached plan.json is not usable ({err}); no plan comparison",
             file=sys.stderr,
         )
-        return None
-    return doc.trajectory.position_ned_m
+        del log.attachments["plan.json"]
+        return None, None
+    return doc.trajectory.t_s, doc.trajectory.position_ned_m
 
 
 def register(app: typer.Typer) -> None:
@@ -85,16 +89,16 @@ def register(app: typer.Typer) -> None:
         log = replay.open_log(log_file)
         for n in log.notes:
             print(f"note: {n}", file=sys.stderr)
-        path = _planned_path(log)
+        plan_t, plan_p = _planned(log)
         do_summary = summary or as_json or (plot is None and csv is None and udp is None)
         if do_summary:
-            s = replay.summarize(log, start, end, planned_path_ned_m=path)  # type: ignore[arg-type]
+            s = replay.summarize(log, start, end, plan_p, plan_t)
             if as_json:
                 print(json.dumps(s.as_dict(), indent=2, default=list))
             else:
                 print(replay.summary_text(s), end="")
         if plot is not None:
-            files = replay.write_plots(log, plot, start, end, planned_path_ned_m=path)  # type: ignore[arg-type]
+            files = replay.write_plots(log, plot, start, end, plan_p, plan_t)
             print(f"plots: {', '.join(str(f) for f in files)}")
         if csv is not None:
             files = replay.write_csv(log, csv, start, end)

@@ -31,6 +31,7 @@ INDOOR_WAYPOINTS = [
 ]
 BOOT_MS0 = 10_000  # the vehicle booted 10 s before the log starts
 OFFSET_D_M = 0.1  # flown path = plan + 0.1 m down
+PLAN_START_S = 1.013  # the plan's t = 0, in s after the first message (off the 0.05 s grid)
 
 
 def make_plan_bytes() -> bytes:
@@ -115,9 +116,9 @@ class TestFlight:
 
 
 def _mode_at(t_s: float, duration_s: float) -> FlightMode:
-    if t_s < 1.0:
+    if t_s < PLAN_START_S:
         return FlightMode.POSCTL
-    if t_s < duration_s - 1.0:
+    if t_s < duration_s - PLAN_START_S:
         return FlightMode.OFFBOARD
     return FlightMode.LAND
 
@@ -138,12 +139,13 @@ def write_test_flight(
     tp = np.array(plan["trajectory"]["t"])
     pp = np.array(plan["trajectory"]["position"])
     fp = np.array(plan["trajectory"]["thrust"])
-    duration = float(tp[-1]) if duration_s is None else duration_s
+    duration = float(tp[-1]) + 2 * PLAN_START_S if duration_s is None else duration_s
     n = round(duration * rate_hz) + 1
     t = np.arange(n) / rate_hz
-    pos = np.column_stack([np.interp(t, tp, pp[:, i]) for i in range(3)])
+    # The vehicle waits PLAN_START_S at the start, flies the plan, then hovers at its end.
+    pos = np.column_stack([np.interp(t - PLAN_START_S, tp, pp[:, i]) for i in range(3)])
     pos[:, 2] += OFFSET_D_M
-    thrust = np.interp(t, tp, fp)
+    thrust = np.interp(t - PLAN_START_S, tp, fp)
     err = np.full(n, OFFSET_D_M)
     battery = 100.0 - 10.0 * t / max(duration, 1e-9)
 

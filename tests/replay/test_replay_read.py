@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
-from replay_testlogs import OFFSET_D_M, write_test_flight, write_test_tlog
+from replay_testlogs import OFFSET_D_M, PLAN_START_S, write_test_flight, write_test_tlog
 from scipy.integrate import trapezoid
 from scipy.spatial import cKDTree
 
@@ -73,6 +73,10 @@ def test_summary_against_independent_computations(flight) -> None:
     assert s.path_deviation_max_m == pytest.approx(d_ref.max(), abs=1e-3)
     assert s.path_deviation_rms_m == pytest.approx(np.sqrt(np.mean(d_ref**2)), abs=1e-3)
     assert 0.05 < s.path_deviation_max_m <= OFFSET_D_M + 1e-9
+    # Time alignment against the plan finds when the plan started; the error is then the offset.
+    assert s.plan_time_offset_s == pytest.approx(PLAN_START_S, abs=1e-3)
+    assert s.plan_error_rms_m == pytest.approx(OFFSET_D_M, abs=1e-3)
+    assert s.plan_error_max_m == pytest.approx(OFFSET_D_M, abs=5e-3)
     f = flight.thrust_newton
     assert s.thrust_max_newton == pytest.approx(f.max())
     assert s.thrust_mean_newton == pytest.approx(f.mean())
