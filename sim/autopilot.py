@@ -735,11 +735,10 @@ class Autopilot:
                     name == "HEARTBEAT" and now_wall - link.last_heartbeat_wall_s >= 1.0
                 )
                 if t + 1e-9 >= due or heartbeat_wall_due:
-                    # Next due on the vehicle clock; skip missed slots instead of bursting.
+                    # Next due on the vehicle clock, keeping the phase (a late pass sends the
+                    # slot late rather than dropping it); after a long stall, restart the phase.
                     link.next_due_s[name] = (
-                        max(due + interval, t + 0.5 * interval)
-                        if t - due < interval
-                        else t + interval
+                        due + interval if t - due < 5.0 * interval else t + interval
                     )
                     msg = self._build(name, link.codec, snap)
                     if msg is not None:
