@@ -256,6 +256,7 @@ class Mission:
     fence, rally_points_deg : geofence and rally points (lat, lon, alt relative to home).
     firmware_type, vehicle_type : MAV_AUTOPILOT (12 PX4, 3 ArduPilot) and MAV_TYPE (2 quad).
     cruise_speed_m_s, hover_speed_m_s : QGC's plan-level speeds (used for time estimates).
+    global_plan_altitude_mode : QGC's plan-level altitude mode (1 relative, 0 mixed, ...).
     """
 
     home_lat_deg: float
@@ -268,6 +269,7 @@ class Mission:
     vehicle_type: int = 2
     cruise_speed_m_s: float = 15.0
     hover_speed_m_s: float = 5.0
+    global_plan_altitude_mode: int = 1
 
 
 # --- PX4 rules ---------------------------------------------------------------------------------

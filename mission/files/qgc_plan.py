@@ -137,7 +137,7 @@ def write_plan_file(mission: Mission) -> str:
         "mission": {
             "cruiseSpeed": _num(mission.cruise_speed_m_s, 3),
             "firmwareType": int(mission.firmware_type),
-            "globalPlanAltitudeMode": 1,
+            "globalPlanAltitudeMode": int(mission.global_plan_altitude_mode),
             "hoverSpeed": _num(mission.hover_speed_m_s, 3),
             "items": [_item_json(it, i + 1) for i, it in enumerate(mission.items)],
             "plannedHomePosition": [
@@ -358,7 +358,7 @@ def read_plan_file(text: str) -> Mission:
     vehicle = _get(mission, "vehicleType", "mission", "double", required=False)
     cruise = _get(mission, "cruiseSpeed", "mission", "double", required=False)
     hover = _get(mission, "hoverSpeed", "mission", "double", required=False)
-    _get(mission, "globalPlanAltitudeMode", "mission", "double", required=False)
+    alt_mode = _get(mission, "globalPlanAltitudeMode", "mission", "double", required=False)
 
     items: list[MissionItem] = []
     jump_ids: list[int] = []
@@ -409,4 +409,5 @@ def read_plan_file(text: str) -> Mission:
         vehicle_type=int(vehicle) if vehicle is not None else 2,
         cruise_speed_m_s=float(cruise) if cruise is not None else 15.0,
         hover_speed_m_s=float(hover) if hover is not None else 5.0,
+        global_plan_altitude_mode=int(alt_mode) if alt_mode is not None else 1,
     )

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from mission.cli import app
 from mission.files.mission_items import flight_path, px4_refusal
 from mission.files.planjson import read_plan
-from mission.files.qgc_plan import read_plan_file
+from mission.files.qgc_plan import read_plan_file, write_plan_file
 from mission.files.wpl import read_wpl
 
 runner = CliRunner()
@@ -156,3 +156,26 @@ def test_wpl_reader_agrees_with_pymavlink(shared_dir: Path) -> None:
         w = ref.wp(i)
         assert (w.command, w.frame) == (it.command, it.frame)
         assert (w.x, w.y, w.z) == pytest.approx((it.x_lat_deg, it.y_lon_deg, it.z_alt_m))
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "qgc_simple_square.plan",
+        "qgc_PX4SITL-PX4-MultiRotor.plan",
+        "qgc_ArduPilotSITL-ArduCopter.plan",
+    ],
+)
+def test_rewriting_qgc_files_reproduces_them(shared_dir: Path, name: str) -> None:
+    """Oracle: QGC's own files survive read -> write unchanged (every key, null and number)."""
+    text = _qgc(shared_dir, name).read_text()
+    assert json.loads(write_plan_file(read_plan_file(text))) == json.loads(text)
+
+
+def test_rewriting_the_geofence_file_keeps_it_up_to_precision(shared_dir: Path) -> None:
+    text = _qgc(shared_dir, "qgc_geofence_home_base.plan").read_text()
+    a, b = json.loads(text), json.loads(write_plan_file(read_plan_file(text)))
+    assert b["rallyPoints"] == {"points": [], "version": 2}  # version 1 would be ignored by QGC
+    pa, pb = a["geoFence"]["polygons"], b["geoFence"]["polygons"]
+    assert [p["inclusion"] for p in pa] == [p["inclusion"] for p in pb]
+    assert np.abs(np.array([p["polygon"] for p in pa]) - [p["polygon"] for p in pb]).max() <= 5e-9
