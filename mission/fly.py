@@ -298,7 +298,9 @@ class VehicleLink:
         if anchor is None:
             return math.nan
         boot_s, mono = anchor
-        return boot_s + (time.monotonic() - mono) * self.clock_rate
+        # Extrapolate at most 1 s of wall time: a silent vehicle's clock is not known to run
+        # (so a lost link freezes the trajectory instead of playing it into the void).
+        return boot_s + min(time.monotonic() - mono, 1.0) * self.clock_rate
 
     def silence_s(self) -> float:
         """Seconds since anything arrived from the vehicle (inf before the first message)."""
@@ -372,6 +374,11 @@ class VehicleLink:
             if command in mavlink.enums["MAV_CMD"]
             else command
         )
+        silence = self.silence_s()
+        if silence > 1.5:
+            raise FlightError(
+                f"link lost: nothing from the vehicle for {silence:.1f} s (no answer to {name})"
+            )
         raise FlightError(
             f"the vehicle did not acknowledge {name} after {retries} tries; check the link"
         )
@@ -622,12 +629,12 @@ class _Status:
                 self._live.start()
             self._console = console
 
-    def show(self, text: str) -> None:
+    def show(self, text: str, force: bool = False) -> None:
         if not self.enabled:
             return
         if self._live is not None:
             self._live.update(text)
-        elif time.monotonic() - self._last_plain >= 2.0:
+        elif force or time.monotonic() - self._last_plain >= 2.0:
             self._last_plain = time.monotonic()
             print(text, file=sys.stderr, flush=True)
 
@@ -646,7 +653,8 @@ class _Session:
         self.opts = opts
         self.logger = logger
         self.status = _Status(opts.status)
-        self.phase = "connecting"
+        self.on_phase: Callable[[str], None] | None = None
+        self._phase = "connecting"
         self.traj = plan.trajectory
         self.path_local = plan.trajectory.position_ned_m
         self.waypoints_local = plan.waypoints_ned_m
@@ -667,6 +675,20 @@ class _Session:
         self.mission_range: tuple[int, int] | None = None
         self.startup_allowance_s = 0.0
         link.on_state = self._on_state
+
+    @property
+    def phase(self) -> str:
+        """What the session is doing: connecting, health, arming, takeoff, approach,
+        trajectory, hold, upload, mission, landing."""
+        return self._phase
+
+    @phase.setter
+    def phase(self, value: str) -> None:
+        self._phase = value
+        if self.on_phase is not None:
+            self.on_phase(value)
+        # Without a terminal the status is a plain line every 2 s, and one at each phase.
+        self.status.show(self._status_text(), force=True)
 
     # ---- telemetry callback (rx thread) -------------------------------------------------
     def _on_state(self, link: VehicleLink, msg: Any) -> None:
@@ -1348,6 +1370,7 @@ def fly(
     on_summary: Callable[[FlightSummary], None] | None = None,
     watchdog: Callable[[], None] | None = None,
     startup_allowance_s: float = 0.0,
+    on_phase: Callable[[str], None] | None = None,
 ) -> FlightSummary:
     """Fly ``plan`` against the vehicle at ``url`` (MAVSDK-style URL), logging to ``log_path``.
 
@@ -1357,7 +1380,7 @@ def fly(
     wait for the first HEARTBEAT (a child process needs time to import and compile). Returns
     the summary of a completed flight; raises ``FlightError`` (or ``FlightInterrupted``)
     otherwise, after calling ``on_summary`` with what was measured up to the failure. The log
-    is closed in every case.
+    is closed in every case. ``on_phase`` is called with each new phase name.
     """
     opts = options or FlightOptions()
     opts.validate()
@@ -1375,6 +1398,7 @@ def fly(
     link = VehicleLink(ep, logger, clock_rate=opts.clock_rate, log_sent=opts.log_sent)
     session = _Session(link, plan, opts, logger)
     session.watchdog = watchdog
+    session.on_phase = on_phase
     session.startup_allowance_s = startup_allowance_s
     link.start()
     outcome = "completed"

@@ -158,32 +158,31 @@ def test_cli_without_a_vehicle_times_out_clearly(tmp_path: Path, free_udp_port: 
         (["--udp", "--speed", "0"], "--speed must be within"),
         (["--udp", "bogus://1.2.3.4:5"], "unsupported connection URL"),
         (["--udp", "127.0.0.1:notaport"], "bad address"),
+        (["127.0.0.1:14540"], "needs --udp in front of it"),
         ([], "say how to reach the vehicle"),
         (["--udp", "--log", "x.txt"], "--log must end in .mcap"),
     ],
 )
-def test_cli_bad_input_is_one_line_exit_2(tmp_path: Path, args, message) -> None:
+def test_cli_bad_input_is_one_line_exit_2(tmp_path: Path, monkeypatch, args, message) -> None:
+    from typer.testing import CliRunner
+
+    from mission.cli import app
+
     plan = write_short_plan(tmp_path / "plan.json")
-    out = subprocess.run(
-        [*UAVMISSION, "fly", str(plan), *args],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert out.returncode == 2, (out.stdout, out.stderr)
-    lines = out.stderr.strip().splitlines()
-    assert lines[-1].startswith("error: ") and message in lines[-1], out.stderr
-    assert "Traceback" not in out.stderr
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(app, ["fly", str(plan), *args])
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert lines[-1].startswith("error: ") and message in lines[-1], result.stderr
+    assert result.exception is None or isinstance(result.exception, SystemExit)
 
 
-def test_cli_missing_plan_file(tmp_path: Path) -> None:
-    out = subprocess.run(
-        [*UAVMISSION, "fly", str(tmp_path / "none.json"), "--udp"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert out.returncode == 2
-    assert "does not exist" in out.stderr.strip().splitlines()[-1]
+def test_cli_missing_plan_file(tmp_path: Path, monkeypatch) -> None:
+    from typer.testing import CliRunner
+
+    from mission.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(app, ["fly", str(tmp_path / "none.json"), "--udp"])
+    assert result.exit_code == 2
+    assert "does not exist" in result.stderr.strip().splitlines()[-1]

@@ -1,0 +1,347 @@
+"""End-to-end flights against the REAL built-in vehicle (``uavmission sim``) over loopback UDP.
+
+Every test starts the vehicle as a child process and talks to it only through MAVLink on real
+sockets. Oracles: the vehicle's own ground-truth MCAP log (``sim --log``), read back with the
+official reader; the plan's trajectory; the MAVLink traffic in the ground log.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import NonSeekingReader, make_reader
+
+from links.log import STATE_SCHEMA
+from links.transport import UdpEndpoint
+
+REPO = Path(__file__).resolve().parents[2]
+UAVMISSION = [sys.executable, "-m", "mission"]
+
+pytestmark = pytest.mark.system
+
+
+def _short_plan(path: Path) -> Path:
+    """Three waypoints, ~4 s of optimal trajectory starting 1 m above the vehicle's home."""
+    from mission.files.planjson import PlanDocument, write_plan
+    from mission.traj import TrajConfig, generate
+    from mission.types import Waypoints
+
+    wps = np.array([[0.0, 0.0, -1.0], [1.5, 0.5, -1.2], [2.5, 0.0, -1.0]])
+    config = TrajConfig(speed_m_s=1.5, accel_m_s2=1.5)
+    res = generate(Waypoints(wps), config)
+    doc = PlanDocument(
+        waypoints_ned_m=wps,
+        waypoint_times_s=res.waypoint_times_s,
+        waypoint_indices=res.trajectory.waypoint_indices,
+        h_s=config.h_s,
+        mass_kg=config.mass_kg,
+        gravity_m_s2=config.gravity_m_s2,
+        weights={
+            "Q": np.kron(config.weights.q_matrix(), np.eye(3)).tolist(),
+            "R": (config.weights.r * np.eye(3)).tolist(),
+            "S": (config.weights.s * np.eye(3)).tolist(),
+        },
+        initial_state_ned=np.vstack([wps[0], np.zeros((3, 3))]),
+        terminal_rest=True,
+        trajectory=res.trajectory,
+        generator={"speed_m_s": 1.5},
+    )
+    return write_plan(path, doc)
+
+
+@pytest.fixture(scope="module")
+def plan_path(tmp_path_factory) -> Path:
+    return _short_plan(tmp_path_factory.mktemp("plan") / "short.json")
+
+
+def _messages(path: Path, topics=None):
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        return [(c.topic, m) for _s, c, m in reader.iter_messages(topics=topics)]
+
+
+def _json(path: Path, topic: str) -> list[dict]:
+    return [json.loads(m.data) for _t, m in _messages(path, [topic])]
+
+
+def _figure(text: str, pattern: str) -> float:
+    m = re.search(pattern, text)
+    assert m, f"{pattern!r} not in:\n{text}"
+    return float(m.group(1))
+
+
+def test_main_job_offboard_flight_via_the_cli(tmp_path: Path, plan_path: Path) -> None:
+    """``uavmission fly PLAN --udp``: built-in vehicle as a child, real time, over UDP."""
+    log = tmp_path / "flight.mcap"
+    out = subprocess.run(
+        [*UAVMISSION, "fly", str(plan_path), "--udp", "--log", str(log)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    s = out.stdout
+    assert "outcome: completed (offboard, PX4)" in s
+    rms = _figure(s, r"RMS ([0-9.]+) m")
+    worst = _figure(s, r"max ([0-9.]+) m over")
+    # 1.5 m/s legs; the vehicle follows its setpoint with ~0.15 s of lag (its controller).
+    assert rms < 0.35 and worst < 0.6, s
+    assert _figure(s, r"over (\d+) samples") > 50
+    assert "setpoints:" in s and "log: " in s
+
+    vehicle_log = tmp_path / "flight-vehicle.mcap"
+    assert vehicle_log.is_file(), "the built-in vehicle wrote its ground truth beside the log"
+    # Ground truth: the vehicle really flew the plan and ended on the ground, disarmed.
+    truth = _json(vehicle_log, "/uav/state")
+    pos = np.array([t["position_ned_m"] for t in truth])
+    assert pos[:, 2].min() < -0.9 and np.max(pos[:, 0]) > 2.3
+    assert truth[-1]["armed"] is False and abs(truth[-1]["position_ned_m"][2]) < 0.1
+
+    # The ground log: vehicle traffic decoded per message, what was sent, state, plan.
+    topics = {t for t, _m in _messages(log)}
+    assert {
+        "/mavlink/HEARTBEAT",
+        "/mavlink/LOCAL_POSITION_NED",
+        "/mavlink/COMMAND_ACK",
+        "/mavlink/HOME_POSITION",
+        "/mavlink_tx/SET_POSITION_TARGET_LOCAL_NED",
+        "/mavlink_tx/COMMAND_LONG",
+        "/uav/state",
+        "/tf",
+        "/uav/pose",
+        "/uav/gps",
+        "/plan/path",
+        "/world/scene",
+        "/log",
+    } <= topics
+    sp = _messages(log, ["/mavlink_tx/SET_POSITION_TARGET_LOCAL_NED"])
+    payloads = [json.loads(m.data) for _t, m in sp]
+    assert all(p["type_mask"] == 0x0800 and p["coordinate_frame"] == 1 for p in payloads)
+    # Velocity and acceleration feed-forward were really sent (not just positions).
+    assert max(abs(p["vx"]) for p in payloads) > 1.0 and max(abs(p["afx"]) for p in payloads) > 0.5
+    # >= 50 Hz on the vehicle's clock (log_time = vehicle time) during the flight.
+    t = np.array([m.log_time for _t, m in sp]) * 1e-9
+    assert len(t) / (t[-1] - t[0]) > 48.0
+    states = _json(log, "/uav/state")
+    import jsonschema
+
+    for st in states[::20]:
+        jsonschema.validate(st, STATE_SCHEMA)
+    errs = [x["tracking_error_m"] for x in states if x["tracking_error_m"] is not None]
+    assert len(errs) > 50 and max(errs) < 0.6
+
+
+def test_mission_mode_flight_visits_every_waypoint(tmp_path: Path, plan_path: Path) -> None:
+    """``--mode mission`` at 3x real time: upload, start, follow, land, disarm."""
+    log = tmp_path / "mission.mcap"
+    out = subprocess.run(
+        [
+            *UAVMISSION,
+            "fly",
+            str(plan_path),
+            "--udp",
+            "--mode",
+            "mission",
+            "--speed",
+            "3",
+            "--log",
+            str(log),
+            "--quiet",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "outcome: completed (mission, PX4)" in out.stdout
+    miss = re.search(r"closest approach to each waypoint: ([0-9., ]+) m", out.stdout)
+    assert miss, out.stdout
+    values = [float(x) for x in miss.group(1).split(",")]
+    assert len(values) == 3 and max(values) < 0.5, out.stdout  # acceptance radius 0.3 m
+    # The upload on the wire: COUNT, one ITEM_INT per requested seq, ACCEPTED.
+    count = _json(log, "/mavlink_tx/MISSION_COUNT")[-1]["count"]
+    items = _json(log, "/mavlink_tx/MISSION_ITEM_INT")
+    assert sorted({i["seq"] for i in items}) == list(range(count))
+    assert [a["type"] for a in _json(log, "/mavlink/MISSION_ACK")] == [0]
+    cmds = [i["command"] for i in sorted(items, key=lambda i: i["seq"])]
+    assert cmds[0] == 22 and cmds[1] == 178 and cmds[-1] == 21  # takeoff, speed, ..., land
+    assert all(i["frame"] == 3 or i["command"] == 178 for i in items)  # never LOCAL_NED
+    reached = {r["seq"] for r in _json(log, "/mavlink/MISSION_ITEM_REACHED")}
+    assert {0, count - 2} <= reached
+    truth = _json(tmp_path / "mission-vehicle.mcap", "/uav/state")
+    assert {t["mode"] for t in truth} >= {"MISSION"}
+    assert truth[-1]["armed"] is False
+    end = np.array(truth[-1]["position_ned_m"])
+    assert np.linalg.norm(end[:2] - [2.5, 0.0]) < 0.5  # landed at the last waypoint
+
+
+def _builtin(tmp_path: Path, plan_path: Path, speed: float, stem: str):
+    from mission.commands.fly import BuiltinVehicle
+
+    ep = UdpEndpoint.open("udpin://127.0.0.1:0")
+    vehicle = BuiltinVehicle(ep.local_address[1], speed, plan_path, tmp_path, stem)
+    return ep, vehicle
+
+
+def test_link_lost_mid_flight_is_reported_and_the_log_kept(tmp_path: Path, plan_path: Path) -> None:
+    from mission.commands.fly import _load_plan
+    from mission.errors import FlightError
+    from mission.fly import FlightOptions, fly
+
+    ep, vehicle = _builtin(tmp_path, plan_path, 2.0, "lost")
+    killed_at: list[float] = []
+
+    def on_phase(phase: str) -> None:
+        if phase == "trajectory" and not killed_at:
+            # The vehicle vanishes half a second into the trajectory (wall time).
+            def kill() -> None:
+                vehicle.proc.send_signal(signal.SIGKILL)
+                killed_at.append(time.monotonic())
+
+            threading.Timer(0.5, kill).start()
+
+    log = tmp_path / "lost.mcap"
+    summaries = []
+    try:
+        with pytest.raises(FlightError, match=r"link lost: nothing from the vehicle for 3\.\d s"):
+            fly(
+                f"udpin://127.0.0.1:{ep.local_address[1]}",
+                _load_plan(plan_path),
+                log,
+                FlightOptions(clock_rate=2.0, status=False),
+                endpoint=ep,
+                startup_allowance_s=60.0,
+                on_phase=on_phase,
+                on_summary=summaries.append,
+            )
+        detected = time.monotonic()
+    finally:
+        vehicle.stop()
+    assert killed_at and 2.9 < detected - killed_at[0] < 6.0
+    assert summaries and summaries[0].outcome.startswith("failed: link lost")
+    assert summaries[0].tracking_samples > 0  # what was flown is still summarised
+    # The ground log is complete (closed normally) and says what happened.
+    with open(log, "rb") as f:
+        n = sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages())
+    assert n > 100
+    texts = [m.data for _t, m in _messages(log, ["/log"])]
+    assert any(b"link lost" in t for t in texts)
+
+
+def test_refusals_come_with_the_vehicle_reason(tmp_path: Path, plan_path: Path) -> None:
+    """Mode change and arming refused by the real vehicle: the STATUSTEXT reason is shown."""
+    from links.log import McapLogger
+    from mission.commands.fly import _load_plan
+    from mission.errors import FlightError
+    from mission.fly import FlightOptions, SetpointStreamer, VehicleLink, _Session
+
+    ep, vehicle = _builtin(tmp_path, plan_path, 1.0, "refuse")
+    logger = McapLogger(tmp_path / "refuse.mcap", "ground")
+    link = VehicleLink(ep, logger)
+    session = _Session(link, _load_plan(plan_path), FlightOptions(status=False), logger)
+    session.startup_allowance_s = 60.0
+    link.start()
+    try:
+        session.connect()
+        session.check_health()
+        # OFFBOARD without a setpoint stream: PX4 (and the vehicle) refuse it.
+        with pytest.raises(FlightError, match=r"refused mode OFFBOARD.*no offboard setpoint"):
+            session.set_mode("OFFBOARD")
+        # OFFBOARD on the ground, then the stream stops: arming in it is refused.
+        session.current_setpoint = (np.array([0.0, 0.0, -1.0]), np.zeros(3), np.zeros(3), 0.0)
+        streamer = SetpointStreamer(50.0, link.send, session._setpoint_msg)
+        streamer.start()
+        time.sleep(0.5)
+        session.set_mode("OFFBOARD")
+        streamer.stop()
+        time.sleep(1.5)
+        with pytest.raises(FlightError, match=r"arming refused by the vehicle .*Arming denied"):
+            session.arm()
+    finally:
+        link.close()
+        logger.close()
+        vehicle.stop()
+
+
+def test_ctrl_c_holds_lands_and_closes_the_log(tmp_path: Path, plan_path: Path) -> None:
+    log = tmp_path / "int.mcap"
+    proc = subprocess.Popen(
+        [*UAVMISSION, "fly", str(plan_path), "--udp", "--speed", "2", "--log", str(log)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines: list[str] = []
+
+    def read() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            lines.append(line)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 120
+        while not any(" trajectory " in x for x in lines):
+            assert time.monotonic() < deadline, "".join(lines)
+            assert proc.poll() is None, "".join(lines)
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        stdout, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader.join(timeout=5)
+    err = "".join(lines)
+    assert proc.returncode == 130, err
+    assert "interrupted: held, landed and disarmed" in err
+    assert "Traceback" not in err
+    assert "outcome: interrupted" in stdout
+    texts = [m.data for _t, m in _messages(log, ["/log"])]
+    assert any(b"interrupted by the user" in t for t in texts)
+    truth = _json(tmp_path / "int-vehicle.mcap", "/uav/state")
+    modes = [t["mode"] for t in truth]
+    assert "HOLD" in modes[modes.index("OFFBOARD") :] and truth[-1]["armed"] is False
+
+
+def test_newcomers_first_command_plans_and_flies_the_default_scenario(tmp_path: Path) -> None:
+    """``uavmission fly --udp`` with no plan: the indoor scenario is planned (shipped DQN on the
+    map), written beside the log under runs/, flown on the built-in vehicle (4x here)."""
+    out = subprocess.run(
+        [*UAVMISSION, "fly", "--udp", "--speed", "4", "--quiet"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "planned the default indoor scenario" in out.stderr
+    assert "outcome: completed (offboard, PX4)" in out.stdout
+    logs = sorted((tmp_path / "runs").glob("flight-*.mcap"))
+    names = {p.name for p in logs}
+    flight = [p for p in logs if not p.name.endswith("-vehicle.mcap")]
+    assert len(flight) == 1 and flight[0].name.replace(".mcap", "-vehicle.mcap") in names
+    plan = json.loads(flight[0].with_name(flight[0].stem + "-plan.json").read_text())
+    assert plan["map"]["name"] and plan["planner"]["used"] in ("dqn", "astar")
+    # The plan inside the log is the plan that was flown; the scene shows the room.
+    with open(flight[0], "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        att = next(a for a in reader.iter_attachments() if a.name == "plan.json")
+        assert json.loads(att.data)["waypoints"] == plan["waypoints"]
+    assert _messages(flight[0], ["/world/scene"])
+    goal = np.array(plan["waypoints"][-1])
+    truth = _json(flight[0].with_name(flight[0].stem + "-vehicle.mcap"), "/uav/state")
+    end = np.array(truth[-1]["position_ned_m"])
+    assert np.linalg.norm(end[:2] - goal[:2]) < 0.5 and truth[-1]["armed"] is False
