@@ -100,13 +100,21 @@ def load_waypoints_file(path: str | Path) -> Waypoints:
     return _as_waypoints(table[:, :3], table[:, 3] if table.shape[1] == 4 else None, str(p))
 
 
-def weights_document(config: TrajConfig) -> dict[str, Any]:
-    """All weights, in the paper's 12-state form and per axis (self-describing plan.json)."""
+def weights_document(config: TrajConfig, result: TrajectoryResult | None = None) -> dict[str, Any]:
+    """All weights, in the paper's 12-state form and per axis (self-describing plan.json).
+
+    With ``result``, ``S_per_waypoint`` and ``terminal`` are the penalties actually used after
+    the generator's per-waypoint adaptation (``TrajConfig.adapt_penalties``).
+    """
     w = config.weights
     q_axis = w.q_matrix()
     s_t = np.zeros((4, 4))
     if config.terminal_rest:
-        s_t[1:, 1:] = w.s_terminal * np.eye(3)
+        s_t_val = w.s_terminal if result is None else result.terminal_penalty
+        s_t[1:, 1:] = s_t_val * np.eye(3)
+    s_each = None
+    if result is not None:
+        s_each = result.waypoint_penalties.tolist() or [w.s] * len(result.miss_m)
     eye3 = np.eye(3)
     return {
         "state_order": "x = [b(3), v(3), a(3), z(3)] (NED position, velocity, acceleration, jerk)",
@@ -118,6 +126,9 @@ def weights_document(config: TrajConfig) -> dict[str, Any]:
         "S": (w.s * eye3).tolist(),
         "terminal": np.kron(s_t, eye3).tolist(),
         "s_terminal": w.s_terminal,
+        "S_per_waypoint": s_each,
+        "adapt_penalties": config.adapt_penalties,
+        "miss_tolerance_m": config.miss_tolerance_m,
     }
 
 
@@ -173,7 +184,7 @@ def build_plan_document(
         h_s=config.h_s,
         mass_kg=config.mass_kg,
         gravity_m_s2=config.gravity_m_s2,
-        weights=weights_document(config),
+        weights=weights_document(config, opt),
         initial_state_ned=x0,
         terminal_rest=config.terminal_rest,
         trajectory=opt.trajectory,

@@ -150,7 +150,16 @@ def min_snap_coefficients(
     hess /= np.abs(hess).max()
     kkt = np.block([[hess, eq.T], [eq, np.zeros((eq.shape[0], eq.shape[0]))]])
     b = np.vstack((np.zeros((n_var, 3)), np.vstack(rhs)))
-    sol = scipy.linalg.solve(kkt, b, assume_a="sym", check_finite=False)
+    # Symmetric Ruiz equilibration D K D: the T^-r factors of the rows and the T^-7 of the cost
+    # span many orders of magnitude when segment times differ; scaling keeps LAPACK accurate.
+    d = np.ones(kkt.shape[0])
+    for _ in range(20):
+        row_max = np.sqrt(np.abs(kkt * d[:, None] * d[None, :]).max(axis=1))
+        d /= np.where(row_max > 0.0, row_max, 1.0)
+    scaled = kkt * d[:, None] * d[None, :]
+    sol = d[:, None] * scipy.linalg.solve(
+        scaled, d[:, None] * b, assume_a="sym", check_finite=False
+    )
     return sol[:n_var].reshape(m, _ORDER, 3)
 
 

@@ -124,6 +124,13 @@ class TrajConfig:
     solver : ``"riccati"`` (the paper's sweep, compiled), ``"banded"`` (banded KKT by LAPACK,
         accurate for any S), or ``"auto"`` (Riccati while S/R <= ``riccati_max_s_over_r``).
     riccati_max_s_over_r : threshold of ``"auto"``.
+    miss_tolerance_m : with ``adapt_penalties``, a waypoint missed by more than this gets its
+        own S raised (by about 2 miss / tolerance) and the problem is solved again.
+    rest_tolerance_m_s : the same for the terminal-rest weight and the final speed.
+    adapt_penalties : raise S per waypoint (and S_T) until the tolerances hold (<= 4 rounds,
+        S/R <= ``max_penalty_over_r``). Short segments need a far larger S than long ones (the
+        miss scales like 1/(S T^7) for pure snap), so one fixed S cannot serve both.
+    max_penalty_over_r : cap of the adapted S/R.
     """
 
     h_s: float = 0.01
@@ -139,7 +146,11 @@ class TrajConfig:
     stretch_to_feasible: bool = False
     max_stretch: float = 10.0
     solver: Solver = "auto"
-    riccati_max_s_over_r: float = 1e9
+    riccati_max_s_over_r: float = 1e10
+    miss_tolerance_m: float = 1e-3
+    rest_tolerance_m_s: float = 1e-3
+    adapt_penalties: bool = True
+    max_penalty_over_r: float = 1e12
 
     def validate(self) -> None:
         """Raise :class:`InputError` on any out-of-range field (one line, says how to fix)."""
@@ -153,6 +164,10 @@ class TrajConfig:
             raise InputError(f"h_s = {self.h_s} s is too coarse; use a step <= 1 s (e.g. 0.01)")
         if self.solver not in ("auto", "riccati", "banded"):
             raise InputError(f"solver must be auto, riccati or banded, got {self.solver!r}")
+        for name in ("miss_tolerance_m", "rest_tolerance_m_s", "max_penalty_over_r"):
+            val = getattr(self, name)
+            if not isinstance(val, int | float) or not np.isfinite(val) or val <= 0.0:
+                raise InputError(f"{name} must be a positive finite number, got {val!r}")
         if not np.isfinite(self.max_stretch) or self.max_stretch < 1.0:
             raise InputError(f"max_stretch must be >= 1, got {self.max_stretch!r}")
         self.weights.validate()
@@ -161,10 +176,11 @@ class TrajConfig:
             if x0.shape != (4, 3) or not np.all(np.isfinite(x0)):
                 raise InputError("initial_state_ned must be 4 finite rows (p, v, a, j) of 3 (NED)")
 
-    def resolved_solver(self) -> Literal["riccati", "banded"]:
-        """The solver ``"auto"`` resolves to for these weights."""
+    def resolved_solver(self, max_penalty: float | None = None) -> Literal["riccati", "banded"]:
+        """The solver ``"auto"`` resolves to for the largest penalty (default: the weights')."""
         if self.solver != "auto":
             return self.solver
         w = self.weights
-        ratio = max(w.s, w.s_terminal if self.terminal_rest else 0.0) / w.r
-        return "riccati" if ratio <= self.riccati_max_s_over_r else "banded"
+        if max_penalty is None:
+            max_penalty = max(w.s, w.s_terminal if self.terminal_rest else 0.0)
+        return "riccati" if max_penalty / w.r <= self.riccati_max_s_over_r else "banded"

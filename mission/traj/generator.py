@@ -138,11 +138,9 @@ def yaw_profile(schedule: Schedule, n_samples: int, h_s: float) -> FloatArray | 
     return np.asarray(np.interp(t, schedule.times_s, yaw), dtype=np.float64)
 
 
-def _solve_once(waypoints: Waypoints, config: TrajConfig, scale: float) -> TrajectoryResult:
-    t_start = time.perf_counter()
-    sched = make_schedule(waypoints, config, scale)
-    problem = lq_problem(sched, config)
-    solver = config.resolved_solver()
+def _solve(problem: LqProblem, config: TrajConfig) -> tuple[FloatArray, FloatArray, str]:
+    max_pen = max(float(problem.waypoint_weights.max()), float(problem.terminal_weight.max()))
+    solver = config.resolved_solver(max_pen)
     if solver == "riccati":
         states, snap = solve_riccati(problem)
     else:
@@ -151,6 +149,52 @@ def _solve_once(waypoints: Waypoints, config: TrajConfig, scale: float) -> Traje
         raise PlanningError(
             "the trajectory solve produced non-finite values; lower S/R or use solver='banded'"
         )
+    return states, snap, solver
+
+
+def solve_adapted(
+    problem: LqProblem, config: TrajConfig
+) -> tuple[LqProblem, FloatArray, FloatArray, str]:
+    """Solve Problem 2; with ``config.adapt_penalties`` raise S_j / S_T where misses are large.
+
+    The miss at waypoint j falls like 1/S_j, so a waypoint missed by ``miss`` gets
+    ``S_j *= clip(2 miss / tol, 2, 1e4)``; the terminal-rest weight likewise from the final
+    speed. At most 4 extra solves; S/R never exceeds ``config.max_penalty_over_r``.
+    Returns the problem actually solved (its weights), states, snap and the solver name.
+    """
+    states, snap, solver = _solve(problem, config)
+    if not config.adapt_penalties:
+        return problem, states, snap, solver
+    cap = config.max_penalty_over_r * problem.r
+    for _ in range(4):
+        miss = np.linalg.norm(
+            states[problem.waypoint_indices, 0, :] - problem.waypoint_positions, axis=1
+        )
+        end_speed = float(np.linalg.norm(states[-1, 1, :]))
+        s_j = problem.waypoint_weights.copy()
+        bad = (miss > config.miss_tolerance_m) & (s_j > 0.0) & (s_j < cap)
+        s_t = problem.terminal_weight.copy()
+        rest_bad = bool(
+            config.terminal_rest and end_speed > config.rest_tolerance_m_s and 0.0 < s_t.max() < cap
+        )
+        if not bad.any() and not rest_bad:
+            break
+        s_j[bad] = np.minimum(
+            cap, s_j[bad] * np.clip(2.0 * miss[bad] / config.miss_tolerance_m, 2.0, 1e4)
+        )
+        if rest_bad:
+            s_t = np.minimum(
+                cap, s_t * float(np.clip(2.0 * end_speed / config.rest_tolerance_m_s, 2.0, 1e4))
+            )
+        problem = replace(problem, waypoint_weights=s_j, terminal_weight=s_t)
+        states, snap, solver = _solve(problem, config)
+    return problem, states, snap, solver
+
+
+def _solve_once(waypoints: Waypoints, config: TrajConfig, scale: float) -> TrajectoryResult:
+    t_start = time.perf_counter()
+    sched = make_schedule(waypoints, config, scale)
+    problem, states, snap, solver = solve_adapted(lq_problem(sched, config), config)
     elapsed = time.perf_counter() - t_start
     n = states.shape[0]
     return build_result(
@@ -168,6 +212,8 @@ def _solve_once(waypoints: Waypoints, config: TrajConfig, scale: float) -> Traje
         compute_time_s=elapsed,
         stretch_factor=scale,
         cost=cost(problem, states, snap),
+        waypoint_penalties=problem.waypoint_weights,
+        terminal_penalty=float(problem.terminal_weight.max()),
     )
 
 

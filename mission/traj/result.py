@@ -36,6 +36,8 @@ class TrajectoryResult:
     stretch_factor : factor the waypoint times were multiplied by (1 without stretch).
     cost : Problem-2 cost ``J`` of the solution (``nan`` for baselines).
     solver : which formulation produced it (``riccati``, ``banded``, ``scipy``, ``kkt``).
+    waypoint_penalties : (k,) the S_j actually used (after adaptation); empty for baselines.
+    terminal_penalty : the terminal-rest weight actually used (0: free end or baseline).
     """
 
     method: str
@@ -52,6 +54,8 @@ class TrajectoryResult:
     stretch_factor: float = 1.0
     cost: float = float("nan")
     solver: str = ""
+    waypoint_penalties: FloatArray = field(default_factory=lambda: np.zeros(0))
+    terminal_penalty: float = 0.0
 
     @property
     def max_miss_m(self) -> float:
@@ -97,6 +101,8 @@ def build_result(
     compute_time_s: float,
     stretch_factor: float = 1.0,
     cost: float = float("nan"),
+    waypoint_penalties: FloatArray | None = None,
+    terminal_penalty: float = 0.0,
 ) -> TrajectoryResult:
     """Sample-level figures (thrust, energy, misses, feasibility) shared by all methods."""
     n_samples = position_ned_m.shape[0]
@@ -141,4 +147,6 @@ def build_result(
         stretch_factor=stretch_factor,
         cost=cost,
         solver=solver,
+        waypoint_penalties=np.zeros(0) if waypoint_penalties is None else waypoint_penalties,
+        terminal_penalty=terminal_penalty,
     )

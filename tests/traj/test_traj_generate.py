@@ -70,7 +70,7 @@ def test_defaults_meet_indoor_waypoints_and_rest() -> None:
 
 def test_generate_solution_is_the_kkt_optimum_of_its_problem() -> None:
     """End to end: generate()'s states equal the sparse KKT solve of the same Problem 2."""
-    cfg = TrajConfig(weights=TrajWeights(s=1e4, s_terminal=1e4))
+    cfg = TrajConfig(weights=TrajWeights(s=1e4, s_terminal=1e4), adapt_penalties=False)
     wps = Waypoints(INDOOR[:3], np.array([0.0, 1.0, 2.5]))
     res = generate(wps, cfg)
     prob = lq_problem(make_schedule(wps, cfg), cfg)
@@ -224,7 +224,7 @@ def test_property_generate_equals_oracle_for_any_psd_weights(
     q: tuple[float, float, float, float], r: float, s_over_r: float
 ) -> None:
     weights = TrajWeights(q_diag=q, r=r, s=s_over_r * r, s_terminal=s_over_r * r)
-    cfg = TrajConfig(weights=weights)
+    cfg = TrajConfig(weights=weights, adapt_penalties=False)
     wps = Waypoints(INDOOR[:3], np.array([0.0, 0.7, 1.5]))
     res = generate(wps, cfg)
     prob = lq_problem(make_schedule(wps, cfg), cfg)
@@ -237,3 +237,21 @@ def test_config_is_frozen() -> None:
     with pytest.raises(AttributeError):
         cfg.h_s = 0.02  # type: ignore[misc]
     assert replace(cfg, h_s=0.02).h_s == 0.02
+
+
+def test_penalty_adaptation_meets_tolerance_on_short_segments() -> None:
+    """A 2 m hop in 0.6 s: fixed S = 1e8 misses by centimetres; adapted S_j meets 1 mm."""
+    wps = Waypoints(np.array([[0.0, 0.0, -1.0], [0.0, 0.0, -3.0], [4.0, 0.0, -3.0]]), [0, 0.6, 4])
+    fixed = generate(wps, TrajConfig(adapt_penalties=False))
+    adapted = generate(wps, TrajConfig())
+    assert fixed.max_miss_m > 0.02
+    assert adapted.max_miss_m <= 1e-3 and adapted.end_speed_m_s <= 1e-3
+    assert adapted.waypoint_penalties[1] > 1e9  # only the hard waypoint's S was raised
+    assert adapted.waypoint_penalties[1] > adapted.waypoint_penalties[0]
+    # the adapted solution is the exact optimum of the adapted problem (regularised KKT oracle)
+    cfg = TrajConfig()
+    prob = lq_problem(make_schedule(wps, cfg), cfg)
+    s_t = np.diag([0.0, 1.0, 1.0, 1.0]) * adapted.terminal_penalty
+    prob = replace(prob, waypoint_weights=adapted.waypoint_penalties, terminal_weight=s_t)
+    xo, _ = solve_sparse_oracle(prob, regularised=True)
+    np.testing.assert_allclose(adapted.trajectory.position_ned_m, xo[:, 0, :], rtol=0, atol=1e-7)
