@@ -192,3 +192,75 @@ def test_cli_reads_a_truncated_log_and_says_so(flight, tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     assert "recovered a truncated log" in res.stderr
     assert "(mcap, recovered)" in res.output
+
+
+_MAVUTIL_CLIENT = """
+import json, sys, time
+from pymavlink import mavutil
+port, expected = int(sys.argv[1]), int(sys.argv[2])
+m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+print("ready", flush=True)
+counts, last, deadline = {}, None, time.time() + 30
+while time.time() < deadline and sum(counts.values()) < expected:
+    msg = m.recv_match(blocking=True, timeout=0.5)
+    if msg is None or msg.get_type() == "BAD_DATA":
+        continue
+    counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+    if msg.get_type() == "LOCAL_POSITION_NED":
+        last = [msg.x, msg.y, msg.z]
+print(json.dumps({"counts": counts, "last": last, "mode": m.flightmode}), flush=True)
+"""
+
+
+@pytest.mark.system
+def test_a_mavproxy_style_client_watches_the_replay(flight, free_udp_port: int) -> None:
+    """pymavlink's mavutil (MAVProxy's link layer) receives the re-stream and decodes it."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    log = replay.open_log(flight.path)
+    frames = replay.mavlink_frames(log, 7.0, 11.0)  # the window includes the switch to LAND
+    env = dict(os.environ, MAVLINK20="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _MAVUTIL_CLIENT, str(free_udp_port), str(len(frames))],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        res = runner.invoke(
+            app,
+            [
+                "replay",
+                str(flight.path),
+                "--udp",
+                f"udpout://127.0.0.1:{free_udp_port}",
+                "--speed",
+                "8",
+                "--start",
+                "7",
+                "--end",
+                "11",
+            ],
+        )
+        assert res.exit_code == 0, res.output
+        out = json.loads(proc.stdout.readline())
+    finally:
+        proc.kill()
+        proc.wait(10)
+    parser = mavlink.MAVLink(None)
+    want: dict[str, int] = {}
+    for _, raw in frames:
+        name = parser.decode(bytearray(raw)).get_type()
+        want[name] = want.get(name, 0) + 1
+    assert out["counts"] == want
+    assert out["mode"] == "LAND"  # mavutil's own PX4 custom_mode decoding of our heartbeats
+    pos = [
+        m
+        for m in (parser.decode(bytearray(r)) for _, r in frames)
+        if m.get_type() == "LOCAL_POSITION_NED"
+    ][-1]
+    assert out["last"] == [pos.x, pos.y, pos.z]
