@@ -414,7 +414,7 @@ def extract_track(messages: Sequence[LogMessage], t0_ns: int) -> Track:
             b_t.append(t)
             b.append(_num(d.get("battery_remaining")))
         elif name == "HEARTBEAT" and d.get("type") != 6 and d.get("autopilot") != 8:
-            mode = FlightMode.from_custom_mode(int(_num(d.get("custom_mode")) or 0)).name
+            mode = _heartbeat_mode(d)
             armed = int(_num(d.get("base_mode")) or 0) & 128
             add_mode(t, mode + ("" if armed else " (disarmed)"))
     t_arr, p_arr = _arr(ts), _arr(pos, 3)
@@ -440,6 +440,26 @@ def extract_track(messages: Sequence[LogMessage], t0_ns: int) -> Track:
         _arr(b),
         tuple(modes),
     )
+
+
+def _heartbeat_mode(d: dict[str, Any]) -> str:
+    """Mode name of a HEARTBEAT: PX4 via ``FlightMode``, other autopilots via pymavlink's
+    ``mavutil.mode_string_v10`` tables (ArduPilot copter/plane/rover, ...)."""
+    custom = int(_num(d.get("custom_mode")) or 0)
+    if d.get("autopilot") == 12:
+        return FlightMode.from_custom_mode(custom).name
+    from types import SimpleNamespace
+
+    from pymavlink import mavutil
+
+    msg = SimpleNamespace(
+        autopilot=d.get("autopilot"),
+        type=d.get("type"),
+        base_mode=int(_num(d.get("base_mode")) or 0),
+        custom_mode=custom,
+        get_type=lambda: "HEARTBEAT",
+    )
+    return str(mavutil.mode_string_v10(msg))
 
 
 def planned_trajectory_from_plan_json(

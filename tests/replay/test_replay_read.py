@@ -255,3 +255,16 @@ def test_mcap_without_messages_is_rejected(tmp_path: Path) -> None:
         w.finish()
     with pytest.raises(LogFormatError, match="no messages"):
         replay.open_log(p)
+
+
+def test_ardupilot_heartbeat_modes_are_named(tmp_path: Path) -> None:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    path = tmp_path / "ap.tlog"
+    with open(path, "wb") as f:
+        for i, mode in enumerate((0, 4, 6)):  # ArduCopter STABILIZE, GUIDED, RTL
+            hb = mavlink.MAVLink_heartbeat_message(2, 3, 129, mode, 4, 3)
+            f.write((1_767_225_600_000_000 + i * 1_000_000).to_bytes(8, "big") + hb.pack(mav))
+    s = replay.summarize(replay.open_log(path))
+    assert [m for _, m in s.modes] == ["STABILIZE", "GUIDED", "RTL"]
