@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from links.messages import Setpoint
 from sim.airframes import PRESETS
-from sim.errors import SetpointError
+from sim.errors import NumericalError, SetpointError, SimError
 from sim.so3 import rotation_z, yaw_of
 from sim.vehicle import Disturbances, TrueState, Vehicle
 
@@ -239,3 +239,23 @@ def test_reset_repeats_exactly() -> None:
     again = [v.step(Setpoint.hold(np.array([1.0, 0.0, -1.0]))).position_ned_m for _ in range(200)]
     assert all(np.array_equal(x, y) for x, y in zip(first, again, strict=True))
     assert v.rate_hz == 500.0 and v.airframe.name == "lee2010"
+
+
+def test_an_unstable_run_raises_numerical_error_never_nan() -> None:
+    # 2 Hz is far too slow for the x500's attitude loop: it must fail loudly, not emit NaN
+    v = Vehicle("x500", rate_hz=2.0, position_ned_m=(0.0, 0.0, -5.0))
+    with pytest.raises(NumericalError):
+        for _ in range(2000):
+            s = v.step(Setpoint.hold(np.array([10.0, -5.0, -8.0]), 3.0))
+            assert np.all(np.isfinite(s.position_ned_m))
+    last = v.state  # the last good step is kept
+    assert np.all(np.isfinite(last.rotation_matrix)) and np.all(np.isfinite(last.position_ned_m))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"rate_hz": 0.0}, {"rate_hz": math.nan}, {"position_ned_m": (0.0, math.nan, 0.0)}],
+)
+def test_bad_construction_raises_sim_error(kwargs) -> None:
+    with pytest.raises(SimError):
+        Vehicle("x500", **kwargs)
