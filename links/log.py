@@ -164,49 +164,68 @@ def _json_float(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _decode_layout(msg_cls: Any) -> list[tuple[str, int]]:
-    """Per field: 0 plain, 1 float scalar, 2 float array, 3 char/bytes."""
-    out = []
+_JSON = json.JSONEncoder(separators=(",", ":")).encode
+
+
+def _fin(v: float) -> float | None:
+    # NaN and +-inf are legal MAVLink floats but not JSON numbers.
+    return v if v - v == 0.0 else None
+
+
+def _fin_list(vs: Iterable[float]) -> list[float | None]:
+    return [v if v - v == 0.0 else None for v in vs]
+
+
+def _text(v: Any) -> Any:
+    # pymavlink gives str for char[]; bytes only when the text is not valid UTF-8.
+    return v.decode("latin-1") if isinstance(v, bytes | bytearray) else v
+
+
+def _ints(v: Any) -> Any:
+    return list(v) if isinstance(v, bytes | bytearray) else v
+
+
+def _make_payload_fn(msg_cls: Any) -> Any:
+    """A per-message-type function building the payload dict (generated once: one dict
+    literal instead of a loop over fields, the logger's hot path)."""
+    items = []
     for name, ctype, length in _field_layout(msg_cls):
+        acc = f"m.{name}" if name.isidentifier() else f"getattr(m, {name!r})"
         if ctype in _FLOAT_TYPES:
-            out.append((name, 2 if length else 1))
+            expr = f"_fin_list({acc})" if length else f"_fin({acc})"
         elif ctype == "char":
-            out.append((name, 3))
+            expr = f"_text({acc})"
+        elif length:
+            expr = f"_ints({acc})"
         else:
-            out.append((name, 3 if length else 0))
-    return out
+            expr = acc
+        items.append(f"{name!r}: {expr}")
+    src = (
+        "def payload(m, raw):\n"
+        f"    return {{{', '.join(items)}{', ' if items else ''}"
+        "'_src_system': m.get_srcSystem(), '_src_component': m.get_srcComponent(), "
+        "'_raw': _b64(raw if raw is not None else bytes(m.get_msgbuf())).decode()}\n"
+    )
+    env: dict[str, Any] = {
+        "_fin": _fin,
+        "_fin_list": _fin_list,
+        "_text": _text,
+        "_ints": _ints,
+        "_b64": base64.b64encode,
+    }
+    exec(compile(src, f"<mavlink payload {msg_cls.msgname}>", "exec"), env)
+    return env["payload"]
 
 
-_LAYOUT_CACHE: dict[type, list[tuple[str, int]]] = {}
+_PAYLOAD_FNS: dict[type, Any] = {}
 
 
 def mavlink_payload(msg: Any, raw: bytes | None = None) -> dict[str, Any]:
     """The JSON payload of a decoded pymavlink message (see module docstring)."""
-    cls = type(msg)
-    layout = _LAYOUT_CACHE.get(cls)
-    if layout is None:
-        layout = _LAYOUT_CACHE[cls] = _decode_layout(cls)
-    d: dict[str, Any] = {}
-    for name, kind in layout:
-        v = getattr(msg, name)
-        if kind == 1:
-            if v != v or v in (math.inf, -math.inf):
-                v = None
-        elif kind == 2:
-            v = [_json_float(x) for x in v]
-        elif kind == 3:
-            if isinstance(v, bytes | bytearray):
-                # char[] that is not valid text, or a uint8_t[] pymavlink returned as bytes.
-                v = v.decode("latin-1") if _is_char_field(cls, name) else list(v)
-        d[name] = v
-    d["_src_system"] = int(msg.get_srcSystem())
-    d["_src_component"] = int(msg.get_srcComponent())
-    d["_raw"] = base64.b64encode(bytes(raw if raw is not None else msg.get_msgbuf())).decode()
-    return d
-
-
-def _is_char_field(cls: Any, name: str) -> bool:
-    return dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))[name] == "char"
+    fn = _PAYLOAD_FNS.get(type(msg))
+    if fn is None:
+        fn = _PAYLOAD_FNS[type(msg)] = _make_payload_fn(type(msg))
+    return fn(msg, raw)
 
 
 # --------------------------------------------------------------------------------------------
@@ -462,7 +481,7 @@ class McapLogger:
         if cid is None:
             data = json.dumps(schema).encode()
             cid = self._channel_id(topic, schema["title"], "jsonschema", data, "json")
-        self._write(cid, topic, t_ns, json.dumps(payload, separators=(",", ":")).encode())
+        self._write(cid, topic, t_ns, _JSON(payload).encode())
 
     # ---- MAVLink ------------------------------------------------------------------------
     def log_mavlink(
@@ -521,7 +540,7 @@ class McapLogger:
             )
             self._mav_channels[key] = cid
         payload = mavlink_payload(msg, raw)
-        self._write(cid, topic, t_ns, json.dumps(payload, separators=(",", ":")).encode())
+        self._write(cid, topic, t_ns, _JSON(payload).encode())
         if direction != "rx":
             return
         if name == "STATUSTEXT":
