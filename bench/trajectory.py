@@ -23,19 +23,24 @@ import sys
 import tempfile
 import time
 from dataclasses import replace
+from pathlib import Path
 
-import numpy as np
-import scipy.interpolate
-from rich.console import Console
-from rich.progress import track
-from rich.table import Table
+# ``python bench/trajectory.py`` puts bench/ first on sys.path, where sibling scripts (e.g.
+# bench/links.py) would shadow the project's packages of the same name.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from mission.traj import TrajConfig, TrajWeights, generate, make_schedule
-from mission.traj import baselines as bl
-from mission.traj.generator import lq_problem
-from mission.traj.kkt import solve_banded
-from mission.traj.riccati import solve_riccati, solve_riccati_numpy_12
-from mission.types import Waypoints
+import numpy as np  # noqa: E402
+import scipy.interpolate  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.progress import track  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from mission.traj import TrajConfig, TrajWeights, generate, make_schedule  # noqa: E402
+from mission.traj import baselines as bl  # noqa: E402
+from mission.traj.generator import lq_problem  # noqa: E402
+from mission.traj.kkt import solve_banded  # noqa: E402
+from mission.traj.riccati import solve_riccati, solve_riccati_numpy_12  # noqa: E402
+from mission.types import Waypoints  # noqa: E402
 
 console = Console(width=150)
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from typing import Literal
 
 import numpy as np
@@ -25,6 +26,7 @@ import scipy.interpolate
 import scipy.linalg
 from numpy.typing import NDArray
 
+from mission.errors import PlanningError
 from mission.traj.config import TrajConfig
 from mission.traj.generator import Schedule, make_schedule, yaw_profile
 from mission.traj.result import TrajectoryResult, build_result
@@ -157,9 +159,18 @@ def min_snap_coefficients(
         row_max = np.sqrt(np.abs(kkt * d[:, None] * d[None, :]).max(axis=1))
         d /= np.where(row_max > 0.0, row_max, 1.0)
     scaled = kkt * d[:, None] * d[None, :]
-    sol = d[:, None] * scipy.linalg.solve(
-        scaled, d[:, None] * b, assume_a="sym", check_finite=False
-    )
+    rhs_s = d[:, None] * b
+    with warnings.catch_warnings():
+        # LAPACK's rcond estimate is pessimistic for very uneven segment times; the residual
+        # check below (after one step of iterative refinement) is what decides.
+        warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+        lu = scipy.linalg.lu_factor(scaled, check_finite=False)
+        sol_s = scipy.linalg.lu_solve(lu, rhs_s, check_finite=False)
+        sol_s += scipy.linalg.lu_solve(lu, rhs_s - scaled @ sol_s, check_finite=False)
+    resid = np.abs(scaled @ sol_s - rhs_s).max() / max(1.0, np.abs(rhs_s).max())
+    if not np.isfinite(resid) or resid > 1e-8:
+        raise PlanningError(f"min-snap KKT solve is inaccurate (residual {resid:.1e})")
+    sol = d[:, None] * sol_s
     return sol[:n_var].reshape(m, _ORDER, 3)
 
 
