@@ -29,7 +29,7 @@ import socket
 import struct
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -298,6 +298,8 @@ class Track:
     battery_t_s: FloatArray
     battery_pct: FloatArray
     modes: tuple[tuple[float, str], ...]  # (t_s, mode) at each change
+    power_t_s: FloatArray = field(default_factory=lambda: np.zeros(0))
+    power_w: FloatArray = field(default_factory=lambda: np.zeros(0))  # battery V * I
 
 
 @dataclass(frozen=True, slots=True)
@@ -326,6 +328,8 @@ class Summary:
     thrust_impulse_newton_s: float | None
     thrust_squared_integral_n2_s: float | None
     battery_used_pct: float | None
+    electrical_energy_j: float | None  # integral of battery V * I (SYS_STATUS)
+    plan_compare_s: tuple[float, float] | None  # first/last sample compared with the plan
     messages_per_channel: tuple[tuple[str, int, float], ...]  # topic, count, rate Hz
     has_plan: bool
     metadata: dict[str, dict[str, str]]
@@ -345,8 +349,44 @@ def _num(v: Any) -> float:
     return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
 
 
+def _battery_power(messages: Sequence[LogMessage], t0_ns: int) -> tuple[FloatArray, FloatArray]:
+    """Electrical power V * I from SYS_STATUS (voltage_battery mV, current_battery cA)."""
+    t, w = [], []
+    for m in messages:
+        if m.topic != "/mavlink/SYS_STATUS":
+            continue
+        d = m.decoded() or {}
+        mv, ca = _num(d.get("voltage_battery")), _num(d.get("current_battery"))
+        if 0 < mv < 65535 and ca >= 0:  # UINT16_MAX / -1 mean "not measured"
+            t.append((m.log_time_ns - t0_ns) * 1e-9)
+            w.append(mv * 1e-3 * ca * 1e-2)
+    return _arr(t), _arr(w)
+
+
 def extract_track(messages: Sequence[LogMessage], t0_ns: int) -> Track:
-    """Positions, thrust, error, battery and modes, from ``/uav/state`` or else from MAVLink."""
+    """Positions, thrust, error, battery, power and modes (``/uav/state``, else MAVLink)."""
+    track = _extract_track(messages, t0_ns)
+    pt, pw = _battery_power(messages, t0_ns)
+    return replace(track, power_t_s=pt, power_w=pw)
+
+
+#: Modes in which the vehicle follows the plan: the samples the plan comparison uses.
+TRACKING_MODES = frozenset({"OFFBOARD", "MISSION", "AUTO", "GUIDED"})
+
+
+def tracking_mask(track: Track) -> FloatArray:
+    """True for position samples flown in a tracking mode (all samples if there is none)."""
+    if not track.modes or track.t_s.size == 0:
+        return np.ones(track.t_s.size, dtype=bool)
+    times = np.array([t for t, _ in track.modes])
+    names = ["" if m.endswith("(disarmed)") else m for _, m in track.modes]
+    idx = np.searchsorted(times, track.t_s, side="right") - 1
+    ok = np.array([n in TRACKING_MODES for n in names])
+    mask = np.where(idx >= 0, ok[np.maximum(idx, 0)], False)
+    return mask if mask.any() else np.ones(track.t_s.size, dtype=bool)
+
+
+def _extract_track(messages: Sequence[LogMessage], t0_ns: int) -> Track:
     state = [m for m in messages if m.topic == "/uav/state"]
     modes: list[tuple[float, str]] = []
 
@@ -565,14 +605,16 @@ def summarize(
         if got is not None:
             planned_t_s, planned_path_ned_m = got
     p = track.position_ned_m
+    mask = tracking_mask(track)
+    pm, tm = p[mask], track.t_s[mask]
     offset = plan_rms = plan_max = None
-    if planned_path_ned_m is not None and planned_t_s is not None and len(p) > 1:
-        offset, plan_err = align_to_plan(track.t_s, p, planned_t_s, planned_path_ned_m)
+    if planned_path_ned_m is not None and planned_t_s is not None and len(pm) > 1:
+        offset, plan_err = align_to_plan(tm, pm, planned_t_s, planned_path_ned_m)
         plan_rms, plan_max = float(np.sqrt(np.mean(plan_err**2))), float(np.max(plan_err))
     distance = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else None
     dev_rms = dev_max = None
-    if planned_path_ned_m is not None and len(p):
-        dev = distance_to_polyline(p, planned_path_ned_m)
+    if planned_path_ned_m is not None and len(pm):
+        dev = distance_to_polyline(pm, planned_path_ned_m)
         dev_rms, dev_max = float(np.sqrt(np.mean(dev**2))), float(np.max(dev))
     er = track.tracking_error_m
     th, th_t = track.thrust_newton, track.thrust_t_s
@@ -615,6 +657,12 @@ def summarize(
         thrust_squared_integral_n2_s=_trapz(th**2, th_t) if th.size > 1 else None,
         battery_used_pct=float(track.battery_pct[0] - track.battery_pct[-1])
         if track.battery_pct.size
+        else None,
+        electrical_energy_j=_trapz(track.power_w, track.power_t_s)
+        if track.power_w.size > 1
+        else None,
+        plan_compare_s=(float(tm[0]), float(tm[-1]))
+        if planned_path_ned_m is not None and len(tm)
         else None,
         messages_per_channel=tuple(
             (t, c, rate_hz(t)) for t, c in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
@@ -777,9 +825,10 @@ def write_plots(
     ax.set_ylabel("error [m]")
     ax.set_title("tracking error")
     ax.grid(True, alpha=0.3)
-    if planned_path_ned_m is not None and planned_t_s is not None and len(p) > 1:
-        tau, e = align_to_plan(track.t_s, p, planned_t_s, planned_path_ned_m)
-        ax.plot(track.t_s, e, label=f"error vs plan (plan t=0 at {tau:.2f} s)")
+    mask = tracking_mask(track)
+    if planned_path_ned_m is not None and planned_t_s is not None and mask.sum() > 1:
+        tau, e = align_to_plan(track.t_s[mask], p[mask], planned_t_s, planned_path_ned_m)
+        ax.plot(track.t_s[mask], e, label=f"error vs plan (plan t=0 at {tau:.2f} s)")
     if ax.lines:
         ax.legend()
     else:
@@ -915,6 +964,12 @@ def summary_text(s: Summary) -> str:
         file=buf,
     )
     plan = "" if s.has_plan else " (no plan.json in the log)"
+    if s.plan_compare_s is not None:
+        print(
+            f"plan comparison over {s.plan_compare_s[0]:.2f}..{s.plan_compare_s[1]:.2f} s "
+            f"(samples in {'/'.join(sorted(TRACKING_MODES))}, or all if none)",
+            file=buf,
+        )
     print(
         f"deviation from planned path: rms {f(s.path_deviation_rms_m, 'm')}, "
         f"max {f(s.path_deviation_max_m, 'm')}{plan}",
@@ -933,7 +988,8 @@ def summary_text(s: Summary) -> str:
     )
     print(
         f"energy: thrust impulse {f(s.thrust_impulse_newton_s, 'N s')}, integral of thrust^2 "
-        f"{f(s.thrust_squared_integral_n2_s, 'N^2 s', 1)}, battery used "
+        f"{f(s.thrust_squared_integral_n2_s, 'N^2 s', 1)}, electrical "
+        f"{f(s.electrical_energy_j, 'J', 1)}, battery used "
         f"{f(s.battery_used_pct, '%', 1)}",
         file=buf,
     )

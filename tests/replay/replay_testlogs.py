@@ -199,6 +199,11 @@ def write_test_flight(
         if i % int(rate_hz) == 0:
             hb = mavlink.MAVLink_heartbeat_message(2, 12, 128 | 1, mode.custom_mode, 4, 3)
             log_mav(hb, t_ns)
+            # 16.0 V, 10.00 A: 160 W (SYS_STATUS units mV and cA).
+            sys_status = mavlink.MAVLink_sys_status_message(
+                0, 0, 0, 250, 16000, 1000, 90, 0, 0, 0, 0, 0, 0
+            )
+            log_mav(sys_status, t_ns)
         p = pos[i]
         log_mav(mavlink.MAVLink_local_position_ned_message(boot_ms, *p, 0.0, 0.0, 0.0), t_ns)
         log_mav(mavlink.MAVLink_attitude_message(boot_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), t_ns)

@@ -73,7 +73,7 @@ def test_restream_order_content_and_pacing(flight, free_udp_port: int) -> None:
     # A real MAVLink parser (pymavlink) accepts every frame, as QGC/MAVProxy would.
     parser = mavlink.MAVLink(None)
     names = [parser.decode(bytearray(d)).get_type() for _, d in got]
-    assert set(names) == {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE"}
+    assert set(names) == {"HEARTBEAT", "SYS_STATUS", "LOCAL_POSITION_NED", "ATTITUDE"}
     # Pacing: arrival time vs log time has slope 1/speed (least squares over all frames) and the
     # whole window takes (end - start) / speed of wall time; loaded-machine tolerant bounds.
     t_log = np.array([t for t, _ in frames]) * 1e-9

@@ -69,7 +69,11 @@ def test_summary_against_independent_computations(flight) -> None:
             for a, b, d in zip(plan[:-1], plan[1:], seg, strict=True)
         ]
     )
-    d_ref, _ = cKDTree(dense).query(p)
+    # The plan is compared over the samples flown in OFFBOARD (the tracking mode).
+    (t_on, _), (t_off, _) = flight.mode_changes[1], flight.mode_changes[2]
+    on = (t >= t_on) & (t < t_off)
+    assert s.plan_compare_s == pytest.approx((t[on][0], t[on][-1]))
+    d_ref, _ = cKDTree(dense).query(p[on])
     assert s.path_deviation_max_m == pytest.approx(d_ref.max(), abs=1e-3)
     assert s.path_deviation_rms_m == pytest.approx(np.sqrt(np.mean(d_ref**2)), abs=1e-3)
     assert 0.05 < s.path_deviation_max_m <= OFFSET_D_M + 1e-9
@@ -83,6 +87,8 @@ def test_summary_against_independent_computations(flight) -> None:
     assert s.thrust_impulse_newton_s == pytest.approx(trapezoid(f, t))
     assert s.thrust_squared_integral_n2_s == pytest.approx(trapezoid(f**2, t))
     assert s.battery_used_pct == pytest.approx(flight.battery_pct[0] - flight.battery_pct[-1])
+    n_sys = flight.counts["/mavlink/SYS_STATUS"]
+    assert s.electrical_energy_j == pytest.approx(160.0 * (n_sys - 1))  # 160 W, 1 Hz samples
     per = {topic: (count, rate) for topic, count, rate in s.messages_per_channel}
     assert {k: v[0] for k, v in per.items()} == flight.counts
     assert per["/mavlink/LOCAL_POSITION_NED"][1] == pytest.approx(50.0, rel=1e-9)
