@@ -65,6 +65,8 @@ __all__ = [
     "FlightOptions",
     "FlightPlan",
     "FlightSummary",
+    "MavlinkFramer",
+    "SerialEndpoint",
     "SetpointStreamer",
     "VehicleLink",
     "fly",
@@ -498,6 +500,146 @@ class VehicleLink:
 
 
 # ---------------------------------------------------------------------------------------------
+# Serial radios
+# ---------------------------------------------------------------------------------------------
+
+_BAUDS = {
+    9600: "B9600", 19200: "B19200", 38400: "B38400", 57600: "B57600", 115200: "B115200",
+    230400: "B230400", 460800: "B460800", 500000: "B500000", 921600: "B921600",
+    1000000: "B1000000", 1500000: "B1500000", 2000000: "B2000000",
+}  # fmt: skip
+
+
+class MavlinkFramer:
+    """Cuts a MAVLink byte stream (a serial link) into whole frames for the codec.
+
+    A datagram carries whole frames; a serial read does not. Frames are delimited from the
+    header (v2: 0xFD, len, incompat flags: 12 + len bytes, + 13 when signed; v1: 0xFE, len:
+    8 + len); garbage before a start marker is dropped. The codec checks each frame's CRC, so a
+    marker that was really payload costs one rejected frame, after which the search resumes
+    one byte later.
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+
+    def feed(self, data: bytes) -> list[bytes]:
+        """Add bytes; return the complete frames now available (in order)."""
+        buf = self._buf
+        buf += data
+        out = []
+        while True:
+            i = next((k for k, b in enumerate(buf) if b in (0xFD, 0xFE)), -1)
+            if i < 0:
+                buf.clear()
+                break
+            if i:
+                del buf[:i]
+            if len(buf) < 3:
+                break
+            if buf[0] == 0xFD:
+                size = 12 + buf[1] + (13 if buf[2] & 0x01 else 0)
+            else:
+                size = 8 + buf[1]
+            if len(buf) < size:
+                break
+            out.append(bytes(buf[:size]))
+            del buf[:size]
+        return out
+
+
+class SerialEndpoint:
+    """A serial port (a telemetry radio, a USB link) with the UdpEndpoint interface ``fly`` uses.
+
+    Raw 8N1 through the standard library (``termios``), no pyserial needed. Received bytes are
+    re-framed with :class:`MavlinkFramer`, so ``recv`` returns whole frames like a datagram.
+    """
+
+    def __init__(self, device: str, baud: int = 57600) -> None:
+        import os
+        import termios
+
+        if baud not in _BAUDS or not hasattr(termios, _BAUDS[baud]):
+            raise InputError(f"unsupported baud rate {baud}; use one of {sorted(_BAUDS)}")
+        try:
+            fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as err:
+            raise FlightError(f"cannot open serial device {device}: {err.strerror}") from None
+        try:
+            attrs = termios.tcgetattr(fd)
+            speed = getattr(termios, _BAUDS[baud])
+            attrs[0] = 0  # iflag: no translation, no flow control
+            attrs[1] = 0  # oflag: raw
+            attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL
+            attrs[3] = 0  # lflag: no echo, no canonical mode, no signals
+            attrs[4] = attrs[5] = speed
+            attrs[6][termios.VMIN] = 0
+            attrs[6][termios.VTIME] = 0
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except termios.error as err:
+            os.close(fd)
+            raise FlightError(f"{device} is not a serial port: {err}") from None
+        self._fd = fd
+        self.device = device
+        self.baud = baud
+        self._framer = MavlinkFramer()
+        self._ready: collections.deque[bytes] = collections.deque()
+        self._wlock = threading.Lock()
+        self.description = f"serial {device} at {baud} baud"
+        self.local_address = (device, baud)
+        self.remote = None
+
+    def send(self, data: bytes) -> int:
+        """Write one frame (blocking until the kernel took it all)."""
+        import os
+
+        view = memoryview(data)
+        with self._wlock:
+            while view:
+                try:
+                    n = os.write(self._fd, view)
+                except BlockingIOError:
+                    time.sleep(0.001)  # the device's output buffer is full
+                    continue
+                except OSError:
+                    return 0
+                view = view[n:]
+        return 1
+
+    def recv(self, timeout_s: float = 0.0) -> tuple[bytes, tuple[str, int]] | None:
+        """One whole MAVLink frame, or None after ``timeout_s``."""
+        import os
+        import select
+
+        deadline = time.monotonic() + timeout_s
+        while not self._ready:
+            left = deadline - time.monotonic()
+            try:
+                ready, _, _ = select.select([self._fd], [], [], max(0.0, left))
+            except (OSError, ValueError):
+                return None
+            if ready:
+                try:
+                    data = os.read(self._fd, 4096)
+                except (BlockingIOError, InterruptedError):
+                    data = b""
+                except OSError:
+                    return None
+                self._ready.extend(self._framer.feed(data))
+            elif left <= 0:
+                return None
+        return self._ready.popleft(), self.local_address
+
+    def close(self) -> None:
+        """Close the device (idempotent)."""
+        import os
+
+        with contextlib.suppress(OSError):
+            os.close(self._fd)
+        self._fd = -1
+
+
+# ---------------------------------------------------------------------------------------------
 # Setpoint streaming on the trajectory's clock
 # ---------------------------------------------------------------------------------------------
 
@@ -818,6 +960,7 @@ class _Session:
                 host, port = link.endpoint.local_address
                 remote = link.endpoint.remote
                 where = f"{host}:{port}" if remote is None else f"{remote[0]}:{remote[1]}"
+                where = getattr(link.endpoint, "description", None) or where
                 raise FlightError(
                     f"no vehicle: no HEARTBEAT on {where} within "
                     f"{self.opts.connect_timeout_s:.0f} s; start one "

@@ -360,8 +360,17 @@ def _print_summary(summary: Any) -> None:
 
 
 def _fly_serial(dev: str, baud: int, plan: Any, log_path: Path, opts: Any) -> None:
-    """The same session over a serial port (pymavlink's serial link carries the bytes)."""
-    raise FlightError(
-        f"--serial {dev} at {baud} baud: serial links are not implemented yet; use --udp "
-        "(e.g. through mavproxy --master={dev} --out=udp:127.0.0.1:14540)"
+    """The same session over a serial port (a telemetry radio or a USB link)."""
+    from mission.fly import SerialEndpoint, fly
+
+    endpoint = SerialEndpoint(dev, baud)
+    _note(f"flying over serial {dev} at {baud} baud; log {log_path}")
+    fly(
+        f"serial:{dev}",
+        plan,
+        log_path,
+        opts,
+        endpoint=endpoint,
+        vehicle_description=f"serial {dev} {baud} baud",
+        on_summary=_print_summary,
     )

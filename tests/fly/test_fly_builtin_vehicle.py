@@ -345,3 +345,65 @@ def test_newcomers_first_command_plans_and_flies_the_default_scenario(tmp_path: 
     truth = _json(flight[0].with_name(flight[0].stem + "-vehicle.mcap"), "/uav/state")
     end = np.array(truth[-1]["position_ned_m"])
     assert np.linalg.norm(end[:2] - goal[:2]) < 0.5 and truth[-1]["armed"] is False
+
+
+def test_serial_link_flight_through_a_pty_bridge(tmp_path: Path, plan_path: Path) -> None:
+    """``--serial``: the session over a pseudo-terminal, bridged byte-wise to the vehicle's UDP.
+
+    The pty merges and splits frames as a radio's serial port does; the framer must cope.
+    """
+    import os
+
+    from mission.commands.fly import _load_plan
+    from mission.fly import FlightOptions, MavlinkFramer, SerialEndpoint, fly
+
+    framer = MavlinkFramer()
+    ep, vehicle = _builtin(tmp_path, plan_path, 3.0, "serial")
+    master, slave = os.openpty()
+    stop = threading.Event()
+    peer: list[tuple[str, int]] = []
+
+    def vehicle_to_serial() -> None:
+        while not stop.is_set():
+            got = ep.recv(timeout_s=0.1)
+            if got is not None:
+                if not peer:
+                    peer.append(got[1])
+                # Split frames across writes at arbitrary points (as a radio's UART does).
+                for k in range(0, len(got[0]), 37):
+                    os.write(master, got[0][k : k + 37])
+
+    def serial_to_vehicle() -> None:
+        import select
+
+        while not stop.is_set():
+            r, _, _ = select.select([master], [], [], 0.1)
+            if r and peer:
+                # The UDP side wants whole frames per datagram (as MAVProxy re-frames).
+                for frame in framer.feed(os.read(master, 4096)):
+                    ep.send_to(frame, peer[0])
+
+    threads = [
+        threading.Thread(target=f, daemon=True) for f in (vehicle_to_serial, serial_to_vehicle)
+    ]
+    for t in threads:
+        t.start()
+    serial = SerialEndpoint(os.ttyname(slave), 115200)
+    try:
+        summary = fly(
+            "serial",
+            _load_plan(plan_path),
+            tmp_path / "serial.mcap",
+            FlightOptions(clock_rate=3.0, status=False, connect_timeout_s=60.0),
+            endpoint=serial,
+        )
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(timeout=2)
+        vehicle.stop()
+        ep.close()
+        os.close(master)
+        os.close(slave)
+    assert summary.outcome == "completed"
+    assert summary.rms_tracking_error_m < 0.35 and summary.tracking_samples > 30
