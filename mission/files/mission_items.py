@@ -431,6 +431,9 @@ def flight_path(mission: Mission) -> FlightPath:
       turns and spline shaping are not represented (straight path through the point).
     - LAND: the vehicle first flies to the landing lat/lon at its current altitude, so a landing
       point away from the last waypoint adds one waypoint there; lat/lon 0/0 lands in place.
+    - Other items at lat/lon 0/0 (ArduPilot's "current position", e.g. TAKEOFF) stay where the
+      vehicle is: the previous point's lat/lon, or home for the first item (not when home itself
+      is within 0.1 deg of 0 N 0 E, where 0/0 is a real place).
     - RETURN_TO_LAUNCH ends the path (``end="rtl"``); items after LAND/RTL are ignored.
     - Actions (DO_CHANGE_SPEED, ROI, camera, ...) do not move the vehicle: skipped.
     - Altitudes: frame 0/5 AMSL minus home altitude; 3/6 relative; terrain frames 10/11 and
@@ -442,6 +445,8 @@ def flight_path(mission: Mission) -> FlightPath:
     notes: list[str] = []
     end: Literal["land", "rtl", "none"] = "none"
     home_alt = mission.home_alt_amsl_m
+    # Unless the mission really is at 0 N 0 E (then 0/0 is a place, not "here").
+    near_null_island = abs(mission.home_lat_deg) < 0.1 and abs(mission.home_lon_deg) < 0.1
     for seq, it in enumerate(mission.items):
         where = f"item {seq} (command {it.command})"
         if it.frame in (1, 4, 7):
@@ -480,7 +485,7 @@ def flight_path(mission: Mission) -> FlightPath:
             raise InputError(f"{where}: altitude is not a number")
         if it.command == MavCmd.NAV_LAND:
             lat, lon = it.x_lat_deg, it.y_lon_deg
-            if points and not (lat == 0.0 and lon == 0.0):
+            if points and (near_null_island or not (lat == 0.0 and lon == 0.0)):
                 last = points[-1]
                 if (lat, lon) != last[:2]:
                     points.append((lat, lon, last[2]))
@@ -490,6 +495,13 @@ def flight_path(mission: Mission) -> FlightPath:
             break
         if it.command in (17, 18, 19, 31, 82):
             notes.append(f"{where}: flown as a plain waypoint (loiter/spline shape not kept)")
+        if it.x_lat_deg == 0.0 and it.y_lon_deg == 0.0 and not near_null_island:
+            # ArduPilot / Mission Planner: lat/lon 0 means "where the vehicle is" (typical for
+            # TAKEOFF). Use the previous point, or home for the first item.
+            lat, lon = points[-1][:2] if points else (mission.home_lat_deg, mission.home_lon_deg)
+            notes.append(f"{where}: lat/lon 0/0 = current position, taken as {lat:.7f}, {lon:.7f}")
+            points.append((lat, lon, float(alt_rel)))
+            continue
         if not (-90.0 <= it.x_lat_deg <= 90.0 and -180.0 <= it.y_lon_deg <= 180.0):
             raise InputError(f"{where}: lat/lon {it.x_lat_deg}, {it.y_lon_deg} out of range")
         points.append((it.x_lat_deg, it.y_lon_deg, float(alt_rel)))

@@ -179,3 +179,16 @@ def test_rewriting_the_geofence_file_keeps_it_up_to_precision(shared_dir: Path) 
     pa, pb = a["geoFence"]["polygons"], b["geoFence"]["polygons"]
     assert [p["inclusion"] for p in pa] == [p["inclusion"] for p in pb]
     assert np.abs(np.array([p["polygon"] for p in pa]) - [p["polygon"] for p in pb]).max() <= 5e-9
+
+
+def test_ardupilot_takeoff_at_current_position(tmp_path: Path) -> None:
+    text = (
+        "QGC WPL 110\n"
+        "0\t1\t0\t16\t0\t0\t0\t0\t-35.363261\t149.165230\t584.0\t1\n"
+        "1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t20.0\t1\n"
+        "2\t0\t3\t16\t0\t0\t0\t0\t-35.362\t149.165230\t20.0\t1\n"
+        "3\t0\t3\t21\t0\t0\t0\t0\t0\t0\t0\t1\n"
+    )
+    fp = flight_path(read_wpl(text))
+    assert fp.points_deg_rel_m == ((-35.363261, 149.16523, 20.0), (-35.362, 149.16523, 20.0))
+    assert fp.end == "land" and any("0/0 = current position" in n for n in fp.notes)
