@@ -109,7 +109,7 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "MISSION_CURRENT": 1.0,
 }
 #: Messages REQUEST_MESSAGE can produce besides the streams.
-ON_REQUEST = ("AUTOPILOT_VERSION", "HOME_POSITION", "MISSION_CURRENT", "PROTOCOL_VERSION")
+ON_REQUEST = ("AUTOPILOT_VERSION", "HOME_POSITION", "MISSION_CURRENT")
 _MSG_IDS: dict[str, int] = {
     name: getattr(M, f"MAVLINK_MSG_ID_{name}")
     for name in (*DEFAULT_RATES_HZ, *ON_REQUEST)
@@ -231,6 +231,7 @@ class _Link:
     codec: MavlinkCodec
     interval_s: dict[str, float] = field(default_factory=dict)
     next_due_s: dict[str, float] = field(default_factory=dict)
+    last_sent_t_s: dict[str, float] = field(default_factory=dict)
     last_heartbeat_wall_s: float = -1e9
 
 
@@ -335,6 +336,7 @@ class Autopilot:
             "physics_late_steps": 0,
             "physics_resyncs": 0,
             "physics_errors": 0,
+            "nav_errors": 0,
             "unsigned_in": 0,
         }
         self.last_handler_error: str = ""
@@ -376,7 +378,6 @@ class Autopilot:
             M.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
             M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
-            M.MAV_CMD_REQUEST_PROTOCOL_VERSION: self._cmd_request_protocol_version,
         }
 
     # ================================================================== construction
@@ -398,8 +399,10 @@ class Autopilot:
         with contextlib.suppress(Exception):
             from dataclasses import replace
 
-            kp = self.params.real("SIM_POS_P") * m
-            kv = self.params.real("SIM_VEL_P") * m
+            # Gains are clamped to their documented range (PX4 accepts any value on the wire).
+            sp, sv = self.params.spec("SIM_POS_P"), self.params.spec("SIM_VEL_P")
+            kp = min(max(self.params.real("SIM_POS_P"), sp.min_value), sp.max_value) * m
+            kv = min(max(self.params.real("SIM_VEL_P"), sv.min_value), sv.max_value) * m
             gains = replace(g0, position_gain_n_m=(kp,) * 3, velocity_gain_n_s_m=(kv,) * 3)
         return Vehicle(
             airframe,
@@ -503,7 +506,13 @@ class Autopilot:
         """One physics step (and, every ``nav_every`` steps, commander + navigator)."""
         with self._lock:
             if self._step_count % self._nav_every == 0:
-                self._nav_update()
+                try:
+                    self._nav_update()
+                except (ValueError, ArithmeticError, IndexError) as err:
+                    # A bug or an unforeseen input must not stop the physics: hold here.
+                    self.counters["nav_errors"] += 1
+                    self.last_handler_error = f"navigator: {type(err).__name__}: {err}"
+                    self._nav_fallback_hold()
             sp = self._sp_vec
             if self._sp_extrapolate:
                 # Between navigator updates, move the position setpoint along its velocity.
@@ -521,6 +530,15 @@ class Autopilot:
             self._state = self.vehicle.state
             if self._step_count % self._truth_every == 0 and self._truth_sink is not None:
                 self._truth.append(self._truth_sample())
+
+    def _nav_fallback_hold(self) -> None:
+        s = self._state
+        if self.commander.armed and not s.landed:
+            _, _, yaw = _euler_from_q(s.attitude_q_wxyz)
+            self._sp_vec = self.vehicle.setpoint_vector(Setpoint.hold(s.position_ned_m, yaw))
+            self._motors_on = True
+            self._sp_extrapolate = False
+            self.commander.force_mode(FlightMode.HOLD, s.t_s)
 
     def _physics_failure(self, err: Exception) -> None:
         self.counters["physics_errors"] += 1
@@ -740,6 +758,9 @@ class Autopilot:
                     link.next_due_s[name] = (
                         due + interval if t - due < 5.0 * interval else t + interval
                     )
+                    if link.last_sent_t_s.get(name) == t and not heartbeat_wall_due:
+                        continue  # the same sample again carries nothing new
+                    link.last_sent_t_s[name] = t
                     msg = self._build(name, link.codec, snap)
                     if msg is not None:
                         self._send(link, msg)
@@ -890,6 +911,11 @@ class Autopilot:
 
     def _cmd_takeoff(self, cmd: _Cmd, after: list[Callable[[], None]]) -> Result:
         alt = cmd.p7
+        if math.isfinite(alt):
+            home_amsl = self.origin.alt_amsl_m - float(self.navigator.home_ned_m[2])
+            if not 0.5 <= alt - home_amsl <= 1000.0:
+                self._statustext.append((Severity.WARNING, "Takeoff denied: bad altitude"))
+                return Result.DENIED
         self.navigator.takeoff_target_amsl_m = float(alt) if math.isfinite(alt) else None
         res = self.commander.request_mode(
             FlightMode.TAKEOFF, self._conditions(self._now()), self._now()
@@ -972,7 +998,7 @@ class Autopilot:
         speed = cmd.p2
         ex = self.navigator.executor
         if math.isfinite(speed) and speed > 0:
-            ex.speed_override_m_s = min(float(speed), self.params.real("MPC_XY_VEL_MAX"))
+            ex.speed_override_m_s = min(max(float(speed), 0.5), self.params.real("MPC_XY_VEL_MAX"))
         elif math.isfinite(speed) and speed == -1:
             ex.speed_override_m_s = None
         elif not (math.isfinite(speed) and speed == -2):
@@ -1043,11 +1069,6 @@ class Autopilot:
         after.append(lambda: self._send_built(link, "AUTOPILOT_VERSION", self._snap, addr))
         return Result.ACCEPTED
 
-    def _cmd_request_protocol_version(self, cmd: _Cmd, after: list[Callable[[], None]]) -> Result:
-        link, addr = self._current_link, self._current_addr
-        after.append(lambda: self._send_built(link, "PROTOCOL_VERSION", self._snap, addr))
-        return Result.ACCEPTED
-
     def _send_built(
         self, link: _Link, name: str, snap: Snapshot, addr: tuple[str, int] | None
     ) -> None:
@@ -1055,7 +1076,7 @@ class Autopilot:
         if msg is not None:
             self._send(link, msg, addr)
 
-    # The link and address of the message being handled (set by _with_origin below).
+    # The link and address of the message being handled (set by handle_message).
     _current_link: _Link
     _current_addr: tuple[str, int]
 
@@ -1230,9 +1251,10 @@ class Autopilot:
         elif frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
             c, s = math.cos(yaw_now), math.sin(yaw_now)
             rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            pos = here + rot @ pos
-            vel = rot @ vel
-            acc = rot @ acc
+            with np.errstate(invalid="ignore", over="ignore"):
+                pos = here + rot @ pos
+                vel = rot @ vel
+                acc = rot @ acc
         else:
             return  # unsupported frame: ignored, as PX4 does
         self._offboard_from(pos, vel, acc, mask, msg.yaw, msg.yaw_rate)
@@ -1509,6 +1531,3 @@ class Autopilot:
             self.system_id,
             [0] * 18,
         )
-
-    def _emit_protocol_version(self, c: Any, snap: Snapshot) -> Any:
-        return c.protocol_version_encode(200, 100, 200, [0] * 8, [0] * 8)

@@ -135,9 +135,14 @@ def make_path(
                 return path
         except (ValueError, ArithmeticError):
             pass
-    return straight_line_path(
-        w, speed_m_s, ctx.velocity_ned_m_s, accel_max_m_s2=accel, vertical_speed_max_m_s=vmax_z
-    )
+    try:
+        return straight_line_path(
+            w, speed_m_s, ctx.velocity_ned_m_s, accel_max_m_s2=accel, vertical_speed_max_m_s=vmax_z
+        )
+    except ValueError:
+        # Unflyable request (absurd target or speed): hold where we are instead.
+        here = ctx.position_ned_m.reshape(1, 3).copy()
+        return SampledPath(np.zeros(1), here, np.zeros((1, 3)), np.zeros((1, 3)))
 
 
 class LandTask(FlightTask):
@@ -200,18 +205,18 @@ class TakeoffTask(FlightTask):
         self.yaw_rad = yaw_rad
         speed = ctx.params.real("MPC_TKO_SPEED")
         waypoints = np.vstack([start, target])
-        self._path = PathTask(
-            straight_line_path(
+        try:
+            path = straight_line_path(
                 waypoints,
                 speed,
                 None,
                 accel_max_m_s2=ctx.params.real("MPC_ACC_UP_MAX") * 0.5,
                 vertical_speed_max_m_s=speed,
-            ),
-            ctx.t_s,
-            yaw_rad,
-            LandedState.TAKEOFF,
-        )
+            )
+        except ValueError:
+            self.target_ned_m = start
+            path = SampledPath(np.zeros(1), start.reshape(1, 3), np.zeros((1, 3)), np.zeros((1, 3)))
+        self._path = PathTask(path, ctx.t_s, yaw_rad, LandedState.TAKEOFF)
         self._done = False
 
     def update(self, ctx: NavContext) -> Setpoint | None:

@@ -83,6 +83,9 @@ class MissionResult(enum.IntEnum):
     UNSUPPORTED = 3
     NO_SPACE = 4
     INVALID = 5
+    INVALID_PARAM5_X = 10
+    INVALID_PARAM6_Y = 11
+    INVALID_PARAM7 = 12
     INVALID_SEQUENCE = 13
     DENIED = 14
     OPERATION_CANCELLED = 15
@@ -163,6 +166,13 @@ def validate_item(item: MissionItem) -> MissionResult:
     """Whether the executor can fly ``item`` (only mission_type 0 items are checked)."""
     if item.mission_type != 0:
         return MissionResult.ACCEPTED
+    if item.frame in GLOBAL_FRAMES:
+        if abs(item.x) > 900_000_000:
+            return MissionResult.INVALID_PARAM5_X
+        if abs(item.y) > 1_800_000_000:
+            return MissionResult.INVALID_PARAM6_Y
+        if math.isfinite(item.z) and abs(item.z) > 20_000.0:
+            return MissionResult.INVALID_PARAM7
     if item.command < 100:  # NAV commands
         if item.command not in SUPPORTED_NAV:
             return MissionResult.UNSUPPORTED

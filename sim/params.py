@@ -129,8 +129,14 @@ class ParamTable:
         return self._values[self._index[name]]
 
     def real(self, name: str) -> float:
-        """Current value as float (for REAL32 settings used in arithmetic)."""
-        return float(self._values[self._index[name]])
+        """The value the vehicle uses, as float: clamped to the documented range.
+
+        The wire keeps the raw value (PX4 accepts out-of-range values and only warns), but no
+        consumer ever computes with, say, a cruise speed of 1e-40 m/s.
+        """
+        i = self._index[name]
+        spec = self._specs[i]
+        return min(max(float(self._values[i]), spec.min_value), spec.max_value)
 
     def set(self, name: str, value: float) -> bool:
         """Set ``name`` to ``value``; returns False (value unchanged) if it is not acceptable.
@@ -143,6 +149,8 @@ class ParamTable:
         spec = self._specs[i]
         if spec.param_type == INT32:
             if not math.isfinite(value) or float(value) != int(value):
+                return False
+            if not -(2**31) <= int(value) < 2**31:
                 return False
             self._values[i] = int(value)
         else:

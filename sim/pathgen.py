@@ -20,6 +20,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+#: Largest |coordinate| a path may have (100 km): beyond it a request is refused, not flown.
+MAX_COORD_M = 1e5
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,8 +146,10 @@ def straight_line_path(
     w = np.asarray(waypoints_ned_m, dtype=np.float64).reshape(-1, 3)
     if w.shape[0] < 2 or not np.all(np.isfinite(w)):
         raise ValueError("need at least two finite waypoints")
-    if not (math.isfinite(cruise_speed_m_s) and cruise_speed_m_s > 0):
-        raise ValueError("cruise speed must be positive")
+    if float(np.max(np.abs(w))) > MAX_COORD_M:
+        raise ValueError(f"waypoints farther than {MAX_COORD_M:g} m from the origin")
+    if not (math.isfinite(cruise_speed_m_s) and cruise_speed_m_s >= 0.1):
+        raise ValueError("cruise speed must be at least 0.1 m/s")
     ts, ps, vs, accs = [np.zeros(1)], [w[:1]], [np.zeros((1, 3))], [np.zeros((1, 3))]
     t0 = 0.0
     for a, b in itertools.pairwise(w):

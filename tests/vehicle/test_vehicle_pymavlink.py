@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import Gcs, M
+from vehicle_rig import Gcs, M
 
 from links.geo import PX4_SITL_HOME, geodetic_to_ned, ned_to_geodetic
 
