@@ -50,8 +50,8 @@ YAW_NONE, YAW_ABS, YAW_RATE, YAW_HOLD = 0.0, 1.0, 2.0, 3.0
 PM_M, PM_G, PM_H, PM_FMAX, PM_AUP, PM_ADOWN, PM_FLOOR, PM_CRD, PM_CBD = range(9)
 PM_WIND, PM_GSTD, PM_GA = 9, 12, 13
 PM_P, PM_KAPPA, PM_KP, PM_EPS, PM_TILT, PM_PEMAX, PM_MINV, PM_OMDMAX, PM_DOMDMAX = range(14, 23)
-PM_EPSPSI = 23
-NPRM = 24
+PM_EPSPSI, PM_FCOLMAX, PM_VEMAX = 23, 24, 25
+NPRM = 26
 # ---- kernel status codes -------------------------------------------------------------------
 ST_OK, ST_NEWTON, ST_NONFINITE, ST_SETPOINT = 0, 1, 2, 3
 
@@ -99,7 +99,7 @@ def closed_loop_step(
     cmd = np.zeros(4)
     if armed:
         Fd, ok = position_force(
-            pos, vel, sp, m, g, P, Lv, prm[PM_PEMAX], prm[PM_TILT], prm[PM_MINV]
+            pos, vel, sp, m, g, P, Lv, prm[PM_PEMAX], prm[PM_VEMAX], prm[PM_TILT], prm[PM_MINV]
         )
         if not ok:
             return ST_SETPOINT
@@ -118,7 +118,8 @@ def closed_loop_step(
             c[C_YAWMODE] = YAW_HOLD
         Rdp = c[C_RDP : C_RDP + 9].copy().reshape(3, 3)
         Rd = desired_attitude(Fd, c[C_YAWREF], Rdp)
-        f = collective_thrust(R, Fd)
+        # Headroom: full collective would leave no differential thrust for roll/pitch.
+        f = min(collective_thrust(R, Fd), prm[PM_FCOLMAX])
         # Omega_d, Omegadot_d by backward differences of R_d (SIM_NOTES §1.2); the first samples
         # are 0 (the first Omegadot_d would be Omega_d / h, a spike: pitfall 10).
         Omd = np.zeros(3)
@@ -477,8 +478,11 @@ class Vehicle:
         prm[PM_KP] = gn.k_p
         prm[PM_EPS] = gn.eps_s
         prm[PM_EPSPSI] = gn.eps_psi
+        ainv0 = np.linalg.inv(a.allocation)[:, 0]
+        prm[PM_FCOLMAX] = gn.collective_max_fraction * a.rotor_thrust_max_newton / ainv0.max()
         prm[PM_TILT] = gn.tilt_max_rad
         prm[PM_PEMAX] = gn.position_error_max_m
+        prm[PM_VEMAX] = gn.vertical_error_max_m
         prm[PM_MINV] = gn.min_vertical_thrust_fraction
         prm[PM_OMDMAX] = gn.desired_rate_max_rad_s
         prm[PM_DOMDMAX] = gn.desired_rate_dot_max_rad_s2

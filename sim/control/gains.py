@@ -35,9 +35,16 @@ class ControllerGains:
         finite-time down to |Psi| ~ psi0 and exponential below (psi0 = 1e-3 rad/s, 1e-2 for
         airframes with motor time constants above 10 ms; see ``for_airframe``).
     tilt_max_rad : limit on the thrust direction's tilt (safety, PX4-like; not in eq. 25).
-    position_error_max_m : the position error fed to eq. 25 is clipped to this norm (safety).
+    position_error_max_m : the horizontal position error fed to eq. 25 is clipped to this norm.
+    vertical_error_max_m : the vertical position error is clipped to this magnitude (safety;
+        with the down-thrust floor below, a fast climb must still be able to brake).
     min_vertical_thrust_fraction : F_d's down component is kept >= this times m g, so the
-        commanded direction never points the rotors down (safety).
+        commanded direction never points the rotors down and, with thrust priority in the
+        mixer, the rotors keep some differential thrust for roll/pitch (0.1 let an x500
+        braking a 5.7 m/s climb in 2 m/s gusts tilt to the 45 degree limit and flip).
+    collective_max_fraction : the commanded collective is capped at this fraction of the rotors'
+        total so roll/pitch keep authority at full throttle (the mixer gives thrust priority;
+        at 100 % it would have no differential thrust left; PX4 caps with MPC_THR_MAX).
     desired_rate_max_rad_s, desired_rate_dot_max_rad_s2 : norms that clip the differenced
         Omega_d and its derivative (setpoint jumps would otherwise spike them).
     """
@@ -53,7 +60,9 @@ class ControllerGains:
     eps_psi: float = 0.0
     tilt_max_rad: float = math.radians(45.0)
     position_error_max_m: float = 2.0
-    min_vertical_thrust_fraction: float = 0.1
+    vertical_error_max_m: float = 1.0
+    min_vertical_thrust_fraction: float = 0.3
+    collective_max_fraction: float = 0.9
     desired_rate_max_rad_s: float = 20.0
     desired_rate_dot_max_rad_s2: float = 400.0
 
@@ -65,6 +74,8 @@ class ControllerGains:
             raise SimError(f"morse_weights must be three distinct positive numbers, got {a}")
         if min(self.position_gain_n_m) <= 0 or min(self.velocity_gain_n_s_m) <= 0:
             raise SimError("position and velocity gains must be positive")
+        if not 0.0 < self.collective_max_fraction <= 1.0:
+            raise SimError("collective_max_fraction must be in (0, 1]")
         if self.kappa <= 0 or self.k_p <= 0 or self.eps_s <= 0:
             raise SimError("kappa, k_p and eps_s must be positive")
 

@@ -29,6 +29,7 @@ def position_force(
     P: FloatArray,
     Lv: FloatArray,
     pos_err_max: float,
+    vert_err_max: float,
     tilt_max: float,
     min_vert_frac: float,
 ) -> tuple[FloatArray, bool]:
@@ -40,9 +41,10 @@ def position_force(
     finite -> acceleration only. Returns ``(F_d, ok)``; ``ok`` is False when an axis commands
     nothing at all (PX4 rejects such a setpoint too).
 
-    Safety limits outside eq. 25 (inactive while tracking): the position error is clipped to
-    ``pos_err_max`` in norm, the down component of F_d is kept >= ``min_vert_frac m g`` and the
-    tilt of F_d is limited to ``tilt_max`` by shrinking its horizontal part.
+    Safety limits outside eq. 25 (inactive while tracking): the horizontal position error is
+    clipped to ``pos_err_max`` in norm and the vertical one to ``vert_err_max``; the down
+    component of F_d is kept >= ``min_vert_frac m g``; the tilt of F_d is limited to
+    ``tilt_max`` by shrinking its horizontal part.
     """
     ep = np.zeros(3)
     F = np.zeros(3)
@@ -50,9 +52,13 @@ def position_force(
     for i in range(3):
         if math.isfinite(sp[i]):
             ep[i] = pos[i] - sp[i]
-    n = math.sqrt(ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2])
+    # Horizontal and vertical errors are clipped apart (as PX4 limits xy and z speeds apart):
+    # the approach speed is then about clip * P / L_v (5.7 m/s horizontally, 2.9 m/s vertically).
+    n = math.sqrt(ep[0] * ep[0] + ep[1] * ep[1])
     if n > pos_err_max:
-        ep = ep * (pos_err_max / n)
+        ep[0] *= pos_err_max / n
+        ep[1] *= pos_err_max / n
+    ep[2] = min(max(ep[2], -vert_err_max), vert_err_max)
     for i in range(3):
         vd = sp[3 + i]
         ad = sp[6 + i]

@@ -259,3 +259,17 @@ def test_an_unstable_run_raises_numerical_error_never_nan() -> None:
 def test_bad_construction_raises_sim_error(kwargs) -> None:
     with pytest.raises(SimError):
         Vehicle("x500", **kwargs)
+
+
+def test_large_goto_in_gusts_stays_upright_and_arrives() -> None:
+    """The safety limits around eq. 25: a 10 m climb and a 20 m move in 2 m/s gusts from the
+    ground (0.1 m g as the down-thrust floor let this flip the x500 while braking the climb)."""
+    d = Disturbances(wind_ned_m_s=(3.0, 0.0, 0.0), gust_std_m_s=2.0)
+    v = Vehicle("x500", disturbances=d, seed=1)
+    worst = 0.0
+    for target in ((0.0, 0.0, -10.0), (20.0, 5.0, -3.0)):
+        for _ in range(3000):
+            s = v.step(Setpoint.hold(np.array(target), 1.0))
+            worst = max(worst, math.degrees(math.acos(min(1.0, s.rotation_matrix[2, 2]))))
+        assert np.linalg.norm(s.position_ned_m - target) < 0.5
+    assert worst <= 50.0
