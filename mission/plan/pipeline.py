@@ -111,64 +111,75 @@ def waypoints_from_path(
     goal_ned_m: FloatArray,
     traj_config: Any,
 ) -> tuple[FloatArray, Any, Verification, int]:
-    """Steps 3-5 of the module docstring for one path; ``PlanningError`` if unrepairable."""
+    """Steps 3-5 of the module docstring for one path; ``PlanningError`` if unrepairable.
+
+    Waypoints are points of the dense polyline (start, cell centres, goal) named by a
+    parameter: an integer is a polyline vertex, a fraction a point on a polyline edge (every
+    point of an edge between free cell centres is in free cells). A failing segment gets the
+    skipped vertex farthest from its chord or, if it skips none, its midpoint: both pin the
+    smooth curve closer to the polyline.
+    """
     centres = spec.cell_center(path.cells)
     dense = np.vstack([start_ned_m, centres, goal_ned_m])
-    # The start and goal points lie in the first and last cells; their centres stay as
-    # candidates so that a repair can put them back.
-    keep = prune_line_of_sight(spec, blocked, dense)
+    params = [float(k) for k in prune_line_of_sight(spec, blocked, dense)]
     scale = 1.0
     for repairs in range(MAX_REPAIRS + 1):
-        pts = _dedupe(dense[keep])
+        params = _dedupe(dense, params)
+        pts = np.array([_at(dense, t) for t in params])
         res = _trajectory(pts, traj_config, scale)
         check = verify_trajectory(spec, blocked, res.trajectory)
         if check.ok:
             return pts, res, check, repairs
         if repairs == MAX_REPAIRS:
             break
-        grown = {int(k) for k in keep}
-        kept_pts = dense[keep]
+        added: set[float] = set()
         for seg in check.bad_segments:
-            # Map the trajectory segment back to path indices (dedupe may have merged points).
-            i0 = _index_of(kept_pts, keep, pts[seg])
-            i1 = _index_of(kept_pts, keep, pts[min(seg + 1, len(pts) - 1)])
-            if i1 - i0 > 1:
-                # Put back the skipped path point farthest from the chord: the corner that
-                # smoothing cut (one point per round keeps the waypoints sparse).
-                grown.add(_farthest_from_chord(dense, i0, i1))
-        new_keep = np.array(sorted(grown), dtype=np.int64)
-        if len(new_keep) == len(keep):
+            a, b = params[seg], params[min(seg + 1, len(params) - 1)]
+            inner = np.arange(np.floor(a + 1e-9) + 1, np.ceil(b - 1e-9), dtype=np.float64)
+            if inner.size:
+                added.add(_farthest_from_chord(dense, a, b, inner))
+            elif b - a > 1.0 / 32.0:
+                added.add(0.5 * (a + b))
+        if not added:
             scale *= 1.25  # nothing left to put back: re-time (slower, smaller overshoot)
-        keep = new_keep
+        params = sorted(set(params) | added)
     raise PlanningError(
         f"the smooth trajectory still clips an obstacle after {MAX_REPAIRS} repairs "
         f"(min clearance {check.min_clearance_m:.3f} m); increase the map margin_m"
     )
 
 
-def _farthest_from_chord(points: FloatArray, i0: int, i1: int) -> int:
-    a, b = points[i0], points[i1]
-    mid = points[i0 + 1 : i1]
-    ab = b - a
-    t = np.clip((mid - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-    d = np.linalg.norm(mid - (a + t[:, None] * ab), axis=1)
-    return i0 + 1 + int(np.argmax(d))
+def _at(dense: FloatArray, t: float) -> FloatArray:
+    """Point of the polyline at parameter t (vertex floor(t), fraction t - floor(t))."""
+    i = min(int(np.floor(t)), len(dense) - 1)
+    f = t - i
+    if f <= 1e-12 or i == len(dense) - 1:
+        return np.asarray(dense[i])
+    return np.asarray(dense[i] + f * (dense[i + 1] - dense[i]))
 
 
-def _index_of(kept_pts: FloatArray, keep: NDArray[np.int64], point: FloatArray) -> int:
-    d = np.linalg.norm(kept_pts - point, axis=1)
-    return int(keep[int(np.argmin(d))])
+def _farthest_from_chord(dense: FloatArray, a: float, b: float, inner: FloatArray) -> float:
+    pa, pb = _at(dense, a), _at(dense, b)
+    mid = dense[inner.astype(np.int64)]
+    ab = pb - pa
+    t = np.clip((mid - pa) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    d = np.linalg.norm(mid - (pa + t[:, None] * ab), axis=1)
+    if float(d.max()) < 1e-6:  # a straight run: split it in the middle
+        return float(inner[len(inner) // 2])
+    return float(inner[int(np.argmax(d))])
 
 
-def _dedupe(points: FloatArray) -> FloatArray:
-    """Drop consecutive points closer than 1 cm (start point on its cell centre, etc.)."""
-    out = [points[0]]
-    for p in points[1:]:
-        if np.linalg.norm(p - out[-1]) > 1e-2:
-            out.append(p)
+def _dedupe(dense: FloatArray, params: list[float]) -> list[float]:
+    """Drop waypoints closer than 1 cm to the previous one (start on its cell centre, etc.)."""
+    out = [params[0]]
+    for t in params[1:]:
+        if np.linalg.norm(_at(dense, t) - _at(dense, out[-1])) > 1e-2:
+            out.append(t)
+        elif t == params[-1]:
+            out[-1] = t  # the goal itself always stays
     if len(out) == 1:
-        out.append(points[-1])
-    return np.asarray(out)
+        out.append(params[-1])
+    return out
 
 
 def check_problem(spec: MapSpec, start_ned_m: FloatArray, goal_ned_m: FloatArray) -> Problem:
