@@ -106,6 +106,8 @@ def bench_jitter(duration_s: float) -> list[tuple[str, dict[str, float]]]:
         rx.close()
         tx.close()
         s = period_error_stats(send_times, 0.02)
+        err = np.abs(np.diff(np.asarray(send_times)) - 0.02) * 1e3
+        s["within_5ms_pct"] = float(np.mean(err < 5.0) * 100)
         r = period_error_stats(recv_stamps, 0.02)
         s["recv_p99_ms"] = r["p99_ms"]
         s["received"] = r["count"]
@@ -134,8 +136,9 @@ def _sample_messages():
     return [vehicle.decode(bytearray(x.pack(vehicle))) for x in raw]
 
 
-def bench_mcap(n: int) -> list[tuple[str, float]]:
-    """McapLogger.log_mavlink vs the pure-Python official writer, messages per second."""
+def bench_mcap(n: int) -> list[tuple[str, float, float]]:
+    """McapLogger.log_mavlink vs the pure-Python official writer: messages per wall second and
+    per CPU second of this process (the latter does not depend on other load)."""
     from mcap.writer import CompressionType, Writer
 
     from links.log import mavlink_json_schema
@@ -144,16 +147,22 @@ def bench_mcap(n: int) -> list[tuple[str, float]]:
     out = []
     with tempfile.TemporaryDirectory() as d:
         log = McapLogger(Path(d) / "a.mcap", "ground")
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         for i in range(n):
             log.log_mavlink(msgs[i & 7], i * 1000)
         log.close()
-        out.append(("McapLogger.log_mavlink (foxglove-sdk writer)", n / (time.perf_counter() - t)))
+        out.append(
+            (
+                "McapLogger.log_mavlink (foxglove-sdk writer)",
+                n / (time.perf_counter() - t),
+                n / (time.process_time() - c),
+            )
+        )
         with open(Path(d) / "b.mcap", "wb") as f:
             w = Writer(f, compression=CompressionType.LZ4, enable_data_crcs=True)
             w.start()
             chans = {}
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             for i in range(n):
                 msg = msgs[i & 7]
                 cls = type(msg)
@@ -168,7 +177,11 @@ def bench_mcap(n: int) -> list[tuple[str, float]]:
                 w.add_message(cid, log_time=i * 1000, publish_time=i * 1000, data=data)
             w.finish()
             out.append(
-                ("baseline: official mcap.writer (pure Python)", n / (time.perf_counter() - t))
+                (
+                    "baseline: official mcap.writer (pure Python)",
+                    n / (time.perf_counter() - t),
+                    n / (time.process_time() - c),
+                )
             )
     return out
 
@@ -292,13 +305,15 @@ def main() -> None:
     ap.add_argument("--jitter-s", type=float, default=None, help="jitter run length (s)")
     args = ap.parse_args()
     dur = args.jitter_s or (10.0 if args.quick else 60.0)
-    con = Console()
+    con = Console(width=140)
     load = os.getloadavg()
     con.print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.2f} (1 min) at start")
 
     con.print(f"[bold]1. setpoint stream at 50 Hz over loopback UDP, {dur:.0f} s each[/]")
     rows = bench_jitter(dur)
-    t = Table("sender", "sent", "rate Hz", "p50 ms", "p99 ms", "max ms", "recv p99 ms")
+    t = Table(
+        "sender", "sent", "rate Hz", "p50 ms", "p99 ms", "max ms", "recv p99 ms", "< 5 ms"
+    )  # fmt: skip
     for name, s in rows:
         t.add_row(
             name,
@@ -308,6 +323,7 @@ def main() -> None:
             f"{s['p99_ms']:.3f}",
             f"{s['max_ms']:.1f}",
             f"{s['recv_p99_ms']:.3f}",
+            f"{s['within_5ms_pct']:.1f} %",
         )
     con.print(t)
     a, b = rows[0][1], rows[1][1]
@@ -323,11 +339,14 @@ def main() -> None:
     n = 50_000 if args.quick else 200_000
     con.print(f"[bold]2. MCAP write throughput, {n} MAVLink messages[/]")
     res = bench_mcap(n)
-    t = Table("writer", "messages/s", "ratio")
-    for name, rate in res:
-        t.add_row(name, f"{rate:,.0f}", f"{rate / res[1][1]:.2f}x")
+    t = Table("writer", "messages/s (wall)", "messages/CPU-s", "ratio (CPU)")
+    for name, rate, cpu_rate in res:
+        t.add_row(name, f"{rate:,.0f}", f"{cpu_rate:,.0f}", f"{cpu_rate / res[1][2]:.2f}x")
     con.print(t)
-    con.print(f"target >= 50,000 msgs/s: {'met' if res[0][1] >= 50_000 else 'NOT met'}")
+    con.print(
+        f"target >= 50,000 msgs/s: wall {'met' if res[0][1] >= 50_000 else 'NOT met'} "
+        f"(shared machine), per CPU second {'met' if res[0][2] >= 50_000 else 'NOT met'}"
+    )
 
     secs = 20.0 if args.quick else 60.0
     con.print(f"[bold]3. replay of a {secs:.0f} s flight-like log at --speed max[/]")
