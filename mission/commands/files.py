@@ -97,6 +97,12 @@ def mission_from_plan(
     saved = saved if isinstance(saved, dict) else {}
     lla = ned_to_geodetic(origin, doc.waypoints_ned_m)
     rows = np.column_stack([lla[:, 0], lla[:, 1], lla[:, 2] - origin.alt_amsl_m])
+    low = np.flatnonzero(rows[:, 2] <= 0.0)
+    if low.size:
+        _note(
+            f"waypoint(s) {', '.join(map(str, low[:5].tolist()))} are at or below the home "
+            "altitude (NED D >= 0): check the plan's origin or --home"
+        )
     if end is None:
         end = "rtl" if saved.get("end") == "rtl" else "land"
     if firmware is None:
