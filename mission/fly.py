@@ -172,6 +172,7 @@ class FlightSummary:
     setpoint_period_p99_error_ms: float
     log_path: str
     statustext: tuple[str, ...] = ()
+    peak_throttle_pct: float = math.nan
 
     def lines(self) -> list[str]:
         """Human-readable summary, one figure per line."""
@@ -196,7 +197,12 @@ class FlightSummary:
             + ", ".join(f"{m:.2f}" for m in self.waypoint_miss_m)
             + " m",
             f"flight time: {self.flight_time_s:.1f} s (armed, vehicle clock)",
-            f"peak thrust: {self.peak_thrust_newton:.2f} N ({self.peak_thrust_source})",
+            f"peak thrust: {self.peak_thrust_newton:.2f} N ({self.peak_thrust_source})"
+            + (
+                f"; peak throttle {self.peak_throttle_pct:.0f} % (VFR_HUD)"
+                if math.isfinite(self.peak_throttle_pct)
+                else ""
+            ),
             "energy: "
             + (f"{self.energy_j:.0f} J (battery V*I)" if math.isfinite(self.energy_j) else "n/a"),
         ]
@@ -237,6 +243,8 @@ class Telemetry:
     voltage_v: float = math.nan
     current_a: float = math.nan
     thrust_newton: float = math.nan
+    throttle_pct: float = math.nan
+    peak_throttle_pct: float = math.nan
     mission_seq: int = -1
     mission_state: int = 0
     reached: set[int] = field(default_factory=set)
@@ -461,6 +469,10 @@ class VehicleLink:
                 tel.mission_state = int(getattr(msg, "mission_state", 0) or 0)
             elif kind == "MISSION_ITEM_REACHED":
                 tel.reached.add(int(msg.seq))
+            elif kind == "VFR_HUD":
+                tel.throttle_pct = float(msg.throttle)
+                if tel.armed and not tel.peak_throttle_pct >= tel.throttle_pct:
+                    tel.peak_throttle_pct = tel.throttle_pct
             elif kind == "NAMED_VALUE_FLOAT" and msg.name.startswith(("thrust", "THRUST")):
                 tel.thrust_newton = float(msg.value)
             waiters = [q for types, q in self._waiters if kind in types]
@@ -899,7 +911,12 @@ class _Session:
             p = tel.position_ned_m
             pos = "-" if p is None else f"N {p[0]:6.2f} E {p[1]:6.2f} D {p[2]:6.2f}"
             batt = f"{tel.battery_pct:.0f}%" if math.isfinite(tel.battery_pct) else "-"
-            thrust = f"{tel.thrust_newton:.1f} N" if math.isfinite(tel.thrust_newton) else ""
+            if math.isfinite(tel.thrust_newton):
+                thrust = f"thrust {tel.thrust_newton:.1f} N "
+            elif math.isfinite(tel.throttle_pct):
+                thrust = f"throttle {tel.throttle_pct:.0f}% "
+            else:
+                thrust = ""
             armed = "ARMED" if tel.armed else "disarmed"
             seq = tel.mission_seq
         t = link.vehicle_time_s()
@@ -914,7 +931,7 @@ class _Session:
         ms = f" item {seq}" if self.opts.mode == "mission" and seq >= 0 else ""
         return (
             f"[{t:7.1f}s{tt}] {self.phase:<10} {link.mode_name():<8} {armed:<8} {pos}  "
-            f"err {err}  {thrust} batt {batt}{ms}"
+            f"err {err}  {thrust}batt {batt}{ms}"
         )
 
     def check_link(self) -> None:
@@ -1494,6 +1511,7 @@ class _Session:
             setpoint_period_p99_error_ms=p99,
             log_path=str(self.logger.path),
             statustext=tuple(t for _m, _s, t in tel.statustext),
+            peak_throttle_pct=tel.peak_throttle_pct,
         )
 
 

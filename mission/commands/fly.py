@@ -330,6 +330,10 @@ def register(app: typer.Typer) -> None:
         finally:
             if vehicle is not None:
                 vehicle.stop()
+        if vehicle is not None:
+            truth = _ground_truth_line(vehicle.log_path)
+            if truth:
+                print(truth, flush=True)
         del summary
 
 
@@ -350,6 +354,37 @@ def _split_targets(targets: list[str]) -> tuple[Path | None, str | None]:
                 raise InputError(f"two plan files given ({plan}, {word}); give one")
             plan = Path(word)
     return plan, addr
+
+
+def _ground_truth_line(path: Path) -> str | None:
+    """Peak thrust and rotor energy from the built-in vehicle's own log (what the ground cannot
+    measure), read back with the official reader; None if the log is not there."""
+    import json
+
+    import numpy as np
+
+    try:
+        from mcap.reader import make_reader
+
+        t, f = [], []
+        with open(path, "rb") as fh:
+            for _s, _c, m in make_reader(fh, validate_crcs=True).iter_messages(
+                topics=["/uav/state"]
+            ):
+                st = json.loads(m.data)
+                if st["armed"] and st["thrust_newton"] is not None:
+                    t.append(st["t_s"])
+                    f.append(st["thrust_newton"])
+    except (OSError, ValueError, KeyError, ImportError):
+        return None
+    if len(f) < 2:
+        return None
+    ta, fa = np.asarray(t), np.asarray(f)
+    impulse = float(np.sum(0.5 * (fa[1:] + fa[:-1]) * np.diff(ta)))
+    return (
+        f"vehicle ground truth ({path.name}): peak thrust {fa.max():.2f} N, "
+        f"thrust impulse {impulse:.1f} N s over {ta[-1] - ta[0]:.1f} s armed"
+    )
 
 
 def _print_summary(summary: Any) -> None:
