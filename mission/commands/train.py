@@ -42,6 +42,9 @@ def register(app: typer.Typer) -> None:
         ] = 25_000,
         eval_maps: Annotated[int, typer.Option(help="held-out maps per evaluation")] = 50,
         learning_starts: Annotated[int, typer.Option(help="steps before learning starts")] = 5_000,
+        room_jitter: Annotated[
+            bool, typer.Option(help="vary room proportions (N, E in 5/8..1 of size, height 5..)")
+        ] = True,
     ) -> None:
         """Train the DQN planner on seeded random maps, with held-out evaluation and checkpoints."""
         from dataclasses import replace
@@ -55,10 +58,12 @@ def register(app: typer.Typer) -> None:
             TimeRemainingColumn,
         )
 
+        from mission.maps.io import indoor_map
         from mission.plan.costs import load_move_costs
         from mission.plan.dqn import DqnConfig, TrainProgress
         from mission.plan.dqn import train as train_dqn
         from mission.plan.evaluation import held_out_problems, run_grid_planners
+        from mission.plan.gridworld import make_problem
         from mission.plan.policy import dqn_grid_planner
 
         if steps < 1 or size < 6 or size > 64:
@@ -74,7 +79,9 @@ def register(app: typer.Typer) -> None:
             learning_starts=min(learning_starts, steps),
             eval_every=eval_every,
             eval_maps=eval_maps,
-            world=replace(base.world, size=size, density_min=lo, density_max=hi),
+            world=replace(
+                base.world, size=size, density_min=lo, density_max=hi, room_jitter=room_jitter
+            ),
         )
         costs = load_move_costs(0.5)
         # Periodic evaluation: held-out seeds 500000.. (never drawn in training, disjoint from
@@ -82,9 +89,16 @@ def register(app: typer.Typer) -> None:
         problems = held_out_problems(eval_maps, 500_000, size, (lo, hi))
         console = Console()
 
+        room = indoor_map()
+        indoor = make_problem(room, room.cell_of(room.start_ned_m), room.cell_of(room.goal_ned_m))
+
         def evaluate(net: object) -> dict[str, float]:
-            stats = run_grid_planners(problems, costs, {"dqn": dqn_grid_planner(net, cfg, costs)})
-            return stats["dqn"].summary()
+            planner = {"dqn": dqn_grid_planner(net, cfg, costs)}
+            out = run_grid_planners(problems, costs, planner)["dqn"].summary()
+            # The indoor room is reported, never trained on.
+            ind = run_grid_planners([indoor], costs, planner)["dqn"]
+            out["indoor_ratio"] = ind.ratios[0] if ind.ratios else float("nan")
+            return out
 
         columns = (
             TextColumn("[bold]train"),
@@ -118,7 +132,8 @@ def register(app: typer.Typer) -> None:
                     bar.console.print(
                         f"step {p.global_step}: held-out success {e['success_rate']:.3f}, "
                         f"cost ratio median {e['ratio_median']:.3f} p90 {e['ratio_p90']:.3f}, "
-                        f"collisions {e['collisions']:.0f} -> checkpoint {out}"
+                        f"collisions {e['collisions']:.0f}, indoor ratio {e['indoor_ratio']:.3f}"
+                        f" -> checkpoint {out}"
                     )
 
             train_dqn(cfg, costs, out, evaluate=evaluate, progress=show, resume=resume)

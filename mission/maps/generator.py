@@ -42,6 +42,7 @@ def random_map(
     vehicle_radius_m: float = 0.25,
     margin_m: float = 0.05,
     max_attempts: int = 50,
+    shape: tuple[int, int, int] | None = None,
 ) -> MapSpec:
     """Build a random map with a reachable start and goal.
 
@@ -54,6 +55,7 @@ def random_map(
     shapes : obstacle kinds to use, any of ``"box"`` and ``"cylinder"``.
     resolution_m, vehicle_radius_m, margin_m : as in ``MapSpec``.
     max_attempts : maps redrawn when start and goal cannot be connected.
+    shape : explicit grid shape (Nx, Ny, Nz), overriding ``size`` (rooms of other proportions).
 
     Returns
     -------
@@ -67,7 +69,9 @@ def random_map(
     target = _density(rng, density)
     if not 0.0 <= target <= 0.6:
         raise InputError(f"random map density must be in 0..0.6, got {target}")
-    nx, ny, nz = map_shape(size)
+    nx, ny, nz = shape if shape is not None else map_shape(size)
+    if min(nx, ny) < 6 or nz < 4:
+        raise InputError(f"random map shape must be at least 6 x 6 x 4 cells, got {(nx, ny, nz)}")
     res = resolution_m
     hi = (nx * res, ny * res, 0.0)
     lo = (0.0, 0.0, -nz * res)

@@ -65,6 +65,10 @@ class WorldConfig:
     """reward on reaching a cell with no unvisited free neighbour, in straight-move units"""
     gamma: float = 0.99
     """discount used by the shaping term (must equal the learner's gamma)"""
+    room_jitter: bool = False
+    """training: draw each room's N and E sizes in [5/8 size, size] and its height in
+    [5, max(4, size // 2)] cells, so rooms of other proportions (the indoor room is 16x12x6)
+    are in distribution"""
 
     @property
     def crop_shape(self) -> tuple[int, int, int]:
@@ -215,7 +219,16 @@ class GridWorld:
         rng = self.np_random
         if self._map is None or self._episodes_on_map >= cfg.episodes_per_map:
             seed = int(rng.integers(HELD_OUT_SEEDS, 2**31 - 1))
-            spec = random_map(seed, cfg.size, (cfg.density_min, cfg.density_max), cfg.shapes)
+            shape = None
+            if cfg.room_jitter:
+                lo_ne, hi_d = max(6, (5 * cfg.size) // 8), max(4, cfg.size // 2)
+                shape = (
+                    int(rng.integers(lo_ne, cfg.size + 1)),
+                    int(rng.integers(lo_ne, cfg.size + 1)),
+                    int(rng.integers(min(5, hi_d), hi_d + 1)),
+                )
+            density = (cfg.density_min, cfg.density_max)
+            spec = random_map(seed, cfg.size, density, cfg.shapes, shape=shape)
             blocked = spec.blocked()
             self._map = (blocked, allowed_moves(blocked), connected_components(blocked))
             self._episodes_on_map = 0
