@@ -274,3 +274,27 @@ def test_ardupilot_heartbeat_modes_are_named(tmp_path: Path) -> None:
             f.write((1_767_225_600_000_000 + i * 1_000_000).to_bytes(8, "big") + hb.pack(mav))
     s = replay.summarize(replay.open_log(path))
     assert [m for _, m in s.modes] == ["STABILIZE", "GUIDED", "RTL"]
+
+
+def test_polyline_distance_kdtree_path_matches_brute_force(rng) -> None:
+    # A long, finely sampled 3D curve (the shape of a plan's trajectory) and points near it.
+    t = np.linspace(0, 60, 6001)
+    curve = np.column_stack([np.cos(t / 3) * 20, np.sin(t / 5) * 15, -5 - np.sin(t / 7)])
+    pts = curve[rng.integers(0, t.size, 200)] + rng.normal(scale=0.5, size=(200, 3))
+    exact = replay.distance_to_polyline(pts, curve, max_exact_vertices=10**9)
+    fast = replay.distance_to_polyline(pts, curve, max_exact_vertices=100)
+    np.testing.assert_allclose(fast, exact, rtol=0, atol=1e-12)
+
+
+def test_alignment_is_fast_and_right_on_a_long_log() -> None:
+    import time
+
+    t_plan = np.arange(0, 600, 0.01)
+    plan = np.column_stack([np.sin(t_plan / 10) * 50, np.cos(t_plan / 13) * 40, -10 + 0 * t_plan])
+    t_log = np.arange(0, 700, 0.02)
+    flown = np.column_stack([np.interp(t_log - 37.123, t_plan, plan[:, i]) for i in range(3)])
+    t0 = time.perf_counter()
+    tau, err = replay.align_to_plan(t_log, flown, t_plan, plan)
+    assert time.perf_counter() - t0 < 20.0  # 35,000 samples x 60,000-sample plan
+    assert tau == pytest.approx(37.123, abs=1e-3)
+    assert np.sqrt(np.mean(err**2)) < 0.01
