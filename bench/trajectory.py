@@ -2,7 +2,10 @@
 
 Run: ``.venv/bin/python bench/trajectory.py`` (about a minute on a loaded 2-core machine).
 Options: ``--cases 200 --seed 2026`` (quality set), ``--q 0,0,Qa,Qj`` (override Q diagonal),
-``--skip-speed``, ``--skip-quality``.
+``--skip-speed``, ``--skip-quality``, ``--skip-accuracy``.
+
+Accuracy: the Riccati sweep and the banded KKT against the regularised sparse KKT oracle for
+S/R = 1e4, 1e8, 1e12 (default Q and Q = 0), 6,000 steps.
 
 Quality: >= 200 seeded random waypoint sets (4-12 waypoints uniform in a 20 m cube, times from
 distance at 2 m/s, mass 1.5 kg, h = 0.01 s). For each baseline, the fraction of cases in which
@@ -153,11 +156,16 @@ def speed() -> None:
         "CubicSpline",
         "numpy/generate",
         "spline/generate",
+        "solver",
     ):
         table.add_column(col, justify="right")
     for n_steps in (600, 6_000, 60_000):
+        # 8 waypoints, a random walk flown at 2 m/s: equal segment times filling the horizon
         k = 8
-        p = rng.uniform(0.0, 20.0, (k, 3))
+        seg_t = n_steps * 0.01 / (k - 1)
+        steps = rng.normal(size=(k - 1, 3))
+        steps *= (2.0 * seg_t) / np.linalg.norm(steps, axis=1, keepdims=True)
+        p = np.vstack((np.zeros(3), np.cumsum(steps, axis=0)))
         t = np.linspace(0.0, n_steps * 0.01, k)
         w = Waypoints(p, t)
         cfg = TrajConfig(h_s=0.01, mass_kg=1.5)
@@ -183,6 +191,7 @@ def speed() -> None:
             *(f"{u:.3f}" for u in us),
             f"{t_np / t_gen:.0f}x",
             f"{t_spl / t_gen:.2f}x",
+            generate(w, cfg).solver,
         )
     console.print(table)
     cold, warm = _compile_time()
@@ -192,6 +201,40 @@ def speed() -> None:
     )
 
 
+def accuracy() -> None:
+    """Riccati and banded KKT against the regularised sparse KKT oracle, as S/R grows."""
+    from mission.traj.kkt import solve_sparse_oracle
+    from mission.traj.riccati import cost
+
+    rng = np.random.default_rng(11)
+    table = Table(title="Accuracy vs S/R (6,000 steps, 8 waypoints): max relative state error")
+    for col in ("Q diag", "S/R", "Riccati", "banded KKT", "Riccati cost rel. err", "max miss"):
+        table.add_column(col, justify="right")
+    p = rng.uniform(0.0, 20.0, (8, 3))
+    w = Waypoints(p, np.linspace(0.0, 60.0, 8))
+    for qd in (TrajWeights().q_diag, (0.0, 0.0, 0.0, 0.0)):
+        for s in (1e4, 1e8, 1e12):
+            cfg = TrajConfig(weights=TrajWeights(q_diag=qd, s=s, s_terminal=s))
+            prob = lq_problem(make_schedule(w, cfg), cfg)
+            xr, ur = solve_riccati(prob)
+            xb, _ = solve_banded(prob)
+            xo, uo = solve_sparse_oracle(prob, regularised=True)
+            scale = np.abs(xo).max(axis=0)
+            err_r = float(np.max(np.abs(xr - xo) / scale))
+            err_b = float(np.max(np.abs(xb - xo) / scale))
+            c_o = cost(prob, xo, uo)
+            miss = np.abs(xo[prob.waypoint_indices, 0] - prob.waypoint_positions).max()
+            table.add_row(
+                str(tuple(qd)),
+                f"{s:.0e}",
+                f"{err_r:.1e}",
+                f"{err_b:.1e}",
+                f"{abs(cost(prob, xr, ur) - c_o) / c_o:.1e}",
+                f"{miss:.1e} m",
+            )
+    console.print(table)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=200)
@@ -199,6 +242,7 @@ def main() -> None:
     ap.add_argument("--q", type=str, default=None, help="Q diagonal p,v,a,j (default: TrajWeights)")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-quality", action="store_true")
+    ap.add_argument("--skip-accuracy", action="store_true")
     args = ap.parse_args()
     weights = TrajWeights()
     if args.q:
@@ -206,6 +250,8 @@ def main() -> None:
         weights = replace(weights, q_diag=qd)  # type: ignore[arg-type]
     if not args.skip_quality:
         quality(args.cases, args.seed, weights)
+    if not args.skip_accuracy:
+        accuracy()
     if not args.skip_speed:
         speed()
 

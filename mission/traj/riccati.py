@@ -158,6 +158,20 @@ def _eta_and_rollout(
     return xs, us
 
 
+@numba.njit(cache=True)
+def _quadratic_sum(states: FloatArray, q: FloatArray) -> float:  # pragma: no cover - compiled
+    """``sum_i sum_axis x' Q x`` over (N+1, 4, 3) states (a loop: no BLAS threads to contend)."""
+    total = 0.0
+    for i in range(states.shape[0]):
+        for c in range(states.shape[2]):
+            for a in range(4):
+                qa = 0.0
+                for b in range(4):
+                    qa += q[a, b] * states[i, b, c]
+                total += states[i, a, c] * qa
+    return total
+
+
 @dataclass(frozen=True, slots=True)
 class LqProblem:
     """One instance of Problem 2 in per-axis form (the three axes share everything but data).
@@ -203,14 +217,8 @@ class LqProblem:
 def cost(problem: LqProblem, states: FloatArray, snap: FloatArray) -> float:
     """The Problem-2 cost ``J`` (not divided by h) of a state/snap history (N+1, 4, 3)/(N+1, 3)."""
     h = problem.h_s
-    stage = (
-        0.5
-        * h
-        * (
-            np.einsum("iac,ab,ibc->", states, problem.q_axis, states)
-            + problem.r * float(np.sum(snap[: problem.n_steps] ** 2))
-        )
-    )
+    quad = _quadratic_sum(np.ascontiguousarray(states), np.ascontiguousarray(problem.q_axis))
+    stage = 0.5 * h * (quad + problem.r * float(np.sum(snap[: problem.n_steps] ** 2)))
     miss = states[problem.waypoint_indices, 0, :] - problem.waypoint_positions
     wp = 0.5 * float(np.sum(problem.waypoint_weights[:, None] * miss**2))
     dx = states[-1] - problem.terminal_target
@@ -224,7 +232,10 @@ def warm_up() -> None:
     b1 = np.ascontiguousarray(b[:, 0])
     q = np.eye(4)
     gains, s_arr = _backward_gains(a, b1, q, 1.0, q, np.zeros(3))
-    _eta_and_rollout(a, b1, gains, s_arr, np.zeros((4, 3)), np.zeros((3, 3)), np.zeros((4, 3)))
+    xs, _ = _eta_and_rollout(
+        a, b1, gains, s_arr, np.zeros((4, 3)), np.zeros((3, 3)), np.zeros((4, 3))
+    )
+    _quadratic_sum(xs, q)
 
 
 def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
