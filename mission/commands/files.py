@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -24,7 +25,15 @@ import numpy as np
 import typer
 
 from mission.errors import InputError
-from mission.files.mission_items import FlightPath, Mission, flight_path, mission_from_path
+from mission.files.mission_items import (
+    Fence,
+    FenceCircle,
+    FencePolygon,
+    FlightPath,
+    Mission,
+    flight_path,
+    mission_from_path,
+)
 from mission.files.planjson import PlanDocument, read_plan, write_plan
 from mission.files.qgc_plan import read_plan_file, write_plan_file
 from mission.files.wpl import read_wpl, write_wpl
@@ -33,6 +42,7 @@ from mission.types import PX4_SITL_HOME, GeoOrigin
 __all__ = [
     "detect_format",
     "export_text",
+    "fence_from_map",
     "mission_from_plan",
     "parse_home",
     "plan_from_mission",
@@ -89,8 +99,12 @@ def mission_from_plan(
     *,
     end: Literal["land", "rtl"] | None = None,
     firmware: str | None = None,
+    fence: bool = False,
 ) -> Mission:
-    """The mission flying plan.json's waypoints from ``origin`` (no LOCAL_NED item ever)."""
+    """The mission flying plan.json's waypoints from ``origin`` (no LOCAL_NED item ever).
+
+    ``fence`` adds a geofence built from the plan's map (:func:`fence_from_map`).
+    """
     from links.geo import ned_to_geodetic
 
     saved = doc.generator.get("mission") if isinstance(doc.generator, dict) else None
@@ -116,7 +130,7 @@ def mission_from_plan(
         length = float(np.sum(np.linalg.norm(np.diff(traj.position_ned_m, axis=0), axis=1)))
         hover = round(length / traj.duration_s, 2) if traj.duration_s > 0 else 5.0
         hover = hover if hover > 0 else 5.0
-    return mission_from_path(
+    mission = mission_from_path(
         origin.lat_deg,
         origin.lon_deg,
         origin.alt_amsl_m,
@@ -125,6 +139,67 @@ def mission_from_plan(
         hover_speed_m_s=float(hover),
         firmware_type=fw,
     )
+    if fence:
+        mission = replace(mission, fence=fence_from_map(doc.map, origin))
+    return mission
+
+
+def fence_from_map(map_obj: dict[str, Any] | None, origin: GeoOrigin) -> Fence:
+    """A QGC geofence from plan.json's map: the bounds as an inclusion polygon, and obstacles
+    that span the full height (a pillar, a wall) as exclusion circles/polygons.
+
+    A 2D fence cannot express an obstacle the vehicle may fly over (a desk): those are left out,
+    with a note. Vertices are the map's corners at D = 0, converted with ``links.geo``.
+    """
+    from links.geo import ned_to_geodetic
+
+    if not isinstance(map_obj, dict) or "bounds_ned_m" not in map_obj:
+        _note("--fence: plan.json has no map with bounds_ned_m: the geofence stays empty")
+        return Fence()
+    try:
+        lo = [float(v) for v in map_obj["bounds_ned_m"]["min"]]
+        hi = [float(v) for v in map_obj["bounds_ned_m"]["max"]]
+    except (KeyError, TypeError, ValueError):
+        raise InputError("plan.json: map.bounds_ned_m must have min and max [n, e, d]") from None
+
+    def latlon(ne: list[list[float]]) -> tuple[tuple[float, float], ...]:
+        lla = ned_to_geodetic(origin, [[n, e, 0.0] for n, e in ne])
+        return tuple((float(a), float(b)) for a, b, _ in lla)
+
+    polygons = [
+        FencePolygon(
+            latlon([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]), inclusion=True
+        )
+    ]
+    circles = []
+    for ob in map_obj.get("obstacles") or []:
+        name = ob.get("name", ob.get("type", "obstacle"))
+        kind = ob.get("type")
+        if kind == "cylinder":
+            d_rng = (float(ob.get("d_min_m", lo[2])), float(ob.get("d_max_m", hi[2])))
+        elif kind == "box":
+            d_rng = (float(ob["min_ned_m"][2]), float(ob["max_ned_m"][2]))
+        else:
+            _note(f"--fence: obstacle {name!r} of type {kind!r} is not exported")
+            continue
+        if d_rng[0] > lo[2] or d_rng[1] < hi[2]:
+            _note(
+                f"--fence: {name!r} does not span the full height (it can be overflown): "
+                "not in the 2D fence"
+            )
+            continue
+        if kind == "cylinder":
+            (c,) = latlon([[float(v) for v in ob["center_ne_m"]]])
+            circles.append(FenceCircle(c, float(ob["radius_m"]), inclusion=False))
+        else:
+            a, b = ob["min_ned_m"], ob["max_ned_m"]
+            polygons.append(
+                FencePolygon(
+                    latlon([[a[0], a[1]], [b[0], a[1]], [b[0], b[1]], [a[0], b[1]]]),
+                    inclusion=False,
+                )
+            )
+    return Fence(tuple(polygons), tuple(circles))
 
 
 def export_text(mission: Mission, fmt: Format) -> str:
@@ -281,6 +356,12 @@ def register(app: typer.Typer) -> None:
             str | None,
             typer.Option(help="px4 (default), ardupilot or generic (.plan firmwareType)."),
         ] = None,
+        fence: Annotated[
+            bool,
+            typer.Option(
+                "--fence", help=".plan: geofence from the plan's map (room bounds, pillars)."
+            ),
+        ] = False,
     ) -> None:
         """Export plan.json as a QGroundControl .plan or a QGC WPL 110 .waypoints mission."""
         if fmt not in ("plan", "waypoints"):
@@ -291,7 +372,9 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--firmware {firmware!r}: use px4, ardupilot or generic")
         doc = read_plan(plan)
         origin = _origin_for_export(doc, parse_home(home) if home is not None else None)
-        mission = mission_from_plan(doc, origin, end=end, firmware=firmware)  # type: ignore[arg-type]
+        if fence and fmt != "plan":
+            raise InputError("--fence needs --format plan (WPL files have no geofence)")
+        mission = mission_from_plan(doc, origin, end=end, firmware=firmware, fence=fence)  # type: ignore[arg-type]
         text = export_text(mission, fmt)  # type: ignore[arg-type]
         try:
             output.parent.mkdir(parents=True, exist_ok=True)

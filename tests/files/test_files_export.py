@@ -350,3 +350,54 @@ def test_upload_items_px4_and_ardupilot() -> None:
     bad = type(m)(47.0, 8.0, 400.0, (MissionItem(16, 1, x_lat_deg=1.0, y_lon_deg=2.0),))
     with pytest.raises(InputError, match="UNSUPPORTED_FRAME"):
         upload_items(bad, "px4")
+
+
+INDOOR_MAP = {
+    "format": "uavmission.map",
+    "version": 1,
+    "name": "indoor",
+    "frame": "local_ned",
+    "bounds_ned_m": {"min": [0.0, 0.0, -3.0], "max": [8.0, 6.0, 0.0]},
+    "obstacles": [
+        {
+            "type": "cylinder",
+            "name": "pillar",
+            "center_ne_m": [3.5, 2.5],
+            "radius_m": 0.3,
+            "d_min_m": -3.0,
+            "d_max_m": 0.0,
+        },
+        {
+            "type": "box",
+            "name": "small desk",
+            "min_ned_m": [1.8, 3.8, -0.75],
+            "max_ned_m": [2.6, 5.0, 0.0],
+        },
+    ],
+}
+
+
+def test_export_fence_from_the_map(plan_path: Path, tmp_path: Path) -> None:
+    import dataclasses
+
+    doc = dataclasses.replace(read_plan(plan_path), map=INDOOR_MAP)
+    src = write_plan(tmp_path / "with_map.json", doc)
+    out = tmp_path / "fence.plan"
+    err = _export(src, out, "--home", HOME, "--fence")
+    assert "small desk" in err and "overflown" in err
+    text = out.read_text()
+    _check_qgc_master_and_release(json.loads(text))
+    m = read_plan_file(text)
+    (room,) = m.fence.polygons
+    assert room.inclusion
+    home = (47.397742, 8.545594, 488.0)
+    corners = [ned_oracle(home, (a, b, 488.0))[:2] for a, b in room.vertices_deg]
+    np.testing.assert_allclose(corners, [[0, 0], [8, 0], [8, 6], [0, 6]], atol=2e-3)
+    (pillar,) = m.fence.circles
+    assert not pillar.inclusion and pillar.radius_m == 0.3
+    c = ned_oracle(home, (*pillar.center_deg, 488.0))[:2]
+    np.testing.assert_allclose(c, [3.5, 2.5], atol=2e-3)
+    res = runner.invoke(
+        app, ["export", str(src), "-o", str(tmp_path / "x"), "-f", "waypoints", "--fence"]
+    )
+    assert res.exit_code == 2 and "--fence needs --format plan" in res.stderr
