@@ -22,6 +22,7 @@ from typing import Annotated, Any
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from mission import __version__
@@ -213,8 +214,8 @@ def comparison_table(results: list[TrajectoryResult]) -> Table:
         "time [ms]",
         "feasible",
     ):
-        table.add_column(
-            col, justify="left" if col in ("method", "feasible") else "right", min_width=len(col)
+        table.add_column(  # escape: "[mm]" would otherwise be read as rich markup
+            escape(col), justify="left" if col in ("method", "feasible") else "right"
         )
     for r in results:
         table.add_row(

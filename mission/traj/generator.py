@@ -172,7 +172,9 @@ def solve_adapted(
         )
         end_speed = float(np.linalg.norm(states[-1, 1, :]))
         s_j = problem.waypoint_weights.copy()
-        bad = (miss > config.miss_tolerance_m) & (s_j > 0.0) & (s_j < cap)
+        # x_0 is fixed, so a penalty at index 0 cannot move anything: never raise it
+        movable = problem.waypoint_indices > 0
+        bad = (miss > config.miss_tolerance_m) & (s_j > 0.0) & (s_j < cap) & movable
         s_t = problem.terminal_weight.copy()
         rest_bad = bool(
             config.terminal_rest and end_speed > config.rest_tolerance_m_s and 0.0 < s_t.max() < cap
