@@ -230,6 +230,12 @@ def test_property_generate_equals_oracle_for_any_psd_weights(
     prob = lq_problem(make_schedule(wps, cfg), cfg)
     xo, uo = solve_sparse_oracle(prob)
     assert res.cost == pytest.approx(cost(prob, xo, uo), rel=1e-9)
+    scale = np.abs(xo).max(axis=0)  # per state component (p, v, a, j) and axis
+    for d, attr in enumerate(
+        ("position_ned_m", "velocity_ned_m_s", "acceleration_ned_m_s2", "jerk_ned_m_s3")
+    ):
+        err = np.abs(getattr(res.trajectory, attr) - xo[:, d, :]) / scale[d]
+        assert err.max() <= 1e-8
 
 
 def test_config_is_frozen() -> None:
