@@ -234,9 +234,10 @@ def mavlink_payload(msg: Any, raw: bytes | None = None) -> dict[str, Any]:
 
 
 def _vec(n: int, nullable: bool = False) -> dict[str, Any]:
+    # A null component is a NaN: "not commanded" in a setpoint (PX4 semantics), unknown else.
     v: dict[str, Any] = {
         "type": "array",
-        "items": {"type": "number"},
+        "items": {"type": ["number", "null"]},
         "minItems": n,
         "maxItems": n,
     }

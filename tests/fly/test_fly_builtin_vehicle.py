@@ -139,6 +139,38 @@ def test_main_job_offboard_flight_via_the_cli(tmp_path: Path, plan_path: Path) -
         jsonschema.validate(st, STATE_SCHEMA)
     errs = [x["tracking_error_m"] for x in states if x["tracking_error_m"] is not None]
     assert len(errs) > 50 and max(errs) < 0.6
+    _validate_whole_log(log)
+    _validate_whole_log(vehicle_log)
+
+
+def _validate_whole_log(path: Path) -> None:
+    """Every message of a real flight's log: CRCs, Foxglove protobuf decoded from the file's own
+    descriptors, json validated against its channel's schema."""
+    import jsonschema
+    from mcap.decoder import DecoderFactory as JsonFactory
+    from mcap_protobuf.decoder import DecoderFactory
+
+    class _Json(JsonFactory):
+        def decoder_for(self, message_encoding, schema):
+            return json.loads if message_encoding == "json" else None
+
+    validators: dict[int, jsonschema.Draft202012Validator] = {}
+    counts: dict[str, int] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory(), _Json()])
+        for schema, channel, _message, decoded in reader.iter_decoded_messages():
+            counts[schema.name] = counts.get(schema.name, 0) + 1
+            if schema.encoding == "protobuf":
+                assert schema.name.startswith("foxglove.")
+                assert decoded.DESCRIPTOR.full_name == schema.name
+            else:
+                v = validators.get(channel.id)
+                if v is None:
+                    v = validators[channel.id] = jsonschema.Draft202012Validator(
+                        json.loads(schema.data)
+                    )
+                v.validate(decoded)
+    assert counts.get("foxglove.FrameTransform", 0) > 50 and counts.get("uav.State", 0) > 50
 
 
 def test_mission_mode_flight_visits_every_waypoint(tmp_path: Path, plan_path: Path) -> None:
