@@ -36,7 +36,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from sim.errors import NumericalError
-from sim.so3 import cayley, cross, hat, rotation_z, yaw_of
+from sim.so3 import cayley, cross, hat, mm, mv, rotation_z, yaw_of
 
 FloatArray = NDArray[np.float64]
 
@@ -78,7 +78,7 @@ def solve_implicit(g: FloatArray, J: FloatArray, phi0: FloatArray) -> tuple[Floa
     phi = phi0.copy()
     for it in range(NEWTON_MAXIT):
         gp = g[0] * phi[0] + g[1] * phi[1] + g[2] * phi[2]
-        G = g + cross(g, phi) + gp * phi - 2.0 * (J @ phi)
+        G = g + cross(g, phi) + gp * phi - 2.0 * mv(J, phi)
         Jac = hat(g) - 2.0 * J
         for i in range(3):
             Jac[i, i] += gp
@@ -115,10 +115,10 @@ def rotational_step(
     2e-13 when carrying Pi).
     """
     g = h * Pi
-    phi, iters = solve_implicit(g, J, initial_guess(h * (Jinv @ Pi)))
+    phi, iters = solve_implicit(g, J, initial_guess(h * mv(Jinv, Pi)))
     F = cayley(phi)
-    R1 = R @ F
-    Pi1 = F.T @ Pi + h * M
+    R1 = mm(R, F)
+    Pi1 = mv(F.T, Pi) + h * M
     return R1, Pi1, F, iters
 
 

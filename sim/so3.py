@@ -14,9 +14,51 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.core import config as _numba_config
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+
+# Small dense products. Compiled, numba's ``@`` calls BLAS (gemm/gemv), whose call overhead
+# dominated the step (lgvi_step: 7.9 us with ``@``); explicit loops are several times faster.
+# With NUMBA_DISABLE_JIT=1 (the plain-numpy baseline) they are numpy's own ``@``.
+if _numba_config.DISABLE_JIT:
+
+    def mm(A: FloatArray, B: FloatArray) -> FloatArray:
+        """Matrix product ``A @ B``."""
+        return A @ B
+
+    def mv(A: FloatArray, x: FloatArray) -> FloatArray:
+        """Matrix-vector product ``A @ x``."""
+        return A @ x
+
+else:
+
+    @njit(cache=True)
+    def mm(A: FloatArray, B: FloatArray) -> FloatArray:
+        """Matrix product ``A @ B`` (explicit loops: small matrices)."""
+        n, k = A.shape
+        m = B.shape[1]
+        C = np.zeros((n, m))
+        for i in range(n):
+            for j in range(m):
+                acc = 0.0
+                for r in range(k):
+                    acc += A[i, r] * B[r, j]
+                C[i, j] = acc
+        return C
+
+    @njit(cache=True)
+    def mv(A: FloatArray, x: FloatArray) -> FloatArray:
+        """Matrix-vector product ``A @ x`` (explicit loops: small matrices)."""
+        n, k = A.shape
+        y = np.zeros(n)
+        for i in range(n):
+            acc = 0.0
+            for r in range(k):
+                acc += A[i, r] * x[r]
+            y[i] = acc
+        return y
 
 
 @njit(cache=True)
@@ -64,7 +106,7 @@ def exp_so3(w: FloatArray) -> FloatArray:
         a = math.sin(th) / th
         b = (1.0 - math.cos(th)) / th2
     W = hat(w)
-    return np.eye(3) + a * W + b * (W @ W)
+    return np.eye(3) + a * W + b * mm(W, W)
 
 
 @njit(cache=True)
@@ -108,7 +150,7 @@ def cayley(phi: FloatArray) -> FloatArray:
     """Cayley map ``(I + hat(p))(I - hat(p))^-1 = I + 2 (hat(p) + hat(p)^2) / (1 + |p|^2)``."""
     P = hat(phi)
     n2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
-    return np.eye(3) + (2.0 / (1.0 + n2)) * (P + P @ P)
+    return np.eye(3) + (2.0 / (1.0 + n2)) * (P + mm(P, P))
 
 
 @njit(cache=True)

@@ -32,7 +32,16 @@ from sim.control.position import collective_thrust, desired_attitude, position_f
 from sim.dynamics import ground_contact, lgvi_step
 from sim.errors import NumericalError, SetpointError, SimError
 from sim.mixer import lag_coefficient, mix, motor_lag
-from sim.so3 import exp_so3, log_so3, quat_from_rotation, rotation_angle, rotation_z, yaw_of
+from sim.so3 import (
+    exp_so3,
+    log_so3,
+    mm,
+    mv,
+    quat_from_rotation,
+    rotation_angle,
+    rotation_z,
+    yaw_of,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -126,7 +135,7 @@ def closed_loop_step(
         dOmd = np.zeros(3)
         count = c[C_COUNT]
         if count >= 1.0:
-            Omd = _clip_norm(log_so3(Rdp.T @ Rd) / h, prm[PM_OMDMAX])
+            Omd = _clip_norm(log_so3(mm(Rdp.T, Rd)) / h, prm[PM_OMDMAX])
         if count >= 2.0:
             dOmd = _clip_norm((Omd - c[C_OMDP : C_OMDP + 3]) / h, prm[PM_DOMDMAX])
         tau = fts_torque(
@@ -149,7 +158,7 @@ def closed_loop_step(
         c[C_RD : C_RD + 9] = Rd.ravel()
         c[C_OMDP : C_OMDP + 3] = Omd
         c[C_COUNT] = min(count + 1.0, 2.0)
-        c[C_ATTERR] = rotation_angle(Rd.T @ R)
+        c[C_ATTERR] = rotation_angle(mm(Rd.T, R))
     else:
         # Disarmed: rotors spin down; the controller restarts from scratch when re-armed.
         c[C_COUNT] = 0.0
@@ -158,7 +167,7 @@ def closed_loop_step(
 
     # ---- rotors: first-order lag, then the wrench they actually produce ----
     rotors = motor_lag(rotors, cmd, prm[PM_AUP], prm[PM_ADOWN])
-    wrench = A @ rotors
+    wrench = mv(A, rotors)
     f_act = wrench[0]
     M = wrench[1:4].copy()
 
@@ -180,7 +189,7 @@ def closed_loop_step(
     if iters < 0:
         return ST_NEWTON
     landed = ground_contact(pos1, vel1, R1, Pi1, f_act, m, g, prm[PM_FLOOR])
-    Om1 = Jinv @ Pi1
+    Om1 = mv(Jinv, Pi1)
     acc = (vel1 - vel) / h
     for arr in (pos1, vel1, Om1, acc, rotors):
         for i in range(arr.shape[0]):

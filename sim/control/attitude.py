@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from sim.so3 import cross
+from sim.so3 import cross, mm, mv
 
 FloatArray = NDArray[np.float64]
 
@@ -48,9 +48,9 @@ def fts_torque(
     eps_psi: float = 0.0,
 ) -> FloatArray:
     """Body torque [N m, FRD] of the finite-time attitude law (module docstring)."""
-    Q = Rd.T @ R
+    Q = mm(Rd.T, R)
     QT = Q.T
-    QtOmd = QT @ Omd
+    QtOmd = mv(QT, Omd)
     om = Om - QtOmd
     s = np.zeros(3)
     w = np.zeros(3)
@@ -67,10 +67,16 @@ def fts_torque(
     sw = s[0] * w[0] + s[1] * w[1] + s[2] * w[2]
     zdot = (w - (2.0 * a * sw / sts) * s) * scale
     Psi = om + kappa * z
-    LPsi = L @ Psi
+    LPsi = mv(L, Psi)
     q = Psi[0] * LPsi[0] + Psi[1] * LPsi[1] + Psi[2] * LPsi[2]
-    JOm = J @ Om
-    tau = cross(Om, JOm) - J @ cross(om, QtOmd) + J @ (QT @ dOmd) - kappa * (J @ zdot) - kp * s
+    JOm = mv(J, Om)
+    tau = (
+        cross(Om, JOm)
+        - mv(J, cross(om, QtOmd))
+        + mv(J, mv(QT, dOmd))
+        - kappa * mv(J, zdot)
+        - kp * s
+    )
     q += eps_psi
     if q > 1e-300:  # 0/0 guard: L Psi / (Psi^T L Psi)^a -> 0 as Psi -> 0 since a < 1/2
         tau -= LPsi * q ** (-a)
@@ -80,7 +86,7 @@ def fts_torque(
 @njit(cache=True)
 def morse_function(R: FloatArray, Rd: FloatArray, K: FloatArray) -> float:
     """``Phi = <K, I - R_d^T R>`` (zero only at R = R_d among its minima)."""
-    Q = Rd.T @ R
+    Q = mm(Rd.T, R)
     return K[0] * (1.0 - Q[0, 0]) + K[1] * (1.0 - Q[1, 1]) + K[2] * (1.0 - Q[2, 2])
 
 
