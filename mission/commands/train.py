@@ -44,7 +44,7 @@ def register(app: typer.Typer) -> None:
         learning_starts: Annotated[int, typer.Option(help="steps before learning starts")] = 5_000,
         room_jitter: Annotated[
             bool, typer.Option(help="vary room proportions (N, E in 5/8..1 of size, height 5..)")
-        ] = True,
+        ] = False,
     ) -> None:
         """Train the DQN planner on seeded random maps, with held-out evaluation and checkpoints."""
         from dataclasses import replace
