@@ -406,8 +406,6 @@ def _vec3(value: ArrayLike, what: str) -> FloatArray:
         raise SetpointError(f"{what} must be three numbers, got {value!r}") from None
     if arr.shape != (3,):
         raise SetpointError(f"{what} must have shape (3,), got shape {arr.shape}")
-    if np.any(np.isinf(arr)):
-        raise SetpointError(f"{what} must be finite or NaN (not commanded), got {arr.tolist()}")
     return arr
 
 
@@ -630,14 +628,20 @@ class Vehicle:
         sp[0:3] = _vec3(pos, "setpoint position_ned_m")
         sp[3:6] = _vec3(vel, "setpoint velocity_ned_m_s")
         sp[6:9] = _vec3(acc, "setpoint acceleration_ned_m_s2")
-        if math.isinf(yaw) or math.isinf(rate):
-            raise SetpointError("setpoint yaw_rad / yaw_rate_rad_s must be finite or NaN")
         sp[9] = yaw
         sp[10] = rate
+        vals = sp.tolist()  # plain floats: math.* on them is far cheaper than numpy reductions
+        if any(math.isinf(x) for x in vals):
+            names = ("position_ned_m",) * 3 + ("velocity_ned_m_s",) * 3
+            names += ("acceleration_ned_m_s2",) * 3 + ("yaw_rad", "yaw_rate_rad_s")
+            which = sorted({n for n, x in zip(names, vals, strict=True) if math.isinf(x)})
+            raise SetpointError(
+                f"setpoint {', '.join(which)} must be finite or NaN (not commanded), not inf"
+            )
         bad = [
             "NED"[i]
             for i in range(3)
-            if math.isnan(sp[i]) and math.isnan(sp[3 + i]) and math.isnan(sp[6 + i])
+            if math.isnan(vals[i]) and math.isnan(vals[3 + i]) and math.isnan(vals[6 + i])
         ]
         if bad:
             raise SetpointError(
