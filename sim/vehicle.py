@@ -92,7 +92,8 @@ def closed_loop_step(
 ) -> int:
     """One closed-loop step in place: control at k, mixer, motor lag, LGVI to k+1, ground.
 
-    Returns a status code (``ST_*``); the state is left untouched unless it is ``ST_OK``.
+    Returns a status code (``ST_*``). Unless it is ``ST_OK`` the rigid-body state (pose,
+    velocities, rotors, time) stays at the last good step; controller memory may have advanced.
     """
     m = prm[PM_M]
     g = prm[PM_G]
@@ -728,8 +729,10 @@ class Vehicle:
             self.reset(p[0], float(yaw[0]))
         h = self._h
         n = math.floor((t[-1] - t[0]) / h + 1e-9)
-        if n < 1:
-            raise SetpointError("trajectory is shorter than one simulation step")
+        if n < 2:
+            raise SetpointError(
+                f"trajectory lasts {t[-1] - t[0]:.3g} s, shorter than two simulation steps"
+            )
         tk = t[0] + h * np.arange(n + 1)  # step k uses the reference at tk[k], ends at tk[k+1]
 
         def interp(a: FloatArray, times: FloatArray) -> FloatArray:

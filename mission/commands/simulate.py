@@ -82,6 +82,8 @@ def run_simulation(
         "plan_mass_kg": plan.mass_kg,
         "rate_hz": rate_hz,
         "wind_ned_m_s": list(wind_ned_m_s) if wind_ned_m_s else None,
+        "airframe_has_drag": params.rotor_drag_coefficient_n_s_m > 0.0
+        or params.body_drag_coefficient_n_s_m > 0.0,
         "runs": runs,
     }
     if "cubic_spline_not_a_knot" in runs:
@@ -201,6 +203,11 @@ def register(app: typer.Typer) -> None:
             console.print(
                 f"peak thrust optimal/spline = {c['peak_thrust_optimal_over_spline']:.4f}, "
                 f"thrust energy optimal/spline = {c['thrust_energy_optimal_over_spline']:.4f}"
+            )
+        if report.get("wind_ned_m_s") and not report.get("airframe_has_drag", True):
+            console.print(
+                f"note: airframe {report['airframe']} has no drag coefficients, so wind has no "
+                "effect; set rotor_drag_coefficient_n_s_m in an airframe TOML"
             )
         if report["airframe_mass_kg"] != report["plan_mass_kg"]:
             console.print(

@@ -1,7 +1,7 @@
 """AscTec Hummingbird as parameterised by RotorPy (a light, agile third preset).
 
 Source: spencerfolk/rotorpy ``rotorpy/vehicles/hummingbird_params.py`` (mass 0.5 kg, inertia,
-arm 0.17 m X, k_eta 5.57e-06, k_m/k_eta 0.0244... as given there, rotor limit 1500 rad/s,
+arm 0.17 m X, k_eta 5.57e-06, k_m/k_eta = 0.0244, k_d 1.19e-04, rotor limit 1500 rad/s,
 motor time constant 0.005 s).
 """
 
@@ -26,5 +26,9 @@ HUMMINGBIRD = AirframeParams(
     motor_time_constant_up_s=0.005,
     motor_time_constant_down_s=0.005,
     thrust_coefficient_n_s2=_K_ETA,
-    source="RotorPy vehicles/hummingbird_params.py",
+    # RotorPy k_d = 1.19e-4 N/(rad/s)/(m/s) per rotor at the hover rotor speed, four rotors.
+    rotor_drag_coefficient_n_s_m=4.0 * 1.19e-4 * (0.5 * 9.81 / 4.0 / _K_ETA) ** 0.5,
+    # RotorPy's quadratic parasitic drag c_D = 0.5e-2 N/(m/s)^2, linearised at 5 m/s.
+    body_drag_coefficient_n_s_m=0.025,
+    source="RotorPy vehicles/hummingbird_params.py (drag linearised)",
 )
