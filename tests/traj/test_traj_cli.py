@@ -118,3 +118,20 @@ def test_unknown_scenario_and_nothing_given(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "unknown scenario" in res.stderr
     res = _run([])
     assert res.exit_code == 2 and "--waypoints" in res.stderr
+
+
+def test_plan_stretch_and_free_end_flags(tmp_path: Path) -> None:
+    wp = tmp_path / "fast.json"
+    wp.write_text(
+        json.dumps({"waypoints": [[0, 0, -1], [6, 0, -3], [0, 4, -1]], "times": [0, 1.2, 2.4]})
+    )
+    res = _run(["--waypoints", str(wp), "--out", str(tmp_path / "a.json")])
+    assert res.exit_code == 0 and "feasibility:" in res.stdout  # violations are reported
+    res = _run(
+        ["--waypoints", str(wp), "--out", str(tmp_path / "b.json"), "--stretch", "--free-end"]
+    )
+    assert res.exit_code == 0, res.output
+    doc = read_plan(tmp_path / "b.json")
+    assert doc.generator["stretch_factor"] > 1.0 and doc.generator["findings"] == []
+    assert doc.metrics["feasible"] is True and doc.terminal_rest is False
+    assert doc.waypoint_times_s[-1] > 2.4

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from mission.commands.plan import build_plan_document
 from mission.errors import InputError
@@ -117,3 +119,21 @@ def test_not_json_and_missing(tmp_path: Path) -> None:
         read_plan(p)
     with pytest.raises(InputError, match="not found"):
         read_plan(tmp_path / "absent.json")
+
+
+@settings(
+    max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    points=st.lists(
+        st.tuples(*[st.floats(-10.0, 10.0, allow_nan=False)] * 3), min_size=1, max_size=6
+    ),
+    rest=st.booleans(),
+)
+def test_property_round_trip_random_plans(tmp_path: Path, points, rest: bool) -> None:
+    doc, _ = build_plan_document(
+        Waypoints(np.array(points)), TrajConfig(terminal_rest=rest), baselines=len(points) < 4
+    )
+    back = read_plan(write_plan(tmp_path / "r.json", doc))
+    assert plan_to_dict(back) == plan_to_dict(doc)
+    assert back.terminal_rest is rest
