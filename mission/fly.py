@@ -113,7 +113,9 @@ class FlightOptions:
     setpoint_rate_hz : setpoint rate on the vehicle's clock (>= 50 Hz; at a vehicle clock rate
         k the stream runs at k times that in wall time, capped at 400 Hz).
     clock_rate : how fast the vehicle's clock runs relative to the wall clock (the built-in
-        vehicle's ``--speed``); used only between two timed messages.
+        vehicle's ``--speed``); None = measure it from ``time_boot_ms`` while the health checks
+        run (a SITL may run faster than real time). Used between two timed messages and for
+        the wall-clock setpoint rate.
     connect_timeout_s : how long to wait for the first HEARTBEAT.
     link_timeout_s : silence from the vehicle that counts as a lost link (MAVSDK: 3 s).
     health_timeout_s : how long the health checks may take.
@@ -128,7 +130,7 @@ class FlightOptions:
 
     mode: Literal["offboard", "mission"] = "offboard"
     setpoint_rate_hz: float = 50.0
-    clock_rate: float = 1.0
+    clock_rate: float | None = None
     connect_timeout_s: float = 15.0
     link_timeout_s: float = 3.0
     health_timeout_s: float = 20.0
@@ -144,7 +146,7 @@ class FlightOptions:
             raise InputError(f"unknown flight mode {self.mode!r}: use offboard or mission")
         if not (self.setpoint_rate_hz >= 50.0 and math.isfinite(self.setpoint_rate_hz)):
             raise InputError("the setpoint rate must be at least 50 Hz")
-        if not (0.1 <= self.clock_rate <= 100.0):
+        if self.clock_rate is not None and not (0.1 <= self.clock_rate <= 100.0):
             raise InputError("the vehicle clock rate (--speed) must be within 0.1..100")
         for name in ("connect_timeout_s", "link_timeout_s", "health_timeout_s"):
             if not getattr(self, name) > 0:
@@ -281,6 +283,7 @@ class VehicleLink:
         self.target: tuple[int, int] | None = None
         self._waiters: list[tuple[frozenset[str], queue.Queue]] = []
         self._clock_anchor: tuple[float, float] | None = None  # (vehicle s, monotonic s)
+        self._clock_first: tuple[float, float] | None = None
         self._stop = threading.Event()
         self._rx = threading.Thread(target=self._rx_loop, name="mavlink-rx", daemon=True)
         self._hb = threading.Thread(target=self._hb_loop, name="gcs-heartbeat", daemon=True)
@@ -311,6 +314,20 @@ class VehicleLink:
         # Extrapolate at most 1 s of wall time: a silent vehicle's clock is not known to run
         # (so a lost link freezes the trajectory instead of playing it into the void).
         return boot_s + min(time.monotonic() - mono, 1.0) * self.clock_rate
+
+    def clock_span_s(self) -> float:
+        """Wall seconds between the first and the latest timed message."""
+        with self.lock:
+            a, b = self._clock_first, self._clock_anchor
+        return 0.0 if a is None or b is None else b[1] - a[1]
+
+    def measured_clock_rate(self) -> float | None:
+        """Vehicle seconds per wall second since the first timed message (None before 1 s)."""
+        with self.lock:
+            a, b = self._clock_first, self._clock_anchor
+        if a is None or b is None or b[1] - a[1] < 1.0:
+            return None
+        return (b[0] - a[0]) / (b[1] - a[1])
 
     def silence_s(self) -> float:
         """Seconds since anything arrived from the vehicle (inf before the first message)."""
@@ -432,6 +449,8 @@ class VehicleLink:
             boot_ms = getattr(msg, "time_boot_ms", None)
             if boot_ms is not None:
                 self._clock_anchor = (boot_ms * 1e-3, mono_ns * 1e-9)
+                if self._clock_first is None:
+                    self._clock_first = self._clock_anchor
             if kind == "LOCAL_POSITION_NED":
                 tel.position_ned_m = np.array([msg.x, msg.y, msg.z])
                 tel.velocity_ned_m_s = np.array([msg.vx, msg.vy, msg.vz])
@@ -483,7 +502,8 @@ class VehicleLink:
 
     def _hb_loop(self) -> None:
         while not self._stop.wait(1.0):
-            if self.target is not None:
+            # udpout (the ground speaks first, PX4 SITL's 14580): heartbeats before any answer.
+            if self.target is not None or getattr(self.endpoint, "remote", None) is not None:
                 self.send(
                     self.codec.mav.heartbeat_encode(
                         mavlink.MAV_TYPE_GCS,
@@ -706,7 +726,7 @@ class SetpointStreamer:
                 self.errors.append(err)
                 return
             next_t += self.period_s
-            if time.monotonic() - next_t > 10 * self.period_s:
+            if time.monotonic() - next_t > max(10 * self.period_s, 0.25):
                 next_t = time.monotonic()  # the process was suspended: do not burst
 
     def stats(self) -> tuple[int, float, float]:
@@ -1052,6 +1072,21 @@ class _Session:
             self.status.show(self._status_text())
             time.sleep(0.05)
 
+    def settle_clock_rate(self) -> None:
+        """With ``clock_rate=None``: measure the vehicle's clock rate over >= 1.5 s."""
+        if self.opts.clock_rate is not None:
+            return
+        self.wait_until(
+            lambda: self.link.clock_span_s() >= 1.5,
+            30.0,
+            "the vehicle's clock (time_boot_ms)",
+        )
+        rate = self.link.measured_clock_rate()
+        assert rate is not None
+        # Round to 1 %: the estimate only bridges the gaps between timed messages.
+        self.link.clock_rate = max(0.1, round(rate, 2))
+        self.logger.log_text(None, f"vehicle clock runs at {self.link.clock_rate:g}x wall time")
+
     # ---- frames -------------------------------------------------------------------------
     def align_frames(self) -> None:
         """Express the plan in the vehicle's local NED frame.
@@ -1245,7 +1280,7 @@ class _Session:
                 "0.3 m above the ground"
             )
         # Stream first (PX4 needs fresh setpoints before OFFBOARD), then arm and take off.
-        rate = min(400.0, self.opts.setpoint_rate_hz * self.opts.clock_rate)
+        rate = min(400.0, self.opts.setpoint_rate_hz * self.link.clock_rate)
         self.current_setpoint = (np.array(p0, dtype=float), zero, zero, yaw0)
         self.streamer = SetpointStreamer(rate, link.send, self._setpoint_msg)
         self.streamer.start()
@@ -1556,7 +1591,7 @@ def fly(
         vehicle=vehicle_description or url,
         metadata={"mode": opts.mode, "url": url},
     )
-    link = VehicleLink(ep, logger, clock_rate=opts.clock_rate, log_sent=opts.log_sent)
+    link = VehicleLink(ep, logger, clock_rate=opts.clock_rate or 1.0, log_sent=opts.log_sent)
     session = _Session(link, plan, opts, logger)
     session.watchdog = watchdog
     session.on_phase = on_phase
@@ -1567,6 +1602,7 @@ def fly(
         try:
             session.connect()
             session.check_health()
+            session.settle_clock_rate()
             session.align_frames()
             if opts.mode == "offboard":
                 session.fly_offboard()

@@ -286,7 +286,7 @@ def register(app: typer.Typer) -> None:
         opts = FlightOptions(
             mode=mode,  # type: ignore[arg-type]
             setpoint_rate_hz=rate,
-            clock_rate=speed if builtin else 1.0,
+            clock_rate=speed if builtin else None,
             connect_timeout_s=timeout,
             status=not quiet,
         )

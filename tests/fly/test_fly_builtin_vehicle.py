@@ -439,3 +439,44 @@ def test_serial_link_flight_through_a_pty_bridge(tmp_path: Path, plan_path: Path
         os.close(slave)
     assert summary.outcome == "completed"
     assert summary.rms_tracking_error_m < 0.35 and summary.tracking_samples > 30
+
+
+def test_existing_vehicle_by_udpout_with_its_clock_measured(
+    tmp_path: Path, plan_path: Path
+) -> None:
+    """A vehicle already running (3x real time) reached by ``--udp udpout://``: the ground speaks
+    first, measures the vehicle's clock rate from time_boot_ms and streams 50 Hz of *its* time."""
+    import socket
+
+    def free_port() -> int:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            return int(s.getsockname()[1])
+
+    api, bind = free_port(), free_port()
+    sim = subprocess.Popen(
+        [*UAVMISSION, "sim", "--udp", f"127.0.0.1:{api}", "--bind", f"127.0.0.1:{bind}",
+         "--gcs", "none", "--speed", "3"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        assert sim.stdout is not None
+        assert sim.stdout.readline().startswith("ready"), "the vehicle did not start"
+        out = subprocess.run(
+            [*UAVMISSION, "fly", str(plan_path), "--udp", f"udpout://127.0.0.1:{bind}",
+             "--log", str(tmp_path / "ext.mcap"), "--quiet"],
+            cwd=tmp_path, capture_output=True, text=True, timeout=180,
+        )  # fmt: skip
+    finally:
+        sim.send_signal(signal.SIGINT)
+        try:
+            sim.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "outcome: completed (offboard, PX4)" in out.stdout
+    rate = _figure(out.stdout, r"setpoints: \d+ at ([0-9.]+) Hz")
+    assert 120.0 < rate < 160.0, out.stdout  # 50 Hz of vehicle time at 3x (150 Hz wall)
+    assert _figure(out.stdout, r"RMS ([0-9.]+) m") < 0.35
+    texts = [m.data for _t, m in _messages(tmp_path / "ext.mcap", ["/log"])]
+    assert any(b"vehicle clock runs at 3x" in t for t in texts)
