@@ -315,7 +315,8 @@ def register(app: typer.Typer) -> None:
         waypoints: Annotated[
             Path | None,
             typer.Option(
-                "--waypoints", help='JSON {"waypoints": [[n,e,d],...], "times": [...]} or CSV.'
+                "--waypoints",
+                help='JSON {"waypoints": \\[\\[n,e,d],...], "times": \\[...]} or CSV n,e,d(,t).',
             ),
         ] = None,
         scenario: Annotated[
@@ -329,10 +330,10 @@ def register(app: typer.Typer) -> None:
             int | None, typer.Option("--random-map", help="Plan on the seeded random map.")
         ] = None,
         start: Annotated[
-            str | None, typer.Option("--start", help="Start N,E,D [m] (default: the map's).")
+            str | None, typer.Option("--start", help="Start N,E,D in m (default: the map's).")
         ] = None,
         goal: Annotated[
-            str | None, typer.Option("--goal", help="Goal N,E,D [m] (default: the map's).")
+            str | None, typer.Option("--goal", help="Goal N,E,D in m (default: the map's).")
         ] = None,
         planner: Annotated[
             str,
@@ -343,14 +344,14 @@ def register(app: typer.Typer) -> None:
         model: Annotated[
             Path | None, typer.Option("--model", help="DQN model file (default: shipped).")
         ] = None,
-        h: Annotated[float, typer.Option("--h", help="Sample step h [s].")] = 0.01,
+        h: Annotated[float, typer.Option("--h", help="Sample step h (s).")] = 0.01,
         speed: Annotated[
-            float, typer.Option("--speed", help="Cruise speed of the time allocation [m/s].")
+            float, typer.Option("--speed", help="Cruise speed of the time allocation (m/s).")
         ] = 2.0,
         accel: Annotated[
-            float, typer.Option("--accel", help="Acceleration of the time allocation [m/s^2].")
+            float, typer.Option("--accel", help="Acceleration of the time allocation (m/s^2).")
         ] = 2.0,
-        mass: Annotated[float, typer.Option("--mass", help="Vehicle mass [kg].")] = 1.5,
+        mass: Annotated[float, typer.Option("--mass", help="Vehicle mass (kg).")] = 1.5,
         q: Annotated[
             str | None,
             typer.Option("--q", help="Q per axis: 4 diagonal (p,v,a,j) or 16 numbers (4x4)."),
