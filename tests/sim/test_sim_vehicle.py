@@ -273,3 +273,25 @@ def test_large_goto_in_gusts_stays_upright_and_arrives() -> None:
             worst = max(worst, math.degrees(math.acos(min(1.0, s.rotation_matrix[2, 2]))))
         assert np.linalg.norm(s.position_ned_m - target) < 0.5
     assert worst <= 50.0
+
+
+def test_plain_numpy_execution_matches_the_compiled_kernels(tmp_path) -> None:
+    """The benchmark's baseline (NUMBA_DISABLE_JIT=1, numpy @) computes the same closed loop."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np; from sim.vehicle import Vehicle;"
+        "t = np.arange(0, 0.5 + 1e-9, 0.002); w = 2 * np.pi / 4;"
+        "p = np.stack([np.cos(w * t), np.sin(w * t), -1 - 0.1 * t], 1);"
+        "np.save(sys.argv[1], Vehicle('x500').track(t, p).position_ned_m)"
+    )
+    out = tmp_path / "numpy.npy"
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    subprocess.run([sys.executable, "-c", code, str(out)], env=env, check=True, timeout=300)
+    t = np.arange(0, 0.5 + 1e-9, 0.002)
+    w = 2 * np.pi / 4
+    p = np.stack([np.cos(w * t), np.sin(w * t), -1 - 0.1 * t], 1)
+    compiled = Vehicle("x500").track(t, p).position_ned_m
+    assert np.max(np.abs(np.load(out) - compiled)) < 1e-12
