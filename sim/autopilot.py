@@ -317,6 +317,7 @@ class Autopilot:
         self._sp_vec = np.full(11, math.nan)
         self._sp_base_t_s = 0.0
         self._sp_extrapolate = False
+        self._sp_ext_mask = np.zeros(3, dtype=bool)
         self._motors_on = False
         self._step_count = 0
         self._nav_every = max(1, round(cfg.rate_hz / cfg.nav_rate_hz))
@@ -343,6 +344,7 @@ class Autopilot:
         self._speed = cfg.speed
         self._wall0 = time.monotonic()
         self._state = self.vehicle.state
+        self._sim_t = self._state.t_s
         self._snap = self._make_snapshot()
         self._handlers: dict[str, Callable[[Any, _Link, tuple[str, int]], None]] = {
             "HEARTBEAT": self._on_heartbeat,
@@ -440,7 +442,7 @@ class Autopilot:
             for url in self.config.links:
                 self.add_link(url)
         self._stop.clear()
-        self._wall0 = time.monotonic() - self._state.t_s / self._speed
+        self._wall0 = time.monotonic() - self._sim_t / self._speed
         for target, name in ((self._physics_loop, "physics"), (self._io_loop, "mavlink-io")):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
@@ -466,7 +468,7 @@ class Autopilot:
     def stats(self) -> dict[str, Any]:
         """Counters: handled messages, handler errors, physics timing, per-link codec stats."""
         out: dict[str, Any] = dict(self.counters)
-        out["sim_time_s"] = self._state.t_s
+        out["sim_time_s"] = self._sim_t
         out["mission_uploads"] = self.mission.completed
         out["mission_uploads_dropped"] = self.mission.dropped
         out["links"] = {
@@ -487,17 +489,17 @@ class Autopilot:
             now = time.monotonic()
             target_t = (now - self._wall0) * self._speed
             n = 0
-            while self._state.t_s + 0.5 * h < target_t and n < 200:
+            while self._sim_t + 0.5 * h < target_t and n < 200:
                 self.step_physics()
                 n += 1
-            behind_s = target_t - self._state.t_s
+            behind_s = target_t - self._sim_t
             if behind_s > 2.0 * h:
                 self.counters["physics_late_steps"] += 1
             if behind_s > 0.25 * self._speed:
                 # Cannot keep up: drop the debt instead of running faster than real time later.
                 self.counters["physics_resyncs"] += 1
-                self._wall0 = time.monotonic() - self._state.t_s / self._speed
-            next_wall = self._wall0 + (self._state.t_s + h) / self._speed
+                self._wall0 = time.monotonic() - self._sim_t / self._speed
+            next_wall = self._wall0 + (self._sim_t + h) / self._speed
             delay = next_wall - time.monotonic()
             if delay > 0:
                 self._stop.wait(min(delay, 0.01))
@@ -506,6 +508,10 @@ class Autopilot:
         """One physics step (and, every ``nav_every`` steps, commander + navigator)."""
         with self._lock:
             if self._step_count % self._nav_every == 0:
+                # The full state (fresh arrays) only at the navigator rate: reading it every
+                # step made garbage whose collection stalled the loop.
+                self._state = self.vehicle.state
+                self._sim_t = self._state.t_s
                 try:
                     self._nav_update()
                 except (ValueError, ArithmeticError, IndexError) as err:
@@ -516,19 +522,20 @@ class Autopilot:
             sp = self._sp_vec
             if self._sp_extrapolate:
                 # Between navigator updates, move the position setpoint along its velocity.
-                dt = self._state.t_s - self._sp_base_t_s
                 sp = sp.copy()
-                for i in range(3):
-                    if math.isfinite(sp[i]) and math.isfinite(sp[3 + i]):
-                        sp[i] += sp[3 + i] * dt
+                m = self._sp_ext_mask
+                sp[0:3][m] += sp[3:6][m] * (self._sim_t - self._sp_base_t_s)
             try:
                 self.vehicle.step_vector(sp, self._motors_on)
+                self._sim_t += self.dt_s
             except SimError as err:
                 self._physics_failure(err)
+                self._state = self.vehicle.state
+                self._sim_t = self._state.t_s
             self._step_count += 1
             self.counters["physics_steps"] += 1
-            self._state = self.vehicle.state
             if self._step_count % self._truth_every == 0 and self._truth_sink is not None:
+                self._state = self.vehicle.state
                 self._truth.append(self._truth_sample())
 
     def _nav_fallback_hold(self) -> None:
@@ -600,7 +607,10 @@ class Autopilot:
                 self._sp_vec = self.vehicle.setpoint_vector(Setpoint.hold(s.position_ned_m, yaw))
                 self._motors_on = True
             self._sp_base_t_s = t
-            self._sp_extrapolate = self.commander.mode is not FlightMode.OFFBOARD
+            self._sp_ext_mask = np.isfinite(self._sp_vec[0:3]) & np.isfinite(self._sp_vec[3:6])
+            self._sp_extrapolate = self.commander.mode is not FlightMode.OFFBOARD and bool(
+                self._sp_ext_mask.any()
+            )
         self._landed_state = out.landed_state
         for seq in out.mission.reached:
             self._mission_reached.append(seq)
@@ -886,7 +896,7 @@ class Autopilot:
             fn()
 
     def _now(self) -> float:
-        return self._state.t_s
+        return self._sim_t
 
     def _cmd_arm_disarm(self, cmd: _Cmd, after: list[Callable[[], None]]) -> Result:
         force = _finite(cmd.p2, 0.0) == FORCE_MAGIC

@@ -19,6 +19,7 @@ jerk-limited straight-line profile instead).
 
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import sys
@@ -240,7 +241,14 @@ def register(app: typer.Typer) -> None:
                     geodetic=sample.geodetic,
                 )
 
+        # The io thread must get the interpreter quickly when a datagram or a stream slot is
+        # due; the default 5 ms switch interval would add up to 5 ms of jitter to every period.
+        sys.setswitchinterval(0.0005)
         ap = Autopilot(config, path_generator=generator, truth_sink=sink)
+        # Everything imported so far lives for the whole run: keep it out of the cyclic
+        # collector, whose full passes over it stalled the physics thread by ~100 ms.
+        gc.collect()
+        gc.freeze()
         links = [_open_with_fallback(ap, udp, bind, "127.0.0.1:14580")]
         if len(urls) > 1:
             links.append(_open_with_fallback(ap, urls[1], gcs_bind, "127.0.0.1:18570"))
