@@ -215,7 +215,7 @@ def main() -> None:
     table = Table(title=f"closed-loop step, x500, 1 m helix, {os.cpu_count()} CPUs")
     table.add_column("implementation")
     for rate in RATES:
-        table.add_column(f"{rate:g} Hz: µs/step", justify="right")
+        table.add_column(f"{rate:g} Hz: µs/step (steps/s)", justify="right")
         table.add_column("× real time", justify="right")
     table.add_column("speed-up vs numpy (500 Hz)", justify="right")
     base = np_res["numpy"][str(500.0)]
@@ -223,7 +223,7 @@ def main() -> None:
         cells = []
         for rate in RATES:
             s = res[str(rate)]
-            cells += [f"{s * 1e6:.1f}", f"{1.0 / (s * rate):.0f}"]
+            cells += [f"{s * 1e6:.1f} ({1.0 / s:,.0f})", f"{1.0 / (s * rate):.0f}"]
         table.add_row(name, *cells, f"{base / res[str(500.0)]:.1f}")
     console.print(table)
     if not isinstance(rp, dict):
