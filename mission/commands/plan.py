@@ -112,7 +112,7 @@ def weights_document(config: TrajConfig, result: TrajectoryResult | None = None)
     s_t = np.zeros((4, 4))
     if config.terminal_rest:
         s_t_val = w.s_terminal if result is None else result.terminal_penalty
-        s_t[1:, 1:] = s_t_val * np.eye(3)
+        s_t = np.diag([0.0, s_t_val, s_t_val, s_t_val])
     s_each = None
     if result is not None:
         s_each = result.waypoint_penalties.tolist() or [w.s] * len(result.miss_m)
@@ -124,8 +124,11 @@ def weights_document(config: TrajConfig, result: TrajectoryResult | None = None)
         "Q": np.kron(q_axis, eye3).tolist(),
         "Q_axis": q_axis.tolist(),
         "R": (w.r * eye3).tolist(),
-        "S": (w.s * eye3).tolist(),
-        "terminal": np.kron(s_t, eye3).tolist(),
+        # JSON has no inf: a hard constraint (S = inf, eq. 10) is null plus a flag
+        "S": (w.s * eye3).tolist() if np.isfinite(w.s) else None,
+        "S_hard": not np.isfinite(w.s),
+        "terminal": np.kron(s_t, eye3).tolist() if np.all(np.isfinite(s_t)) else None,
+        "terminal_hard": not np.all(np.isfinite(s_t)),
         "s_terminal": w.s_terminal,
         "S_per_waypoint": s_each,
         "adapt_penalties": config.adapt_penalties,

@@ -36,9 +36,11 @@ class TrajWeights:
         position weight is 0 by default: penalising ``p`` pulls the path towards the origin of
         the local frame, which has no physical meaning.
     r : snap weight ``R`` (> 0).
-    s : waypoint penalty ``S`` (>= 0), applied at every waypoint index m_j.
-    s_terminal : terminal-rest penalty on ``(v, a, j)`` at the last waypoint (>= 0); used when
-        ``TrajConfig.terminal_rest`` is on.
+    s : waypoint penalty ``S`` (>= 0), applied at every waypoint index m_j. ``inf`` makes the
+        waypoints hard constraints (``C x_{m_j} = y_j`` exactly, the paper's eq. 10 for all j),
+        solved by the banded KKT; their penalty terms are then left out of the cost.
+    s_terminal : terminal-rest penalty on ``(v, a, j)`` at the last waypoint (>= 0, ``inf``:
+        hard rest); used when ``TrajConfig.terminal_rest`` is on.
     q_axis : optional full symmetric PSD 4x4 ``Q_axis`` (row-major nested tuples).
     """
 
@@ -71,14 +73,14 @@ class TrajWeights:
             raise InputError(
                 f"weight Q must be positive semi-definite (smallest eigenvalue {lam_min:.3g})"
             )
-        for name, val, strict in (("R", self.r, True), ("S", self.s, False)):
-            if not np.isfinite(val) or val < 0.0 or (strict and val == 0.0):
-                bound = "> 0" if strict else ">= 0"
-                raise InputError(f"weight {name} must be finite and {bound}, got {val!r}")
-        if not np.isfinite(self.s_terminal) or self.s_terminal < 0.0:
-            raise InputError(f"terminal weight must be finite and >= 0, got {self.s_terminal!r}")
-        if self.s / self.r > 1e14 or self.s_terminal / self.r > 1e14:
-            raise InputError("S/R above 1e14 is numerically meaningless; use S/R <= 1e12")
+        if not np.isfinite(self.r) or self.r <= 0.0:
+            raise InputError(f"weight R must be finite and > 0, got {self.r!r}")
+        for name, val in (("S", self.s), ("terminal weight", self.s_terminal)):
+            # +inf is allowed: the hard constraint of eq. 10 (banded KKT solver)
+            if np.isnan(val) or val < 0.0:
+                raise InputError(f"{name} must be >= 0 (inf: hard constraint), got {val!r}")
+            if np.isfinite(val) and val / self.r > 1e14:
+                raise InputError(f"{name}/R above 1e14 loses all digits; use <= 1e12 or inf")
 
 
 @dataclass(frozen=True, slots=True)

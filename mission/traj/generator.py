@@ -113,7 +113,7 @@ def lq_problem(schedule: Schedule, config: TrajConfig) -> LqProblem:
     w = config.weights
     s_t = np.zeros((4, 4))
     if config.terminal_rest:
-        s_t[1:, 1:] = w.s_terminal * np.eye(3)
+        s_t = np.diag([0.0, w.s_terminal, w.s_terminal, w.s_terminal])
     k = schedule.positions_ned_m.shape[0]
     return LqProblem(
         h_s=config.h_s,
@@ -141,6 +141,8 @@ def yaw_profile(schedule: Schedule, n_samples: int, h_s: float) -> FloatArray | 
 def _solve(problem: LqProblem, config: TrajConfig) -> tuple[FloatArray, FloatArray, str]:
     max_pen = max(float(problem.waypoint_weights.max()), float(problem.terminal_weight.max()))
     solver = config.resolved_solver(max_pen)
+    if solver == "riccati" and not np.isfinite(max_pen):
+        raise PlanningError("hard constraints (S = inf) need solver='banded' or 'auto'")
     if solver == "riccati":
         states, snap = solve_riccati(problem)
     else:

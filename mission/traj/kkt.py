@@ -109,13 +109,16 @@ def solve_sparse_oracle(
 def _merged_waypoints(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
     """Per-index total S and S-weighted mean target (equal penalties up to a constant)."""
     n = problem.n_steps
+    idx, wts, pos = problem.waypoint_indices, problem.waypoint_weights, problem.waypoint_positions
+    soft = np.isfinite(wts)
     s_sum = np.zeros(n + 1)
     sy = np.zeros((n + 1, 3))
-    np.add.at(s_sum, problem.waypoint_indices, problem.waypoint_weights)
-    np.add.at(
-        sy, problem.waypoint_indices, problem.waypoint_weights[:, None] * problem.waypoint_positions
-    )
+    np.add.at(s_sum, idx[soft], wts[soft])
+    np.add.at(sy, idx[soft], wts[soft, None] * pos[soft])
     y = np.divide(sy, s_sum[:, None], out=np.zeros_like(sy), where=s_sum[:, None] > 0)
+    # a hard waypoint (S = inf) fixes its sample whatever soft penalties share the index
+    s_sum[idx[~soft]] = np.inf
+    y[idx[~soft]] = pos[~soft]
     return s_sum, y
 
 
@@ -173,7 +176,7 @@ def solve_banded(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
     s_sum, y = _merged_waypoints(problem)
     s_next = s_sum[1:]  # weight at x_{i+1}
     has_wp = s_next > 0.0
-    reg = np.where(has_wp, -h / np.where(has_wp, s_next, 1.0), -1.0)
+    reg = np.where(has_wp, -h / np.where(has_wp, s_next, 1.0), -1.0)  # S = inf: -0 (hard)
     put(5, 9, np.where(has_wp, 1.0, 0.0), every)
     put(9, 5, np.where(has_wp, 1.0, 0.0), every)
     put(9, 9, reg, every)

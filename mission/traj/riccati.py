@@ -220,9 +220,11 @@ def cost(problem: LqProblem, states: FloatArray, snap: FloatArray) -> float:
     quad = _quadratic_sum(np.ascontiguousarray(states), np.ascontiguousarray(problem.q_axis))
     stage = 0.5 * h * (quad + problem.r * float(np.sum(snap[: problem.n_steps] ** 2)))
     miss = states[problem.waypoint_indices, 0, :] - problem.waypoint_positions
-    wp = 0.5 * float(np.sum(problem.waypoint_weights[:, None] * miss**2))
+    soft = np.isfinite(problem.waypoint_weights)  # inf weights are constraints, not cost
+    wp = 0.5 * float(np.sum(problem.waypoint_weights[soft, None] * miss[soft] ** 2))
     dx = states[-1] - problem.terminal_target
-    term = 0.5 * float(np.einsum("ac,ab,bc->", dx, problem.terminal_weight, dx))
+    s_t = np.where(np.isfinite(problem.terminal_weight), problem.terminal_weight, 0.0)
+    term = 0.5 * float(np.einsum("ac,ab,bc->", dx, s_t, dx))
     return float(stage + wp + term)
 
 

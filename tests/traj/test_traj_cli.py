@@ -135,3 +135,13 @@ def test_plan_stretch_and_free_end_flags(tmp_path: Path) -> None:
     assert doc.generator["stretch_factor"] > 1.0 and doc.generator["findings"] == []
     assert doc.metrics["feasible"] is True and doc.terminal_rest is False
     assert doc.waypoint_times_s[-1] > 2.4
+
+
+def test_plan_hard_waypoints_round_trip(tmp_path: Path) -> None:
+    wp = tmp_path / "w.json"
+    wp.write_text(json.dumps({"waypoints": [[0, 0, -1], [2, 1, -1.5], [4, 0, -1]]}))
+    res = _run(["--waypoints", str(wp), "--out", str(tmp_path / "h.json"), "--s", "inf"])
+    assert res.exit_code == 0, res.output
+    doc = read_plan(tmp_path / "h.json")
+    assert doc.weights["S"] is None and doc.weights["S_hard"] is True
+    assert doc.metrics["max_miss_m"] < 1e-9 and doc.metrics["solver"] == "banded"

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission.errors import InputError
+from mission.errors import InputError, PlanningError
 from mission.traj import TrajConfig, TrajWeights, generate
 from mission.traj.generator import lq_problem, make_schedule
 from mission.traj.kkt import solve_sparse_oracle
@@ -261,3 +261,22 @@ def test_penalty_adaptation_meets_tolerance_on_short_segments() -> None:
     prob = replace(prob, waypoint_weights=adapted.waypoint_penalties, terminal_weight=s_t)
     xo, _ = solve_sparse_oracle(prob, regularised=True)
     np.testing.assert_allclose(adapted.trajectory.position_ned_m, xo[:, 0, :], rtol=0, atol=1e-7)
+
+
+def test_hard_constraints_are_the_large_s_limit() -> None:
+    """S = S_T = inf: eq. 10's hard constraints at every waypoint, by the banded KKT."""
+    wps = Waypoints(INDOOR)
+    hard = generate(wps, TrajConfig(weights=TrajWeights(s=np.inf, s_terminal=np.inf)))
+    assert hard.solver == "banded"
+    assert hard.max_miss_m < 1e-9
+    end = hard.trajectory
+    for arr in (end.velocity_ned_m_s, end.acceleration_ned_m_s2, end.jerk_ned_m_s3):
+        assert np.abs(arr[-1]).max() < 1e-9
+    big = generate(wps, TrajConfig(weights=TrajWeights(s=1e12, s_terminal=1e12)))
+    np.testing.assert_allclose(
+        hard.trajectory.position_ned_m, big.trajectory.position_ned_m, rtol=0, atol=1e-5
+    )
+    assert np.isfinite(hard.cost) and hard.cost >= big.cost * (1 - 1e-9)
+    # the Riccati sweep cannot take S = inf: a typed error, not NaN samples
+    with pytest.raises(PlanningError):
+        generate(wps, TrajConfig(weights=TrajWeights(s=np.inf), solver="riccati"))
