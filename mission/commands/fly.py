@@ -142,6 +142,16 @@ def _timestamp() -> str:
     return _dt.datetime.now(_dt.UTC).strftime("%Y%m%d-%H%M%S")
 
 
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the parent dies (Linux prctl)."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 class BuiltinVehicle:
     """The built-in vehicle (``uavmission sim``) as a child process sending to ``port``."""
 
@@ -163,13 +173,15 @@ class BuiltinVehicle:
         self._out = open(self.output_path, "w")  # closed in stop()
         self.cmd = cmd
         # Its own session: the terminal's Ctrl-C reaches only the ground, which then lands the
-        # vehicle before stopping it.
+        # vehicle before stopping it. If the ground dies (even by SIGKILL) the kernel sends the
+        # vehicle SIGTERM (PR_SET_PDEATHSIG), so no orphan keeps flying.
         self.proc = subprocess.Popen(
             cmd,
             stdin=subprocess.DEVNULL,
             stdout=self._out,
             stderr=subprocess.STDOUT,
             start_new_session=True,
+            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
         )
 
     def check_alive(self) -> None:
@@ -305,6 +317,7 @@ def register(app: typer.Typer) -> None:
                 endpoint.close()
                 raise FlightError(f"cannot start the built-in vehicle: {err}") from None
             desc = f"built-in uavmission sim (child pid {vehicle.proc.pid}, speed {speed:g})"
+            _note(f"started the built-in vehicle (pid {vehicle.proc.pid}, speed {speed:g})")
         else:
             assert addr is not None
             url = addr if "://" in addr else f"udpin://{addr}"

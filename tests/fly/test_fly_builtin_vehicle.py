@@ -480,3 +480,66 @@ def test_existing_vehicle_by_udpout_with_its_clock_measured(
     assert _figure(out.stdout, r"RMS ([0-9.]+) m") < 0.35
     texts = [m.data for _t, m in _messages(tmp_path / "ext.mcap", ["/log"])]
     assert any(b"vehicle clock runs at 3x" in t for t in texts)
+
+
+def test_sigkill_of_the_ground_mid_flight_leaves_a_recoverable_log(
+    tmp_path: Path, plan_path: Path
+) -> None:
+    """``kill -9`` of ``uavmission fly`` during the trajectory: the log loses at most about a
+    second and the recovery path restores a complete file; the vehicle does not outlive it."""
+    import os
+
+    from links.log import recover_log
+
+    log = tmp_path / "k.mcap"
+    proc = subprocess.Popen(
+        [*UAVMISSION, "fly", str(plan_path), "--udp", "--log", str(log)],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 120
+        while not any(" trajectory " in x for x in lines):
+            assert time.monotonic() < deadline and proc.poll() is None, "".join(lines)
+            time.sleep(0.05)
+        time.sleep(1.0)  # one second into the trajectory
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader.join(timeout=5)
+    started = re.search(r"built-in vehicle \(pid (\d+)", "".join(lines))
+    assert started, "".join(lines)
+    pid = int(started.group(1))
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:  # the vehicle got SIGTERM from the kernel and stops
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.2)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        pytest.fail("the built-in vehicle outlived its killed ground station")
+
+    fixed = tmp_path / "k-fixed.mcap"
+    rep = recover_log(log, fixed)
+    assert not rep.complete, rep
+    ground = [m.log_time for _t, m in _messages(fixed, ["/mavlink/LOCAL_POSITION_NED"])]
+    truth = _json(tmp_path / "k-vehicle.mcap", "/uav/state")
+    # The vehicle's own log runs until the kernel stopped it, right after the kill.
+    truth_end_ns = truth[-1]["t_s"] * 1e9
+    lost_s = (truth_end_ns - ground[-1]) * 1e-9
+    print(f"ground log lost {lost_s:.2f} s at the SIGKILL")
+    # (The truth is sampled at 50 Hz, so its last sample may precede the last telemetry a bit.)
+    assert -0.05 <= lost_s < 1.5, f"lost {lost_s:.2f} s"
+    with open(fixed, "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        assert [a.name for a in r.iter_attachments()] == ["plan.json"]
+        assert any(b"trajectory start" in m.data for _s, _c, m in r.iter_messages(topics=["/log"]))
