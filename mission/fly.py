@@ -1391,6 +1391,7 @@ class _Session:
             tries = 0
             last_activity = time.monotonic()
             started = False
+            sent: set[int] = set()
             while True:
                 self.check_link()
                 if not started and time.monotonic() - sent_count_at > 1.0:
@@ -1411,8 +1412,12 @@ class _Session:
                     if msg.mission_type != 0:
                         continue
                     if msg.type == mavlink.MAV_MISSION_ACCEPTED:
-                        if not started or len(items) == 0:
-                            pass
+                        if len(sent) < len(items):
+                            # MAVSDK's PROTOCOL_ERROR: accepted before it had every item.
+                            raise FlightError(
+                                f"the vehicle accepted the mission after {len(sent)} of "
+                                f"{len(items)} items (protocol error)"
+                            )
                         break
                     name = mavlink.enums["MAV_MISSION_RESULT"][msg.type].name
                     raise FlightError(f"mission upload refused by the vehicle: {name}")
@@ -1426,6 +1431,7 @@ class _Session:
                 if not 0 <= seq < len(items):
                     continue
                 started = True
+                sent.add(seq)
                 it = items[seq]
                 x, y, z = it.int_fields()
                 link.send(

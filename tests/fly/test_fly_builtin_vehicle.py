@@ -331,11 +331,13 @@ def test_ctrl_c_holds_lands_and_closes_the_log(tmp_path: Path, plan_path: Path) 
             assert proc.poll() is None, "".join(lines)
             time.sleep(0.1)
         proc.send_signal(signal.SIGINT)
-        stdout, _ = proc.communicate(timeout=120)
+        proc.wait(timeout=120)  # (communicate() would race the reader thread for stderr)
     finally:
         if proc.poll() is None:
             proc.kill()
     reader.join(timeout=5)
+    assert proc.stdout is not None
+    stdout = proc.stdout.read()
     err = "".join(lines)
     assert proc.returncode == 130, err
     assert "interrupted: held, landed and disarmed" in err
