@@ -6,7 +6,10 @@ At speed 1 for ``--duration`` seconds of wall time, with the vehicle hovering in
 LOCAL_POSITION_NED requested at 50 Hz (SET_MESSAGE_INTERVAL), a pymavlink client measures:
 
 * heartbeat and position stream periods (median, p99, p99 error against the nominal period,
-  missed messages = gaps counted in whole nominal periods);
+  late slots = wall-clock gaps counted in whole nominal periods), and position samples lost
+  (slots of the vehicle clock, ``time_boot_ms``, that never arrived);
+* the **baseline** of period jitter: a bare 50 Hz ``time.sleep`` loop in the bench process
+  (the OS scheduler's floor on this machine at that moment);
 * command round-trip latency (COMMAND_LONG REQUEST_MESSAGE -> COMMAND_ACK), against the
   **baseline** of a minimal pymavlink responder that ACKs immediately, measured in the same run;
 * the time of a 100-item MISSION_ITEM_INT upload (COUNT -> ACK), median of 3;
@@ -176,6 +179,21 @@ def _echo_baseline(n: int = 40) -> list[float]:
     return rtts
 
 
+def _scheduler_baseline(seconds: float) -> dict[str, float]:
+    """Period statistics of a bare 50 Hz sleep loop in this process: the OS scheduler's jitter,
+    the floor any user-space 50 Hz stream on this machine can reach right now."""
+    times = []
+    nxt = time.monotonic()
+    end = nxt + seconds
+    while nxt < end:
+        nxt += 0.02
+        delay = nxt - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        times.append(time.monotonic())
+    return _periods(times, 0.02)
+
+
 def measure_speed(speed: float, seconds: float = 6.0) -> tuple[float, bool]:
     """(achieved sim speed, kept up) while hovering at ``speed``."""
     c, port = _conn()
@@ -209,13 +227,14 @@ def main() -> None:
     console = Console()
     console.print(f"[bold]uavmission sim on MAVLink[/]: {args.duration:g} s at speed 1 ...")
     base = _echo_baseline()
+    sched = _scheduler_baseline(min(20.0, args.duration / 3))
 
     c, port = _conn()
     proc = _start_vehicle(port, 1.0)
     try:
         _takeoff(c)
         assert _command(c, M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 20000).result == 0
-        hb_t, pos_t, rtts = [], [], []
+        hb_t, pos_t, rtts, pos_boot = [], [], [], []
         cpu0, w0 = _cpu_s(proc.pid), time.monotonic()
         next_cmd = w0 + 0.5
         end = w0 + args.duration
@@ -235,6 +254,7 @@ def main() -> None:
                 hb_t.append(t)
             elif kind == "LOCAL_POSITION_NED":
                 pos_t.append(t)
+                pos_boot.append(m.time_boot_ms)
             elif kind == "COMMAND_ACK" and m.command == 512 and pending is not None:
                 rtts.append(time.perf_counter() - pending)
                 pending = None
@@ -278,7 +298,26 @@ def main() -> None:
         "< 5 ms",
         pos["p99_err_ms"] < 5.0,
     )
-    row("position messages missed", f"{pos['missed']} of {pos['n'] + pos['missed']}", "", None)
+    row(
+        "baseline: bare 50 Hz sleep loop p99 error",
+        f"{sched['p99_err_ms']:.2f} ms (max {sched['max_ms']:.0f} ms)",
+        f"ratio {pos['p99_err_ms'] / max(sched['p99_err_ms'], 1e-3):.1f}x",
+        None,
+    )
+    row(
+        "position late slots (wall gaps)",
+        f"{pos['missed']} of {pos['n'] + pos['missed']}",
+        "",
+        None,
+    )
+    boot = np.unique(np.asarray(pos_boot))
+    expected = int(np.rint((boot[-1] - boot[0]) / 20.0)) + 1
+    row(
+        "position samples lost (vehicle clock)",
+        f"{expected - len(boot)} of {expected}",
+        "0",
+        expected - len(boot) <= 0,
+    )
     med_rtt, base_rtt = statistics.median(rtts), statistics.median(base)
     row(
         "command RTT median / p99",

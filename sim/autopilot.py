@@ -346,6 +346,9 @@ class Autopilot:
         self._state = self.vehicle.state
         self._sim_t = self._state.t_s
         self._snap = self._make_snapshot()
+        #: Recent navigator-rate snapshots: a stream slot that the io thread reaches late is
+        #: still sent with the sample of its own time (PX4 streams publish each estimate).
+        self._snaps: deque[Snapshot] = deque([self._snap], maxlen=64)
         self._handlers: dict[str, Callable[[Any, _Link, tuple[str, int]], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "PING": self._on_ping,
@@ -616,6 +619,7 @@ class Autopilot:
             self._mission_reached.append(seq)
         self.battery.step(self.dt_s * self._nav_every, s.thrust_newton, self._motors_on)
         self._snap = self._make_snapshot()
+        self._snaps.append(self._snap)
 
     def _make_snapshot(self) -> Snapshot:
         s = self._state
@@ -753,6 +757,8 @@ class Autopilot:
                     self._truth_sink = sink = None
 
     def _run_streams(self, snap: Snapshot, now_wall: float) -> None:
+        with self._lock:
+            ring = tuple(self._snaps)
         t = snap.t_s
         for link in self._links:
             for name, interval in link.interval_s.items():
@@ -762,20 +768,31 @@ class Autopilot:
                 heartbeat_wall_due = (
                     name == "HEARTBEAT" and now_wall - link.last_heartbeat_wall_s >= 1.0
                 )
-                if t + 1e-9 >= due or heartbeat_wall_due:
-                    # Next due on the vehicle clock, keeping the phase (a late pass sends the
-                    # slot late rather than dropping it); after a long stall, restart the phase.
-                    link.next_due_s[name] = (
-                        due + interval if t - due < 5.0 * interval else t + interval
-                    )
-                    if link.last_sent_t_s.get(name) == t and not heartbeat_wall_due:
-                        continue  # the same sample again carries nothing new
-                    link.last_sent_t_s[name] = t
-                    msg = self._build(name, link.codec, snap)
-                    if msg is not None:
-                        self._send(link, msg)
-                    if name == "HEARTBEAT":
+                if heartbeat_wall_due or name == "HEARTBEAT":
+                    # Heartbeats: 1 Hz of vehicle time, and never more than 1 s of wall time
+                    # apart (a slow vehicle clock must not look like a lost link).
+                    if t + 1e-9 >= due or heartbeat_wall_due:
+                        link.next_due_s[name] = (
+                            due + interval if t - due < 5 * interval else t + interval
+                        )
+                        self._send(link, self._build(name, link.codec, snap))
                         link.last_heartbeat_wall_s = now_wall
+                    continue
+                sent = 0
+                # Every slot due by now, each with the snapshot of its own time (late slots are
+                # sent late rather than dropped; at most 8 per pass, then the phase restarts).
+                while due <= t + 1e-9 and sent < 8:
+                    sample = next((x for x in ring if x.t_s + 1e-9 >= due), snap)
+                    if link.last_sent_t_s.get(name) != sample.t_s:
+                        link.last_sent_t_s[name] = sample.t_s
+                        msg = self._build(name, link.codec, sample)
+                        if msg is not None:
+                            self._send(link, msg)
+                    due += interval
+                    sent += 1
+                if t - due > 8 * interval:
+                    due = t + interval
+                link.next_due_s[name] = due
 
     # ------------------------------------------------------------------ sending
     def _send(self, link: _Link, msg: Any, addr: tuple[str, int] | None = None) -> None:

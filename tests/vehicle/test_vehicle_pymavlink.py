@@ -368,6 +368,9 @@ def test_mission_round_trip_over_lossy_link(rig_factory) -> None:
         assert (got.param1, got.param2, got.param3) == (p1, p2, p3) and math.isnan(got.param4)
         assert (got.x, got.y) == (x, y) and got.z == pytest.approx(z, abs=1e-6)
     assert rig.gcs.wait("MISSION_CURRENT", 3.0).total == 20
+    rig.gcs.mav.mission_set_current_send(1, 1, 7)
+    cur = rig.gcs.wait("MISSION_CURRENT", 3.0, lambda m: m.seq == 7)
+    assert cur.mission_state == M.MISSION_STATE_NOT_STARTED and cur.mission_mode == 2
     # Fence and rally types are independent stores.
     fence = [(i, 5, 5003, 0, 1, 4, 0, 0, 0, 473977420 + 100 * i, 85455940, 0.0) for i in range(3)]
     assert client.upload(fence, mission_type=1) == M.MAV_MISSION_ACCEPTED
