@@ -147,6 +147,9 @@ class AutopilotConfig:
     system_id: int = 1
     seed: int = 0
     truth_rate_hz: float = 50.0
+    #: Where the vehicle stands at start (local NED, on the ground plane z = 0) and its heading.
+    start_position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start_yaw_rad: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed) and 0.01 <= self.speed <= 100.0):
@@ -155,6 +158,8 @@ class AutopilotConfig:
             raise SimError(f"--rate must be within [50, 5000] Hz, got {self.rate_hz}")
         if not self.links:
             raise SimError("at least one link (--udp or --gcs) is needed")
+        if not all(math.isfinite(v) and abs(v) < 1e5 for v in self.start_position_ned_m):
+            raise SimError("the start position must be finite NED metres within 100 km")
 
 
 @dataclass(frozen=True, slots=True)
@@ -296,10 +301,12 @@ class Autopilot:
         # Compile (or load from numba's cache) the physics kernel before anything is timed.
         warm = self._make_vehicle((0.0, 0.0, -5.0), 0.0)
         warm.step(Setpoint.hold(np.array([0.0, 0.0, -5.0]), 0.0))
-        self.vehicle = self._make_vehicle((0.0, 0.0, 0.0), 0.0)
+        start = tuple(float(v) for v in cfg.start_position_ned_m)
+        self.vehicle = self._make_vehicle(start, float(cfg.start_yaw_rad))
         self.dt_s = float(self.vehicle.dt_s)
         self.commander = Commander(self.params)
         self.navigator = Navigator(self.commander, self.origin, path_generator)
+        self.navigator.set_home(np.array(start))
         p = self.params
         self.battery = Battery(
             p.real("BAT1_CAPACITY"),

@@ -181,6 +181,14 @@ def register(app: typer.Typer) -> None:
             float | None, typer.Option("--duration", help="stop after this many wall-clock seconds")
         ] = None,
         seed: Annotated[int, typer.Option("--seed", help="seed of the gusts")] = 0,
+        plan: Annotated[
+            Path | None,
+            typer.Option(
+                "--plan",
+                help="plan.json: start on the ground below its first waypoint, its "
+                "origin as home (unless --home), and attach it to the --log",
+            ),
+        ] = None,
     ) -> None:
         """Run the built-in quadrotor as a PX4-like MAVLink vehicle on UDP until Ctrl-C."""
         from links.codec import load_signing_key
@@ -202,6 +210,17 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--path must be 'optimal' or 'builtin', got {path!r}")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             raise InputError(f"--duration must be a positive number of seconds, got {duration}")
+        start = (0.0, 0.0, 0.0)
+        plan_bytes = None
+        if plan is not None:
+            from mission.files.planjson import read_plan
+
+            doc = read_plan(plan)
+            plan_bytes = plan.read_bytes()
+            first = doc.waypoints_ned_m[0]
+            start = (float(first[0]), float(first[1]), 0.0)
+            if doc.origin is not None and home is None:
+                origin = doc.origin
         key = load_signing_key(signing_key) if signing_key is not None else None
         frame = load_airframe(airframe)
         urls = [udp] + ([] if gcs.lower() in ("none", "off", "") else [gcs])
@@ -215,6 +234,7 @@ def register(app: typer.Typer) -> None:
             gust_std_m_s=gust,
             signing_key=key,
             seed=seed,
+            start_position_ned_m=start,
         )
         generator = optimal_path_generator(frame.mass_kg) if path == "optimal" else None
 
@@ -224,7 +244,10 @@ def register(app: typer.Typer) -> None:
             from links.log import McapLogger
 
             logger = McapLogger(
-                log, "vehicle", vehicle=f"uavmission sim {airframe} {rate:g} Hz speed {speed:g}"
+                log,
+                "vehicle",
+                plan_bytes,
+                vehicle=f"uavmission sim {airframe} {rate:g} Hz speed {speed:g}",
             )
 
             def sink(sample: Any) -> None:
