@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from links.messages import FlightMode
@@ -294,3 +294,71 @@ def test_fence_rally_clear_and_refusals() -> None:
     assert proto.on_clear_all(GCS, 255)[0].result is MissionResult.ACCEPTED
     assert proto.stored == {0: [], 1: [], 2: []}
     assert proto.on_count(GCS, 0, 0, 0.0)[0].result is MissionResult.ACCEPTED
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.integers(min_value=1, max_value=30),
+    st.floats(min_value=0.0, max_value=0.4),
+    st.floats(min_value=0.0, max_value=0.4),
+    st.integers(min_value=0, max_value=2**31),
+)
+def test_mission_upload_over_lossy_channel_is_exact_or_cancelled(
+    n: int, drop: float, dup: float, seed: int
+) -> None:
+    """A MAVSDK-like client (0.5 s timeout, 5 retries) over a channel that drops and duplicates
+    both ways, on a virtual clock: the vehicle either stores exactly the sent items or keeps its
+    old mission; it never stores a partial or reordered one."""
+    rnd = np.random.default_rng(seed)
+    committed: list[list[MissionItem]] = []
+    proto = MissionProtocol(lambda t, items: committed.append(list(items)))
+    old = [_item(0)]
+    proto.stored[0] = old
+    items = [_item(i) for i in range(n)]
+    now = 0.0
+    to_vehicle: list = []
+    to_client: list = []
+
+    def chan(queue: list, msg: object) -> None:
+        if rnd.random() < drop:
+            return
+        queue.append(msg)
+        if rnd.random() < dup:
+            queue.append(msg)
+
+    chan(to_vehicle, ("count", n))
+    last_client_activity, retries, done = 0.0, 0, None
+    while now < 200.0 and done is None:
+        now += 0.05
+        while to_vehicle:
+            kind, arg = to_vehicle.pop(0)
+            outs = (
+                proto.on_count(GCS, arg, 0, now)
+                if kind == "count"
+                else proto.on_item(GCS, items[arg], now)
+            )
+            for o in outs:
+                chan(to_client, o)
+        for o in proto.tick(now):
+            chan(to_client, o)
+        while to_client:
+            o = to_client.pop(0)
+            last_client_activity, retries = now, 0
+            if isinstance(o, OutRequest):
+                chan(to_vehicle, ("item", o.seq))
+            elif isinstance(o, OutAck):
+                done = o.result
+        if done is None and now - last_client_activity > 0.5:
+            retries += 1
+            last_client_activity = now
+            if retries > 5:
+                done = "client gave up"
+            else:
+                chan(to_vehicle, ("count", n))  # MAVSDK restarts by re-sending the COUNT
+    event(f"outcome: {done}")
+    for c in committed:
+        assert c == items  # anything ever committed is the exact mission
+    if proto.stored[0] != items:
+        assert proto.stored[0] == old
+    if done is MissionResult.ACCEPTED:
+        assert proto.stored[0] == items
