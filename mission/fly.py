@@ -1285,6 +1285,8 @@ class _Session:
         self.streamer = SetpointStreamer(rate, link.send, self._setpoint_msg)
         self.streamer.start()
         self.phase = "arming"
+        if self.ardupilot:
+            self.set_mode("OFFBOARD")  # GUIDED: ArduCopter takes off only in GUIDED
         self.arm()
         self.takeoff(height)
         # The setpoint is the first waypoint; OFFBOARD takes the vehicle there.
@@ -1463,9 +1465,19 @@ class _Session:
         self.phase = "upload"
         self.upload_mission(items)
         self.phase = "arming"
+        if self.ardupilot:
+            self.set_mode("OFFBOARD")  # GUIDED: arm there, then AUTO + MISSION_START
         self.arm()
         self.phase = "mission"
         self.set_mode("MISSION")
+        if self.ardupilot:
+            # ArduCopter waits on the ground in AUTO until MISSION_START (or throttle).
+            since = time.monotonic()
+            res = link.command_long(mavlink.MAV_CMD_MISSION_START, (0, 0))
+            if res != mavlink.MAV_RESULT_ACCEPTED:
+                raise FlightError(
+                    f"mission start refused ({_result_name(res)})" + self._reason(since)
+                )
         n = len(items)
         self.t0_vehicle_s = link.vehicle_time_s()
         # Done when the vehicle has landed (NAV_LAND) and disarmed; it must stay in MISSION.
