@@ -286,7 +286,13 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--log must end in .mcap, got {log_path}")
         if log is not None:
             stem = log_path.stem
-        log_path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise InputError(
+                f"cannot create the log directory {log_path.parent}: {err.strerror}; "
+                "choose another --log"
+            ) from None
         if plan is None:
             made, how = default_plan(log_path.with_name(f"{stem}-plan.json"))
             _note(f"planned the default indoor scenario with {how}: {made}")

@@ -545,3 +545,29 @@ def test_sigkill_of_the_ground_mid_flight_leaves_a_recoverable_log(
         r = make_reader(f, validate_crcs=True)
         assert [a.name for a in r.iter_attachments()] == ["plan.json"]
         assert any(b"trajectory start" in m.data for _s, _c, m in r.iter_messages(topics=["/log"]))
+
+
+def test_plan_with_a_geodetic_origin_is_flown_where_it_is_on_earth(tmp_path: Path) -> None:
+    """plan.json with an ``origin`` 5 m north and 3 m west of the vehicle's home: the flight is
+    shifted by exactly that in the vehicle's frame (NED -> WGS-84 -> NED through pymap3d)."""
+    from links.geo import PX4_SITL_HOME, ned_to_geodetic
+
+    plan = json.loads(_short_plan(tmp_path / "p.json").read_text())
+    lat, lon, alt = ned_to_geodetic(PX4_SITL_HOME, [5.0, -3.0, 0.0])
+    plan["origin"] = {"lat_deg": float(lat), "lon_deg": float(lon), "alt_amsl_m": float(alt)}
+    (tmp_path / "geo.json").write_text(json.dumps(plan))
+    out = subprocess.run(
+        [*UAVMISSION, "fly", "geo.json", "--udp", "--speed", "3", "--log", "geo.mcap", "--quiet"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert _figure(out.stdout, r"RMS ([0-9.]+) m") < 0.35
+    truth = _json(tmp_path / "geo-vehicle.mcap", "/uav/state")
+    flown = np.array([t["position_ned_m"] for t in truth if t["mode"] == "OFFBOARD"])
+    # The plan's last waypoint (2.5, 0, -1) lands at (7.5, -3, -1) in the vehicle's frame.
+    end = np.array(truth[-1]["position_ned_m"])
+    np.testing.assert_allclose(end[:2], [7.5, -3.0], atol=0.3)
+    assert np.min(np.linalg.norm(flown - [5.0, -3.0, -1.0], axis=1)) < 0.3  # first waypoint
