@@ -566,3 +566,20 @@ def test_do_reposition_and_change_speed(rig_factory) -> None:
     lp = rig.last("LOCAL_POSITION_NED")
     assert abs(lp.z + 6.0) < 0.5 and math.hypot(lp.vx, lp.vy) < 0.3
     assert _mode(rig.last("HEARTBEAT")) == HOLD
+
+
+def test_heartbeat_on_change_and_at_least_1_hz_of_wall_time_when_slow(rig_factory) -> None:
+    # A vehicle slower than real time still heartbeats every wall-clock second.
+    slow = rig_factory(speed=0.25)
+    t = [time.monotonic() for m in slow.gcs.collect(3.2) if m.get_type() == "HEARTBEAT"]
+    assert len(t) >= 3 and max(np.diff(t)) < 1.2
+    # Every mode change is announced at once, not at the next periodic heartbeat.
+    fast = rig_factory(speed=1.0)
+    gcs = fast.gcs
+    gcs.collect(0.3)
+    gcs.mav.command_long_send(
+        1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 4, 6, math.nan, math.nan, math.nan, math.nan
+    )
+    t0 = time.monotonic()
+    gcs.wait("HEARTBEAT", 0.5, lambda m: _mode(m) == LAND)
+    assert time.monotonic() - t0 < 0.3
