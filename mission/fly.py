@@ -175,6 +175,7 @@ class FlightSummary:
     log_path: str
     statustext: tuple[str, ...] = ()
     peak_throttle_pct: float = math.nan
+    mission_items_reached: tuple[int, int] | None = None
 
     def lines(self) -> list[str]:
         """Human-readable summary, one figure per line."""
@@ -208,6 +209,9 @@ class FlightSummary:
             "energy: "
             + (f"{self.energy_j:.0f} J (battery V*I)" if math.isfinite(self.energy_j) else "n/a"),
         ]
+        if self.mission_items_reached is not None:
+            got, total = self.mission_items_reached
+            out.append(f"mission items reached (MISSION_ITEM_REACHED): {got} of {total}")
         if self.setpoints_sent:
             out.append(
                 f"setpoints: {self.setpoints_sent} at {self.setpoint_rate_hz:.1f} Hz (wall), "
@@ -274,6 +278,8 @@ class VehicleLink:
     ) -> None:
         self.endpoint = endpoint
         self.codec = MavlinkCodec(_GCS_SYSID, _GCS_COMPID)
+        # Decodes what we send, for /mavlink_tx (kept apart from the receive statistics).
+        self._tx_decoder = MavlinkCodec(_GCS_SYSID, _GCS_COMPID)
         self.logger = logger
         self.clock_rate = float(clock_rate)
         self.log_sent = log_sent
@@ -341,7 +347,7 @@ class VehicleLink:
         frame = self.codec.encode(msg)
         self.endpoint.send(frame)
         if self.logger is not None and self.log_sent:
-            decoded = self.codec.decode(frame)
+            decoded = self._tx_decoder.decode(frame)
             if decoded:
                 self.logger.log_mavlink(decoded[0], direction="tx", raw=frame)
 
@@ -845,6 +851,8 @@ class _Session:
         self.current_setpoint: tuple[FloatArray, FloatArray, FloatArray, float] | None = None
         self.last_error_m = math.nan
         self.watchdog: Callable[[], None] | None = None
+        #: Number of uploaded mission items (mission mode).
+        self.mission_items: int | None = None
         #: Mission seqs [first waypoint, land) during which the path deviation is measured.
         self.mission_range: tuple[int, int] | None = None
         self.startup_allowance_s = 0.0
@@ -1462,6 +1470,7 @@ class _Session:
         link = self.link
         tel = link.tel
         items = self.build_mission_items()
+        self.mission_items = sum(1 for it in items if it.flies_to_position)
         self.phase = "upload"
         self.upload_mission(items)
         self.phase = "arming"
@@ -1565,6 +1574,9 @@ class _Session:
             log_path=str(self.logger.path),
             statustext=tuple(t for _m, _s, t in tel.statustext),
             peak_throttle_pct=tel.peak_throttle_pct,
+            mission_items_reached=None
+            if self.mission_items is None
+            else (len(tel.reached), self.mission_items),
         )
 
 
