@@ -374,6 +374,7 @@ class Autopilot:
             "MISSION_SET_CURRENT": self._on_mission_set_current,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local_ned,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global_int,
+            "SET_ATTITUDE_TARGET": self._on_set_attitude_target,
         }
         self._commands: dict[int, Callable[[_Cmd, Any], Result]] = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -1318,6 +1319,35 @@ class Autopilot:
         vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
         acc = np.array([msg.afx, msg.afy, msg.afz], dtype=np.float64)
         self._offboard_from(pos, vel, acc, mask, msg.yaw, msg.yaw_rate)
+
+    def _on_set_attitude_target(self, msg: Any, link: _Link, addr: tuple[str, int]) -> None:
+        """Attitude + collective thrust offboard, through the acceleration setpoint.
+
+        The vehicle's controller takes trajectory setpoints (eq. 25), so an attitude target
+        becomes the acceleration it commands, a = g e3 - (T / m) R_d e3 with T = thrust × the
+        airframe's maximum thrust, and the target's yaw. Tilt, heading and thrust are honoured;
+        body-rate targets (attitude ignored, type_mask bit 7) are not supported and ignored.
+        """
+        mask = int(msg.type_mask)
+        if mask & 128:
+            return
+        q = np.asarray(msg.q, dtype=np.float64)
+        n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else 0.0
+        if not 0.5 < n < 2.0:
+            return
+        w, x, y, z = q / n
+        r3 = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+        frame = self.vehicle.airframe
+        t_max = float(frame.rotor_thrust_max_newton) * len(frame.rotor_positions_frd_m)
+        m = float(frame.mass_kg)
+        g = 9.81
+        thrust = float(msg.thrust) if not mask & 64 and math.isfinite(msg.thrust) else m * g / t_max
+        thrust = min(max(thrust, 0.0), 1.0)
+        acc = np.array([0.0, 0.0, g]) - (thrust * t_max / m) * r3
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        t = self._now()
+        nan3 = np.full(3, math.nan)
+        self.navigator.offboard_setpoint(Setpoint(t, nan3, nan3.copy(), acc, yaw, math.nan), t)
 
     def _offboard_from(
         self,

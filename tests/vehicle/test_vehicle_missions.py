@@ -204,3 +204,35 @@ def test_offboard_global_int_setpoint_and_body_velocity(rig_factory) -> None:
     stream(3.0, "body")
     lp = rig.last("LOCAL_POSITION_NED")
     assert abs(lp.vx - math.cos(yaw)) < 0.3 and abs(lp.vy - math.sin(yaw)) < 0.3
+
+
+def test_offboard_attitude_target_tilts_and_accelerates(rig_factory) -> None:
+    rig = rig_factory(speed=2.0)
+    gcs = rig.gcs
+    assert gcs.command(400, 1).result == 0
+    assert gcs.command(22, *[math.nan] * 7).result == 0
+    rig.sim_wait(
+        lambda: rig.ap.commander.mode.name == "HOLD" and rig.last("LOCAL_POSITION_NED").z < -2.2,
+        15.0,
+        "takeoff",
+    )
+    gcs.collect(0.5)
+    hover = 2.0 * 9.81 / (4 * 8.54858)  # x500: m g / T_max
+
+    def stream(seconds: float, pitch_rad: float) -> list:
+        q = [math.cos(pitch_rad / 2), 0.0, math.sin(pitch_rad / 2), 0.0]
+        out = []
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            gcs.mav.set_attitude_target_send(0, 1, 1, 0x07, q, 0, 0, 0, hover / math.cos(pitch_rad))
+            out += [m for m in gcs.collect(0.025) if m.get_type() == "LOCAL_POSITION_NED"]
+        return out
+
+    stream(0.5, 0.0)
+    assert gcs.set_mode(*OFFBOARD, armed=True) == 0
+    level = stream(1.5, 0.0)
+    assert abs(level[-1].vz) < 0.3 and abs(level[-1].vx) < 0.3  # hover thrust holds
+    tilted = stream(1.0, math.radians(-10.0))  # nose down: accelerate forward (north)
+    att = rig.last("ATTITUDE")
+    assert att.pitch == pytest.approx(math.radians(-10.0), abs=math.radians(2.0))
+    assert tilted[-1].vx > 1.5 and abs(tilted[-1].vz) < 0.5
