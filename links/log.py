@@ -355,6 +355,9 @@ class McapLogger:
     metadata : extra key/value strings for the ``uavmission`` metadata record.
     flush_period_s : the most a SIGKILL can lose; also the chunk length in time.
     trail_period_s : decimation of ``/uav/trail`` (a pose every this many seconds).
+    live_port : also serve every channel live to the Foxglove app over a WebSocket on
+        127.0.0.1 (foxglove-sdk's server; 0 = an ephemeral port, see :attr:`live_url`), with
+        the vehicle's clock broadcast as the server time.
     """
 
     def __init__(
@@ -368,6 +371,7 @@ class McapLogger:
         flush_period_s: float = 0.5,
         trail_period_s: float = 0.2,
         chunk_size: int = 4 * 1024 * 1024,
+        live_port: int | None = None,
     ) -> None:
         if role not in ("ground", "vehicle"):
             raise ValueError(f"role must be 'ground' or 'vehicle', got {role!r}")
@@ -440,6 +444,27 @@ class McapLogger:
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
         self._flusher.start()
+        self._server = None
+        if live_port is not None:
+            try:
+                self._server = foxglove.start_server(
+                    name=f"uavmission {role}",
+                    host="127.0.0.1",
+                    port=int(live_port),
+                    context=self._ctx,
+                    capabilities=[foxglove.Capability.Time],
+                )
+            except Exception as err:  # the SDK raises its own error type on a taken port
+                self.close()
+                raise LogFormatError(
+                    f"cannot serve the live view on 127.0.0.1:{live_port}: {err}; "
+                    "choose another port (0 = any free one)"
+                ) from None
+
+    @property
+    def live_url(self) -> str | None:
+        """``ws://127.0.0.1:PORT`` of the live view (Foxglove: Open connection), or None."""
+        return None if self._server is None else f"ws://127.0.0.1:{self._server.port}"
 
     # ---- context manager ----------------------------------------------------------------
     def __enter__(self) -> McapLogger:
@@ -670,6 +695,8 @@ class McapLogger:
             if self._closed:
                 return
             self._write_json("/uav/state", STATE_SCHEMA, state, t)
+            if self._server is not None:
+                self._server.broadcast_time(t)
             self._write_fg("/tf", tf, t)
             self._write_fg("/uav/pose", pose, t)
             if geodetic is not None:
@@ -783,6 +810,9 @@ class McapLogger:
                 ch.close()
             self._writer.close()
             self._closed = True
+            if self._server is not None:
+                self._server.stop()
+                self._server = None
 
 
 def _xyz(p: Sequence[float]) -> dict[str, float]:

@@ -126,6 +126,8 @@ class FlightOptions:
         speed its time allocation used), else its peak speed.
     log_sent : also log what the ground sends (``/mavlink_tx/*``).
     status : show the live status line (rich) on stderr.
+    live_port : serve the log's channels live to the Foxglove app (WebSocket on 127.0.0.1;
+        0 = any free port); None = off.
     """
 
     mode: Literal["offboard", "mission"] = "offboard"
@@ -139,6 +141,7 @@ class FlightOptions:
     mission_speed_m_s: float | None = None
     log_sent: bool = True
     status: bool = True
+    live_port: int | None = None
 
     def validate(self) -> None:
         """Raise InputError on values that cannot work."""
@@ -1620,7 +1623,14 @@ def fly(
         plan.plan_json_bytes,
         vehicle=vehicle_description or url,
         metadata={"mode": opts.mode, "url": url},
+        live_port=opts.live_port,
     )
+    if logger.live_url is not None:
+        print(
+            f"note: Foxglove live view at {logger.live_url} (Open connection > Foxglove WebSocket)",
+            file=sys.stderr,
+            flush=True,
+        )
     link = VehicleLink(ep, logger, clock_rate=opts.clock_rate or 1.0, log_sent=opts.log_sent)
     session = _Session(link, plan, opts, logger)
     session.watchdog = watchdog

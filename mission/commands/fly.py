@@ -260,6 +260,14 @@ def register(app: typer.Typer) -> None:
             float, typer.Option("--rate", help="setpoint rate on the vehicle's clock, Hz (>= 50)")
         ] = 50.0,
         quiet: Annotated[bool, typer.Option("--quiet", help="no live status line")] = False,
+        live: Annotated[
+            int | None,
+            typer.Option(
+                "--live",
+                help="serve the flight live to the Foxglove app on ws://127.0.0.1:PORT "
+                "(0 = any free port)",
+            ),
+        ] = None,
     ) -> None:
         """Fly a plan over MAVLink (offboard setpoints or a mission), logging to MCAP."""
         from links.transport import UdpEndpoint
@@ -269,6 +277,8 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--mode must be offboard or mission, got {mode!r}")
         if not (0.1 <= speed <= 20.0 and math.isfinite(speed)):
             raise InputError(f"--speed must be within 0.1..20, got {speed}")
+        if live is not None and not 0 <= live <= 65535:
+            raise InputError(f"--live must be a port within 0..65535, got {live}")
         if not (timeout > 0 and math.isfinite(timeout)):
             raise InputError(f"--timeout must be > 0 s, got {timeout}")
         plan, addr = _split_targets(targets or [])
@@ -307,6 +317,7 @@ def register(app: typer.Typer) -> None:
             clock_rate=speed if builtin else None,
             connect_timeout_s=timeout,
             status=not quiet,
+            live_port=live,
         )
         opts.validate()
         if serial is not None:

@@ -427,3 +427,71 @@ def test_recover_rejects_a_non_mcap_file(tmp_path: Path) -> None:
     bad.write_bytes(b"not an mcap file at all")
     with pytest.raises(LogFormatError, match="not an MCAP file"):
         recover_log(bad, tmp_path / "y.mcap")
+
+
+def _ws_frames(sock, n: int) -> list[tuple[int, bytes]]:
+    """Read ``n`` WebSocket frames (server frames are unmasked): (opcode, payload)."""
+    import struct as _struct
+
+    def read(k: int) -> bytes:
+        buf = b""
+        while len(buf) < k:
+            chunk = sock.recv(k - len(buf))
+            assert chunk, "the server closed the connection"
+            buf += chunk
+        return buf
+
+    out = []
+    for _ in range(n):
+        b0, b1 = read(2)
+        length = b1 & 0x7F
+        if length == 126:
+            length = _struct.unpack(">H", read(2))[0]
+        elif length == 127:
+            length = _struct.unpack(">Q", read(8))[0]
+        out.append((b0 & 0x0F, read(length)))
+    return out
+
+
+@pytest.mark.system
+def test_live_view_serves_the_channels_to_a_foxglove_websocket_client(tmp_path: Path) -> None:
+    """``live_port``: the Foxglove WebSocket protocol (serverInfo, advertise) on loopback."""
+    import socket as _socket
+
+    with McapLogger(
+        tmp_path / "live.mcap", "ground", json.dumps(PLAN).encode(), live_port=0
+    ) as log:
+        assert log.live_url is not None and log.live_url.startswith("ws://127.0.0.1:")
+        port = int(log.live_url.rsplit(":", 1)[1])
+        log.log_state(
+            1_000_000_000,
+            position_ned_m=[1, 2, -3],
+            velocity_ned_m_s=[0, 0, 0],
+            attitude_q_wxyz=[1, 0, 0, 0],
+            mode="HOLD",
+            armed=False,
+        )
+        sock = _socket.create_connection(("127.0.0.1", port), timeout=10)
+        sock.sendall(
+            b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
+            b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+            b"Sec-WebSocket-Version: 13\r\n"
+            b"Sec-WebSocket-Protocol: foxglove.sdk.v1, foxglove.websocket.v1\r\n\r\n"
+        )
+        head = b""
+        while b"\r\n\r\n" not in head:
+            head += sock.recv(1)
+        assert head.startswith(b"HTTP/1.1 101"), head
+        ops: dict[str, list] = {}
+        for _ in range(20):
+            ((opcode, payload),) = _ws_frames(sock, 1)
+            if opcode == 1:  # text: JSON control messages
+                doc = json.loads(payload)
+                ops.setdefault(doc["op"], []).append(doc)
+            if "serverInfo" in ops and "advertise" in ops:
+                break
+        sock.close()
+    assert "serverInfo" in ops and "time" in ops["serverInfo"][0]["capabilities"]
+    topics = {c["topic"]: c for a in ops.get("advertise", []) for c in a["channels"]}
+    assert topics["/uav/state"]["schemaName"] == "uav.State"
+    assert topics["/tf"]["schemaName"] == "foxglove.FrameTransform"
