@@ -194,6 +194,8 @@ def test_offboard_global_int_setpoint_and_body_velocity(rig_factory) -> None:
                 )
             gcs.collect(0.025)
 
+    gcs.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 3.0, M.MAV_PARAM_TYPE_REAL32)
+    gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == "COM_OF_LOSS_T")
     stream(0.5, "global")
     assert gcs.command(400, 1).result == 0
     assert gcs.set_mode(*OFFBOARD, armed=True) == 0

@@ -458,6 +458,9 @@ def test_offboard_square_position_then_velocity(rig_factory) -> None:
         return out
 
     assert gcs.set_mode(*OFFBOARD) == M.MAV_RESULT_TEMPORARILY_REJECTED  # nothing streamed
+    # A loaded test machine may stall this client; the loss failsafe has its own test.
+    mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 3.0, M.MAV_PARAM_TYPE_REAL32)
+    gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == "COM_OF_LOSS_T")
     stream(0.5)
     assert gcs.command(400, 1).result == 0
     assert gcs.set_mode(*OFFBOARD, armed=True) == 0  # on the ground, armed: climbs
@@ -573,13 +576,15 @@ def test_heartbeat_on_change_and_at_least_1_hz_of_wall_time_when_slow(rig_factor
     slow = rig_factory(speed=0.25)
     t = [time.monotonic() for m in slow.gcs.collect(3.2) if m.get_type() == "HEARTBEAT"]
     assert len(t) >= 3 and max(np.diff(t)) < 1.2
-    # Every mode change is announced at once, not at the next periodic heartbeat.
+    # Every mode change is announced at once, not at the next periodic heartbeat (three
+    # changes, so a periodic heartbeat falling in the window by chance cannot pass the test).
     fast = rig_factory(speed=1.0)
     gcs = fast.gcs
     gcs.collect(0.3)
-    gcs.mav.command_long_send(
-        1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 4, 6, math.nan, math.nan, math.nan, math.nan
-    )
-    t0 = time.monotonic()
-    gcs.wait("HEARTBEAT", 0.5, lambda m: _mode(m) == LAND)
-    assert time.monotonic() - t0 < 0.3
+    for main, sub in ((4, 6), (4, 3), (4, 6)):
+        gcs.mav.command_long_send(
+            1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, main, sub, math.nan, math.nan, math.nan, math.nan
+        )
+        t0 = time.monotonic()
+        gcs.wait("HEARTBEAT", 1.0, lambda m, ms=(main, sub): _mode(m) == ms)
+        assert time.monotonic() - t0 < 0.5
