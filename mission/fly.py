@@ -128,6 +128,8 @@ class FlightOptions:
     status : show the live status line (rich) on stderr.
     live_port : serve the log's channels live to the Foxglove app (WebSocket on 127.0.0.1;
         0 = any free port); None = off.
+    signing_key : MAVLink 2 signing key (32 bytes): sign everything sent, accept only frames
+        signed with it (``links.codec``); None = unsigned.
     """
 
     mode: Literal["offboard", "mission"] = "offboard"
@@ -142,6 +144,7 @@ class FlightOptions:
     log_sent: bool = True
     status: bool = True
     live_port: int | None = None
+    signing_key: bytes | None = field(default=None, repr=False)
 
     def validate(self) -> None:
         """Raise InputError on values that cannot work."""
@@ -278,11 +281,12 @@ class VehicleLink:
         clock_rate: float = 1.0,
         log_sent: bool = True,
         on_state: Callable[[VehicleLink, Any], None] | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         self.endpoint = endpoint
-        self.codec = MavlinkCodec(_GCS_SYSID, _GCS_COMPID)
+        self.codec = MavlinkCodec(_GCS_SYSID, _GCS_COMPID, signing_key=signing_key)
         # Decodes what we send, for /mavlink_tx (kept apart from the receive statistics).
-        self._tx_decoder = MavlinkCodec(_GCS_SYSID, _GCS_COMPID)
+        self._tx_decoder = MavlinkCodec(_GCS_SYSID, _GCS_COMPID, signing_key=signing_key)
         self.logger = logger
         self.clock_rate = float(clock_rate)
         self.log_sent = log_sent
@@ -1001,14 +1005,27 @@ class _Session:
     def connect(self) -> None:
         link = self.link
         deadline = time.monotonic() + self.opts.connect_timeout_s + self.startup_allowance_s
+        rejected_since: float | None = None
         while link.target is None or link.tel.heartbeat_count == 0:
             if self.watchdog is not None:
                 self.watchdog()
-            if time.monotonic() > deadline:
+            st = link.codec.stats
+            if rejected_since is None and (st.bad_signature or st.unsigned_rejected):
+                rejected_since = time.monotonic()
+            # A vehicle is talking but every frame fails the signature check: say so after 3 s.
+            signing_mismatch = rejected_since is not None and time.monotonic() - rejected_since > 3
+            if time.monotonic() > deadline or signing_mismatch:
                 host, port = link.endpoint.local_address
                 remote = link.endpoint.remote
                 where = f"{host}:{port}" if remote is None else f"{remote[0]}:{remote[1]}"
                 where = getattr(link.endpoint, "description", None) or where
+                st = link.codec.stats
+                if st.bad_signature or st.unsigned_rejected:
+                    raise FlightError(
+                        f"no vehicle: frames arrived on {where} but {st.bad_signature} had a "
+                        f"wrong signature and {st.unsigned_rejected} none; use the vehicle's "
+                        "--signing-key"
+                    )
                 raise FlightError(
                     f"no vehicle: no HEARTBEAT on {where} within "
                     f"{self.opts.connect_timeout_s:.0f} s; start one "
@@ -1631,7 +1648,13 @@ def fly(
             file=sys.stderr,
             flush=True,
         )
-    link = VehicleLink(ep, logger, clock_rate=opts.clock_rate or 1.0, log_sent=opts.log_sent)
+    link = VehicleLink(
+        ep,
+        logger,
+        clock_rate=opts.clock_rate or 1.0,
+        log_sent=opts.log_sent,
+        signing_key=opts.signing_key,
+    )
     session = _Session(link, plan, opts, logger)
     session.watchdog = watchdog
     session.on_phase = on_phase

@@ -155,7 +155,15 @@ def _die_with_parent() -> None:
 class BuiltinVehicle:
     """The built-in vehicle (``uavmission sim``) as a child process sending to ``port``."""
 
-    def __init__(self, port: int, speed: float, plan_path: Path, log_dir: Path, stem: str):
+    def __init__(
+        self,
+        port: int,
+        speed: float,
+        plan_path: Path,
+        log_dir: Path,
+        stem: str,
+        signing_key_file: Path | None = None,
+    ):
         self.port = port
         cmd = [
             sys.executable,
@@ -169,6 +177,8 @@ class BuiltinVehicle:
         ]
         self.log_path = log_dir / f"{stem}-vehicle.mcap"
         cmd += _sim_options(self.log_path)
+        if signing_key_file is not None:
+            cmd += ["--signing-key", str(signing_key_file)]
         self.output_path = log_dir / f"{stem}-vehicle.txt"
         self._out = open(self.output_path, "w")  # closed in stop()
         self.cmd = cmd
@@ -260,6 +270,14 @@ def register(app: typer.Typer) -> None:
             float, typer.Option("--rate", help="setpoint rate on the vehicle's clock, Hz (>= 50)")
         ] = 50.0,
         quiet: Annotated[bool, typer.Option("--quiet", help="no live status line")] = False,
+        signing_key: Annotated[
+            Path | None,
+            typer.Option(
+                "--signing-key",
+                help="MAVLink 2 signing key file (32 bytes, 64 hex chars or a passphrase); "
+                "the built-in vehicle gets the same key",
+            ),
+        ] = None,
         live: Annotated[
             int | None,
             typer.Option(
@@ -270,6 +288,7 @@ def register(app: typer.Typer) -> None:
         ] = None,
     ) -> None:
         """Fly a plan over MAVLink (offboard setpoints or a mission), logging to MCAP."""
+        from links.codec import load_signing_key
         from links.transport import UdpEndpoint
         from mission.fly import FlightOptions, fly
 
@@ -318,6 +337,7 @@ def register(app: typer.Typer) -> None:
             connect_timeout_s=timeout,
             status=not quiet,
             live_port=live,
+            signing_key=None if signing_key is None else load_signing_key(signing_key),
         )
         opts.validate()
         if serial is not None:
@@ -329,7 +349,7 @@ def register(app: typer.Typer) -> None:
             port = endpoint.local_address[1]
             url = f"udpin://127.0.0.1:{port}"
             try:
-                vehicle = BuiltinVehicle(port, speed, plan, log_path.parent, stem)
+                vehicle = BuiltinVehicle(port, speed, plan, log_path.parent, stem, signing_key)
             except OSError as err:
                 endpoint.close()
                 raise FlightError(f"cannot start the built-in vehicle: {err}") from None

@@ -571,3 +571,39 @@ def test_plan_with_a_geodetic_origin_is_flown_where_it_is_on_earth(tmp_path: Pat
     end = np.array(truth[-1]["position_ned_m"])
     np.testing.assert_allclose(end[:2], [7.5, -3.0], atol=0.3)
     assert np.min(np.linalg.norm(flown - [5.0, -3.0, -1.0], axis=1)) < 0.3  # first waypoint
+
+
+def test_signed_link_flies_and_a_wrong_key_is_named(tmp_path: Path, plan_path: Path) -> None:
+    """``--signing-key``: every frame both ways is signed (MAVLink 2, links.codec); a ground
+    with another key hears only rejected frames and says so."""
+    key = tmp_path / "key.txt"
+    key.write_text("correct horse battery staple\n")
+    out = subprocess.run(
+        [*UAVMISSION, "fly", str(plan_path), "--udp", "--speed", "3", "--signing-key", str(key),
+         "--log", "signed.mcap", "--quiet"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout + out.stderr
+    import base64
+
+    for topic in ("/mavlink/HEARTBEAT", "/mavlink_tx/SET_POSITION_TARGET_LOCAL_NED"):
+        raws = [base64.b64decode(p["_raw"]) for p in _json(tmp_path / "signed.mcap", topic)]
+        assert raws and all(r[0] == 0xFD and r[2] & 0x01 and len(r) > 13 for r in raws)
+
+    from mission.commands.fly import _load_plan
+    from mission.errors import FlightError
+    from mission.fly import FlightOptions, fly
+
+    ep, vehicle = _builtin(tmp_path, plan_path, 1.0, "wrongkey")
+    try:
+        with pytest.raises(FlightError, match=r"wrong signature and \d+ none; use the vehicle"):
+            fly(
+                "udpin://",
+                _load_plan(plan_path),
+                tmp_path / "wrong.mcap",
+                FlightOptions(status=False, connect_timeout_s=4.0, signing_key=b"k" * 32),
+                endpoint=ep,
+                startup_allowance_s=60.0,
+            )
+    finally:
+        vehicle.stop()
