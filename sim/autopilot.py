@@ -345,7 +345,6 @@ class Autopilot:
             "physics_resyncs": 0,
             "physics_errors": 0,
             "nav_errors": 0,
-            "unsigned_in": 0,
         }
         self.last_handler_error: str = ""
         self._speed = cfg.speed
@@ -1052,9 +1051,6 @@ class Autopilot:
         self._snap = self._make_snapshot()
         self._urgent.append("HOME_POSITION")
         return Result.ACCEPTED
-
-    def _links_for_command(self) -> list[_Link]:
-        return self._links
 
     def _cmd_set_message_interval(self, cmd: _Cmd, after: list[Callable[[], None]]) -> Result:
         msg_id = int(_finite(cmd.p1, -1.0))

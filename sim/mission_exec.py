@@ -680,11 +680,17 @@ class MissionExecutor:
             if last_of_chain:
                 self._advance(ctx)
                 return True
-            # Fly-through waypoint inside a chain: report it and keep flying the same path.
+            # Fly-through waypoint inside a chain: report it and keep flying the same path,
+            # now heading for the next waypoint (PX4 MIS_YAWMODE 0: front to waypoint).
             self._reached.append(self.current_seq)
             self.current_seq += 1
             self._current_changed = True
             self._task_seq = self.current_seq
+            if isinstance(task, PathTask):
+                nxt = self.items[self.current_seq]
+                task.yaw_rad = self._leg_yaw(
+                    nxt, ctx.position_ned_m, self.item_position_ned(nxt, ctx), task.yaw_rad
+                )
             return True
         self._advance(ctx, reached=False)
         return True

@@ -207,16 +207,27 @@ def test_takeoff_hold_land_auto_disarm_envelope_and_rearm(rig_factory) -> None:
     assert gcs.command(400, 1).result == 0
     home = gcs.wait("HOME_POSITION", 3.0)
     assert gcs.command(22, *[math.nan] * 7).result == 0
-    zs, landed_states, climb = [], [], []
+    zs, landed_states, globals_ = [], [], []
     t0 = rig.ap.stats()["sim_time_s"]
     while rig.ap.stats()["sim_time_s"] - t0 < 8.0:
         m = gcs.recv(0.05)
         if m is None:
             continue
         if m.get_type() == "LOCAL_POSITION_NED":
-            zs.append((m.time_boot_ms, m.x, m.y, m.z))
+            zs.append((m.time_boot_ms, m.x, m.y, m.z, m.vz))
+        elif m.get_type() == "GLOBAL_POSITION_INT":
+            globals_.append((m.time_boot_ms, m.relative_alt * 1e-3, m.vz * 1e-2))
         elif m.get_type() == "EXTENDED_SYS_STATE":
             landed_states.append(m.landed_state)
+    # Telemetry is consistent with itself: integrating vz gives the change of z, and
+    # GLOBAL_POSITION_INT agrees with LOCAL_POSITION_NED at the same time_boot_ms.
+    rec = np.array(zs)
+    integral = np.sum(0.5 * (rec[1:, 4] + rec[:-1, 4]) * np.diff(rec[:, 0]) * 1e-3)
+    assert integral == pytest.approx(rec[-1, 3] - rec[0, 3], abs=0.15)
+    by_t = {int(r[0]): r for r in rec}
+    pairs = [(g, by_t[int(g[0])]) for g in globals_ if int(g[0]) in by_t]
+    assert len(pairs) > 20
+    assert all(abs(g[1] + (lp[3] - home.z)) < 0.05 and abs(g[2] - lp[4]) < 0.02 for g, lp in pairs)
     z = np.array([r[3] for r in zs])
     xy = np.array([r[1:3] for r in zs])
     t = np.array([r[0] for r in zs]) * 1e-3
