@@ -1013,7 +1013,10 @@ class Autopilot:
             FlightMode.HOLD, self._conditions(self._now()), self._now()
         )
         if res is Result.ACCEPTED:
-            self.navigator.reposition(target, speed)
+            yaw = (
+                float(cmd.p4) if math.isfinite(cmd.p4) and abs(cmd.p4) <= 2 * math.pi else math.nan
+            )
+            self.navigator.reposition(target, speed, yaw)
         return res
 
     def _cmd_mission_start(self, cmd: _Cmd, after: list[Callable[[], None]]) -> Result:

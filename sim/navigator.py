@@ -172,7 +172,7 @@ class Navigator:
         self._last_t_s: float | None = None
         self._offboard: Setpoint | None = None
         self._offboard_times: deque[float] = deque(maxlen=3)
-        self._reposition: tuple[FloatArray, float] | None = None
+        self._reposition: tuple[FloatArray, float, float] | None = None
 
     # ------------------------------------------------------------------ inputs
     def set_home(self, position_ned_m: FloatArray) -> None:
@@ -198,11 +198,15 @@ class Navigator:
             return gap <= max(0.5, timeout)
         return True
 
-    def reposition(self, target_ned_m: FloatArray, speed_m_s: float | None) -> None:
-        """DO_REPOSITION: fly to ``target`` and hold there (applied in HOLD)."""
+    def reposition(
+        self, target_ned_m: FloatArray, speed_m_s: float | None, yaw_rad: float = math.nan
+    ) -> None:
+        """DO_REPOSITION: fly to ``target`` and hold there (applied in HOLD); ``yaw_rad`` NaN =
+        head for the target."""
         self._reposition = (
             np.asarray(target_ned_m, dtype=np.float64).copy(),
             speed_m_s if speed_m_s and speed_m_s > 0 else self.params.real("MPC_XY_CRUISE"),
+            yaw_rad,
         )
         self._mode_epoch = -1  # rebuild the HOLD task at the next update
 
@@ -222,17 +226,18 @@ class Navigator:
     def _build_task(self, mode: FlightMode, ctx: NavContext) -> FlightTask:
         if mode in HOLD_LIKE:
             if self._reposition is not None and not ctx.landed:
-                target, speed = self._reposition
+                target, speed, yaw = self._reposition
                 self._reposition = None
                 path = make_path(
                     self.path_generator, np.vstack([ctx.position_ned_m, target]), speed, ctx
                 )
                 d = target[:2] - ctx.position_ned_m[:2]
-                yaw = (
-                    math.atan2(float(d[1]), float(d[0]))
-                    if float(np.hypot(*d)) > 2.0
-                    else ctx.yaw_rad
-                )
+                if not math.isfinite(yaw):
+                    yaw = (
+                        math.atan2(float(d[1]), float(d[0]))
+                        if float(np.hypot(*d)) > 2.0
+                        else ctx.yaw_rad
+                    )
                 return PathTask(path, ctx.t_s, yaw)
             self._reposition = None
             if ctx.landed:

@@ -559,7 +559,7 @@ def test_do_reposition_and_change_speed(rig_factory) -> None:
         -1,
         1,
         0,
-        math.nan,
+        1.0,  # yaw in rad
         round(lat * 1e7),
         round(lon * 1e7),
         494.0,
@@ -580,6 +580,7 @@ def test_do_reposition_and_change_speed(rig_factory) -> None:
     lp = rig.last("LOCAL_POSITION_NED")
     assert abs(lp.z + 6.0) < 0.5 and math.hypot(lp.vx, lp.vy) < 0.3
     assert _mode(rig.last("HEARTBEAT")) == HOLD
+    assert rig.last("ATTITUDE").yaw == pytest.approx(1.0, abs=0.1)  # p4 = yaw in rad
 
 
 def test_heartbeat_on_change_and_at_least_1_hz_of_wall_time_when_slow(rig_factory) -> None:
