@@ -253,16 +253,23 @@ def _finite(x: float, default: float) -> float:
     return float(x) if isinstance(x, (int, float)) and math.isfinite(x) else default
 
 
+def _clamp_int(x: float, lo: int, hi: int) -> int:
+    """Round and saturate into a MAVLink integer field (NaN -> 0: never raise in an emitter)."""
+    if not math.isfinite(x):
+        return 0 if math.isnan(x) else (hi if x > 0 else lo)
+    return int(max(lo, min(hi, round(x))))
+
+
 def _i32(x: float) -> int:
-    return int(max(-2147483647, min(2147483647, round(x))))
+    return _clamp_int(x, -2147483647, 2147483647)
 
 
 def _i16(x: float) -> int:
-    return int(max(-32767, min(32767, round(x))))
+    return _clamp_int(x, -32767, 32767)
 
 
 def _u16(x: float) -> int:
-    return int(max(0, min(65534, round(x))))
+    return _clamp_int(x, 0, 65534)
 
 
 class Autopilot:
@@ -345,6 +352,7 @@ class Autopilot:
             "physics_resyncs": 0,
             "physics_errors": 0,
             "nav_errors": 0,
+            "io_errors": 0,
         }
         self.last_handler_error: str = ""
         self._speed = cfg.speed
@@ -500,7 +508,13 @@ class Autopilot:
             target_t = (now - self._wall0) * self._speed
             n = 0
             while self._sim_t + 0.5 * h < target_t and n < 200:
-                self.step_physics()
+                try:
+                    self.step_physics()
+                except Exception as err:  # never let the physics thread die silently
+                    self.counters["physics_errors"] += 1
+                    self.last_handler_error = f"physics: {type(err).__name__}: {err}"
+                    self._stop.wait(0.01)
+                    break
                 n += 1
             behind_s = target_t - self._sim_t
             if behind_s > 2.0 * h:
@@ -709,7 +723,11 @@ class Autopilot:
                     if got is None:
                         break
                     self.handle_datagram(got[0], link, got[1])
-            self._io_housekeeping()
+            try:
+                self._io_housekeeping()
+            except Exception as err:  # heartbeats must not stop because one emitter failed
+                self.counters["io_errors"] += 1
+                self.last_handler_error = f"io: {type(err).__name__}: {err}"
 
     def _io_housekeeping(self) -> None:
         now_wall = time.monotonic()

@@ -238,3 +238,22 @@ def test_offboard_attitude_target_tilts_and_accelerates(rig_factory) -> None:
     att = rig.last("ATTITUDE")
     assert att.pitch == pytest.approx(math.radians(-10.0), abs=math.radians(2.0))
     assert tilted[-1].vx > 1.5 and abs(tilted[-1].vz) < 0.5
+
+
+@pytest.mark.parametrize("airframe", ["hummingbird", "lee2010"])
+def test_other_airframes_take_off_hover_and_land(rig_factory, airframe: str) -> None:
+    rig = rig_factory(speed=6.0, airframe=airframe)
+    gcs = rig.gcs
+    assert gcs.command(400, 1).result == 0
+    assert gcs.command(22, *[math.nan] * 7).result == 0
+    rig.sim_wait(
+        lambda: rig.ap.commander.mode.name == "HOLD" and rig.last("LOCAL_POSITION_NED").z < -2.2,
+        15.0,
+        "takeoff",
+    )
+    gcs.collect(0.5)
+    assert rig.last("LOCAL_POSITION_NED").z == pytest.approx(-2.5, abs=0.3)
+    assert gcs.set_mode(4, 6, armed=True) == 0
+    rig.sim_wait(lambda: not rig.ap.commander.armed, 25.0, "land and disarm")
+    assert rig.ap.stats()["physics_errors"] == 0
+    assert np.linalg.norm(rig.ap._state.position_ned_m[:2]) < 0.5

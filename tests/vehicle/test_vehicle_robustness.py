@@ -389,6 +389,14 @@ def test_cli_process_ready_heartbeat_and_clean_sigterm(tmp_path: Path) -> None:
         reader = make_reader(f)
         states = [m for _, ch, m in reader.iter_messages(topics=["/uav/state"])]
     assert len(states) > 50  # ground truth at 50 Hz of sim time
+    import json
+
+    docs = [json.loads(m.data) for m in states]
+    t = np.array([d["t_s"] for d in docs])
+    assert np.all(np.diff(t) > 0) and np.median(np.diff(t)) == pytest.approx(0.02, abs=1e-6)
+    assert {"HOLD", "TAKEOFF"} <= {d["mode"] for d in docs} and any(d["armed"] for d in docs)
+    climb = [d["position_ned_m"][2] for d in docs if d["armed"]]
+    assert min(climb) < -0.5  # the takeoff is in the ground truth
     bad = subprocess.run(
         [sys.executable, "-m", "mission", "sim", "--home", "91,0,0"],
         capture_output=True,
