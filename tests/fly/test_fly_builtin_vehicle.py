@@ -480,8 +480,13 @@ def test_existing_vehicle_by_udpout_with_its_clock_measured(
     rate = _figure(out.stdout, r"setpoints: \d+ at ([0-9.]+) Hz")
     assert 120.0 < rate < 160.0, out.stdout  # 50 Hz of vehicle time at 3x (150 Hz wall)
     assert _figure(out.stdout, r"RMS ([0-9.]+) m") < 0.35
-    texts = [m.data for _t, m in _messages(tmp_path / "ext.mcap", ["/log"])]
-    assert any(b"vehicle clock runs at 3x" in t for t in texts)
+    texts = [
+        m.data.decode(errors="replace") for _t, m in _messages(tmp_path / "ext.mcap", ["/log"])
+    ]
+    measured = [
+        float(m.group(1)) for t in texts if (m := re.search(r"clock runs at ([0-9.]+)x", t))
+    ]
+    assert measured and abs(measured[0] - 3.0) < 0.1, texts
 
 
 def test_sigkill_of_the_ground_mid_flight_leaves_a_recoverable_log(
