@@ -51,6 +51,7 @@ from sim.commander import (
 )
 from sim.errors import SimError
 from sim.flight_tasks import NavContext
+from sim.geofence import Zone, breached, zones_from_items
 from sim.mission_exec import (
     MissionItem,
     MissionProtocol,
@@ -322,6 +323,8 @@ class Autopilot:
             p.real("BAT1_V_EMPTY"),
         )
         self.mission = MissionProtocol(self._on_mission_changed)
+        self._fence: list[Zone] = []
+        self._fence_breached = False
         self._links: list[_Link] = []
         self._statustext: deque[tuple[int, str]] = deque(maxlen=64)
         self._mission_reached: deque[int] = deque(maxlen=64)
@@ -352,6 +355,7 @@ class Autopilot:
             "physics_resyncs": 0,
             "physics_errors": 0,
             "nav_errors": 0,
+            "geofence_breaches": 0,
             "io_errors": 0,
         }
         self.last_handler_error: str = ""
@@ -562,6 +566,37 @@ class Autopilot:
                 self._state = self.vehicle.state
                 self._truth.append(self._truth_sample())
 
+    def _check_geofence(self, t_s: float) -> None:
+        """PX4 geofence: on a breach (once per excursion) warn and run GF_ACTION."""
+        s = self._state
+        p = self.params
+        if not self.commander.armed or s.landed:
+            self._fence_breached = False
+            return
+        why = breached(
+            self._fence,
+            s.position_ned_m,
+            self.navigator.home_ned_m,
+            p.real("GF_MAX_HOR_DIST"),
+            p.real("GF_MAX_VER_DIST"),
+        )
+        if why is None:
+            self._fence_breached = False
+            return
+        if self._fence_breached:
+            return
+        self._fence_breached = True
+        self.counters["geofence_breaches"] += 1
+        self._statustext.append((Severity.CRITICAL, f"Geofence breached: {why}"))
+        action = int(p.get("GF_ACTION"))
+        target = {2: FlightMode.HOLD, 3: FlightMode.RTL, 5: FlightMode.LAND}.get(action)
+        if target is not None:
+            if target is self.commander.mode:
+                self.navigator.reset_mode_task()  # e.g. a reposition in HOLD: stop here
+            self.commander.force_mode(target, t_s)
+        elif action == 4:
+            self.commander.request_disarm(Conditions(landed=False), t_s, force=True)
+
     def _nav_fallback_hold(self) -> None:
         s = self._state
         if self.commander.armed and not s.landed:
@@ -596,6 +631,7 @@ class Autopilot:
         _, _, yaw = _euler_from_q(s.attitude_q_wxyz)
         cond = self._conditions(t)
         self.commander.update(cond, t)
+        self._check_geofence(t)
         ctx = NavContext(
             t,
             s.position_ned_m,
@@ -1186,6 +1222,11 @@ class Autopilot:
             self.navigator.executor.load(items)
             self._snap = self._make_snapshot()
             self._urgent.append("MISSION_CURRENT")
+        elif mission_type == 1:
+            self._fence, bad = zones_from_items(items, self.origin)
+            self._fence_breached = False
+            if bad:
+                self._statustext.append((Severity.WARNING, f"Geofence: {bad} items ignored"))
 
     def _send_mission_out(self, out: Out, addr: tuple[str, int] | None) -> None:
         link = self._current_link if addr is not None else None

@@ -76,6 +76,10 @@ DEFAULT_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_FAIL_ACT_T", REAL32, 5.0, 0.0, 25.0, "s", "hold time before failsafe action"),
     ParamSpec("COM_LOW_BAT_ACT", INT32, 0, 0, 3, "", "battery: 0 warn, 2 land, 3 RTL (crit.)"),
     ParamSpec("COM_ARM_WO_GPS", INT32, 0, 0, 1, "", "allow arming without global position"),
+    # --- geofence (PX4 navigator geofence)
+    ParamSpec("GF_ACTION", INT32, 2, 0, 5, "", "breach: 1 warn, 2 hold, 3 RTL, 4 kill, 5 land"),
+    ParamSpec("GF_MAX_HOR_DIST", REAL32, 0.0, 0.0, 10000.0, "m", "max distance to home (0 off)"),
+    ParamSpec("GF_MAX_VER_DIST", REAL32, 0.0, 0.0, 10000.0, "m", "max height over home (0 off)"),
     # --- battery (PX4 battery_status)
     ParamSpec("BAT1_N_CELLS", INT32, 4, 1, 16, "", "cells in series"),
     ParamSpec("BAT1_CAPACITY", REAL32, 5000.0, 100.0, 100000.0, "mAh", "battery capacity"),
