@@ -270,6 +270,10 @@ def register(app: typer.Typer) -> None:
             float, typer.Option("--rate", help="setpoint rate on the vehicle's clock, Hz (>= 50)")
         ] = 50.0,
         quiet: Annotated[bool, typer.Option("--quiet", help="no live status line")] = False,
+        summary_json: Annotated[
+            Path | None,
+            typer.Option("--summary-json", help="also write the end summary as JSON to this file"),
+        ] = None,
         signing_key: Annotated[
             Path | None,
             typer.Option(
@@ -341,7 +345,7 @@ def register(app: typer.Typer) -> None:
         )
         opts.validate()
         if serial is not None:
-            _fly_serial(serial, baud, flight_plan, log_path, opts)
+            _fly_serial(serial, baud, flight_plan, log_path, opts, summary_json)
             return
         vehicle = None
         if builtin:
@@ -369,7 +373,7 @@ def register(app: typer.Typer) -> None:
                 opts,
                 endpoint=endpoint,
                 vehicle_description=desc,
-                on_summary=_print_summary,
+                on_summary=lambda s: _print_summary(s, summary_json),
                 watchdog=vehicle.check_alive if vehicle is not None else None,
                 startup_allowance_s=60.0 if vehicle is not None else 0.0,
             )
@@ -437,14 +441,28 @@ def _ground_truth_line(path: Path) -> str | None:
     )
 
 
-def _print_summary(summary: Any) -> None:
+def _print_summary(summary: Any, json_path: Path | None = None) -> None:
     lines = summary.lines()
     if len(lines) == 2 and summary.outcome.startswith("failed"):
         lines = lines[1:]  # nothing flown: the error line says the rest
     print("\n".join(lines), flush=True)
+    if json_path is not None:
+        import dataclasses
+        import json
+
+        doc = {
+            k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+            for k, v in dataclasses.asdict(summary).items()
+        }
+        try:
+            json_path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        except OSError as err:
+            _note(f"cannot write {json_path}: {err.strerror}")
 
 
-def _fly_serial(dev: str, baud: int, plan: Any, log_path: Path, opts: Any) -> None:
+def _fly_serial(
+    dev: str, baud: int, plan: Any, log_path: Path, opts: Any, summary_json: Path | None = None
+) -> None:
     """The same session over a serial port (a telemetry radio or a USB link)."""
     from mission.fly import SerialEndpoint, fly
 
@@ -457,5 +475,5 @@ def _fly_serial(dev: str, baud: int, plan: Any, log_path: Path, opts: Any) -> No
         opts,
         endpoint=endpoint,
         vehicle_description=f"serial {dev} {baud} baud",
-        on_summary=_print_summary,
+        on_summary=lambda s: _print_summary(s, summary_json),
     )

@@ -83,7 +83,16 @@ def test_main_job_offboard_flight_via_the_cli(tmp_path: Path, plan_path: Path) -
     """``uavmission fly PLAN --udp``: built-in vehicle as a child, real time, over UDP."""
     log = tmp_path / "flight.mcap"
     out = subprocess.run(
-        [*UAVMISSION, "fly", str(plan_path), "--udp", "--log", str(log)],
+        [
+            *UAVMISSION,
+            "fly",
+            str(plan_path),
+            "--udp",
+            "--log",
+            str(log),
+            "--summary-json",
+            str(tmp_path / "summary.json"),
+        ],
         cwd=tmp_path,
         capture_output=True,
         text=True,
@@ -91,6 +100,9 @@ def test_main_job_offboard_flight_via_the_cli(tmp_path: Path, plan_path: Path) -
     )
     assert out.returncode == 0, out.stdout + out.stderr
     s = out.stdout
+    doc = json.loads((tmp_path / "summary.json").read_text())
+    assert doc["outcome"] == "completed" and doc["log_path"] == str(log)
+    assert doc["rms_tracking_error_m"] == pytest.approx(_figure(s, r"RMS ([0-9.]+) m"), abs=1e-3)
     assert "outcome: completed (offboard, PX4)" in s
     rms = _figure(s, r"RMS ([0-9.]+) m")
     worst = _figure(s, r"max ([0-9.]+) m over")
