@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from mission.errors import PlanningError
 from mission.maps.grid import connected_components
 from mission.maps.model import MapSpec, check_point
-from mission.plan.astar import GridPath, astar, path_from_moves
+from mission.plan.astar import GridPath, astar
 from mission.plan.costs import MoveCosts, load_move_costs, segment_costs
 from mission.plan.gridworld import Problem, make_problem
 from mission.plan.simplify import prune_line_of_sight
@@ -233,17 +233,12 @@ def plan_on_map(
     path: GridPath | None = None
     used = planner
     if planner == "dqn":
-        from mission.plan.dqn import greedy_rollout
+        from mission.plan.policy import dqn_grid_path
 
         net, cfg = load_planner_model(model_path)
-        moves, ok = greedy_rollout(net, cfg.world, costs, problem)
-        if ok:
-            path = path_from_moves(problem.start, moves, costs)
-        else:
-            fallback = (
-                f"the DQN rollout did not reach the goal ({len(moves)} moves: dead end or step "
-                "limit); fell back to exact search"
-            )
+        path, why = dqn_grid_path(net, cfg, costs, problem)
+        if why is not None:
+            fallback = f"{why}; fell back to exact search"
     if path is not None:
         try:
             pts, res, check, repairs = waypoints_from_path(

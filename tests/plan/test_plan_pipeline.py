@@ -90,3 +90,18 @@ def test_bad_start_goal_and_unreachable() -> None:
     closed = MapSpec(m.bounds_min_ned_m, m.bounds_max_ned_m, 0.5, (*m.obstacles, wall))
     with pytest.raises(PlanningError, match="unreachable"):
         plan_on_map(closed, m.start_ned_m, m.goal_ned_m, planner="dqn")
+
+
+def test_grid_path_check_catches_what_masks_should_prevent() -> None:
+    from mission.maps.grid import MOVE_INDEX
+    from mission.plan.gridworld import make_problem
+    from mission.plan.policy import check_grid_path
+
+    m = indoor_map()
+    p = make_problem(m, (1, 2, 3), (4, 2, 3))
+    east, north, south = MOVE_INDEX[(0, 1, 0)], MOVE_INDEX[(1, 0, 0)], MOVE_INDEX[(-1, 0, 0)]
+    assert check_grid_path(p, [north] * 3) is None
+    assert "short of the goal" in str(check_grid_path(p, [north] * 2))
+    assert "loop" in str(check_grid_path(p, [north, south]))
+    assert "obstacle" in str(check_grid_path(p, [MOVE_INDEX[(0, 0, 1)]] * 3))  # into the floor
+    assert check_grid_path(p, [east, north, north, north, MOVE_INDEX[(0, -1, 0)]]) is None
