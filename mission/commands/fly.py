@@ -163,6 +163,7 @@ class BuiltinVehicle:
         log_dir: Path,
         stem: str,
         signing_key_file: Path | None = None,
+        start_at_plan: bool = True,
     ):
         self.port = port
         cmd = [
@@ -177,6 +178,9 @@ class BuiltinVehicle:
         ]
         self.log_path = log_dir / f"{stem}-vehicle.mcap"
         cmd += _sim_options(self.log_path)
+        if start_at_plan:
+            # On the ground below the plan's first waypoint, the plan's origin as home.
+            cmd += ["--plan", str(plan_path)]
         if signing_key_file is not None:
             cmd += ["--signing-key", str(signing_key_file)]
         self.output_path = log_dir / f"{stem}-vehicle.txt"

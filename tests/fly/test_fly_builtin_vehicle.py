@@ -230,11 +230,13 @@ def test_mission_mode_flight_visits_every_waypoint(tmp_path: Path, plan_path: Pa
     assert np.linalg.norm(end[:2] - [2.5, 0.0]) < 0.5  # landed at the last waypoint
 
 
-def _builtin(tmp_path: Path, plan_path: Path, speed: float, stem: str):
+def _builtin(tmp_path: Path, plan_path: Path, speed: float, stem: str, start_at_plan=True):
     from mission.commands.fly import BuiltinVehicle
 
     ep = UdpEndpoint.open("udpin://127.0.0.1:0")
-    vehicle = BuiltinVehicle(ep.local_address[1], speed, plan_path, tmp_path, stem)
+    vehicle = BuiltinVehicle(
+        ep.local_address[1], speed, plan_path, tmp_path, stem, start_at_plan=start_at_plan
+    )
     return ep, vehicle
 
 
@@ -565,23 +567,31 @@ def test_sigkill_of_the_ground_mid_flight_leaves_a_recoverable_log(
 
 
 def test_plan_with_a_geodetic_origin_is_flown_where_it_is_on_earth(tmp_path: Path) -> None:
-    """plan.json with an ``origin`` 5 m north and 3 m west of the vehicle's home: the flight is
-    shifted by exactly that in the vehicle's frame (NED -> WGS-84 -> NED through pymap3d)."""
+    """plan.json with an ``origin`` 5 m north and 3 m west of the vehicle's home (PX4 SITL's,
+    the vehicle not told about the plan): the flight is shifted by exactly that in the
+    vehicle's frame (NED -> WGS-84 -> NED through pymap3d)."""
     from links.geo import PX4_SITL_HOME, ned_to_geodetic
+    from mission.commands.fly import _load_plan
+    from mission.fly import FlightOptions, fly
 
     plan = json.loads(_short_plan(tmp_path / "p.json").read_text())
     lat, lon, alt = ned_to_geodetic(PX4_SITL_HOME, [5.0, -3.0, 0.0])
     plan["origin"] = {"lat_deg": float(lat), "lon_deg": float(lon), "alt_amsl_m": float(alt)}
-    (tmp_path / "geo.json").write_text(json.dumps(plan))
-    out = subprocess.run(
-        [*UAVMISSION, "fly", "geo.json", "--udp", "--speed", "3", "--log", "geo.mcap", "--quiet"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert _figure(out.stdout, r"RMS ([0-9.]+) m") < 0.35
+    geo = tmp_path / "geo.json"
+    geo.write_text(json.dumps(plan))
+    ep, vehicle = _builtin(tmp_path, geo, 3.0, "geo", start_at_plan=False)
+    try:
+        summary = fly(
+            "udpin://",
+            _load_plan(geo),
+            tmp_path / "geo.mcap",
+            FlightOptions(clock_rate=3.0, status=False),
+            endpoint=ep,
+            startup_allowance_s=60.0,
+        )
+    finally:
+        vehicle.stop()
+    assert summary.outcome == "completed" and summary.rms_tracking_error_m < 0.35
     truth = _json(tmp_path / "geo-vehicle.mcap", "/uav/state")
     flown = np.array([t["position_ned_m"] for t in truth if t["mode"] == "OFFBOARD"])
     # The plan's last waypoint (2.5, 0, -1) lands at (7.5, -3, -1) in the vehicle's frame.
