@@ -324,6 +324,7 @@ class Autopilot:
         )
         self.mission = MissionProtocol(self._on_mission_changed)
         self._fence: list[Zone] = []
+        self._outbox: list[tuple[_Link, Any, tuple[str, int] | None]] | None = None
         self._fence_breached = False
         self._links: list[_Link] = []
         self._statustext: deque[tuple[int, str]] = deque(maxlen=64)
@@ -857,6 +858,11 @@ class Autopilot:
 
     # ------------------------------------------------------------------ sending
     def _send(self, link: _Link, msg: Any, addr: tuple[str, int] | None = None) -> None:
+        if self._outbox is not None:
+            # Inside a handler (lock held): encode and send after the lock is released, so a
+            # long reply (PARAM_REQUEST_LIST) never holds up the physics thread.
+            self._outbox.append((link, msg, addr))
+            return
         try:
             frame = link.codec.encode(msg)
         except Exception:
@@ -896,9 +902,15 @@ class Autopilot:
             ):
                 self.counters["other_target"] += 1
                 return
-            with self._lock:
-                self._current_link, self._current_addr = link, addr
-                handler(msg, link, addr)
+            self._outbox = []
+            try:
+                with self._lock:
+                    self._current_link, self._current_addr = link, addr
+                    handler(msg, link, addr)
+            finally:
+                outbox, self._outbox = self._outbox, None
+                for lk, out, to in outbox:
+                    self._send(lk, out, to)
             self.counters["handled"] += 1
         except Exception as err:  # a malformed message must never take the vehicle down
             self.counters["handler_errors"] += 1
