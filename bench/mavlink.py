@@ -8,8 +8,8 @@ LOCAL_POSITION_NED requested at 50 Hz (SET_MESSAGE_INTERVAL), a pymavlink client
 * heartbeat and position stream periods (median, p99, p99 error against the nominal period,
   late slots = wall-clock gaps counted in whole nominal periods), and position samples lost
   (slots of the vehicle clock, ``time_boot_ms``, that never arrived);
-* the **baseline** of period jitter: a bare 50 Hz ``time.sleep`` loop in the bench process
-  (the OS scheduler's floor on this machine at that moment);
+* the **baseline** of period jitter: a bare 50 Hz ``time.sleep`` loop in its own process,
+  running during the same window (the OS scheduler's floor on this machine at that moment);
 * command round-trip latency (COMMAND_LONG REQUEST_MESSAGE -> COMMAND_ACK), against the
   **baseline** of a minimal pymavlink responder that ACKs immediately, measured in the same run;
 * the time of a 100-item MISSION_ITEM_INT upload (COUNT -> ACK), median of 3;
@@ -179,19 +179,24 @@ def _echo_baseline(n: int = 40) -> list[float]:
     return rtts
 
 
-def _scheduler_baseline(seconds: float) -> dict[str, float]:
-    """Period statistics of a bare 50 Hz sleep loop in this process: the OS scheduler's jitter,
-    the floor any user-space 50 Hz stream on this machine can reach right now."""
-    times = []
-    nxt = time.monotonic()
-    end = nxt + seconds
-    while nxt < end:
-        nxt += 0.02
-        delay = nxt - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        times.append(time.monotonic())
-    return _periods(times, 0.02)
+_SLEEP_LOOP = """
+import json, sys, time
+seconds = float(sys.argv[1]); times = []; nxt = time.monotonic(); end = nxt + seconds
+while nxt < end:
+    nxt += 0.02
+    d = nxt - time.monotonic()
+    if d > 0:
+        time.sleep(d)
+    times.append(time.monotonic())
+print(json.dumps(times))
+"""
+
+
+def _start_sleep_loop(seconds: float) -> subprocess.Popen:
+    """The same baseline in its own process, run *during* the vehicle measurement."""
+    return subprocess.Popen(
+        [sys.executable, "-c", _SLEEP_LOOP, f"{seconds:g}"], stdout=subprocess.PIPE, text=True
+    )
 
 
 def measure_speed(speed: float, seconds: float = 6.0) -> tuple[float, bool]:
@@ -227,7 +232,6 @@ def main() -> None:
     console = Console()
     console.print(f"[bold]uavmission sim on MAVLink[/]: {args.duration:g} s at speed 1 ...")
     base = _echo_baseline()
-    sched = _scheduler_baseline(min(20.0, args.duration / 3))
 
     c, port = _conn()
     proc = _start_vehicle(port, 1.0)
@@ -235,6 +239,7 @@ def main() -> None:
         _takeoff(c)
         assert _command(c, M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 20000).result == 0
         hb_t, pos_t, rtts, pos_boot = [], [], [], []
+        sleeper = _start_sleep_loop(args.duration)
         cpu0, w0 = _cpu_s(proc.pid), time.monotonic()
         next_cmd = w0 + 0.5
         end = w0 + args.duration
@@ -259,6 +264,9 @@ def main() -> None:
                 rtts.append(time.perf_counter() - pending)
                 pending = None
         cpu = (_cpu_s(proc.pid) - cpu0) / (time.monotonic() - w0)
+        import json
+
+        sched = _periods(json.loads(sleeper.communicate(timeout=30)[0]), 0.02)
         uploads = [_upload(c, 100) for _ in range(3)]
     finally:
         proc.terminate()
@@ -299,7 +307,7 @@ def main() -> None:
         pos["p99_err_ms"] < 5.0,
     )
     row(
-        "baseline: bare 50 Hz sleep loop p99 error",
+        "baseline: 50 Hz sleep loop (same time) p99 err",
         f"{sched['p99_err_ms']:.2f} ms (max {sched['max_ms']:.0f} ms)",
         f"ratio {pos['p99_err_ms'] / max(sched['p99_err_ms'], 1e-3):.1f}x",
         None,
