@@ -325,6 +325,8 @@ class Autopilot:
         self.mission = MissionProtocol(self._on_mission_changed)
         self._fence: list[Zone] = []
         self._outbox: list[tuple[_Link, Any, tuple[str, int] | None]] | None = None
+        self._was_landed = True
+        self._mission_state_seen = MissionState.NO_MISSION
         self._fence_breached = False
         self._links: list[_Link] = []
         self._statustext: deque[tuple[int, str]] = deque(maxlen=64)
@@ -673,6 +675,16 @@ class Autopilot:
                 self._sp_ext_mask.any()
             )
         self._landed_state = out.landed_state
+        # PX4's land detector and navigator announce these events in STATUSTEXT.
+        if s.landed != self._was_landed:
+            self._was_landed = s.landed
+            self._statustext.append(
+                (Severity.INFO, "Landing detected" if s.landed else "Takeoff detected")
+            )
+        state = self.navigator.executor.state
+        if state is MissionState.COMPLETE and self._mission_state_seen is not state:
+            self._statustext.append((Severity.INFO, "Mission finished"))
+        self._mission_state_seen = state
         for seq in out.mission.reached:
             self._mission_reached.append(seq)
         self.battery.step(self.dt_s * self._nav_every, s.thrust_newton, self._motors_on)

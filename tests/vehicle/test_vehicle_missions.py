@@ -62,6 +62,15 @@ def test_takeoff_waypoint_land_items_and_reselect_has_no_side_effect(rig_factory
     lp = rig.last("LOCAL_POSITION_NED")
     assert math.hypot(lp.x - 15.0, lp.y - 8.0) < 1.0 and abs(lp.z) < 0.2  # landed on the item
     assert set(log["modes"]) == {MISSION}  # takeoff and landing included
+    gcs.collect(0.5)
+    texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
+    for event in (
+        "Takeoff detected",
+        "Landing detected",
+        "Mission finished",
+        "Disarmed by landing",
+    ):
+        assert event in texts, (event, texts)
     assert log["states"][-1][1] == M.MISSION_STATE_COMPLETE
     # Climb of the takeoff item: vertical (before item 0 was reached), reaching 6 m.
     climb = []
