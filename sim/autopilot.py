@@ -338,6 +338,8 @@ class Autopilot:
         self._sp_base_t_s = 0.0
         self._sp_extrapolate = False
         self._sp_ext_mask = np.zeros(3, dtype=bool)
+        self._sp_ext_acc = np.zeros(3)
+        self._sp_ext_until_s = math.inf
         self._motors_on = False
         self._step_count = 0
         self._nav_every = max(1, round(cfg.rate_hz / cfg.nav_rate_hz))
@@ -552,10 +554,15 @@ class Autopilot:
                     self._nav_fallback_hold()
             sp = self._sp_vec
             if self._sp_extrapolate:
-                # Between navigator updates, move the position setpoint along its velocity.
+                # Between navigator updates, carry the setpoint along its own feed-forward
+                # (p + v tau + a tau^2 / 2, v + a tau): a held setpoint makes R_d jump at every
+                # update, and the differenced Omega_d spike (sim.navigator module docstring).
                 sp = sp.copy()
                 m = self._sp_ext_mask
-                sp[0:3][m] += sp[3:6][m] * (self._sim_t - self._sp_base_t_s)
+                a = self._sp_ext_acc
+                tau = min(self._sim_t, self._sp_ext_until_s) - self._sp_base_t_s
+                sp[0:3][m] += (sp[3:6][m] + 0.5 * tau * a[m]) * tau
+                sp[3:6] += a * tau
             try:
                 self.vehicle.step_vector(sp, self._motors_on)
                 self._sim_t += self.dt_s
@@ -670,10 +677,15 @@ class Autopilot:
                 self._sp_vec = self.vehicle.setpoint_vector(Setpoint.hold(s.position_ned_m, yaw))
                 self._motors_on = True
             self._sp_base_t_s = t
-            self._sp_ext_mask = np.isfinite(self._sp_vec[0:3]) & np.isfinite(self._sp_vec[3:6])
-            self._sp_extrapolate = self.commander.mode is not FlightMode.OFFBOARD and bool(
-                self._sp_ext_mask.any()
-            )
+            fin = np.isfinite(self._sp_vec)
+            self._sp_ext_mask = fin[0:3] & fin[3:6]
+            # Acceleration moves a finite velocity (and through it a finite position) only.
+            self._sp_ext_acc = np.where(fin[3:6] & fin[6:9], self._sp_vec[6:9], 0.0)
+            self._sp_ext_until_s = math.inf
+            if self.commander.mode is FlightMode.OFFBOARD:
+                # An offboard setpoint is extrapolated only up to its age cap.
+                self._sp_ext_until_s = t + self.navigator.offboard_extrapolation_left_s(t)
+            self._sp_extrapolate = bool(self._sp_ext_mask.any() or self._sp_ext_acc.any())
         self._landed_state = out.landed_state
         # PX4's land detector and navigator announce these events in STATUSTEXT.
         if s.landed != self._was_landed:

@@ -11,7 +11,21 @@ makes the PX4 follow-up transition (takeoff → HOLD). Modes:
 * LAND: descend at the PX4 speed schedule, touchdown, idle (the commander disarms).
 * RTL: climb to RTL_RETURN_ALT if lower, fly home at cruise speed, descend and land.
 * MISSION: :class:`sim.mission_exec.MissionExecutor`.
-* OFFBOARD: the latest SET_POSITION_TARGET_* setpoint, as given (NaN = not commanded).
+* OFFBOARD: the latest SET_POSITION_TARGET_* setpoint (NaN = not commanded), extrapolated over
+  its age along its own feed-forward (see :func:`extrapolate_setpoint`).
+
+Why the offboard setpoint is extrapolated: a client streams samples of a trajectory at 20-100 Hz
+while the controller runs at the physics rate (500 Hz) and differences R_d for Omega_d and
+Omegadot_d. Held (zero-order hold), the position lags the moving reference by up to one period
+and jumps at each arrival; each jump is a step in R_d, i.e. a rate spike the finite-time attitude
+law chases. Measured on the indoor plan (x500, 500 Hz): 6 mm RMS fed every step, 276 mm held at
+50 Hz, 37 mm extrapolated along the setpoint's own velocity/acceleration. PX4's position
+controller uses the setpoint as given, but its attitude loop has no Omega_d feed-forward to
+spike; here the continuous reference the sender sampled is reconstructed instead. A pure
+position setpoint (zero or NaN velocity/acceleration) is left unchanged (go there and hold), a
+velocity setpoint only moves along its acceleration, and the extrapolation stops after
+``OFFBOARD_EXTRAPOLATION_MAX_S`` (a stalled stream then holds the last extrapolated point until
+the COM_OF_LOSS_T failsafe, which is unchanged).
 
 Yaw in the auto modes is slewed at MPC_YAWRAUTO_MAX toward its target.
 """
@@ -43,11 +57,37 @@ from sim.pathgen import PathGenerator, straight_line_path
 
 FloatArray = NDArray[np.float64]
 HOLD_LIKE = frozenset({FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.MANUAL})
+# Longest age over which an offboard setpoint is extrapolated along its feed-forward: two periods
+# of a 20 Hz stream (a slower or stalled stream then holds; COM_OF_LOSS_T still ends OFFBOARD).
+OFFBOARD_EXTRAPOLATION_MAX_S = 0.1
 
 
 def wrap_pi(angle_rad: float) -> float:
     """Wrap an angle to (-pi, pi]."""
     return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
+
+
+def extrapolate_setpoint(sp: Setpoint, age_s: float, t_s: float | None = None) -> Setpoint:
+    """``sp`` carried ``age_s`` seconds forward along its own feed-forward, per axis.
+
+    ``p + v tau + a tau^2 / 2`` where position and velocity are finite (the acceleration term
+    only if it is finite too), ``v + a tau`` where velocity and acceleration are finite; every
+    other component (NaN = not commanded, acceleration, yaw) is kept as is. ``tau`` is ``age_s``
+    clipped to ``[0, OFFBOARD_EXTRAPOLATION_MAX_S]``. Composes exactly: extrapolating by
+    ``tau1`` then ``tau2`` equals extrapolating by ``tau1 + tau2`` (within the cap).
+    """
+    tau = min(max(age_s, 0.0), OFFBOARD_EXTRAPOLATION_MAX_S)
+    pos = np.array(sp.position_ned_m, dtype=np.float64)
+    vel = np.array(sp.velocity_ned_m_s, dtype=np.float64)
+    acc = np.asarray(sp.acceleration_ned_m_s2, dtype=np.float64)
+    if tau > 0.0:
+        a = np.where(np.isfinite(acc), acc, 0.0)
+        move = np.isfinite(pos) & np.isfinite(vel)
+        pos[move] += vel[move] * tau + 0.5 * a[move] * tau * tau
+        vel = vel + a * tau  # NaN velocity stays NaN
+    return Setpoint(
+        sp.t_s if t_s is None else t_s, pos, vel, acc.copy(), sp.yaw_rad, sp.yaw_rate_rad_s
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -341,11 +381,19 @@ class Navigator:
             yaw = self._yaw_sp
         else:
             self._yaw_sp = yaw
+        age = ctx.t_s - self._offboard_times[-1] if self._offboard_times else 0.0
+        out = extrapolate_setpoint(sp, age, ctx.t_s)
         return Setpoint(
             ctx.t_s,
-            sp.position_ned_m,
-            sp.velocity_ned_m_s,
-            sp.acceleration_ned_m_s2,
+            out.position_ned_m,
+            out.velocity_ned_m_s,
+            out.acceleration_ned_m_s2,
             yaw,
             sp.yaw_rate_rad_s,
         )
+
+    def offboard_extrapolation_left_s(self, now_s: float) -> float:
+        """How much longer [s] the current offboard setpoint may still be extrapolated."""
+        if not self._offboard_times:
+            return 0.0
+        return max(0.0, OFFBOARD_EXTRAPOLATION_MAX_S - (now_s - self._offboard_times[-1]))
