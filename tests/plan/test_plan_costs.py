@@ -71,9 +71,16 @@ def test_turns_cost_more_than_straight(fresh) -> None:  # type: ignore[no-untype
 
 
 def test_shipped_table_is_the_generator_table(fresh) -> None:  # type: ignore[no-untyped-def]
-    shipped = load_move_costs(0.5)
-    assert shipped.source == fresh.source
-    assert np.allclose(shipped.table, fresh.table, rtol=1e-9)
+    # If the trajectory generator's defaults change, re-measure the shipped table with
+    # python -c "from mission.plan.costs import *; save_move_costs([build_move_costs(0.5)])"
+    import json
+
+    from mission.plan.costs import COST_FILE
+
+    entry = json.loads(COST_FILE.read_text())["tables"][0]
+    assert entry["source"] == fresh.source, "stale mission/data/move_costs.json (see comment)"
+    assert np.allclose(np.asarray(entry["table"]), fresh.table, rtol=1e-9)
+    assert np.allclose(load_move_costs(0.5).table, fresh.table, rtol=1e-9)
 
 
 def test_costs_are_thrust_impulses(fresh) -> None:  # type: ignore[no-untyped-def]
