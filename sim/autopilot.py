@@ -62,7 +62,7 @@ from sim.mission_exec import (
     OutItem,
     OutRequest,
 )
-from sim.navigator import Navigator
+from sim.navigator import Navigator, extrapolate_pva
 from sim.params import INT32, ParamTable
 from sim.pathgen import PathGenerator
 
@@ -337,9 +337,9 @@ class Autopilot:
         self._sp_vec = np.full(11, math.nan)
         self._sp_base_t_s = 0.0
         self._sp_extrapolate = False
-        self._sp_ext_mask = np.zeros(3, dtype=bool)
-        self._sp_ext_acc = np.zeros(3)
-        self._sp_ext_until_s = math.inf
+        self._sp_ext_jerk = np.zeros(3)
+        self._sp_ext_jerk_s = 0.0
+        self._sp_ext_max_s = math.inf
         self._motors_on = False
         self._step_count = 0
         self._nav_every = max(1, round(cfg.rate_hz / cfg.nav_rate_hz))
@@ -558,11 +558,10 @@ class Autopilot:
                 # (p + v tau + a tau^2 / 2, v + a tau): a held setpoint makes R_d jump at every
                 # update, and the differenced Omega_d spike (sim.navigator module docstring).
                 sp = sp.copy()
-                m = self._sp_ext_mask
-                a = self._sp_ext_acc
-                tau = min(self._sim_t, self._sp_ext_until_s) - self._sp_base_t_s
-                sp[0:3][m] += (sp[3:6][m] + 0.5 * tau * a[m]) * tau
-                sp[3:6] += a * tau
+                tau = min(self._sim_t - self._sp_base_t_s, self._sp_ext_max_s)
+                sp[0:3], sp[3:6], sp[6:9] = extrapolate_pva(
+                    sp[0:3], sp[3:6], sp[6:9], self._sp_ext_jerk, tau, self._sp_ext_jerk_s
+                )
             try:
                 self.vehicle.step_vector(sp, self._motors_on)
                 self._sim_t += self.dt_s
@@ -677,15 +676,24 @@ class Autopilot:
                 self._sp_vec = self.vehicle.setpoint_vector(Setpoint.hold(s.position_ned_m, yaw))
                 self._motors_on = True
             self._sp_base_t_s = t
-            fin = np.isfinite(self._sp_vec)
-            self._sp_ext_mask = fin[0:3] & fin[3:6]
-            # Acceleration moves a finite velocity (and through it a finite position) only.
-            self._sp_ext_acc = np.where(fin[3:6] & fin[6:9], self._sp_vec[6:9], 0.0)
-            self._sp_ext_until_s = math.inf
+            v = self._sp_vec[3:6]
+            a = self._sp_vec[6:9]
+            self._sp_ext_jerk = np.zeros(3)
+            self._sp_ext_jerk_s = 0.0
+            self._sp_ext_max_s = math.inf
+            period = 0.0
             if self.commander.mode is FlightMode.OFFBOARD:
-                # An offboard setpoint is extrapolated only up to its age cap.
-                self._sp_ext_until_s = t + self.navigator.offboard_extrapolation_left_s(t)
-            self._sp_extrapolate = bool(self._sp_ext_mask.any() or self._sp_ext_acc.any())
+                # An offboard setpoint: its jerk estimate for one stream period, and nothing
+                # past the age cap (sim.navigator); the controller is told the stream's period.
+                jerk, self._sp_ext_jerk_s, self._sp_ext_max_s = (
+                    self.navigator.offboard_extrapolation(t)
+                )
+                self._sp_ext_jerk = np.where(np.isfinite(a), jerk, 0.0)
+                period = self.navigator.offboard_period_s
+            if hasattr(self.vehicle, "reference_period_s"):
+                self.vehicle.reference_period_s = period
+            moving = np.isfinite(v) & ((v != 0.0) | (np.isfinite(a) & (a != 0.0)))
+            self._sp_extrapolate = bool(moving.any() or self._sp_ext_jerk.any())
         self._landed_state = out.landed_state
         # PX4's land detector and navigator announce these events in STATUSTEXT.
         if s.landed != self._was_landed:

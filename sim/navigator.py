@@ -67,27 +67,59 @@ def wrap_pi(angle_rad: float) -> float:
     return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
 
 
-def extrapolate_setpoint(sp: Setpoint, age_s: float, t_s: float | None = None) -> Setpoint:
-    """``sp`` carried ``age_s`` seconds forward along its own feed-forward, per axis.
+def extrapolate_pva(
+    pos: FloatArray,
+    vel: FloatArray,
+    acc: FloatArray,
+    jerk: FloatArray,
+    tau_s: float,
+    jerk_tau_s: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Carry a (position, velocity, acceleration) setpoint ``tau_s`` forward, per axis.
 
-    ``p + v tau + a tau^2 / 2`` where position and velocity are finite (the acceleration term
-    only if it is finite too), ``v + a tau`` where velocity and acceleration are finite; every
-    other component (NaN = not commanded, acceleration, yaw) is kept as is. ``tau`` is ``age_s``
-    clipped to ``[0, OFFBOARD_EXTRAPOLATION_MAX_S]``. Composes exactly: extrapolating by
-    ``tau1`` then ``tau2`` equals extrapolating by ``tau1 + tau2`` (within the cap).
+    The first ``min(tau_s, jerk_tau_s)`` seconds with constant ``jerk``, the rest with the
+    acceleration reached: ``p + v t + a t^2/2 + j t^3/6``, ``v + a t + j t^2/2``, ``a + j t``.
+    Position moves only where position and velocity are finite, velocity only where velocity
+    is finite, acceleration only where it is finite; NaN acceleration/jerk count as 0 and NaN
+    (not commanded) components stay NaN. Returns fresh arrays; composes exactly in time.
+    """
+    a = np.where(np.isfinite(acc), acc, 0.0)
+    j = np.where(np.isfinite(jerk) & np.isfinite(acc), jerk, 0.0)
+    move = np.isfinite(pos) & np.isfinite(vel)
+    v0 = np.where(np.isfinite(vel), vel, 0.0)
+    t1 = min(max(tau_s, 0.0), max(jerk_tau_s, 0.0))
+    t2 = max(tau_s, 0.0) - t1
+    dp = v0 * t1 + a * (t1 * t1 / 2.0) + j * (t1 * t1 * t1 / 6.0)
+    dv = a * t1 + j * (t1 * t1 / 2.0)
+    a1 = a + j * t1
+    dp += (v0 + dv) * t2 + a1 * (t2 * t2 / 2.0)
+    dv += a1 * t2
+    return np.where(move, pos + dp, pos), vel + dv, acc + j * t1
+
+
+def extrapolate_setpoint(
+    sp: Setpoint,
+    age_s: float,
+    t_s: float | None = None,
+    jerk_ned_m_s3: FloatArray | None = None,
+    jerk_horizon_s: float = 0.0,
+) -> Setpoint:
+    """``sp`` carried ``age_s`` seconds forward along its own feed-forward (``extrapolate_pva``).
+
+    ``age_s`` is clipped to ``[0, OFFBOARD_EXTRAPOLATION_MAX_S]``; the optional jerk (estimated
+    from consecutive setpoints) acts only for the first ``jerk_horizon_s``. Yaw is kept.
     """
     tau = min(max(age_s, 0.0), OFFBOARD_EXTRAPOLATION_MAX_S)
-    pos = np.array(sp.position_ned_m, dtype=np.float64)
-    vel = np.array(sp.velocity_ned_m_s, dtype=np.float64)
-    acc = np.asarray(sp.acceleration_ned_m_s2, dtype=np.float64)
-    if tau > 0.0:
-        a = np.where(np.isfinite(acc), acc, 0.0)
-        move = np.isfinite(pos) & np.isfinite(vel)
-        pos[move] += vel[move] * tau + 0.5 * a[move] * tau * tau
-        vel = vel + a * tau  # NaN velocity stays NaN
-    return Setpoint(
-        sp.t_s if t_s is None else t_s, pos, vel, acc.copy(), sp.yaw_rad, sp.yaw_rate_rad_s
+    jerk = np.zeros(3) if jerk_ned_m_s3 is None else np.asarray(jerk_ned_m_s3, dtype=np.float64)
+    pos, vel, acc = extrapolate_pva(
+        np.asarray(sp.position_ned_m, dtype=np.float64),
+        np.asarray(sp.velocity_ned_m_s, dtype=np.float64),
+        np.asarray(sp.acceleration_ned_m_s2, dtype=np.float64),
+        jerk,
+        tau,
+        jerk_horizon_s,
     )
+    return Setpoint(sp.t_s if t_s is None else t_s, pos, vel, acc, sp.yaw_rad, sp.yaw_rate_rad_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,6 +244,8 @@ class Navigator:
         self._last_t_s: float | None = None
         self._offboard: Setpoint | None = None
         self._offboard_times: deque[float] = deque(maxlen=3)
+        self._offboard_intervals: deque[float] = deque(maxlen=9)
+        self._offboard_jerk = np.zeros(3)
         self._reposition: tuple[FloatArray, float, float] | None = None
 
     # ------------------------------------------------------------------ inputs
@@ -221,9 +255,53 @@ class Navigator:
         self.home_valid = True
 
     def offboard_setpoint(self, sp: Setpoint, now_s: float) -> None:
-        """A SET_POSITION_TARGET_* arrived (already converted to local NED)."""
+        """A SET_POSITION_TARGET_* arrived (already converted to local NED).
+
+        Also estimates the stream's period (median of the last intervals) and, on axes where
+        this and the previous setpoint both give a position and an acceleration, the jerk
+        ``(a_k - a_{k-1}) / interval`` that extrapolates the acceleration over one period.
+        """
+        prev = self._offboard
+        jerk = np.zeros(3)
+        if self._offboard_times:
+            gap = now_s - self._offboard_times[-1]
+            if 0.0 < gap <= 0.5:
+                self._offboard_intervals.append(gap)
+                if prev is not None:
+                    # Floor at half the period: two setpoints bunched by the link are not a
+                    # sample apart in the sender's time.
+                    dt = max(gap, 0.5 * self.offboard_period_s)
+                    both = (
+                        np.isfinite(sp.position_ned_m)
+                        & np.isfinite(sp.acceleration_ned_m_s2)
+                        & np.isfinite(prev.position_ned_m)
+                        & np.isfinite(prev.acceleration_ned_m_s2)
+                    )
+                    da = np.asarray(sp.acceleration_ned_m_s2) - prev.acceleration_ned_m_s2
+                    jerk = np.where(both, da / dt, 0.0)
+            elif gap > 0.5:
+                self._offboard_intervals.clear()
         self._offboard = sp
+        self._offboard_jerk = jerk
         self._offboard_times.append(now_s)
+
+    @property
+    def offboard_period_s(self) -> float:
+        """Median interval of the recent offboard setpoints [s] (0 = unknown)."""
+        if not self._offboard_intervals:
+            return 0.0
+        return float(np.median(np.fromiter(self._offboard_intervals, dtype=np.float64)))
+
+    def offboard_extrapolation(self, now_s: float) -> tuple[FloatArray, float, float]:
+        """``(jerk, jerk_left_s, left_s)``: the current offboard setpoint's jerk estimate, how
+        much longer it may act (one period from arrival) and how much longer the setpoint may be
+        extrapolated at all (``OFFBOARD_EXTRAPOLATION_MAX_S`` from arrival)."""
+        if not self._offboard_times:
+            return np.zeros(3), 0.0, 0.0
+        age = now_s - self._offboard_times[-1]
+        left = max(0.0, OFFBOARD_EXTRAPOLATION_MAX_S - age)
+        jerk_left = max(0.0, min(self.offboard_period_s, OFFBOARD_EXTRAPOLATION_MAX_S) - age)
+        return self._offboard_jerk, jerk_left, left
 
     def offboard_signal(self, now_s: float) -> bool:
         """PX4's offboard-signal check: the last setpoint is fresher than COM_OF_LOSS_T and
@@ -382,7 +460,8 @@ class Navigator:
         else:
             self._yaw_sp = yaw
         age = ctx.t_s - self._offboard_times[-1] if self._offboard_times else 0.0
-        out = extrapolate_setpoint(sp, age, ctx.t_s)
+        horizon = min(self.offboard_period_s, OFFBOARD_EXTRAPOLATION_MAX_S)
+        out = extrapolate_setpoint(sp, age, ctx.t_s, self._offboard_jerk, horizon)
         return Setpoint(
             ctx.t_s,
             out.position_ned_m,
@@ -391,9 +470,3 @@ class Navigator:
             yaw,
             sp.yaw_rate_rad_s,
         )
-
-    def offboard_extrapolation_left_s(self, now_s: float) -> float:
-        """How much longer [s] the current offboard setpoint may still be extrapolated."""
-        if not self._offboard_times:
-            return 0.0
-        return max(0.0, OFFBOARD_EXTRAPOLATION_MAX_S - (now_s - self._offboard_times[-1]))

@@ -1,0 +1,162 @@
+"""Offboard PVA setpoint streams: sampled at 20-50 Hz, tracked nearly as well as offline.
+
+The built-in vehicle steps physics at 500 Hz; a client streams trajectory samples. Held
+(zero-order hold) the setpoint made R_d jump at each arrival and the differenced Omega_d spike
+(0.28 m RMS on the indoor plan); the navigator now extrapolates each setpoint over its age along
+its own feed-forward (``sim.navigator.extrapolate_setpoint``). The oracle is offline tracking of
+the same reference with ``Vehicle.track`` (the reference fed at every physics step).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from links.messages import FlightMode, Setpoint
+from sim.autopilot import Autopilot, AutopilotConfig
+from sim.commander import Conditions, Result
+from sim.flight_tasks import NavContext
+from sim.navigator import OFFBOARD_EXTRAPOLATION_MAX_S, extrapolate_setpoint
+from sim.vehicle import Vehicle
+
+NAN3 = np.full(3, math.nan)
+HOVER_NED_M = np.array([0.0, 0.0, -1.5])
+W = 2.0 * math.pi / 6.0  # figure-8 of tests/sim, 6 s period, up to 1.6 m/s and 3.3 m/s^2
+
+
+def figure8(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    s1, c1, s2, c2 = math.sin(W * t), math.cos(W * t), math.sin(2 * W * t), math.cos(2 * W * t)
+    p = HOVER_NED_M + np.array([1.5 * s1, 0.75 * s2, 0.2 * s1])
+    v = np.array([1.5 * W * c1, 1.5 * W * c2, 0.2 * W * c1])
+    a = np.array([-1.5 * W * W * s1, -3.0 * W * W * s2, -0.2 * W * W * s1])
+    return p, v, a
+
+
+def fly_stream(stream_hz: float, laps: float = 2.0) -> tuple[float, float]:
+    """Stream the figure-8 to the in-process autopilot in OFFBOARD at ``stream_hz`` (sim clock);
+    return RMS and max position error over the last lap [m]."""
+    ap = Autopilot(AutopilotConfig(links=("127.0.0.1:1",), rate_hz=500.0))  # never started
+    every = round(ap.config.rate_hz / stream_hz)
+    t_s = ap.vehicle.state.t_s
+    hold = Setpoint.hold(HOVER_NED_M, 0.0, t_s)
+    ap.navigator.offboard_setpoint(hold, t_s)
+    assert ap.commander.request_arm(Conditions(landed=True), t_s) is Result.ACCEPTED
+    ok = Conditions(landed=True, offboard_signal=True)
+    assert ap.commander.request_mode(FlightMode.OFFBOARD, ok, t_s) is Result.ACCEPTED
+    climb_steps = int(4.0 * ap.config.rate_hz)
+    lap_steps = int(6.0 * ap.config.rate_hz)
+    errs = []
+    t0 = None
+    for k in range(climb_steps + int(laps * lap_steps)):
+        if k % every == 0:
+            t_s = ap.vehicle.state.t_s
+            if k < climb_steps:
+                ap.navigator.offboard_setpoint(Setpoint.hold(HOVER_NED_M, 0.0, t_s), t_s)
+            else:
+                t0 = t_s if t0 is None else t0
+                p, v, a = figure8(t_s - t0)
+                ap.navigator.offboard_setpoint(Setpoint(t_s, p, v, a, 0.0), t_s)
+        ap.step_physics()
+        if k >= climb_steps + int((laps - 1.0) * lap_steps):
+            s = ap.vehicle.state
+            errs.append(float(np.linalg.norm(s.position_ned_m - figure8(s.t_s - t0)[0])))
+    assert ap.commander.mode is FlightMode.OFFBOARD and ap.commander.armed
+    e = np.array(errs)
+    return float(np.sqrt(np.mean(e**2))), float(e.max())
+
+
+def offline_error() -> tuple[float, float]:
+    """The oracle: ``Vehicle.track`` of the same figure-8 (reference at every step)."""
+    t = np.arange(0.0, 12.0 + 1e-9, 0.002)
+    ref = [figure8(float(x)) for x in t]
+    p, v, a = (np.array([r[i] for r in ref]) for i in range(3))
+    res = Vehicle("x500", rate_hz=500.0).track(t, p, v, a)
+    e = res.position_error_m[res.t_s > 6.0]
+    return float(np.sqrt(np.mean(e**2))), float(e.max())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stream_hz", [50.0, 20.0])
+def test_sampled_pva_stream_tracks_nearly_as_offline(stream_hz: float) -> None:
+    rms, worst = fly_stream(stream_hz)
+    rms_off, worst_off = offline_error()
+    print(f"{stream_hz:.0f} Hz stream RMS {rms:.4f} m max {worst:.4f} m; offline {rms_off:.4f}")
+    # Measured: offline ~2 mm; streamed 50 Hz ~9 mm, 20 Hz ~11 mm RMS (held: ~0.2 m).
+    assert rms_off < 5e-3
+    assert rms < 0.02, (rms, worst, rms_off)
+    assert worst < 0.04, (rms, worst, worst_off)
+
+
+def test_pure_position_setpoint_is_not_moved() -> None:
+    hold = Setpoint.hold(np.array([1.0, 2.0, -3.0]), 0.5)
+    out = extrapolate_setpoint(hold, 0.05)
+    assert np.array_equal(out.position_ned_m, hold.position_ned_m)
+    assert np.array_equal(out.velocity_ned_m_s, hold.velocity_ned_m_s)
+    nan_ff = Setpoint(0.0, np.array([1.0, 2.0, -3.0]), NAN3, NAN3, 0.5)
+    out = extrapolate_setpoint(nan_ff, 0.05)
+    assert np.array_equal(out.position_ned_m, nan_ff.position_ned_m)
+    assert np.all(np.isnan(out.velocity_ned_m_s)) and np.all(np.isnan(out.acceleration_ned_m_s2))
+
+
+def test_velocity_setpoint_moves_only_along_its_acceleration() -> None:
+    sp = Setpoint(0.0, NAN3, np.array([1.0, 0.0, math.nan]), np.array([2.0, math.nan, 1.0]))
+    out = extrapolate_setpoint(sp, 0.05)
+    assert np.all(np.isnan(out.position_ned_m))
+    assert out.velocity_ned_m_s[0] == pytest.approx(1.1)
+    assert out.velocity_ned_m_s[1] == 0.0  # NaN acceleration = no change
+    assert math.isnan(out.velocity_ned_m_s[2])  # not commanded stays not commanded
+
+
+def test_extrapolation_is_capped_and_a_stalled_stream_holds() -> None:
+    """Past the cap the navigator's offboard output stops moving (the COM_OF_LOSS_T failsafe,
+    not the extrapolation, ends a stalled stream)."""
+    ap = Autopilot(AutopilotConfig(links=("127.0.0.1:1",)))
+    nav = ap.navigator
+    sp = Setpoint(0.0, np.zeros(3), np.array([2.0, 0.0, 0.0]), np.zeros(3), 0.0)
+    nav.offboard_setpoint(sp, 10.0)
+    ap.commander.request_arm(Conditions(landed=True), 10.0)
+    ok = Conditions(landed=True, offboard_signal=True)
+    assert ap.commander.request_mode(FlightMode.OFFBOARD, ok, 10.0) is Result.ACCEPTED
+
+    def output(t_s: float) -> np.ndarray:
+        ctx = NavContext(t_s, HOVER_NED_M, np.zeros(3), 0.0, False, True, ap.params)
+        out = nav.update(ctx).setpoint
+        assert out is not None
+        return out.position_ned_m
+
+    assert output(10.02)[0] == pytest.approx(0.04)
+    cap = 2.0 * OFFBOARD_EXTRAPOLATION_MAX_S
+    assert output(10.5)[0] == pytest.approx(cap) and output(10.9)[0] == pytest.approx(cap)
+    assert nav.offboard_extrapolation(10.5)[2] == 0.0
+
+
+finite = st.floats(-10.0, 10.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(finite, min_size=9, max_size=9),
+    st.floats(0.0, OFFBOARD_EXTRAPOLATION_MAX_S / 2),
+    st.floats(0.0, OFFBOARD_EXTRAPOLATION_MAX_S / 2),
+)
+def test_extrapolation_composes_and_matches_constant_acceleration(
+    x: list[float], tau1: float, tau2: float
+) -> None:
+    sp = Setpoint(0.0, np.array(x[0:3]), np.array(x[3:6]), np.array(x[6:9]))
+    two = extrapolate_setpoint(extrapolate_setpoint(sp, tau1), tau2)
+    one = extrapolate_setpoint(sp, tau1 + tau2)
+    assert np.allclose(two.position_ned_m, one.position_ned_m, atol=1e-12)
+    assert np.allclose(two.velocity_ned_m_s, one.velocity_ned_m_s, atol=1e-12)
+    # Second formulation: integrate the constant-acceleration motion numerically.
+    tau = tau1 + tau2
+    n = 1000
+    p, v, a = sp.position_ned_m.copy(), sp.velocity_ned_m_s.copy(), sp.acceleration_ned_m_s2
+    for _ in range(n):
+        p = p + (v + 0.5 * a * tau / n) * tau / n
+        v = v + a * tau / n
+    assert np.allclose(one.position_ned_m, p, atol=1e-9)
+    assert np.allclose(one.velocity_ned_m_s, v, atol=1e-9)
