@@ -18,14 +18,32 @@ Why the offboard setpoint is extrapolated: a client streams samples of a traject
 while the controller runs at the physics rate (500 Hz) and differences R_d for Omega_d and
 Omegadot_d. Held (zero-order hold), the position lags the moving reference by up to one period
 and jumps at each arrival; each jump is a step in R_d, i.e. a rate spike the finite-time attitude
-law chases. Measured on the indoor plan (x500, 500 Hz): 6 mm RMS fed every step, 276 mm held at
-50 Hz, 37 mm extrapolated along the setpoint's own velocity/acceleration. PX4's position
-controller uses the setpoint as given, but its attitude loop has no Omega_d feed-forward to
-spike; here the continuous reference the sender sampled is reconstructed instead. A pure
-position setpoint (zero or NaN velocity/acceleration) is left unchanged (go there and hold), a
-velocity setpoint only moves along its acceleration, and the extrapolation stops after
-``OFFBOARD_EXTRAPOLATION_MAX_S`` (a stalled stream then holds the last extrapolated point until
-the COM_OF_LOSS_T failsafe, which is unchanged).
+law chases. PX4's position controller uses the setpoint as given, but its attitude loop has no
+Omega_d feed-forward to spike; here the continuous reference the sender sampled is
+reconstructed instead, in two parts:
+
+1. this navigator (and the autopilot between navigator ticks, with the same
+   :func:`extrapolate_pva`) carries the latest setpoint over its age along its own velocity and
+   acceleration, plus, on position axes, the jerk estimated from the last two setpoints'
+   accelerations for ``OFFBOARD_JERK_PERIODS`` stream periods (a second-order hold: the
+   acceleration no longer steps by ``jerk x period`` at each arrival, only by ~``snap x
+   period^2``);
+2. the vehicle is told the stream's period (``Vehicle.reference_period_s``, the median interval)
+   and takes Omega_d, Omegadot_d through a second-order filter at ``1 / period`` instead of raw
+   one-step differences (the small steps left in R_d no longer spike the rate).
+
+Measured (x500 at 500 Hz, in-process autopilot, exact timing; ``Vehicle.track`` offline in
+brackets): indoor plan 50 Hz held 276 mm RMS, (1) without jerk 37 mm, (1)+(2) 1.3 mm, 20 Hz
+2.0 mm [6 mm]; figure-8 of tests/vehicle 50 Hz held 255 mm, (1) without jerk 54 mm, (1) with
+jerk 37 mm, (1) without jerk + (2) 34 mm, both 1.6 mm, 20 Hz 5.2 mm [1.1 mm]. Send-time
+jitter costs accuracy (the jerk estimate divides by arrival intervals): 10 / 20 ms of uniform
+jitter give 13 / 18 mm at 50 Hz.
+
+Semantics kept: a pure position setpoint (zero or NaN velocity/acceleration, hence no jerk) is
+left unchanged (go there and hold); a velocity setpoint only moves along its acceleration; an
+acceleration-only axis is not extrapolated; nothing moves past ``OFFBOARD_EXTRAPOLATION_MAX_S``
+after arrival (a stalled stream then holds the last extrapolated point until the unchanged
+COM_OF_LOSS_T failsafe).
 
 Yaw in the auto modes is slewed at MPC_YAWRAUTO_MAX toward its target.
 """
@@ -60,6 +78,10 @@ HOLD_LIKE = frozenset({FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL, Fl
 # Longest age over which an offboard setpoint is extrapolated along its feed-forward: two periods
 # of a 20 Hz stream (a slower or stalled stream then holds; COM_OF_LOSS_T still ends OFFBOARD).
 OFFBOARD_EXTRAPOLATION_MAX_S = 0.1
+# The jerk estimate acts for this many stream periods after a setpoint arrives, so a late next
+# sample still finds the acceleration moving (figure-8 at 50 Hz with 0-20 ms send jitter: 23 mm
+# RMS with 1 period, 18 mm with 1.5; past that no gain), never past the cap above.
+OFFBOARD_JERK_PERIODS = 1.5
 
 
 def wrap_pi(angle_rad: float) -> float:
@@ -292,6 +314,12 @@ class Navigator:
             return 0.0
         return float(np.median(np.fromiter(self._offboard_intervals, dtype=np.float64)))
 
+    @property
+    def offboard_jerk_horizon_s(self) -> float:
+        """How long after arrival the jerk estimate acts: ``OFFBOARD_JERK_PERIODS`` stream
+        periods (a late next sample then still finds a moving acceleration), within the cap."""
+        return min(OFFBOARD_JERK_PERIODS * self.offboard_period_s, OFFBOARD_EXTRAPOLATION_MAX_S)
+
     def offboard_extrapolation(self, now_s: float) -> tuple[FloatArray, float, float]:
         """``(jerk, jerk_left_s, left_s)``: the current offboard setpoint's jerk estimate, how
         much longer it may act (one period from arrival) and how much longer the setpoint may be
@@ -300,7 +328,7 @@ class Navigator:
             return np.zeros(3), 0.0, 0.0
         age = now_s - self._offboard_times[-1]
         left = max(0.0, OFFBOARD_EXTRAPOLATION_MAX_S - age)
-        jerk_left = max(0.0, min(self.offboard_period_s, OFFBOARD_EXTRAPOLATION_MAX_S) - age)
+        jerk_left = max(0.0, self.offboard_jerk_horizon_s - age)
         return self._offboard_jerk, jerk_left, left
 
     def offboard_signal(self, now_s: float) -> bool:
@@ -460,8 +488,9 @@ class Navigator:
         else:
             self._yaw_sp = yaw
         age = ctx.t_s - self._offboard_times[-1] if self._offboard_times else 0.0
-        horizon = min(self.offboard_period_s, OFFBOARD_EXTRAPOLATION_MAX_S)
-        out = extrapolate_setpoint(sp, age, ctx.t_s, self._offboard_jerk, horizon)
+        out = extrapolate_setpoint(
+            sp, age, ctx.t_s, self._offboard_jerk, self.offboard_jerk_horizon_s
+        )
         return Setpoint(
             ctx.t_s,
             out.position_ned_m,

@@ -12,6 +12,13 @@ velocity -> velocity control; only acceleration finite -> acceleration only; not
 an axis -> ``SetpointError``. Yaw: finite ``yaw_rad`` -> heading; NaN yaw with finite
 ``yaw_rate_rad_s`` -> the heading reference integrates the rate; both NaN -> hold the heading
 the vehicle had when it entered that mode.
+
+Sampled references: Omega_d and Omegadot_d are backward differences of R_d at the physics step,
+right for a reference that changes every step (``track``). A setpoint stream sampled slower than
+that (offboard at 20-100 Hz) leaves small steps in R_d, and each would be a rate spike; set
+``reference_period_s`` to the stream's period and the differences go through a second-order
+filter at ``1 / period`` (the built-in MAVLink vehicle does so in OFFBOARD; see the
+``sim.navigator`` docstring for the measured effect). Default 0: unchanged behaviour.
 """
 
 from __future__ import annotations

@@ -36,35 +36,41 @@ def figure8(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return p, v, a
 
 
-def fly_stream(stream_hz: float, laps: float = 2.0) -> tuple[float, float]:
+def fly_stream(
+    stream_hz: float, laps: float = 2.0, jitter_s: float = 0.0, seed: int = 0
+) -> tuple[float, float]:
     """Stream the figure-8 to the in-process autopilot in OFFBOARD at ``stream_hz`` (sim clock);
-    return RMS and max position error over the last lap [m]."""
+    return RMS and max position error over the last lap [m]. With ``jitter_s`` each send is
+    late by U(0, jitter_s) and samples the trajectory at its own (late) send time."""
     ap = Autopilot(AutopilotConfig(links=("127.0.0.1:1",), rate_hz=500.0))  # never started
-    every = round(ap.config.rate_hz / stream_hz)
+    rng = np.random.default_rng(seed)
     t_s = ap.vehicle.state.t_s
     hold = Setpoint.hold(HOVER_NED_M, 0.0, t_s)
     ap.navigator.offboard_setpoint(hold, t_s)
     assert ap.commander.request_arm(Conditions(landed=True), t_s) is Result.ACCEPTED
     ok = Conditions(landed=True, offboard_signal=True)
     assert ap.commander.request_mode(FlightMode.OFFBOARD, ok, t_s) is Result.ACCEPTED
-    climb_steps = int(4.0 * ap.config.rate_hz)
-    lap_steps = int(6.0 * ap.config.rate_hz)
+    t0, lap = 4.0, 6.0  # climb and settle, then fly
+    n_sends = int(laps * lap * stream_hz) + 2
+    sends = t0 + np.arange(n_sends) / stream_hz + rng.uniform(0.0, jitter_s, n_sends)
+    i = 0
     errs = []
-    t0 = None
-    for k in range(climb_steps + int(laps * lap_steps)):
-        if k % every == 0:
-            t_s = ap.vehicle.state.t_s
-            if k < climb_steps:
+    h = ap.dt_s
+    for _ in range(round((t0 + laps * lap) / h)):
+        t_s = ap.vehicle.state.t_s
+        if t_s < t0:
+            if round(t_s / h) % round(ap.config.rate_hz / stream_hz) == 0:
                 ap.navigator.offboard_setpoint(Setpoint.hold(HOVER_NED_M, 0.0, t_s), t_s)
-            else:
-                t0 = t_s if t0 is None else t0
-                p, v, a = figure8(t_s - t0)
-                ap.navigator.offboard_setpoint(Setpoint(t_s, p, v, a, 0.0), t_s)
+        while i < n_sends and sends[i] <= t_s + 1e-9:
+            p, v, a = figure8(float(sends[i]) - t0)
+            ap.navigator.offboard_setpoint(Setpoint(t_s, p, v, a, 0.0), t_s)
+            i += 1
         ap.step_physics()
-        if k >= climb_steps + int((laps - 1.0) * lap_steps):
-            s = ap.vehicle.state
+        s = ap.vehicle.state
+        if s.t_s >= t0 + (laps - 1.0) * lap:
             errs.append(float(np.linalg.norm(s.position_ned_m - figure8(s.t_s - t0)[0])))
     assert ap.commander.mode is FlightMode.OFFBOARD and ap.commander.armed
+    assert ap.vehicle.reference_period_s == pytest.approx(1.0 / stream_hz, rel=0.3)
     e = np.array(errs)
     return float(np.sqrt(np.mean(e**2))), float(e.max())
 
@@ -80,15 +86,22 @@ def offline_error() -> tuple[float, float]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("stream_hz", [50.0, 20.0])
-def test_sampled_pva_stream_tracks_nearly_as_offline(stream_hz: float) -> None:
-    rms, worst = fly_stream(stream_hz)
+@pytest.mark.parametrize(
+    ("stream_hz", "jitter_s", "rms_max_m", "max_max_m"),
+    [(50.0, 0.0, 4e-3, 8e-3), (20.0, 0.0, 1e-2, 2e-2), (50.0, 0.01, 2.5e-2, 5e-2)],
+    ids=["50Hz", "20Hz", "50Hz-jitter10ms"],
+)
+def test_sampled_pva_stream_tracks_nearly_as_offline(
+    stream_hz: float, jitter_s: float, rms_max_m: float, max_max_m: float
+) -> None:
+    rms, worst = fly_stream(stream_hz, jitter_s=jitter_s)
     rms_off, worst_off = offline_error()
     print(f"{stream_hz:.0f} Hz stream RMS {rms:.4f} m max {worst:.4f} m; offline {rms_off:.4f}")
-    # Measured: offline ~2 mm; streamed 50 Hz ~9 mm, 20 Hz ~11 mm RMS (held: ~0.2 m).
-    assert rms_off < 5e-3
-    assert rms < 0.02, (rms, worst, rms_off)
-    assert worst < 0.04, (rms, worst, worst_off)
+    # Measured: offline 1.1 mm RMS; streamed 50 Hz 1.6 mm (max 2.9), 20 Hz 5.2 mm (max 7.6),
+    # 50 Hz with 10 ms send jitter ~13 mm; held (before the reconstruction) 0.25-0.28 m.
+    assert rms_off < 2e-3
+    assert rms < rms_max_m, (rms, worst, rms_off)
+    assert worst < max_max_m, (rms, worst, worst_off)
 
 
 def test_pure_position_setpoint_is_not_moved() -> None:
