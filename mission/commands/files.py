@@ -34,7 +34,7 @@ from mission.files.mission_items import (
     flight_path,
     mission_from_path,
 )
-from mission.files.planjson import PlanDocument, read_plan, write_plan
+from mission.files.planjson import PlanDocument, document_from_result, read_plan, write_plan
 from mission.files.qgc_plan import read_plan_file, write_plan_file
 from mission.files.wpl import read_wpl, write_wpl
 from mission.types import PX4_SITL_HOME, GeoOrigin
@@ -48,7 +48,6 @@ __all__ = [
     "plan_from_mission",
     "read_mission_file",
     "register",
-    "weights_json",
 ]
 
 Format = Literal["plan", "waypoints"]
@@ -248,21 +247,6 @@ def read_mission_file(path: str | Path) -> Mission:
         raise InputError(f"{p}: {err}") from None
 
 
-def weights_json(weights: Any) -> dict[str, Any]:
-    """plan.json's weights block: the paper's 12x12 Q, R, S (state order b, v, a, z)."""
-    q_axis = weights.q_matrix()
-    eye = np.eye(3)
-    terminal = weights.s_terminal * np.kron(np.diag([0.0, 1.0, 1.0, 1.0]), eye)
-    return {
-        "Q": np.kron(q_axis, eye).tolist(),
-        "Q_axis": q_axis.tolist(),
-        "R": (weights.r * eye).tolist(),
-        "S": (weights.s * eye).tolist(),
-        "terminal": terminal.tolist(),
-        "state_order": "[b(3), v(3), a(3), z(3)] with Q = kron(Q_axis, I3)",
-    }
-
-
 def _auto_step(points_ned: np.ndarray, speed_m_s: float, accel_m_s2: float) -> float:
     """h = 0.01 s unless the mission is so long that it would exceed MAX_IMPORT_SAMPLES."""
     length = float(np.sum(np.linalg.norm(np.diff(points_ned, axis=0), axis=1)))
@@ -304,19 +288,10 @@ def plan_from_mission(
     h = _auto_step(ned, speed, base.accel_m_s2) if h_s is None else float(h_s)
     config = TrajConfig(h_s=h, speed_m_s=speed)
     result = generate(Waypoints(ned), config)
-    traj = result.trajectory
-    doc = PlanDocument(
-        waypoints_ned_m=ned,
-        waypoint_times_s=result.waypoint_times_s,
-        waypoint_indices=traj.waypoint_indices,
-        h_s=config.h_s,
-        mass_kg=config.mass_kg,
-        gravity_m_s2=config.gravity_m_s2,
-        weights=weights_json(config.weights),
-        initial_state_ned=np.vstack([ned[0], np.zeros((3, 3))]),
-        terminal_rest=config.terminal_rest,
-        trajectory=traj,
-        metrics=result.metrics(),
+    doc = document_from_result(
+        Waypoints(ned),
+        config,
+        result,
         origin=origin,
         generator={
             "source": "uavmission import",

@@ -34,16 +34,6 @@ from mission.errors import FlightError, InputError
 
 __all__ = ["default_plan", "register"]
 
-#: The hand-made reference waypoints of the indoor scenario (notes/indoor.md), the fallback
-#: default plan while ``mission.commands.plan`` offers no reusable planning function.
-INDOOR_WAYPOINTS_NED_M = (
-    (0.6, 1.3, -1.0),
-    (1.6, 2.6, -1.2),
-    (2.2, 4.4, -1.25),
-    (4.5, 4.2, -1.4),
-    (6.6, 2.2, -1.0),
-)
-
 
 def _note(text: str) -> None:
     print(f"note: {text}", file=sys.stderr, flush=True)
@@ -56,19 +46,16 @@ def default_plan(out_path: Path) -> tuple[Path, str]:
     functions: the shipped DQN plans verified waypoints on the indoor map
     (``mission.plan.mapplan.plan_map_waypoints``, which falls back to exact search if the DQN
     fails), ``mission.commands.plan.build_plan_document`` generates the optimal trajectory, and
-    the map goes into plan.json (so the log shows the room). Should the pipeline be missing,
-    the trajectory generator runs through the hand-made waypoints of notes/indoor.md.
+    the map goes into plan.json (so the log shows the room). The thrust is planned for the mass
+    of the built-in vehicle's default airframe (x500), the vehicle this default plan flies.
     """
-    try:
-        from mission.commands.plan import build_plan_document
-        from mission.plan import mapplan
-    except ImportError as err:
-        _note(f"the plan pipeline is unavailable ({err}); using the hand-made waypoints")
-        return _fallback_indoor_plan(out_path), "the indoor hand-made waypoints"
+    from mission.commands.plan import build_plan_document
     from mission.files.planjson import write_plan
+    from mission.plan import mapplan
     from mission.traj import TrajConfig
+    from sim.airframes import load_airframe
 
-    config = TrajConfig()
+    config = TrajConfig(mass_kg=load_airframe("x500").mass_kg)
     spec = mapplan.resolve_map(None, "indoor", None)
     assert spec is not None
     map_plan = mapplan.plan_map_waypoints(spec, None, None, "dqn", None, config)
@@ -84,39 +71,6 @@ def default_plan(out_path: Path) -> tuple[Path, str]:
     mapplan.reverify(spec, results[0].trajectory)
     used = map_plan.planner_doc.get("used", "dqn")
     return write_plan(out_path, doc), f"the plan pipeline (planner {used} on the indoor map)"
-
-
-def _fallback_indoor_plan(out_path: Path) -> Path:
-    import numpy as np
-
-    from mission.files.planjson import PlanDocument, write_plan
-    from mission.traj import TrajConfig, generate
-    from mission.types import Waypoints
-
-    wps = np.array(INDOOR_WAYPOINTS_NED_M, dtype=np.float64)
-    config = TrajConfig(speed_m_s=1.0, accel_m_s2=1.0)
-    result = generate(Waypoints(wps), config)
-    traj = result.trajectory
-    doc = PlanDocument(
-        waypoints_ned_m=wps,
-        waypoint_times_s=result.waypoint_times_s,
-        waypoint_indices=traj.waypoint_indices,
-        h_s=config.h_s,
-        mass_kg=config.mass_kg,
-        gravity_m_s2=config.gravity_m_s2,
-        weights={
-            "Q": np.kron(config.weights.q_matrix(), np.eye(3)).tolist(),
-            "R": (config.weights.r * np.eye(3)).tolist(),
-            "S": (config.weights.s * np.eye(3)).tolist(),
-        },
-        initial_state_ned=np.vstack([wps[0], np.zeros((3, 3))]),
-        terminal_rest=config.terminal_rest,
-        trajectory=traj,
-        metrics=result.metrics(),
-        origin=None,
-        generator={"source": "uavmission fly (default indoor scenario, hand-made waypoints)"},
-    )
-    return write_plan(out_path, doc)
 
 
 def _load_plan(path: Path) -> Any:

@@ -25,8 +25,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from mission import __version__
 from mission.errors import InputError
+from mission.files.planjson import document_from_result
 from mission.traj import TrajConfig, TrajectoryResult, TrajWeights, generate
 from mission.traj import baselines as bl
 from mission.types import GeoOrigin, Waypoints
@@ -101,41 +101,6 @@ def load_waypoints_file(path: str | Path) -> Waypoints:
     return _as_waypoints(table[:, :3], table[:, 3] if table.shape[1] == 4 else None, str(p))
 
 
-def weights_document(config: TrajConfig, result: TrajectoryResult | None = None) -> dict[str, Any]:
-    """All weights, in the paper's 12-state form and per axis (self-describing plan.json).
-
-    With ``result``, ``S_per_waypoint`` and ``terminal`` are the penalties actually used after
-    the generator's per-waypoint adaptation (``TrajConfig.adapt_penalties``).
-    """
-    w = config.weights
-    q_axis = w.q_matrix()
-    s_t = np.zeros((4, 4))
-    if config.terminal_rest:
-        s_t_val = w.s_terminal if result is None else result.terminal_penalty
-        s_t = np.diag([0.0, s_t_val, s_t_val, s_t_val])
-    s_each = None
-    if result is not None:
-        s_each = result.waypoint_penalties.tolist() or [w.s] * len(result.miss_m)
-    eye3 = np.eye(3)
-    return {
-        "state_order": "x = [b(3), v(3), a(3), z(3)] (NED position, velocity, acceleration, jerk)",
-        "cost": "J = h sum_{i=0}^{N} 1/2 (x'Qx + u'Ru) + 1/2 sum_j (C x_mj - y_j)' S (C x_mj - y_j)"
-        " + 1/2 x_N' terminal x_N (u = snap; terminal weighs v, a, j towards rest)",
-        "Q": np.kron(q_axis, eye3).tolist(),
-        "Q_axis": q_axis.tolist(),
-        "R": (w.r * eye3).tolist(),
-        # JSON has no inf: a hard constraint (S = inf, eq. 10) is null plus a flag
-        "S": (w.s * eye3).tolist() if np.isfinite(w.s) else None,
-        "S_hard": not np.isfinite(w.s),
-        "terminal": np.kron(s_t, eye3).tolist() if np.all(np.isfinite(s_t)) else None,
-        "terminal_hard": not np.all(np.isfinite(s_t)),
-        "s_terminal": w.s_terminal,
-        "S_per_waypoint": s_each,
-        "adapt_penalties": config.adapt_penalties,
-        "miss_tolerance_m": config.miss_tolerance_m,
-    }
-
-
 def build_plan_document(
     waypoints: Waypoints,
     config: TrajConfig | None = None,
@@ -151,7 +116,6 @@ def build_plan_document(
     Returns ``(document, results)`` with ``results[0]`` the optimal trajectory followed by the
     baselines (not-a-knot spline, clamped spline, min-snap) when ``baselines``.
     """
-    from mission.files.planjson import PlanBaseline, PlanDocument
     from mission.traj.riccati import warm_up
 
     config = TrajConfig() if config is None else config
@@ -164,40 +128,20 @@ def build_plan_document(
     results = [opt]
     if baselines:
         results += bl.all_baselines(same_times, base_cfg)
-    x0 = np.zeros((4, 3))
-    if config.initial_state_ned is None:
-        x0[0] = waypoints.position_ned_m[0]
-    else:
-        x0 = np.asarray(config.initial_state_ned, dtype=np.float64)
     generator = {
-        "uavmission_version": __version__,
         "method": "discrete-time optimal trajectory (paper Section III), Riccati / banded KKT",
-        "solver": opt.solver,
         "time_allocation": "given" if waypoints.times_s is not None else "trapezoidal",
-        "speed_m_s": config.speed_m_s,
-        "accel_m_s2": config.accel_m_s2 if np.isfinite(config.accel_m_s2) else None,
-        "min_segment_time_s": config.min_segment_time_s,
-        "stretch_factor": opt.stretch_factor,
-        "findings": [f.message for f in opt.findings],
         **(extra_generator or {}),
     }
-    doc = PlanDocument(
-        waypoints_ned_m=np.asarray(waypoints.position_ned_m),
-        waypoint_times_s=opt.waypoint_times_s,
-        waypoint_indices=opt.trajectory.waypoint_indices,
-        h_s=config.h_s,
-        mass_kg=config.mass_kg,
-        gravity_m_s2=config.gravity_m_s2,
-        weights=weights_document(config, opt),
-        initial_state_ned=x0,
-        terminal_rest=config.terminal_rest,
-        trajectory=opt.trajectory,
-        metrics=opt.metrics(),
-        baselines={r.method: PlanBaseline(r.trajectory, r.metrics()) for r in results[1:]},
+    doc = document_from_result(
+        waypoints,
+        config,
+        opt,
+        baselines=results[1:],
         origin=origin,
         generator=generator,
-        map=map_doc,
-        planner=planner_doc,
+        map_doc=map_doc,
+        planner_doc=planner_doc,
     )
     return doc, results
 

@@ -25,15 +25,20 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from mission import __version__
 from mission.errors import InputError
-from mission.types import GeoOrigin, Trajectory
+from mission.types import GeoOrigin, Trajectory, Waypoints
+
+if TYPE_CHECKING:
+    from mission.traj import TrajConfig, TrajectoryResult
 
 FloatArray = NDArray[np.float64]
 
@@ -332,3 +337,91 @@ def read_plan(path: str | Path) -> PlanDocument:
     except json.JSONDecodeError as err:
         raise InputError(f"{p} is not JSON: {err.msg} at line {err.lineno}") from None
     return plan_from_dict(obj)
+
+
+def weights_document(config: TrajConfig, result: TrajectoryResult | None = None) -> dict[str, Any]:
+    """All weights, in the paper's 12-state form and per axis (self-describing plan.json).
+
+    With ``result``, ``S_per_waypoint`` and ``terminal`` are the penalties actually used after
+    the generator's per-waypoint adaptation (``TrajConfig.adapt_penalties``).
+    """
+    w = config.weights
+    q_axis = w.q_matrix()
+    s_t = np.zeros((4, 4))
+    if config.terminal_rest:
+        s_t_val = w.s_terminal if result is None else result.terminal_penalty
+        s_t = np.diag([0.0, s_t_val, s_t_val, s_t_val])
+    s_each = None
+    if result is not None:
+        s_each = result.waypoint_penalties.tolist() or [w.s] * len(result.miss_m)
+    eye3 = np.eye(3)
+    return {
+        "state_order": "x = [b(3), v(3), a(3), z(3)] (NED position, velocity, acceleration, jerk)",
+        "cost": "J = h sum_{i=0}^{N} 1/2 (x'Qx + u'Ru) + 1/2 sum_j (C x_mj - y_j)' S (C x_mj - y_j)"
+        " + 1/2 x_N' terminal x_N (u = snap; terminal weighs v, a, j towards rest)",
+        "Q": np.kron(q_axis, eye3).tolist(),
+        "Q_axis": q_axis.tolist(),
+        "R": (w.r * eye3).tolist(),
+        # JSON has no inf: a hard constraint (S = inf, eq. 10) is null plus a flag
+        "S": (w.s * eye3).tolist() if np.isfinite(w.s) else None,
+        "S_hard": not np.isfinite(w.s),
+        "terminal": np.kron(s_t, eye3).tolist() if np.all(np.isfinite(s_t)) else None,
+        "terminal_hard": not np.all(np.isfinite(s_t)),
+        "s_terminal": w.s_terminal,
+        "S_per_waypoint": s_each,
+        "adapt_penalties": config.adapt_penalties,
+        "miss_tolerance_m": config.miss_tolerance_m,
+    }
+
+
+def document_from_result(
+    waypoints: Waypoints,
+    config: TrajConfig,
+    result: TrajectoryResult,
+    *,
+    baselines: Sequence[TrajectoryResult] = (),
+    origin: GeoOrigin | None = None,
+    generator: dict[str, Any] | None = None,
+    map_doc: dict[str, Any] | None = None,
+    planner_doc: dict[str, Any] | None = None,
+) -> PlanDocument:
+    """Package a generated trajectory (and optional baselines) as a self-describing plan.
+
+    The one place a ``PlanDocument`` is assembled from ``mission.traj.generate`` output, so
+    every writer of plan.json (``plan``, ``import``, ``fly``'s default plan) records the same
+    weights, initial state and generator settings. ``generator`` adds or overrides keys of
+    the generator block.
+    """
+    x0 = np.zeros((4, 3))
+    if config.initial_state_ned is None:
+        x0[0] = waypoints.position_ned_m[0]
+    else:
+        x0 = np.asarray(config.initial_state_ned, dtype=np.float64)
+    gen: dict[str, Any] = {
+        "uavmission_version": __version__,
+        "solver": result.solver,
+        "speed_m_s": config.speed_m_s,
+        "accel_m_s2": config.accel_m_s2 if np.isfinite(config.accel_m_s2) else None,
+        "min_segment_time_s": config.min_segment_time_s,
+        "stretch_factor": result.stretch_factor,
+        "findings": [f.message for f in result.findings],
+        **(generator or {}),
+    }
+    return PlanDocument(
+        waypoints_ned_m=np.asarray(waypoints.position_ned_m),
+        waypoint_times_s=result.waypoint_times_s,
+        waypoint_indices=result.trajectory.waypoint_indices,
+        h_s=config.h_s,
+        mass_kg=config.mass_kg,
+        gravity_m_s2=config.gravity_m_s2,
+        weights=weights_document(config, result),
+        initial_state_ned=x0,
+        terminal_rest=config.terminal_rest,
+        trajectory=result.trajectory,
+        metrics=result.metrics(),
+        baselines={r.method: PlanBaseline(r.trajectory, r.metrics()) for r in baselines},
+        origin=origin,
+        generator=gen,
+        map=map_doc,
+        planner=planner_doc,
+    )

@@ -15,10 +15,9 @@ from typer.testing import CliRunner
 
 from links.geo import geodetic_to_ned, ned_to_geodetic
 from mission.cli import app
-from mission.commands.files import weights_json
 from mission.errors import InputError
 from mission.files.mission_items import MavCmd, flight_path, mission_from_path
-from mission.files.planjson import PlanDocument, read_plan, write_plan
+from mission.files.planjson import document_from_result, read_plan, write_plan
 from mission.files.qgc_plan import read_plan_file, write_plan_file
 from mission.files.wpl import read_wpl, write_wpl
 from mission.types import GeoOrigin
@@ -37,19 +36,7 @@ def plan_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     cfg = TrajConfig(h_s=0.02)
     res = generate(Waypoints(INDOOR), cfg)
-    doc = PlanDocument(
-        waypoints_ned_m=INDOOR,
-        waypoint_times_s=res.waypoint_times_s,
-        waypoint_indices=res.trajectory.waypoint_indices,
-        h_s=cfg.h_s,
-        mass_kg=cfg.mass_kg,
-        gravity_m_s2=cfg.gravity_m_s2,
-        weights=weights_json(cfg.weights),
-        initial_state_ned=np.vstack([INDOOR[0], np.zeros((3, 3))]),
-        terminal_rest=True,
-        trajectory=res.trajectory,
-        metrics=res.metrics(),
-    )
+    doc = document_from_result(Waypoints(INDOOR), cfg, res)
     return write_plan(tmp_path_factory.mktemp("files") / "indoor.json", doc)
 
 

@@ -503,6 +503,16 @@ def test_existing_vehicle_by_udpout_with_its_clock_measured(
     assert measured and abs(measured[0] - 3.0) < 0.1, texts
 
 
+def _process_alive(pid: int) -> bool:
+    """True while ``pid`` runs; an exited child that nobody has reaped yet (a zombie: its
+    parent, the killed ground station, is gone and this sandbox's init may not reap) is dead."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+
+
 def test_sigkill_of_the_ground_mid_flight_leaves_a_recoverable_log(
     tmp_path: Path, plan_path: Path
 ) -> None:
@@ -540,9 +550,7 @@ def test_sigkill_of_the_ground_mid_flight_leaves_a_recoverable_log(
     pid = int(started.group(1))
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:  # the vehicle got SIGTERM from the kernel and stops
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
+        if not _process_alive(pid):
             break
         time.sleep(0.2)
     else:

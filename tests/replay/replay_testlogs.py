@@ -36,27 +36,14 @@ PLAN_START_S = 1.013  # the plan's t = 0, in s after the first message (off the 
 
 def make_plan_bytes() -> bytes:
     """plan.json of the indoor reference waypoints (the trajectory engineer's generator)."""
-    from mission.commands.files import weights_json
-    from mission.files.planjson import PlanDocument, plan_to_dict
+    from mission.files.planjson import document_from_result, plan_to_dict
     from mission.traj import TrajConfig, generate
     from mission.types import Waypoints
 
     wps = np.array(INDOOR_WAYPOINTS)
     cfg = TrajConfig(h_s=0.02)
     res = generate(Waypoints(wps), cfg)
-    doc = PlanDocument(
-        waypoints_ned_m=wps,
-        waypoint_times_s=res.waypoint_times_s,
-        waypoint_indices=res.trajectory.waypoint_indices,
-        h_s=cfg.h_s,
-        mass_kg=cfg.mass_kg,
-        gravity_m_s2=cfg.gravity_m_s2,
-        weights=weights_json(cfg.weights),
-        initial_state_ned=np.vstack([wps[0], np.zeros((3, 3))]),
-        terminal_rest=cfg.terminal_rest,
-        trajectory=res.trajectory,
-        metrics=res.metrics(),
-    )
+    doc = document_from_result(Waypoints(wps), cfg, res)
     return json.dumps(plan_to_dict(doc)).encode()
 
 
