@@ -281,11 +281,16 @@ class Navigator:
 
         Also estimates the stream's period (median of the last intervals) and, on axes where
         this and the previous setpoint both give a position and an acceleration, the jerk
-        ``(a_k - a_{k-1}) / interval`` that extrapolates the acceleration over one period.
+        ``(a_k - a_{k-1}) / interval`` that extrapolates the acceleration for
+        ``OFFBOARD_JERK_PERIODS`` periods.
         """
         prev = self._offboard
         jerk = np.zeros(3)
-        if self._offboard_times:
+        if self._offboard_times and now_s - self._offboard_times[-1] <= 0.0:
+            # Same instant as the previous one (a burst): keep its jerk estimate.
+            keep = np.isfinite(sp.position_ned_m) & np.isfinite(sp.acceleration_ned_m_s2)
+            jerk = np.where(keep, self._offboard_jerk, 0.0)
+        elif self._offboard_times:
             gap = now_s - self._offboard_times[-1]
             if 0.0 < gap <= 0.5:
                 self._offboard_intervals.append(gap)

@@ -628,7 +628,12 @@ class Vehicle:
         p = float(period_s)
         if not (math.isfinite(p) and p >= 0.0):
             raise SimError(f"reference period must be finite and >= 0, got {period_s}")
-        self._prm[PM_REFW] = 0.0 if p == 0.0 else min(1.0 / p, 0.5 / self._h)
+        w = 0.0 if p == 0.0 else min(1.0 / p, 0.5 / self._h)
+        if w > 0.0 and self._prm[PM_REFW] == 0.0:
+            # Switched on mid-flight: start the filter at the last differenced rate, at rest.
+            self._c[C_OMF : C_OMF + 3] = self._c[C_OMDP : C_OMDP + 3]
+            self._c[C_DOMF : C_DOMF + 3] = 0.0
+        self._prm[PM_REFW] = w
 
     @property
     def desired_rotation(self) -> FloatArray:

@@ -106,8 +106,9 @@ def test_main_job_offboard_flight_via_the_cli(tmp_path: Path, plan_path: Path) -
     assert "outcome: completed (offboard, PX4)" in s
     rms = _figure(s, r"RMS ([0-9.]+) m")
     worst = _figure(s, r"max ([0-9.]+) m over")
-    # 1.5 m/s legs; the vehicle follows its setpoint with ~0.15 s of lag (its controller).
-    assert rms < 0.35 and worst < 0.6, s
+    # 1.5 m/s legs. Before the vehicle reconstructed the 50 Hz stream (sim.navigator) it chased
+    # a held setpoint: RMS 0.29 m, max 0.55 m; now ~0.02 / 0.03 m (link timing is the rest).
+    assert rms < 0.1 and worst < 0.2, s
     assert _figure(s, r"over (\d+) samples") > 50
     assert "setpoints:" in s and "log: " in s
 
@@ -150,7 +151,7 @@ def test_main_job_offboard_flight_via_the_cli(tmp_path: Path, plan_path: Path) -
     for st in states[::20]:
         jsonschema.validate(st, STATE_SCHEMA)
     errs = [x["tracking_error_m"] for x in states if x["tracking_error_m"] is not None]
-    assert len(errs) > 50 and max(errs) < 0.6
+    assert len(errs) > 50 and max(errs) < 0.2
     _validate_whole_log(log)
     _validate_whole_log(vehicle_log)
 
