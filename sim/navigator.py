@@ -298,13 +298,18 @@ class Navigator:
                     # Floor at half the period: two setpoints bunched by the link are not a
                     # sample apart in the sender's time.
                     dt = max(gap, 0.5 * self.offboard_period_s)
+                    vel = np.asarray(sp.velocity_ned_m_s)
+                    acc = np.asarray(sp.acceleration_ned_m_s2)
+                    # Not on a hold (zero/NaN feed-forward): "go there and hold" stays exact.
+                    moving = np.isfinite(vel) & ((vel != 0.0) | (acc != 0.0))
                     both = (
-                        np.isfinite(sp.position_ned_m)
-                        & np.isfinite(sp.acceleration_ned_m_s2)
+                        moving
+                        & np.isfinite(sp.position_ned_m)
+                        & np.isfinite(acc)
                         & np.isfinite(prev.position_ned_m)
                         & np.isfinite(prev.acceleration_ned_m_s2)
                     )
-                    da = np.asarray(sp.acceleration_ned_m_s2) - prev.acceleration_ned_m_s2
+                    da = acc - prev.acceleration_ned_m_s2
                     jerk = np.where(both, da / dt, 0.0)
             elif gap > 0.5:
                 self._offboard_intervals.clear()

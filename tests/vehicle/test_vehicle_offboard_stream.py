@@ -115,6 +115,29 @@ def test_pure_position_setpoint_is_not_moved() -> None:
     assert np.all(np.isnan(out.velocity_ned_m_s)) and np.all(np.isnan(out.acceleration_ned_m_s2))
 
 
+def test_a_hold_after_a_moving_stream_is_exact() -> None:
+    """A stream that switches from a trajectory to a pure position setpoint: no jerk estimate
+    (nor anything else) moves the hold point."""
+    ap = Autopilot(AutopilotConfig(links=("127.0.0.1:1",)))
+    nav = ap.navigator
+    for k in range(5):
+        t = 0.02 * k
+        sp = Setpoint(t, np.array([t, 0.0, -1.0]), np.array([1.0, 0, 0]), np.array([k, 0.0, 0]))
+        nav.offboard_setpoint(sp, t)
+    target = np.array([0.1, 0.0, -1.0])
+    nav.offboard_setpoint(Setpoint.hold(target, 0.0, 0.1), 0.1)
+    ap.commander.request_arm(Conditions(landed=True), 0.1)
+    ok = Conditions(landed=True, offboard_signal=True)
+    assert ap.commander.request_mode(FlightMode.OFFBOARD, ok, 0.1) is Result.ACCEPTED
+    for age in (0.0, 0.01, 0.03, 0.2):
+        ctx = NavContext(0.1 + age, target, np.zeros(3), 0.0, False, True, ap.params)
+        out = nav.update(ctx).setpoint
+        assert out is not None and np.array_equal(out.position_ned_m, target)
+        assert np.array_equal(out.velocity_ned_m_s, np.zeros(3))
+        assert np.array_equal(out.acceleration_ned_m_s2, np.zeros(3))
+    assert np.array_equal(nav.offboard_extrapolation(0.1)[0], np.zeros(3))
+
+
 def test_velocity_setpoint_moves_only_along_its_acceleration() -> None:
     sp = Setpoint(0.0, NAN3, np.array([1.0, 0.0, math.nan]), np.array([2.0, math.nan, 1.0]))
     out = extrapolate_setpoint(sp, 0.05)
