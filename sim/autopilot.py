@@ -683,7 +683,7 @@ class Autopilot:
             self._sp_ext_max_s = math.inf
             period = 0.0
             if self.commander.mode is FlightMode.OFFBOARD:
-                # An offboard setpoint: its jerk estimate for one stream period, and nothing
+                # An offboard setpoint: its jerk estimate for 1.5 stream periods, and nothing
                 # past the age cap (sim.navigator); the controller is told the stream's period.
                 jerk, self._sp_ext_jerk_s, self._sp_ext_max_s = (
                     self.navigator.offboard_extrapolation(t)
