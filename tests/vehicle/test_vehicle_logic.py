@@ -214,8 +214,8 @@ def test_straight_line_path_is_smooth_and_bounded(pts: list, cruise: float) -> N
     assert speed.max() <= cruise + 1e-9
     assert np.abs(path.velocity_ned_m_s[:, 2]).max() <= 1.5 + 1e-9
     assert np.linalg.norm(path.acceleration_ned_m_s2, axis=1).max() <= 2.5 + 1e-6
-    if len(path.t_s) < 2:  # all waypoints coincide
-        assert np.allclose(w, w[0])
+    if len(path.t_s) < 2:  # all waypoints coincide (legs under 1 µm are skipped as empty)
+        assert np.linalg.norm(w - w[0], axis=1).max() < 1e-6 * len(w)
         return
     # velocity is the derivative of position (independent finite-difference check)
     dt = np.diff(path.t_s)
