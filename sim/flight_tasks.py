@@ -9,6 +9,7 @@ from the live parameter table at each call.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,13 +43,14 @@ class NavContext:
         return self.ground_z_m - float(self.position_ned_m[2])
 
 
-class FlightTask:
+class FlightTask(ABC):
     """Base class: ``update`` returns a setpoint (or None = idle), ``done`` when finished."""
 
     landed_state: LandedState | None = None  # None: derive from the landed flag
 
-    def update(self, ctx: NavContext) -> Setpoint | None:  # pragma: no cover - interface
-        raise NotImplementedError
+    @abstractmethod
+    def update(self, ctx: NavContext) -> Setpoint | None:
+        """The setpoint for this navigator tick (None: rotors idle)."""
 
     @property
     def done(self) -> bool:

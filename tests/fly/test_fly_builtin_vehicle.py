@@ -31,30 +31,14 @@ pytestmark = pytest.mark.system
 
 def _short_plan(path: Path) -> Path:
     """Three waypoints, ~4 s of optimal trajectory starting 1 m above the vehicle's home."""
-    from mission.files.planjson import PlanDocument, write_plan
+    from mission.files.planjson import document_from_result, write_plan
     from mission.traj import TrajConfig, generate
     from mission.types import Waypoints
 
     wps = np.array([[0.0, 0.0, -1.0], [1.5, 0.5, -1.2], [2.5, 0.0, -1.0]])
     config = TrajConfig(speed_m_s=1.5, accel_m_s2=1.5)
     res = generate(Waypoints(wps), config)
-    doc = PlanDocument(
-        waypoints_ned_m=wps,
-        waypoint_times_s=res.waypoint_times_s,
-        waypoint_indices=res.trajectory.waypoint_indices,
-        h_s=config.h_s,
-        mass_kg=config.mass_kg,
-        gravity_m_s2=config.gravity_m_s2,
-        weights={
-            "Q": np.kron(config.weights.q_matrix(), np.eye(3)).tolist(),
-            "R": (config.weights.r * np.eye(3)).tolist(),
-            "S": (config.weights.s * np.eye(3)).tolist(),
-        },
-        initial_state_ned=np.vstack([wps[0], np.zeros((3, 3))]),
-        terminal_rest=True,
-        trajectory=res.trajectory,
-        generator={"speed_m_s": 1.5},
-    )
+    doc = document_from_result(Waypoints(wps), config, res)
     return write_plan(path, doc)
 
 
