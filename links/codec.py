@@ -96,6 +96,17 @@ def signing_timestamp_now() -> int:
     return int((time.time() - _SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
+#: struct formats placing each integer param_type bit for bit in the 4 bytes of a float32.
+_BYTEWISE_FORMATS = {
+    mavlink.MAV_PARAM_TYPE_UINT8: "<B3x",
+    mavlink.MAV_PARAM_TYPE_INT8: "<b3x",
+    mavlink.MAV_PARAM_TYPE_UINT16: "<H2x",
+    mavlink.MAV_PARAM_TYPE_INT16: "<h2x",
+    mavlink.MAV_PARAM_TYPE_UINT32: "<I",
+    mavlink.MAV_PARAM_TYPE_INT32: "<i",
+}
+
+
 def encode_param_value(value: float | int, param_type: int) -> float:
     """Encode a parameter value into PARAM_VALUE/PARAM_SET's float field, bytewise (PX4).
 
@@ -106,14 +117,7 @@ def encode_param_value(value: float | int, param_type: int) -> float:
     """
     if param_type == mavlink.MAV_PARAM_TYPE_REAL32:
         return float(value)
-    fmt = {
-        mavlink.MAV_PARAM_TYPE_UINT8: "<B3x",
-        mavlink.MAV_PARAM_TYPE_INT8: "<b3x",
-        mavlink.MAV_PARAM_TYPE_UINT16: "<H2x",
-        mavlink.MAV_PARAM_TYPE_INT16: "<h2x",
-        mavlink.MAV_PARAM_TYPE_UINT32: "<I",
-        mavlink.MAV_PARAM_TYPE_INT32: "<i",
-    }.get(param_type)
+    fmt = _BYTEWISE_FORMATS.get(param_type)
     if fmt is None:
         raise ValueError(f"unsupported MAVLink param_type {param_type}")
     return float(struct.unpack("<f", struct.pack(fmt, int(value)))[0])
@@ -123,14 +127,7 @@ def decode_param_value(wire_value: float, param_type: int) -> float | int:
     """Inverse of :func:`encode_param_value`: the parameter's value from the float field."""
     if param_type == mavlink.MAV_PARAM_TYPE_REAL32:
         return float(wire_value)
-    fmt = {
-        mavlink.MAV_PARAM_TYPE_UINT8: "<B3x",
-        mavlink.MAV_PARAM_TYPE_INT8: "<b3x",
-        mavlink.MAV_PARAM_TYPE_UINT16: "<H2x",
-        mavlink.MAV_PARAM_TYPE_INT16: "<h2x",
-        mavlink.MAV_PARAM_TYPE_UINT32: "<I",
-        mavlink.MAV_PARAM_TYPE_INT32: "<i",
-    }.get(param_type)
+    fmt = _BYTEWISE_FORMATS.get(param_type)
     if fmt is None:
         raise ValueError(f"unsupported MAVLink param_type {param_type}")
     # NaN bit patterns are legal integer encodings; struct keeps the payload bits.
