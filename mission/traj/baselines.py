@@ -60,7 +60,7 @@ def cubic_spline(
     t0 = time.perf_counter()
     sched = make_schedule(waypoints, config)
     n = sched.n_steps + 1
-    t = np.arange(n) * config.h_s
+    t = np.arange(n, dtype=np.float64) * config.h_s
     kt, kp = _knots(sched)
     if kt.size == 1:
         derivs = [np.repeat(kp, n, axis=0)] + [np.zeros((n, 3))] * 3
@@ -154,12 +154,12 @@ def min_snap_coefficients(
     b = np.vstack((np.zeros((n_var, 3)), np.vstack(rhs)))
     # Symmetric Ruiz equilibration D K D: the T^-r factors of the rows and the T^-7 of the cost
     # span many orders of magnitude when segment times differ; scaling keeps LAPACK accurate.
-    d = np.ones(kkt.shape[0])
+    ruiz = np.ones(kkt.shape[0])
     for _ in range(20):
-        row_max = np.sqrt(np.abs(kkt * d[:, None] * d[None, :]).max(axis=1))
-        d /= np.where(row_max > 0.0, row_max, 1.0)
-    scaled = kkt * d[:, None] * d[None, :]
-    rhs_s = d[:, None] * b
+        row_max = np.sqrt(np.abs(kkt * ruiz[:, None] * ruiz[None, :]).max(axis=1))
+        ruiz /= np.where(row_max > 0.0, row_max, 1.0)
+    scaled = kkt * ruiz[:, None] * ruiz[None, :]
+    rhs_s = ruiz[:, None] * b
     with warnings.catch_warnings():
         # LAPACK's rcond estimate is pessimistic for very uneven segment times; the residual
         # check below (after one step of iterative refinement) is what decides.
@@ -170,7 +170,7 @@ def min_snap_coefficients(
     resid = np.abs(scaled @ sol_s - rhs_s).max() / max(1.0, np.abs(rhs_s).max())
     if not np.isfinite(resid) or resid > 1e-8:
         raise PlanningError(f"min-snap KKT solve is inaccurate (residual {resid:.1e})")
-    sol = d[:, None] * sol_s
+    sol = ruiz[:, None] * sol_s
     return sol[:n_var].reshape(m, _ORDER, 3)
 
 
@@ -197,7 +197,7 @@ def min_snap(waypoints: Waypoints, config: TrajConfig | None = None) -> Trajecto
     t0 = time.perf_counter()
     sched = make_schedule(waypoints, config)
     n = sched.n_steps + 1
-    t = np.arange(n) * config.h_s
+    t = np.arange(n, dtype=np.float64) * config.h_s
     kt, kp = _knots(sched)
     if kt.size == 1:
         derivs = [np.repeat(kp, n, axis=0)] + [np.zeros((n, 3))] * 4

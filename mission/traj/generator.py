@@ -105,7 +105,7 @@ def make_schedule(waypoints: Waypoints, config: TrajConfig, time_scale: float = 
     yaw = None if waypoints.yaw_rad is None else np.asarray(waypoints.yaw_rad, dtype=np.float64)
     if yaw is not None and (yaw.shape != (k,) or not np.all(np.isfinite(yaw))):
         raise InputError(f"yaw must have one finite entry per waypoint ({k})")
-    return Schedule(p, indices * config.h_s, indices, x0, yaw)
+    return Schedule(p, np.multiply(indices, config.h_s, dtype=np.float64), indices, x0, yaw)
 
 
 def lq_problem(schedule: Schedule, config: TrajConfig) -> LqProblem:

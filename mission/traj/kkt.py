@@ -83,22 +83,28 @@ def solve_sparse_oracle(
     hx[sl, sl] = hx[sl, sl] + s_t
     gx[sl] -= s_t @ problem.terminal_target.reshape(-1)
     hu = scipy.sparse.kron(scipy.sparse.eye(n), h * r)
-    hess = scipy.sparse.block_diag((hx.tocsr(), hu), format="csr")
+    hess = scipy.sparse.csr_matrix(scipy.sparse.block_diag((hx.tocsr(), hu), format="csr"))
     # Dynamics: x_{i+1} - A x_i - B u_i = 0, x_0 known.
-    ex = scipy.sparse.eye(nx) - scipy.sparse.kron(scipy.sparse.eye(n, k=-1), a)
-    eu = -scipy.sparse.kron(scipy.sparse.eye(n), b)
-    eq = scipy.sparse.hstack((ex, eu))
+    ex = scipy.sparse.csr_matrix(
+        scipy.sparse.eye(nx) - scipy.sparse.kron(scipy.sparse.eye(n, k=-1), a)
+    )
+    eu = scipy.sparse.csr_matrix(-scipy.sparse.kron(scipy.sparse.eye(n), b))
+    eq = scipy.sparse.csr_matrix(scipy.sparse.hstack((ex, eu)))
     rhs_eq = np.zeros(nx)
     rhs_eq[:12] = a @ x0
     if reg_rows:
         g_rows = scipy.sparse.vstack(reg_rows)
         reg = scipy.sparse.diags(reg_diag)
-        kkt = scipy.sparse.bmat(
-            [[hess, eq.T, g_rows.T], [eq, None, None], [g_rows, None, reg]], format="csc"
-        )
+        blocks: list[list[scipy.sparse.spmatrix | None]] = [
+            [hess, eq.T, g_rows.T],
+            [eq, None, None],
+            [g_rows, None, reg],
+        ]
+        kkt = scipy.sparse.bmat(blocks, format="csc")
         rhs = np.concatenate((-gx, np.zeros(nu), rhs_eq, *reg_rhs))
     else:
-        kkt = scipy.sparse.bmat([[hess, eq.T], [eq, None]], format="csc")
+        blocks = [[hess, eq.T], [eq, None]]
+        kkt = scipy.sparse.bmat(blocks, format="csc")
         rhs = np.concatenate((-gx, np.zeros(nu), rhs_eq))
     sol = scipy.sparse.linalg.spsolve(kkt, rhs)
     xs = np.vstack((x0, sol[:nx].reshape(n, 12)))
