@@ -1,6 +1,7 @@
 """Benchmark: export (and re-read) a 1,000-waypoint plan as QGC .plan and WPL 110 .waypoints.
 
-Run: ``.venv/bin/python bench/files.py [--waypoints 1000] [--repeats 5]``
+Run: ``.venv/bin/python bench/files.py [--waypoints 1000] [--repeats 5]`` (``--smoke``: 20
+waypoints, one repeat, for CI: proves the bench runs, its figures mean nothing).
 
 Baseline, measured in the same run: pymavlink's ``mavwp.MAVWPLoader`` saving and loading the
 same items (the code path MAVProxy's ``wp save`` / ``wp load`` uses). Other benchmarks call
@@ -32,8 +33,7 @@ def _best(fn: Callable[[], object], repeats: int) -> float:
 
 def make_plan(n_waypoints: int, seed: int = 7):
     """A plan.json document with ``n_waypoints`` (a 5 m random walk at 10-60 m altitude)."""
-    from mission.commands.files import weights_json
-    from mission.files.planjson import PlanDocument
+    from mission.files.planjson import document_from_result
     from mission.traj import TrajConfig, generate
     from mission.types import GeoOrigin, Waypoints
 
@@ -43,19 +43,8 @@ def make_plan(n_waypoints: int, seed: int = 7):
     wps[:, 2] = -np.clip(30.0 + wps[:, 2], 10.0, 60.0)
     cfg = TrajConfig(h_s=0.1, speed_m_s=5.0)
     res = generate(Waypoints(wps), cfg)
-    return PlanDocument(
-        waypoints_ned_m=wps,
-        waypoint_times_s=res.waypoint_times_s,
-        waypoint_indices=res.trajectory.waypoint_indices,
-        h_s=cfg.h_s,
-        mass_kg=cfg.mass_kg,
-        gravity_m_s2=cfg.gravity_m_s2,
-        weights=weights_json(cfg.weights),
-        initial_state_ned=np.vstack([wps[0], np.zeros((3, 3))]),
-        terminal_rest=True,
-        trajectory=res.trajectory,
-        metrics=res.metrics(),
-        origin=GeoOrigin(47.397742, 8.545594, 488.0),
+    return document_from_result(
+        Waypoints(wps), cfg, res, origin=GeoOrigin(47.397742, 8.545594, 488.0)
     )
 
 
@@ -120,7 +109,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--waypoints", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--smoke", action="store_true", help="seconds-long run for CI")
     args = ap.parse_args()
+    if args.smoke:
+        args.waypoints, args.repeats = 20, 1
     r = export_benchmark(args.waypoints, args.repeats)
     n = int(r["items"])
     print(f"export of a {args.waypoints}-waypoint plan ({n} mission items), best of {args.repeats}")

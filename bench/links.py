@@ -1,6 +1,7 @@
 """Benchmark of the ground-side links: setpoint jitter, MCAP throughput, replay, mission export.
 
-Run: ``.venv/bin/python bench/links.py`` (about 2.5 minutes; ``--quick`` for a 10 s jitter run).
+Run: ``.venv/bin/python bench/links.py`` (about 2.5 minutes; ``--quick`` for a 10 s jitter run;
+``--smoke`` runs every row on tiny inputs in seconds, for CI: the figures then mean nothing).
 
 Each row is measured against a named baseline in the same run:
 
@@ -303,8 +304,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="10 s jitter runs, smaller counts")
     ap.add_argument("--jitter-s", type=float, default=None, help="jitter run length (s)")
+    ap.add_argument("--smoke", action="store_true", help="seconds-long run of every row, for CI")
     args = ap.parse_args()
-    dur = args.jitter_s or (10.0 if args.quick else 60.0)
+    dur = args.jitter_s or (1.0 if args.smoke else 10.0 if args.quick else 60.0)
     con = Console(width=140)
     load = os.getloadavg()
     con.print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.2f} (1 min) at start")
@@ -336,7 +338,7 @@ def main() -> None:
     )
     con.print(f"load average after: {os.getloadavg()[0]:.2f}")
 
-    n = 50_000 if args.quick else 200_000
+    n = 2_000 if args.smoke else 50_000 if args.quick else 200_000
     con.print(f"[bold]2. MCAP write throughput, {n} MAVLink messages[/]")
     res = bench_mcap(n)
     t = Table("writer", "messages/s (wall)", "messages/CPU-s", "ratio (CPU)")
@@ -348,15 +350,16 @@ def main() -> None:
         f"(shared machine), per CPU second {'met' if res[0][2] >= 50_000 else 'NOT met'}"
     )
 
-    secs = 20.0 if args.quick else 60.0
+    secs = 2.0 if args.smoke else 20.0 if args.quick else 60.0
     con.print(f"[bold]3. replay of a {secs:.0f} s flight-like log at --speed max[/]")
     t = Table("re-streamer", "frames/s", "x real time")
     for name, fps, x in bench_replay(secs):
         t.add_row(name, f"{fps:,.0f}", f"{x:,.1f}")
     con.print(t)
 
-    con.print("[bold]4. export of a 1,000-waypoint plan[/]")
-    res4 = bench_export(1000)
+    n_wp = 20 if args.smoke else 1000
+    con.print(f"[bold]4. export of a {n_wp:,}-waypoint plan[/]")
+    res4 = bench_export(n_wp)
     t = Table("step", "time ms", "bytes / items")
     for name, sec, size in res4:
         t.add_row(name, f"{sec * 1e3:.1f}", f"{size:,}")

@@ -2,6 +2,8 @@
 
     .venv/bin/python bench/mavlink.py [--duration 60] [--speeds 1,2,4,8,16,32]
 
+(``--smoke``: 3 s at speed 1 and one 2 s sweep step at 4x, for CI; the figures then mean nothing.)
+
 At speed 1 for ``--duration`` seconds of wall time, with the vehicle hovering in HOLD and
 LOCAL_POSITION_NED requested at 50 Hz (SET_MESSAGE_INTERVAL), a pymavlink client measures:
 
@@ -225,7 +227,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="wall seconds at speed 1")
     ap.add_argument("--speeds", default="1,2,4,8,16,32,64", help="speed sweep")
+    ap.add_argument("--smoke", action="store_true", help="seconds-long run for CI (figures moot)")
     args = ap.parse_args()
+    sweep_s = 6.0
+    if args.smoke:
+        args.duration, args.speeds, sweep_s = 3.0, "4", 2.0
     from rich.console import Console
     from rich.table import Table
 
@@ -236,7 +242,7 @@ def main() -> None:
     c, port = _conn()
     proc = _start_vehicle(port, 1.0)
     try:
-        _takeoff(c)
+        _takeoff(c, 2.0 if args.smoke else 5.0)
         assert _command(c, M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 20000).result == 0
         hb_t, pos_t, rtts, pos_boot = [], [], [], []
         sleeper = _start_sleep_loop(args.duration)
@@ -348,12 +354,12 @@ def main() -> None:
     row("vehicle CPU (one core = 100 %)", f"{cpu * 100:.0f} %", "< 50 %", cpu < 0.5)
     console.print(table)
 
-    sweep = Table(title="fastest --speed that keeps up (hovering, 6 s each)")
+    sweep = Table(title=f"fastest --speed that keeps up (hovering, {sweep_s:g} s each)")
     for col in ("--speed", "achieved", "keeps up"):
         sweep.add_column(col)
     fastest = 0.0
     for s in (float(x) for x in args.speeds.split(",")):
-        achieved, ok = measure_speed(s)
+        achieved, ok = measure_speed(s, sweep_s)
         sweep.add_row(f"{s:g}", f"{achieved:.2f}", "yes" if ok else "NO")
         if not ok:
             break

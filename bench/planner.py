@@ -34,7 +34,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--model", type=str, default=None)
     ap.add_argument("--json", type=str, default=None, help="also write the results here")
+    ap.add_argument("--smoke", action="store_true", help="CI: 3 maps (seconds; figures moot)")
     args = ap.parse_args()
+    if args.smoke:
+        args.maps = 3
     console = Console(width=130)
     t0 = time.perf_counter()
     res = evaluate_planners(args.maps, args.seed, 16, (0.1, 0.25), args.model, pipeline=True)

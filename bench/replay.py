@@ -122,7 +122,10 @@ def replay_benchmark(seconds: float = 60.0) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--smoke", action="store_true", help="CI: a 2 s log (seconds; figures moot)")
     args = ap.parse_args()
+    if args.smoke:
+        args.seconds = 2.0
     r = replay_benchmark(args.seconds)
     n = int(r["frames"])
     print(f"replay of a {args.seconds:g} s log ({n} MAVLink frames to re-stream)")

@@ -1,6 +1,7 @@
 """Closed-loop simulator speed: steps/s and real-time factor at 200, 500 and 1000 Hz.
 
-Run: ``.venv/bin/python bench/sim.py [--seconds 2] [--profile] [--compile]``
+Run: ``.venv/bin/python bench/sim.py [--seconds 2] [--profile] [--compile]`` (``--smoke``: 0.1
+simulated seconds, one repeat, for CI; the figures then mean nothing).
 
 Rows, all measured in this run on the same 1 m helix reference (x500 airframe):
 
@@ -189,7 +190,11 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true", help="profile the plain-numpy step")
     ap.add_argument("--compile", action="store_true", help="measure cold numba compile time")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--smoke", action="store_true", help="seconds-long run for CI")
     args = ap.parse_args()
+    repeats = 5
+    if args.smoke:
+        args.seconds, repeats = 0.1, 1
     if args.worker:
         _worker(args.seconds, args.profile)
         return
@@ -199,7 +204,7 @@ def main() -> None:
 
     console = Console(width=150)
     with console.status("measuring numba paths..."):
-        ours = measure_ours(args.seconds, 5, ("track", "step", "step_vector"))
+        ours = measure_ours(args.seconds, repeats, ("track", "step", "step_vector"))
     with console.status("measuring plain numpy (same code, NUMBA_DISABLE_JIT=1)..."):
         np_res = _subprocess_numpy(min(args.seconds, 1.0), args.profile)
     with console.status("measuring rotorpy..."):

@@ -243,7 +243,10 @@ def main() -> None:
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-quality", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
+    ap.add_argument("--smoke", action="store_true", help="CI: 5 quality cases only (seconds)")
     args = ap.parse_args()
+    if args.smoke:
+        args.cases, args.skip_accuracy, args.skip_speed = 5, True, True
     weights = TrajWeights()
     if args.q:
         qd = tuple(float(x) for x in args.q.split(","))
