@@ -259,9 +259,9 @@ def bench_export(n_wp: int) -> list[tuple[str, float, int]]:
 
     from links.geo import PX4_SITL_HOME
     from mission.commands.files import export_text, mission_from_plan
-    from mission.commands.plan import build_plan_document
     from mission.files.qgc_plan import read_plan_file
     from mission.files.wpl import read_wpl
+    from mission.offline.plandoc import build_plan_document
     from mission.traj import TrajConfig
     from mission.types import Waypoints
 

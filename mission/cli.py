@@ -1,17 +1,20 @@
 """The ``uavmission`` command line: the composition root that joins the rooms.
 
-Each command lives in ``mission/commands/<name>.py`` and registers itself here. User errors
-(``MissionError``, ``SimError``, ``LinkError``) become one line on stderr and a non-zero exit
-code; nothing a user can cause ends in a traceback.
+Each command lives in ``mission/commands/<name>.py`` and registers itself here; the option
+parsers they share are in ``mission/commands/options.py``. User errors (``MissionError``,
+``SimError``, ``LinkError``) become one line on stderr and a non-zero exit code; nothing a user
+can cause ends in a traceback. The conventions of a CLI: ``--help`` on every level,
+``--version`` (from the installed package's metadata) and shell completion
+(``--install-completion`` / ``--show-completion``, Typer's, for bash, zsh, fish, PowerShell).
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
 import sys
-from typing import Any
+from typing import Annotated, Any
 
-import click
 import typer
 from typer.core import TyperGroup
 
@@ -26,17 +29,49 @@ USER_ERRORS = (MissionError, SimError, LinkError)
 COMMAND_MODULES = ("plan", "train", "evaluate", "simulate", "sim", "fly", "files", "replay")
 
 
-class _UserErrorGroup(TyperGroup):
-    """Turns user errors raised anywhere below into one stderr line and their exit code."""
+# Typer may bundle its own copy of Click (0.29 does), so the exception classes are taken from
+# the module of a public Typer name rather than from ``import click``.
+_CLICK_ERRORS = sys.modules[typer.BadParameter.__module__]
+_NO_ARGS = getattr(_CLICK_ERRORS, "NoArgsIsHelpError", None)
 
-    def invoke(self, ctx: click.Context) -> Any:
+
+class _UserErrorGroup(TyperGroup):
+    """Turns user errors raised anywhere below into one stderr line and their exit code.
+
+    That holds for the errors of the command line itself too (an unknown command or option, a
+    value of the wrong type, a missing argument): Click's usage errors become one ``error:``
+    line with a pointer to ``--help`` instead of Typer's multi-line box.
+    """
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        if not standalone_mode:
+            return super().main(*args, standalone_mode=False, **kwargs)
+        try:
+            rv = super().main(*args, standalone_mode=False, **kwargs)
+        except _CLICK_ERRORS.ClickException as err:
+            if _NO_ARGS is not None and isinstance(err, _NO_ARGS):
+                err.show()  # no arguments at all: the help text, as no_args_is_help promises
+                sys.exit(err.exit_code)
+            hint = ""
+            ctx = getattr(err, "ctx", None)
+            if isinstance(err, _CLICK_ERRORS.UsageError) and ctx is not None:
+                hint = f" (see '{ctx.command_path} --help')"
+            message = " ".join(err.format_message().split())  # one line, whatever Click wrapped
+            typer.echo(f"error: {message}{hint}", err=True)
+            sys.exit(err.exit_code)
+        except typer.Abort:
+            typer.echo("aborted", err=True)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+    def invoke(self, ctx: typer.Context) -> Any:
         try:
             return super().invoke(ctx)
         except USER_ERRORS as err:
-            click.echo(f"error: {err}", err=True)
+            typer.echo(f"error: {err}", err=True)
             raise typer.Exit(getattr(err, "exit_code", 2)) from None
         except KeyboardInterrupt:
-            click.echo("interrupted", err=True)
+            typer.echo("interrupted", err=True)
             raise typer.Exit(130) from None
 
 
@@ -46,12 +81,38 @@ app = typer.Typer(
     help="Plan, generate and fly thrust-optimal multirotor missions.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    add_completion=False,
+    add_completion=True,
 )
 
 
+def package_version() -> str:
+    """The installed distribution's version (``pip show uavmission``)."""
+    try:
+        return importlib.metadata.version("uavmission")
+    except importlib.metadata.PackageNotFoundError:  # run from a source tree, not installed
+        from mission import __version__
+
+        return __version__
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"uavmission {package_version()}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _root() -> None:
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            callback=_print_version,
+            is_eager=True,
+            help="Print the version and exit.",
+        ),
+    ] = False,
+) -> None:
     """Plan waypoints (DQN), generate the optimal trajectory, fly it over MAVLink, log to MCAP."""
 
 

@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from mission.commands import options
 from mission.errors import InputError
 
 
@@ -36,12 +37,11 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.progress import Progress
 
-        from mission.commands.train import parse_density
         from mission.plan.evaluation import evaluate_planners
 
         if maps < 1:
             raise InputError(f"--maps must be >= 1, got {maps}")
-        lo, hi = parse_density(density)
+        lo, hi = options.density_range(density)
         console = Console(stderr=as_json)
         with Progress(console=console, transient=True) as bar:
             task = bar.add_task("evaluating", total=maps)

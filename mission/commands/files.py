@@ -24,6 +24,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import typer
 
+from mission.commands.options import home as parse_home
 from mission.errors import InputError
 from mission.files.mission_items import (
     Fence,
@@ -58,24 +59,6 @@ MAX_IMPORT_SAMPLES = 20_000
 
 def _note(text: str) -> None:
     print(f"note: {text}", file=sys.stderr)
-
-
-def parse_home(text: str) -> GeoOrigin:
-    """``LAT,LON,ALT_AMSL`` in degrees, degrees, metres -> GeoOrigin (InputError if bad)."""
-    parts = [p.strip() for p in text.split(",")]
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        values = []
-    if len(values) != 3:
-        raise InputError(
-            f"--home {text!r}: expected LAT,LON,ALT_AMSL (degrees, degrees, metres), "
-            "e.g. 47.397742,8.545594,488"
-        )
-    try:
-        return GeoOrigin(*values)
-    except ValueError as err:
-        raise InputError(f"--home {text!r}: {err}") from None
 
 
 def _origin_for_export(doc: PlanDocument, home: GeoOrigin | None) -> GeoOrigin:

@@ -30,6 +30,7 @@ from typing import Annotated, Any
 
 import typer
 
+from mission.commands import options
 from mission.errors import FlightError, InputError
 
 __all__ = ["default_plan", "register"]
@@ -45,12 +46,12 @@ def default_plan(out_path: Path) -> tuple[Path, str]:
     This is ``uavmission plan --scenario indoor`` through the plan pipeline's reusable
     functions: the shipped DQN plans verified waypoints on the indoor map
     (``mission.plan.mapplan.plan_map_waypoints``, which falls back to exact search if the DQN
-    fails), ``mission.commands.plan.build_plan_document`` generates the optimal trajectory, and
+    fails), ``mission.offline.plandoc.build_plan_document`` generates the optimal trajectory, and
     the map goes into plan.json (so the log shows the room). The thrust is planned for the mass
     of the built-in vehicle's default airframe (x500), the vehicle this default plan flies.
     """
-    from mission.commands.plan import build_plan_document
     from mission.files.planjson import write_plan
+    from mission.offline.plandoc import build_plan_document
     from mission.plan import mapplan
     from mission.traj import TrajConfig
     from sim.airframes import load_airframe
@@ -218,7 +219,7 @@ def register(app: typer.Typer) -> None:
         speed: Annotated[
             float,
             typer.Option(
-                "--speed", help="built-in vehicle: run K times faster than real time (0.1..20)"
+                "--speed", help="built-in vehicle: run K times faster than real time (0.1..100)"
             ),
         ] = 1.0,
         timeout: Annotated[
@@ -256,8 +257,7 @@ def register(app: typer.Typer) -> None:
 
         if mode not in ("offboard", "mission"):
             raise InputError(f"--mode must be offboard or mission, got {mode!r}")
-        if not (0.1 <= speed <= 20.0 and math.isfinite(speed)):
-            raise InputError(f"--speed must be within 0.1..20, got {speed}")
+        options.time_scale(speed)
         if live is not None and not 0 <= live <= 65535:
             raise InputError(f"--live must be a port within 0..65535, got {live}")
         if not (timeout > 0 and math.isfinite(timeout)):

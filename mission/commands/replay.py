@@ -7,29 +7,16 @@ The work is done in ``links.replay``; this command only validates the stored pla
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
+from mission.commands import options
 from mission.errors import InputError
 
-__all__ = ["parse_speed", "register"]
-
-
-def parse_speed(text: str) -> float | None:
-    """``--speed``: a positive factor (4 = four times real time) or ``max`` (None)."""
-    if text.strip().lower() == "max":
-        return None
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not (math.isfinite(v) and v > 0):
-        raise InputError(f"--speed {text!r}: use a positive factor (e.g. 4) or max")
-    return v
+__all__ = ["register"]
 
 
 def _planned(log: Any) -> tuple[Any, Any]:
@@ -68,7 +55,7 @@ def register(app: typer.Typer) -> None:
             typer.Option(help="Re-stream the logged MAVLink to HOST:PORT (e.g. 127.0.0.1:14550)."),
         ] = None,
         speed: Annotated[
-            str, typer.Option(help="Re-stream speed factor, or max (no pacing).")
+            str, typer.Option(help="Re-stream speed factor 0.1..100, or max (no pacing).")
         ] = "1",
         start: Annotated[
             float | None, typer.Option(help="Window start, s after the first message.")
@@ -83,7 +70,7 @@ def register(app: typer.Typer) -> None:
         """Summarise, plot, export or re-stream a flight log (MCAP or MAVLink .tlog)."""
         from links import replay
 
-        rate = parse_speed(speed)
+        rate = options.playback_speed(speed)
         if start is not None and end is not None and end < start:
             raise InputError(f"--end {end} is before --start {start}")
         log = replay.open_log(log_file)

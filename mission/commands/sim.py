@@ -13,8 +13,8 @@ starting with ``ready`` on stdout.
 
 This is the composition root that joins ``sim`` with the planner: the auto modes fly between
 mission items along the project's optimal trajectories (``mission.traj.generate``), injected into
-``sim`` through its narrow ``PathGenerator`` interface (``--path builtin`` uses sim's own
-jerk-limited straight-line profile instead).
+``sim`` through its narrow ``PathGenerator`` interface by :mod:`mission.sitl` (``--path builtin``
+uses sim's own jerk-limited straight-line profile instead).
 """
 
 from __future__ import annotations
@@ -30,63 +30,8 @@ from typing import Annotated, Any
 
 import typer
 
+from mission.commands import options
 from mission.errors import InputError
-
-
-def _parse_triple(text: str, what: str, example: str) -> tuple[float, float, float]:
-    parts = text.split(",")
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        vals = ()
-    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
-        raise InputError(
-            f"{what} must be three comma-separated numbers (e.g. {example}), got {text!r}"
-        )
-    return vals  # type: ignore[return-value]
-
-
-def optimal_path_generator(mass_kg: float, accel_m_s2: float = 2.5) -> Any:
-    """An adapter from ``mission.traj.generate`` to ``sim.pathgen.PathGenerator``.
-
-    The optimal trajectory (paper Problem 2) through the waypoints, with times allocated for
-    ``cruise_speed_m_s``, starting from the vehicle's current position and velocity and ending at
-    rest on the last waypoint, sampled at 20 ms.
-    """
-    import numpy as np
-
-    from mission.errors import MissionError
-    from mission.traj import TrajConfig, generate
-    from mission.types import Waypoints
-    from sim.pathgen import SampledPath
-
-    def generator(
-        waypoints_ned_m: Any, cruise_speed_m_s: float, start_velocity_ned_m_s: Any
-    ) -> SampledPath:
-        w = np.asarray(waypoints_ned_m, dtype=np.float64).reshape(-1, 3)
-        v0 = np.asarray(start_velocity_ned_m_s, dtype=np.float64).reshape(3)
-        if not np.all(np.isfinite(v0)):
-            v0 = np.zeros(3)
-        x0 = (tuple(w[0]), tuple(v0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        cfg = TrajConfig(
-            h_s=0.02,
-            mass_kg=mass_kg,
-            speed_m_s=float(cruise_speed_m_s),
-            accel_m_s2=accel_m_s2,
-            terminal_rest=True,
-            initial_state_ned=x0,
-        )
-        try:
-            res = generate(Waypoints(w), cfg)
-        except MissionError as err:
-            raise ValueError(str(err)) from None
-        tr = res.trajectory
-        t = tr.t_s - tr.t_s[0]
-        return SampledPath(t, tr.position_ned_m, tr.velocity_ned_m_s, tr.acceleration_ned_m_s2)
-
-    # Compile and warm the solver now, not in the middle of the first mission leg.
-    generator(np.array([[0.0, 0.0, -5.0], [10.0, 0.0, -5.0], [10.0, 10.0, -5.0]]), 5.0, np.zeros(3))
-    return generator
 
 
 def _open_with_fallback(autopilot: Any, url: str, bind: str | None, default_bind: str) -> Any:
@@ -192,18 +137,17 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Run the built-in quadrotor as a PX4-like MAVLink vehicle on UDP until Ctrl-C."""
         from links.codec import load_signing_key
-        from links.geo import PX4_SITL_HOME, GeoOrigin
+        from links.geo import PX4_SITL_HOME
+        from mission.sitl import optimal_path_generator, truth_log_sink
         from sim.airframes import load_airframe
         from sim.autopilot import Autopilot, AutopilotConfig
 
-        origin = PX4_SITL_HOME
-        if home is not None:
-            lat, lon, alt = _parse_triple(home, "--home", "47.397742,8.545594,488")
-            try:
-                origin = GeoOrigin(lat, lon, alt)
-            except ValueError as err:
-                raise InputError(f"--home: {err}") from None
-        wind_ned = _parse_triple(wind, "--wind", "3,0,0") if wind is not None else (0.0,) * 3
+        origin = PX4_SITL_HOME if home is None else options.home(home)
+        wind_ned = options.wind(wind) or (0.0, 0.0, 0.0)
+        options.time_scale(speed)
+        options.link_url(udp, "--udp")
+        if gcs.lower() not in ("none", "off", ""):
+            options.link_url(gcs, "--gcs")
         if not (math.isfinite(gust) and 0.0 <= gust <= 20.0):
             raise InputError(f"--gust must be within [0, 20] m/s, got {gust}")
         if path not in ("optimal", "builtin"):
@@ -250,19 +194,7 @@ def register(app: typer.Typer) -> None:
                 vehicle=f"uavmission sim {airframe} {rate:g} Hz speed {speed:g}",
             )
 
-            def sink(sample: Any) -> None:
-                logger.log_state(
-                    round(sample.t_s * 1e9),
-                    position_ned_m=sample.position_ned_m,
-                    velocity_ned_m_s=sample.velocity_ned_m_s,
-                    attitude_q_wxyz=sample.attitude_q_wxyz,
-                    mode=sample.mode,
-                    armed=sample.armed,
-                    thrust_newton=sample.thrust_newton,
-                    battery_remaining_pct=sample.battery_remaining_pct,
-                    setpoint_position_ned_m=sample.setpoint_position_ned_m,
-                    geodetic=sample.geodetic,
-                )
+            sink = truth_log_sink(logger)
 
         # The io thread must get the interpreter quickly when a datagram or a stream slot is
         # due; the default 5 ms switch interval would add up to 5 ms of jitter to every period.

@@ -2,7 +2,9 @@
 
 Tracks the optimal trajectory (and every baseline the plan holds, e.g. the cubic spline) from
 the first sample at rest, prints tracking and thrust metrics, optionally writes the paper's
-Fig. 4-6 as PNGs (``--plot DIR``) or prints the metrics as JSON (``--json``).
+Fig. 4-6 as PNGs (``--plot DIR``) or prints the metrics as JSON (``--json``). The work is
+:func:`mission.offline.tracking.simulate_plan` and
+:func:`mission.offline.figures.write_tracking_figures`; this module parses and prints.
 """
 
 from __future__ import annotations
@@ -10,145 +12,12 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
+from mission.commands import options
 from mission.errors import InputError
-
-_LABELS = {
-    "optimal": "optimal (paper)",
-    "cubic_spline_not_a_knot": "cubic spline",
-}
-
-
-def _parse_wind(text: str | None) -> tuple[float, float, float] | None:
-    if text is None:
-        return None
-    parts = text.split(",")
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        vals = ()
-    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
-        raise InputError(f"--wind must be three numbers N,E,D in m/s (e.g. 2,0,0), got {text!r}")
-    return vals  # type: ignore[return-value]
-
-
-def run_simulation(
-    plan_path: Path,
-    rate_hz: float = 500.0,
-    airframe: str = "x500",
-    wind_ned_m_s: tuple[float, float, float] | None = None,
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Track a plan's trajectories; returns (JSON-ready report, name -> (trajectory, result))."""
-    import numpy as np
-
-    from mission.files.planjson import read_plan
-    from sim.airframes import load_airframe
-    from sim.vehicle import Disturbances, Vehicle
-
-    if not (math.isfinite(rate_hz) and 20.0 <= rate_hz <= 20000.0):
-        raise InputError(f"--rate must be between 20 and 20000 Hz, got {rate_hz}")
-    plan = read_plan(plan_path)
-    params = load_airframe(airframe)
-    dist = Disturbances(wind_ned_m_s=wind_ned_m_s) if wind_ned_m_s is not None else None
-    trajectories = {"optimal": plan.trajectory}
-    trajectories.update({name: b.trajectory for name, b in plan.baselines.items()})
-    runs: dict[str, Any] = {}
-    raw: dict[str, Any] = {}
-    for name, traj in trajectories.items():
-        if traj.t_s.size < 2:
-            raise InputError(f"plan.json: trajectory {name!r} has fewer than 2 samples")
-        vehicle = Vehicle(
-            params, rate_hz=rate_hz, disturbances=dist, gravity_m_s2=plan.gravity_m_s2
-        )
-        yaw = traj.yaw_rad if traj.yaw_rad.size == traj.t_s.size else None
-        result = vehicle.track(
-            traj.t_s,
-            traj.position_ned_m,
-            traj.velocity_ned_m_s,
-            traj.acceleration_ned_m_s2,
-            yaw,
-        )
-        metrics = result.metrics()
-        metrics["planned_peak_thrust_newton"] = float(np.max(traj.thrust_newton))
-        runs[name] = metrics
-        raw[name] = (traj, result)
-    report: dict[str, Any] = {
-        "plan": str(plan_path),
-        "airframe": params.name,
-        "airframe_mass_kg": params.mass_kg,
-        "plan_mass_kg": plan.mass_kg,
-        "rate_hz": rate_hz,
-        "wind_ned_m_s": list(wind_ned_m_s) if wind_ned_m_s else None,
-        "airframe_has_drag": params.rotor_drag_coefficient_n_s_m > 0.0
-        or params.body_drag_coefficient_n_s_m > 0.0,
-        "runs": runs,
-    }
-    if "cubic_spline_not_a_knot" in runs:
-        o, c = runs["optimal"], runs["cubic_spline_not_a_knot"]
-        report["comparison"] = {
-            "peak_thrust_optimal_over_spline": o["peak_thrust_newton"] / c["peak_thrust_newton"],
-            "thrust_energy_optimal_over_spline": o["thrust_energy_n2_s"] / c["thrust_energy_n2_s"],
-        }
-    return report, raw
-
-
-def _plot(raw: dict[str, Any], out_dir: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    for i, (name, (traj, res)) in enumerate(raw.items()):
-        fig = plt.figure(figsize=(11, 4.5))
-        ax = fig.add_subplot(1, 2, 1, projection="3d")
-        d, f = traj.position_ned_m, res.position_ned_m
-        # Plot north, east, altitude (= -down) so "up" is up on the page.
-        ax.plot(d[:, 1], d[:, 0], -d[:, 2], "k--", lw=1.5, label="desired")
-        ax.plot(f[:, 1], f[:, 0], -f[:, 2], "r-", lw=1.0, label="flown")
-        ax.set_xlabel("E [m]")
-        ax.set_ylabel("N [m]")
-        ax.set_zlabel("altitude [m]")
-        ax.legend()
-        ax.set_title(f"{_LABELS.get(name, name)}: desired vs flown")
-        ax2 = fig.add_subplot(1, 2, 2)
-        ax2.plot(res.t_s, res.position_error_m * 1e3)
-        ax2.set_xlabel("t [s]")
-        ax2.set_ylabel("position error [mm]")
-        ax2.grid(True)
-        fig.tight_layout()
-        fig_no = 4 + min(i, 1)
-        path = out_dir / f"fig{fig_no}_tracking_{name}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for name, (traj, res) in raw.items():
-        label = _LABELS.get(name, name)
-        (line,) = ax.plot(res.t_s, res.thrust_newton, lw=1.2, label=f"{label}: flown")
-        ax.plot(
-            traj.t_s,
-            traj.thrust_newton,
-            "--",
-            color=line.get_color(),
-            lw=1.0,
-            label=f"{label}: planned",
-        )
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("thrust magnitude f [N]")
-    ax.set_title("Thrust profiles (paper Fig. 6)")
-    ax.grid(True)
-    ax.legend()
-    fig.tight_layout()
-    path = out_dir / "fig6_thrust.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    written.append(path)
-    return written
 
 
 def register(app: typer.Typer) -> None:
@@ -170,9 +39,14 @@ def register(app: typer.Typer) -> None:
         as_json: Annotated[bool, typer.Option("--json", help="Print metrics as JSON.")] = False,
     ) -> None:
         """Track the plan's trajectory (and its baselines) with the LGVI quadrotor."""
-        report, raw = run_simulation(plan, rate, airframe, _parse_wind(wind))
+        from mission.offline.figures import LABELS, write_tracking_figures
+        from mission.offline.tracking import simulate_plan
+
+        if not (math.isfinite(rate) and 20.0 <= rate <= 20000.0):
+            raise InputError(f"--rate must be between 20 and 20000 Hz, got {rate}")
+        report, raw = simulate_plan(plan, rate, airframe, options.wind(wind))
         if plot is not None:
-            report["plots"] = [str(p) for p in _plot(raw, plot)]
+            report["plots"] = [str(p) for p in write_tracking_figures(raw, plot)]
         if as_json:
             typer.echo(json.dumps(report, indent=2))
             return
@@ -183,7 +57,7 @@ def register(app: typer.Typer) -> None:
         table.add_column("metric")
         names = list(report["runs"])
         for name in names:
-            table.add_column(_LABELS.get(name, name), justify="right")
+            table.add_column(LABELS.get(name, name), justify="right")
         rows = [
             ("RMS position error [mm]", "rms_position_error_m", 1e3),
             ("max position error [mm]", "max_position_error_m", 1e3),

@@ -7,21 +7,8 @@ from typing import Annotated
 
 import typer
 
+from mission.commands import options
 from mission.errors import InputError
-
-
-def parse_density(text: str) -> tuple[float, float]:
-    """``"0.1-0.25"`` -> (0.1, 0.25); ``"0.2"`` -> (0.2, 0.2)."""
-    try:
-        parts = [float(x) for x in text.split("-")] if "-" in text.strip("-") else [float(text)]
-    except ValueError:
-        raise InputError(
-            f"--density must be a number or a range like 0.1-0.25, got {text!r}"
-        ) from None
-    lo, hi = (parts[0], parts[-1])
-    if len(parts) > 2 or not 0.0 <= lo <= hi <= 0.6:
-        raise InputError(f"--density must be within 0..0.6 with low <= high, got {text!r}")
-    return lo, hi
 
 
 def register(app: typer.Typer) -> None:
@@ -68,7 +55,7 @@ def register(app: typer.Typer) -> None:
 
         if steps < 1 or size < 6 or size > 64:
             raise InputError("--steps must be >= 1 and --size within 6..64")
-        lo, hi = parse_density(density)
+        lo, hi = options.density_range(density)
         if out.suffix != ".pt":
             raise InputError(f"--out must name a .pt file, got {out}")
         base = DqnConfig()

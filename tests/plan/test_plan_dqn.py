@@ -53,14 +53,53 @@ def test_same_seed_same_model(tmp_path: Path) -> None:
     assert not all(torch.equal(sa[k], sc[k]) for k in sa)
 
 
+class _Stop(Exception):
+    """Ends a training run from its progress callback, as Ctrl-C would after a checkpoint."""
+
+
 def test_resume_continues_the_run(tmp_path: Path) -> None:
+    """A run stopped after its step-130 checkpoint and resumed ends where an unbroken run ends
+    (step 260), with the saved optimiser and counters carried on, not restarted."""
     costs = load_move_costs(0.5)
     out = tmp_path / "r.pt"
-    cfg = replace(_tiny(), eval_every=130)
-    train(cfg, costs, out)
-    net = train(replace(cfg), costs, out, resume=True)  # already at the end: nothing to do
-    assert load_model(out)[2]["global_step"] == 260
-    assert net is not None
+    ckpt = out.with_suffix(".pt.ckpt")
+    # learning_starts 50 < 130: gradient steps happen before the stop and again after resuming.
+    cfg = replace(_tiny(), eval_every=130, learning_starts=50)
+
+    def stop_at_first_checkpoint(p: object) -> None:
+        raise _Stop
+
+    with pytest.raises(_Stop):
+        train(cfg, costs, out, progress=stop_at_first_checkpoint)
+    saved = torch.load(ckpt, map_location="cpu", weights_only=False)
+    assert saved["global_step"] == 130
+
+    def adam_steps(state: dict) -> set[int]:
+        return {int(s["step"]) for s in state["optimizer"]["state"].values()}
+
+    def gradient_steps(first: int, last: int, starts: int) -> int:
+        return sum(1 for t in range(first, last) if t >= starts and t % cfg.train_frequency == 0)
+
+    before = gradient_steps(0, 130, cfg.learning_starts)
+    assert adam_steps(saved) == {before} and before > 0
+
+    seen: list[int] = []
+    train(cfg, costs, out, progress=lambda p: seen.append(p.global_step), resume=True)
+    assert seen == [260]  # only the second half ran: no report of step 130 again
+    final = torch.load(ckpt, map_location="cpu", weights_only=False)
+    assert final["global_step"] == 260 and load_model(out)[2]["global_step"] == 260
+    # The resumed run refills its replay memory for learning_starts steps (it is not saved),
+    # then trains on: Adam's step count goes on from the saved one. A restarted optimiser
+    # would count only the resumed half, a run from step 0 the whole range.
+    after = gradient_steps(130, 260, 130 + cfg.learning_starts)
+    assert after > 0
+    assert adam_steps(final) == {before + after}
+    assert final["episodes"] >= saved["episodes"]  # the episode counter goes on too
+
+    # Resumed at the end there is nothing left to do: the model is the saved one, unchanged.
+    net = train(cfg, costs, out, resume=True)
+    for a, b in zip(net.state_dict().values(), final["state_dict"].values(), strict=True):
+        assert torch.equal(a, b)
     with pytest.raises(ModelError, match="other settings"):
         train(replace(cfg, learning_rate=1e-3), costs, out, resume=True)
 

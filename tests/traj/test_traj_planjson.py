@@ -10,9 +10,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission.commands.plan import build_plan_document
 from mission.errors import InputError
 from mission.files.planjson import plan_to_dict, read_plan, write_plan
+from mission.offline.plandoc import build_plan_document
 from mission.traj import TrajConfig
 from mission.types import GeoOrigin, Waypoints
 

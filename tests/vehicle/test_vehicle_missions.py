@@ -84,7 +84,7 @@ def test_takeoff_waypoint_land_items_and_reselect_has_no_side_effect(rig_factory
 
 
 def test_injected_optimal_trajectory_flies_through_waypoints_smoothly(rig_factory) -> None:
-    from mission.commands.sim import optimal_path_generator
+    from mission.sitl import optimal_path_generator
 
     gen = optimal_path_generator(mass_kg=2.0)
     rig = rig_factory(speed=4.0)
