@@ -136,12 +136,9 @@ def register(app: typer.Typer) -> None:
         ] = None,
     ) -> None:
         """Run the built-in quadrotor as a PX4-like MAVLink vehicle on UDP until Ctrl-C."""
-        from links.codec import load_signing_key
         from links.geo import PX4_SITL_HOME
-        from mission.sitl import optimal_path_generator, truth_log_sink
-        from sim.airframes import load_airframe
-        from sim.autopilot import Autopilot, AutopilotConfig
 
+        # The options first: a wrong one is an error line before the vehicle's heavy imports.
         origin = PX4_SITL_HOME if home is None else options.home(home)
         wind_ned = options.wind(wind) or (0.0, 0.0, 0.0)
         options.time_scale(speed)
@@ -154,6 +151,11 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--path must be 'optimal' or 'builtin', got {path!r}")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             raise InputError(f"--duration must be a positive number of seconds, got {duration}")
+        from links.codec import load_signing_key
+        from mission.sitl import optimal_path_generator, truth_log_sink
+        from sim.airframes import load_airframe
+        from sim.autopilot import Autopilot, AutopilotConfig
+
         start = (0.0, 0.0, 0.0)
         plan_bytes = None
         if plan is not None:

@@ -21,19 +21,6 @@ from mission.maps.model import Box, MapSpec
 from mission.types import Waypoints
 
 
-def parse_point(text: str | None, label: str) -> tuple[float, float, float] | None:
-    """``"N,E,D"`` in metres -> a tuple, or None."""
-    if text is None:
-        return None
-    try:
-        vals = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise InputError(f"--{label} must be three numbers N,E,D in metres, got {text!r}") from None
-    if len(vals) != 3 or not all(np.isfinite(vals)):
-        raise InputError(f"--{label} must be three finite numbers N,E,D in metres, got {text!r}")
-    return vals  # type: ignore[return-value]
-
-
 def resolve_map(
     map_file: Path | None, scenario: str | None, random_seed: int | None
 ) -> MapSpec | None:
