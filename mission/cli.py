@@ -13,6 +13,7 @@ from __future__ import annotations
 import importlib
 import importlib.metadata
 import sys
+from collections.abc import Sequence
 from typing import Annotated, Any
 
 import typer
@@ -43,11 +44,29 @@ class _UserErrorGroup(TyperGroup):
     line with a pointer to ``--help`` instead of Typer's multi-line box.
     """
 
-    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+    def main(
+        self,
+        args: Sequence[str] | None = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        windows_expand_args: bool = True,
+        **extra: Any,
+    ) -> Any:
+        def run() -> Any:
+            return super(_UserErrorGroup, self).main(
+                args=args,
+                prog_name=prog_name,
+                complete_var=complete_var,
+                standalone_mode=False,
+                windows_expand_args=windows_expand_args,
+                **extra,
+            )
+
         if not standalone_mode:
-            return super().main(*args, standalone_mode=False, **kwargs)
+            return run()
         try:
-            rv = super().main(*args, standalone_mode=False, **kwargs)
+            rv = run()
         except _CLICK_ERRORS.ClickException as err:
             if _NO_ARGS is not None and isinstance(err, _NO_ARGS):
                 err.show()  # no arguments at all: the help text, as no_args_is_help promises
@@ -64,7 +83,7 @@ class _UserErrorGroup(TyperGroup):
             sys.exit(1)
         sys.exit(rv if isinstance(rv, int) else 0)
 
-    def invoke(self, ctx: typer.Context) -> Any:
+    def invoke(self, ctx: Any) -> Any:  # Any: Typer may bundle its own Click's Context
         try:
             return super().invoke(ctx)
         except USER_ERRORS as err:

@@ -34,7 +34,13 @@ def optimal_path_generator(mass_kg: float, accel_m_s2: float = 2.5) -> Any:
         v0 = np.asarray(start_velocity_ned_m_s, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(v0)):
             v0 = np.zeros(3)
-        x0 = (tuple(w[0]), tuple(v0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        zero = (0.0, 0.0, 0.0)
+        x0 = (
+            (float(w[0, 0]), float(w[0, 1]), float(w[0, 2])),
+            (float(v0[0]), float(v0[1]), float(v0[2])),
+            zero,
+            zero,
+        )
         cfg = TrajConfig(
             h_s=0.02,
             mass_kg=mass_kg,
