@@ -2,13 +2,15 @@
 a wrong command line with one line.
 
 The expected commands and the version are written down independently of the code that
-registers them (the command list below, the version in pyproject.toml), so a command module that
-silently fails to register or a version that drifts from the package is caught.
+registers them (the README's tour of the CLI, the version in pyproject.toml), so a command module
+that silently fails to register, a command the tour does not show, or a version that drifts from
+the package is caught.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import tomllib
@@ -23,8 +25,18 @@ from mission.cli import app
 REPO = Path(__file__).resolve().parents[1]
 #: The console script pip installed beside the interpreter (README: .venv/bin/uavmission).
 SCRIPT = Path(sys.executable).with_name("uavmission")
-#: Every command the README's tour promises, in the order ``--help`` lists them.
-COMMANDS = ("plan", "train", "evaluate", "simulate", "sim", "fly", "export", "import", "replay")
+
+
+def _tour_commands() -> tuple[str, ...]:
+    """The commands the README's "A tour of the CLI" shows, in order of first appearance."""
+    readme = (REPO / "README.md").read_text(encoding="utf-8")
+    tour = readme.split("## A tour of the CLI", 1)[1].split("\n## ", 1)[0]
+    block = tour.split("```bash", 1)[1].split("```", 1)[0]
+    names = re.findall(r"(?m)^uavmission ([a-z][\w-]*)", block)
+    return tuple(dict.fromkeys(names))
+
+
+COMMANDS = _tour_commands()
 
 
 def _flat(text: str) -> str:
@@ -48,7 +60,7 @@ def test_help_lists_every_command_with_its_help_line() -> None:
     assert result.exit_code == 0
     flat = _flat(result.stdout)
     registered = _registered()
-    assert tuple(registered) == COMMANDS
+    assert sorted(registered) == sorted(COMMANDS), "the CLI and the README's tour differ"
     positions = []
     for name, short_help in registered.items():
         assert short_help, f"command {name} has no help line"
