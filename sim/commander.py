@@ -4,7 +4,8 @@ The transition rules are data: ``MODE_REQUIREMENTS`` says what each mode needs b
 entered, ``ARM_CHECKS`` what arming needs, and ``REQUIREMENT_TEXT`` the reason PX4-style
 STATUSTEXT gives when a request is refused. ``Commander`` applies them, runs the auto-disarm
 timers (``COM_DISARM_LAND``, ``COM_DISARM_PRFLT``) and the failsafes (offboard setpoint loss per
-``COM_OF_LOSS_T`` / ``COM_FAIL_ACT_T`` / ``COM_OBL_RC_ACT``; low battery per ``COM_LOW_BAT_ACT``).
+``COM_OF_LOSS_T`` / ``COM_FAIL_ACT_T`` / ``COM_OBL_RC_ACT``; low battery per ``COM_LOW_BAT_ACT``)
+and the geofence action (``GF_ACTION``, on a breach that ``sim.geofence`` detects).
 
 It is pure logic on the vehicle's clock: no I/O, no threads. Each call returns its outcome; side
 effects other rooms must see (STATUSTEXT, "mode entered") are queued as :class:`Event` s, and
@@ -15,24 +16,19 @@ accepted and changes nothing (no epoch bump), so a mission is never restarted by
 from __future__ import annotations
 
 import enum
-from collections import deque
 from dataclasses import dataclass
 
 from links.messages import FlightMode
+from links.vocab import MavResult
+from sim.mailbox import Mailbox
 from sim.params import ParamTable
 
 #: MAV_CMD_COMPONENT_ARM_DISARM param2 magic that forces (kill / in-air disarm).
 FORCE_MAGIC = 21196
 
 
-class Result(enum.IntEnum):
-    """MAV_RESULT of a request (same numbers as MAVLink)."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
+#: MAV_RESULT of a request (``links.vocab``: pymavlink's numbers).
+Result = MavResult
 
 
 class LandedState(enum.IntEnum):
@@ -177,7 +173,10 @@ class Commander:
         self.mode_epoch = 0
         #: Bumped on every arming.
         self.arm_epoch = 0
-        self.events: deque[Event] = deque(maxlen=256)
+        self.events: Mailbox[Event] = Mailbox(256)
+        #: Geofence excursions that ran GF_ACTION (one per excursion).
+        self.geofence_breaches = 0
+        self._fence_breached = False
         self._armed_at_s = 0.0
         self._flew_since_arming = False
         self._landed_since_s: float | None = None
@@ -278,6 +277,36 @@ class Commander:
     def _clear_failsafe(self) -> None:
         self._failsafe_hold_since_s = None
         self._failsafe_action = None
+
+    def geofence(self, breach: str | None, landed: bool, now_s: float) -> bool:
+        """PX4's geofence action: on a breach (once per excursion) warn and run GF_ACTION.
+
+        ``breach`` is the reason ``sim.geofence.breached`` gives, or None when inside. Actions:
+        2 HOLD, 3 RTL, 4 terminate (forced disarm), 5 LAND; others only warn. Returns True when
+        the action re-selects the current mode, whose task the navigator must then restart (a
+        reposition in HOLD stops where it is).
+        """
+        if not self.armed or landed or breach is None:
+            self._fence_breached = False
+            return False
+        if self._fence_breached:
+            return False
+        self._fence_breached = True
+        self.geofence_breaches += 1
+        self._say(now_s, f"Geofence breached: {breach}", Severity.CRITICAL)
+        action = int(self.params.get("GF_ACTION"))
+        target = {2: FlightMode.HOLD, 3: FlightMode.RTL, 5: FlightMode.LAND}.get(action)
+        if target is not None:
+            restart = target is self.mode
+            self.force_mode(target, now_s)
+            return restart
+        if action == 4:
+            self.request_disarm(Conditions(landed=False), now_s, force=True)
+        return False
+
+    def reset_geofence(self) -> None:
+        """A new fence was loaded: the next breach is a new excursion."""
+        self._fence_breached = False
 
     # ------------------------------------------------------------------ periodic
     def update(self, cond: Conditions, now_s: float) -> None:

@@ -16,13 +16,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from links.geo import GeoOrigin, geodetic_to_ned
+from links.vocab import MavCmd
 
 FloatArray = NDArray[np.float64]
 
-POLYGON_INCLUSION = 5001
-POLYGON_EXCLUSION = 5002
-CIRCLE_INCLUSION = 5003
-CIRCLE_EXCLUSION = 5004
+POLYGON_INCLUSION = MavCmd.NAV_FENCE_POLYGON_VERTEX_INCLUSION
+POLYGON_EXCLUSION = MavCmd.NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+CIRCLE_INCLUSION = MavCmd.NAV_FENCE_CIRCLE_INCLUSION
+CIRCLE_EXCLUSION = MavCmd.NAV_FENCE_CIRCLE_EXCLUSION
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,7 +54,7 @@ class Zone:
 
 
 def zones_from_items(items: Sequence[object], origin: GeoOrigin) -> tuple[list[Zone], int]:
-    """Fence zones from mission_type 1 items (``MissionItem``-like: command, param1, x, y).
+    """Fence zones from mission_type 1 items (``WireMissionItem``-like: command, param1, x, y).
 
     Returns the zones and the number of items that could not be used (a polygon with fewer
     than 3 vertices or cut short, an unknown command, a non-positive radius).

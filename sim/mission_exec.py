@@ -1,6 +1,6 @@
 """Missions: storage, the MAVLink mission protocol (vehicle side) and execution (PX4 semantics).
 
-* :class:`MissionItem` holds an item exactly as uploaded (MISSION_ITEM_INT fields), so a
+* :class:`WireMissionItem` holds an item exactly as uploaded (MISSION_ITEM_INT fields), so a
   download returns it bit for bit (NaN stays NaN).
 * :class:`MissionProtocol` is the vehicle side of the MAVLink mission micro-service
   (https://mavlink.io/en/services/mission.html): upload (COUNT → REQUEST_INT(seq) → ITEM_INT →
@@ -26,6 +26,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from links.geo import GeoOrigin, geodetic_to_ned
+from links.vocab import (
+    GLOBAL_FRAMES,
+    RELATIVE_ALT_FRAMES,
+    MavCmd,
+    MavFrame,
+    MavMissionResult,
+    MavMissionType,
+    WireMissionItem,
+)
 from sim.flight_tasks import (
     FlightTask,
     HoldTask,
@@ -40,55 +49,33 @@ from sim.pathgen import PathGenerator
 
 FloatArray = NDArray[np.float64]
 
-# MAV_CMD numbers used here (kept numeric so sim needs no pymavlink).
-NAV_WAYPOINT = 16
-NAV_LOITER_UNLIM = 17
-NAV_LOITER_TIME = 19
-NAV_RETURN_TO_LAUNCH = 20
-NAV_LAND = 21
-NAV_TAKEOFF = 22
-NAV_DELAY = 93
-DO_JUMP = 177
-DO_CHANGE_SPEED = 178
 #: NAV commands the executor flies; other ids below 100 are refused at upload.
 SUPPORTED_NAV = frozenset(
     {
-        NAV_WAYPOINT,
-        NAV_LOITER_UNLIM,
-        NAV_LOITER_TIME,
-        NAV_RETURN_TO_LAUNCH,
-        NAV_LAND,
-        NAV_TAKEOFF,
-        NAV_DELAY,
+        MavCmd.NAV_WAYPOINT,
+        MavCmd.NAV_LOITER_UNLIM,
+        MavCmd.NAV_LOITER_TIME,
+        MavCmd.NAV_RETURN_TO_LAUNCH,
+        MavCmd.NAV_LAND,
+        MavCmd.NAV_TAKEOFF,
+        MavCmd.NAV_DELAY,
     }
 )
-# MAV_FRAME
-FRAME_GLOBAL = 0
-FRAME_MISSION = 2
-FRAME_GLOBAL_RELATIVE_ALT = 3
-FRAME_GLOBAL_INT = 5
-FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-GLOBAL_FRAMES = frozenset(
-    {FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT}
+#: Frames PX4 flies mission positions in (``mavlink_mission.cpp``): the global ones without the
+#: terrain frames, which it refuses (MAV_MISSION_UNSUPPORTED_FRAME).
+MISSION_FRAMES = GLOBAL_FRAMES - {MavFrame.GLOBAL_TERRAIN_ALT, MavFrame.GLOBAL_TERRAIN_ALT_INT}
+#: Mission types the vehicle stores (MAV_MISSION_TYPE_ALL clears them all).
+STORED_TYPES = (MavMissionType.MISSION, MavMissionType.FENCE, MavMissionType.RALLY)
+#: NAV commands whose x/y/z are a position.
+POSITION_NAV = frozenset(
+    {
+        MavCmd.NAV_WAYPOINT,
+        MavCmd.NAV_LOITER_UNLIM,
+        MavCmd.NAV_LOITER_TIME,
+        MavCmd.NAV_TAKEOFF,
+        MavCmd.NAV_LAND,
+    }
 )
-RELATIVE_FRAMES = frozenset({FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT})
-
-
-class MissionResult(enum.IntEnum):
-    """MAV_MISSION_RESULT."""
-
-    ACCEPTED = 0
-    ERROR = 1
-    UNSUPPORTED_FRAME = 2
-    UNSUPPORTED = 3
-    NO_SPACE = 4
-    INVALID = 5
-    INVALID_PARAM5_X = 10
-    INVALID_PARAM6_Y = 11
-    INVALID_PARAM7 = 12
-    INVALID_SEQUENCE = 13
-    DENIED = 14
-    OPERATION_CANCELLED = 15
 
 
 class MissionState(enum.IntEnum):
@@ -100,25 +87,6 @@ class MissionState(enum.IntEnum):
     ACTIVE = 3
     PAUSED = 4
     COMPLETE = 5
-
-
-@dataclass(frozen=True, slots=True)
-class MissionItem:
-    """One item exactly as MISSION_ITEM_INT carries it."""
-
-    seq: int
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
-    mission_type: int = 0
 
 
 Peer = tuple[int, int]
@@ -138,7 +106,7 @@ class OutAck:
     """Send MISSION_ACK(result) to ``peer``."""
 
     peer: Peer
-    result: MissionResult
+    result: MavMissionResult
     mission_type: int
 
 
@@ -156,36 +124,29 @@ class OutItem:
     """Send MISSION_ITEM_INT(item) to ``peer``."""
 
     peer: Peer
-    item: MissionItem
+    item: WireMissionItem
 
 
 Out = OutRequest | OutAck | OutCount | OutItem
 
 
-def validate_item(item: MissionItem) -> MissionResult:
+def validate_item(item: WireMissionItem) -> MavMissionResult:
     """Whether the executor can fly ``item`` (only mission_type 0 items are checked)."""
-    if item.mission_type != 0:
-        return MissionResult.ACCEPTED
-    if item.frame in GLOBAL_FRAMES:
+    if item.mission_type != MavMissionType.MISSION:
+        return MavMissionResult.ACCEPTED
+    if item.frame in MISSION_FRAMES:
         if abs(item.x) > 900_000_000:
-            return MissionResult.INVALID_PARAM5_X
+            return MavMissionResult.INVALID_PARAM5_X
         if abs(item.y) > 1_800_000_000:
-            return MissionResult.INVALID_PARAM6_Y
+            return MavMissionResult.INVALID_PARAM6_Y
         if math.isfinite(item.z) and abs(item.z) > 20_000.0:
-            return MissionResult.INVALID_PARAM7
+            return MavMissionResult.INVALID_PARAM7
     if item.command < 100:  # NAV commands
         if item.command not in SUPPORTED_NAV:
-            return MissionResult.UNSUPPORTED
-        needs_position = item.command in (
-            NAV_WAYPOINT,
-            NAV_LOITER_UNLIM,
-            NAV_LOITER_TIME,
-            NAV_TAKEOFF,
-            NAV_LAND,
-        )
-        if needs_position and item.frame not in GLOBAL_FRAMES:
-            return MissionResult.UNSUPPORTED_FRAME
-    return MissionResult.ACCEPTED
+            return MavMissionResult.UNSUPPORTED
+        if item.command in POSITION_NAV and item.frame not in MISSION_FRAMES:
+            return MavMissionResult.UNSUPPORTED_FRAME
+    return MavMissionResult.ACCEPTED
 
 
 @dataclass(slots=True)
@@ -193,7 +154,7 @@ class _Upload:
     peer: Peer
     mission_type: int
     count: int
-    items: list[MissionItem] = field(default_factory=list)
+    items: list[WireMissionItem] = field(default_factory=list)
     last_activity_s: float = 0.0
     retries: int = 0
 
@@ -214,13 +175,13 @@ class MissionProtocol:
 
     def __init__(
         self,
-        on_mission_changed: Callable[[int, list[MissionItem]], None] | None = None,
+        on_mission_changed: Callable[[int, list[WireMissionItem]], None] | None = None,
         *,
         max_items: int = 1000,
         retry_s: float = 0.4,
         max_retries: int = 5,
     ) -> None:
-        self.stored: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
+        self.stored: dict[int, list[WireMissionItem]] = {t: [] for t in STORED_TYPES}
         self._on_changed = on_mission_changed
         self.max_items = max_items
         self.retry_s = retry_s
@@ -231,7 +192,7 @@ class MissionProtocol:
         self.dropped = 0
         self.ignored_items = 0
 
-    def _commit(self, mission_type: int, items: list[MissionItem]) -> None:
+    def _commit(self, mission_type: int, items: list[WireMissionItem]) -> None:
         self.stored[mission_type] = items
         if self._on_changed is not None:
             self._on_changed(mission_type, items)
@@ -240,17 +201,17 @@ class MissionProtocol:
     def on_count(self, peer: Peer, count: int, mission_type: int, now_s: float) -> list[Out]:
         """MISSION_COUNT: start (or restart) an upload; 0 clears."""
         if mission_type not in self.stored:
-            return [OutAck(peer, MissionResult.UNSUPPORTED, mission_type)]
+            return [OutAck(peer, MavMissionResult.UNSUPPORTED, mission_type)]
         if count == 0:
             self.upload = None
             self._commit(mission_type, [])
-            return [OutAck(peer, MissionResult.ACCEPTED, mission_type)]
+            return [OutAck(peer, MavMissionResult.ACCEPTED, mission_type)]
         if count > self.max_items:
-            return [OutAck(peer, MissionResult.NO_SPACE, mission_type)]
+            return [OutAck(peer, MavMissionResult.NO_SPACE, mission_type)]
         self.upload = _Upload(peer, mission_type, count, last_activity_s=now_s)
         return [OutRequest(peer, 0, mission_type)]
 
-    def on_item(self, peer: Peer, item: MissionItem, now_s: float) -> list[Out]:
+    def on_item(self, peer: Peer, item: WireMissionItem, now_s: float) -> list[Out]:
         """MISSION_ITEM_INT (or a converted MISSION_ITEM) during an upload."""
         up = self.upload
         if up is None or up.peer != peer or up.mission_type != item.mission_type:
@@ -264,7 +225,7 @@ class MissionProtocol:
                 return [OutRequest(peer, expected, up.mission_type)]
             return []  # a duplicate of an item already stored
         result = validate_item(item)
-        if result is not MissionResult.ACCEPTED:
+        if result is not MavMissionResult.ACCEPTED:
             self.upload = None
             return [OutAck(peer, result, up.mission_type)]
         up.items.append(item)
@@ -275,7 +236,7 @@ class MissionProtocol:
         self.upload = None
         self.completed += 1
         self._commit(up.mission_type, up.items)
-        return [OutAck(peer, MissionResult.ACCEPTED, up.mission_type)]
+        return [OutAck(peer, MavMissionResult.ACCEPTED, up.mission_type)]
 
     def tick(self, now_s: float) -> list[Out]:
         """Re-request the missing item on timeout; give up after ``max_retries``."""
@@ -285,7 +246,7 @@ class MissionProtocol:
         if up.retries >= self.max_retries:
             self.upload = None
             self.dropped += 1
-            return [OutAck(up.peer, MissionResult.OPERATION_CANCELLED, up.mission_type)]
+            return [OutAck(up.peer, MavMissionResult.OPERATION_CANCELLED, up.mission_type)]
         up.retries += 1
         up.last_activity_s = now_s
         return [OutRequest(up.peer, len(up.items), up.mission_type)]
@@ -294,27 +255,27 @@ class MissionProtocol:
     def on_request_list(self, peer: Peer, mission_type: int) -> list[Out]:
         """MISSION_REQUEST_LIST → MISSION_COUNT."""
         if mission_type not in self.stored:
-            return [OutAck(peer, MissionResult.UNSUPPORTED, mission_type)]
+            return [OutAck(peer, MavMissionResult.UNSUPPORTED, mission_type)]
         return [OutCount(peer, len(self.stored[mission_type]), mission_type)]
 
     def on_request_item(self, peer: Peer, seq: int, mission_type: int) -> list[Out]:
         """MISSION_REQUEST_INT (or MISSION_REQUEST) → the stored item."""
         items = self.stored.get(mission_type)
         if items is None:
-            return [OutAck(peer, MissionResult.UNSUPPORTED, mission_type)]
+            return [OutAck(peer, MavMissionResult.UNSUPPORTED, mission_type)]
         if not 0 <= seq < len(items):
-            return [OutAck(peer, MissionResult.INVALID_SEQUENCE, mission_type)]
+            return [OutAck(peer, MavMissionResult.INVALID_SEQUENCE, mission_type)]
         return [OutItem(peer, items[seq])]
 
     def on_clear_all(self, peer: Peer, mission_type: int) -> list[Out]:
         """MISSION_CLEAR_ALL (type 255 clears all)."""
-        types = list(self.stored) if mission_type == 255 else [mission_type]
+        types = list(self.stored) if mission_type == MavMissionType.ALL else [mission_type]
         if any(t not in self.stored for t in types):
-            return [OutAck(peer, MissionResult.UNSUPPORTED, mission_type)]
+            return [OutAck(peer, MavMissionResult.UNSUPPORTED, mission_type)]
         self.upload = None
         for t in types:
             self._commit(t, [])
-        return [OutAck(peer, MissionResult.ACCEPTED, mission_type)]
+        return [OutAck(peer, MavMissionResult.ACCEPTED, mission_type)]
 
 
 # ====================================================================== execution
@@ -349,7 +310,7 @@ class MissionExecutor:
         self.origin = origin
         self._home = home_ned_m
         self.path_generator = path_generator
-        self.items: list[MissionItem] = []
+        self.items: list[WireMissionItem] = []
         self.current_seq = 0
         self.state = MissionState.NO_MISSION
         self.speed_override_m_s: float | None = None
@@ -368,7 +329,7 @@ class MissionExecutor:
         """A non-empty mission is stored (uploads are validated item by item)."""
         return bool(self.items)
 
-    def load(self, items: list[MissionItem]) -> None:
+    def load(self, items: list[WireMissionItem]) -> None:
         """Replace the mission (after an upload or a clear)."""
         self.items = list(items)
         flagged = [i for i, it in enumerate(self.items) if it.current]
@@ -411,19 +372,19 @@ class MissionExecutor:
         self._reset_task()
 
     # ------------------------------------------------------------------ geometry
-    def item_position_ned(self, item: MissionItem, ctx: NavContext) -> FloatArray:
+    def item_position_ned(self, item: WireMissionItem, ctx: NavContext) -> FloatArray:
         """NED position of a global item; 0/0 lat/lon or NaN alt mean "here"."""
         here = ctx.position_ned_m
-        if item.frame not in GLOBAL_FRAMES or (item.x == 0 and item.y == 0):
+        if item.frame not in MISSION_FRAMES or (item.x == 0 and item.y == 0):
             ned = here.copy()
         else:
             home = self._home()
             home_alt_amsl = self.origin.alt_amsl_m - float(home[2])
-            alt = item.z + home_alt_amsl if item.frame in RELATIVE_FRAMES else item.z
+            alt = item.z + home_alt_amsl if item.frame in RELATIVE_ALT_FRAMES else item.z
             if not math.isfinite(alt):
                 alt = self.origin.alt_amsl_m - float(here[2])
             ned = geodetic_to_ned(self.origin, (item.x * 1e-7, item.y * 1e-7, alt))
-        if item.frame in GLOBAL_FRAMES and not math.isfinite(item.z):
+        if item.frame in MISSION_FRAMES and not math.isfinite(item.z):
             ned[2] = here[2]
         return np.asarray(ned, dtype=np.float64)
 
@@ -476,7 +437,7 @@ class MissionExecutor:
                 # Armed on the ground with a non-takeoff item: PX4 takes off by itself first.
                 if (
                     ctx.landed
-                    and item.command not in (NAV_TAKEOFF,)
+                    and item.command not in (MavCmd.NAV_TAKEOFF,)
                     and not isinstance(self._task, TakeoffTask)
                 ):
                     self._task = self._auto_takeoff(ctx)
@@ -501,7 +462,7 @@ class MissionExecutor:
         home = self._home()
         target_height = ctx.params.real("MIS_TAKEOFF_ALT")
         for it in self.items[self.current_seq :]:
-            if it.command < 100 and it.frame in GLOBAL_FRAMES and it.command != NAV_LAND:
+            if it.command < 100 and it.frame in MISSION_FRAMES and it.command != MavCmd.NAV_LAND:
                 target_height = max(
                     target_height, float(home[2]) - float(self.item_position_ned(it, ctx)[2])
                 )
@@ -516,7 +477,11 @@ class MissionExecutor:
         while True:
             it = self.items[chain[-1]]
             nxt = chain[-1] + 1
-            if it.param1 > 0 or nxt >= len(self.items) or self.items[nxt].command != NAV_WAYPOINT:
+            if (
+                it.param1 > 0
+                or nxt >= len(self.items)
+                or self.items[nxt].command != MavCmd.NAV_WAYPOINT
+            ):
                 return chain
             chain.append(nxt)
 
@@ -531,24 +496,26 @@ class MissionExecutor:
         self._chain = list(seqs)
 
     @staticmethod
-    def _leg_yaw(item: MissionItem, start: FloatArray, end: FloatArray, yaw_now: float) -> float:
-        if item.command == NAV_WAYPOINT and math.isfinite(item.param4):
+    def _leg_yaw(
+        item: WireMissionItem, start: FloatArray, end: FloatArray, yaw_now: float
+    ) -> float:
+        if item.command == MavCmd.NAV_WAYPOINT and math.isfinite(item.param4):
             return math.radians(item.param4)
         d = end[:2] - start[:2]
         if float(np.hypot(d[0], d[1])) > 2.0:
             return math.atan2(float(d[1]), float(d[0]))
         return yaw_now
 
-    def _start_item(self, item: MissionItem, ctx: NavContext) -> bool:
+    def _start_item(self, item: WireMissionItem, ctx: NavContext) -> bool:
         """Create the task of ``item``; False if it completed at once (DO_* items)."""
         self._task_seq = self.current_seq
         self._hold_until_s = None
         cmd = item.command
-        if cmd == NAV_WAYPOINT:
+        if cmd == MavCmd.NAV_WAYPOINT:
             self._fly_to(self._chain_from(self.current_seq), ctx)
-        elif cmd in (NAV_LOITER_TIME, NAV_LOITER_UNLIM):
+        elif cmd in (MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LOITER_UNLIM):
             self._fly_to([self.current_seq], ctx)
-        elif cmd == NAV_TAKEOFF:
+        elif cmd == MavCmd.NAV_TAKEOFF:
             target = self.item_position_ned(item, ctx)
             home = self._home()
             height = max(float(home[2]) - float(target[2]), 0.5)
@@ -558,7 +525,7 @@ class MissionExecutor:
                 self._task = TakeoffTask(ctx, climb_to, ctx.yaw_rad)
             else:
                 self._task = HoldTask(ctx.position_ned_m, ctx.yaw_rad)
-        elif cmd == NAV_LAND:
+        elif cmd == MavCmd.NAV_LAND:
             target = self.item_position_ned(item, ctx)
             target[2] = ctx.position_ned_m[2]
             if float(np.hypot(*(target[:2] - ctx.position_ned_m[:2]))) > 1.0:
@@ -571,16 +538,16 @@ class MissionExecutor:
                 self._task = PathTask(path, ctx.t_s, ctx.yaw_rad)
             else:
                 self._task = LandTask(target, ctx.yaw_rad)
-        elif cmd == NAV_DELAY:
+        elif cmd == MavCmd.NAV_DELAY:
             self._task = HoldTask(HoldTask.stopping_point(ctx), ctx.yaw_rad)
             self._hold_until_s = ctx.t_s + max(
                 0.0, item.param1 if math.isfinite(item.param1) else 0.0
             )
-        elif cmd == NAV_RETURN_TO_LAUNCH:
+        elif cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
             self._rtl = True
             self._advance(ctx)
             return False
-        elif cmd == DO_CHANGE_SPEED:
+        elif cmd == MavCmd.DO_CHANGE_SPEED:
             speed = item.param2
             if math.isfinite(speed) and speed > 0:
                 self.speed_override_m_s = float(speed)
@@ -588,7 +555,7 @@ class MissionExecutor:
                 self.speed_override_m_s = None
             self._advance(ctx, reached=False)
             return False
-        elif cmd == DO_JUMP:
+        elif cmd == MavCmd.DO_JUMP:
             target, repeat = int(item.param1), int(item.param2) if math.isfinite(item.param2) else 0
             done = self._jump_counts.get(self.current_seq, 0)
             if 0 <= target < len(self.items) and (repeat < 0 or done < repeat):
@@ -606,12 +573,16 @@ class MissionExecutor:
             return False
         return True
 
-    def _within(self, item: MissionItem, ctx: NavContext) -> bool:
+    def _within(self, item: WireMissionItem, ctx: NavContext) -> bool:
         target = self.item_position_ned(item, ctx)
         p = ctx.params
         radius = (
             item.param2
-            if (item.command == NAV_WAYPOINT and math.isfinite(item.param2) and item.param2 > 0)
+            if (
+                item.command == MavCmd.NAV_WAYPOINT
+                and math.isfinite(item.param2)
+                and item.param2 > 0
+            )
             else p.real("NAV_ACC_RAD")
         )
         d = target - ctx.position_ned_m
@@ -619,19 +590,19 @@ class MissionExecutor:
             "NAV_MC_ALT_RAD"
         )
 
-    def _check_item(self, item: MissionItem, ctx: NavContext) -> bool:
+    def _check_item(self, item: WireMissionItem, ctx: NavContext) -> bool:
         """Whether the current item finished in this update (then it has been advanced)."""
         task = self._task
         cmd = item.command
         if task is None:
             return False
         task.update(ctx)
-        if cmd == NAV_TAKEOFF:
+        if cmd == MavCmd.NAV_TAKEOFF:
             if task.done or isinstance(task, HoldTask):
                 self._advance(ctx)
                 return True
             return False
-        if cmd == NAV_LAND:
+        if cmd == MavCmd.NAV_LAND:
             if isinstance(task, PathTask) and task.done:
                 self._task = LandTask(task.end_ned_m, ctx.yaw_rad)
                 return False
@@ -639,12 +610,12 @@ class MissionExecutor:
                 self._advance(ctx)
                 return True
             return False
-        if cmd == NAV_DELAY:
+        if cmd == MavCmd.NAV_DELAY:
             if self._hold_until_s is not None and ctx.t_s >= self._hold_until_s:
                 self._advance(ctx)
                 return True
             return False
-        if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM):
+        if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LOITER_UNLIM):
             if self._hold_until_s is not None:
                 if ctx.t_s >= self._hold_until_s:
                     self._advance(ctx)
@@ -667,11 +638,11 @@ class MissionExecutor:
                         self._fly_to(remaining, ctx)
                 return False
             hold = item.param1 if math.isfinite(item.param1) else 0.0
-            if cmd == NAV_LOITER_UNLIM:
+            if cmd == MavCmd.NAV_LOITER_UNLIM:
                 self._task = HoldTask(self.item_position_ned(item, ctx), ctx.yaw_rad)
                 return False
             last_of_chain = not self._chain or self.current_seq == self._chain[-1]
-            if hold > 0.0 or (last_of_chain and cmd != NAV_WAYPOINT):
+            if hold > 0.0 or (last_of_chain and cmd != MavCmd.NAV_WAYPOINT):
                 self._task = HoldTask(
                     self.item_position_ned(item, ctx), getattr(task, "yaw_rad", ctx.yaw_rad)
                 )

@@ -22,7 +22,7 @@ law chases. PX4's position controller uses the setpoint as given, but its attitu
 Omega_d feed-forward to spike; here the continuous reference the sender sampled is
 reconstructed instead, in two parts:
 
-1. this navigator (and the autopilot between navigator ticks, with the same
+1. this navigator (and, between navigator ticks, its :class:`SetpointTrack`, with the same
    :func:`extrapolate_pva`) carries the latest setpoint over its age along its own velocity and
    acceleration, plus, on position axes, the jerk estimated from the last two setpoints'
    accelerations for ``OFFBOARD_JERK_PERIODS`` stream periods (a second-order hold: the
@@ -142,6 +142,59 @@ def extrapolate_setpoint(
         jerk_horizon_s,
     )
     return Setpoint(sp.t_s if t_s is None else t_s, pos, vel, acc, sp.yaw_rad, sp.yaw_rate_rad_s)
+
+
+class SetpointTrack:
+    """The vehicle's setpoint vector between navigator ticks, carried along its feed-forward.
+
+    The vector is ``Vehicle.setpoint_vector``'s 11 entries (p, v, a, yaw, yaw rate). Between
+    navigator updates the physics steps read :meth:`at`: ``p + v tau + a tau^2 / 2``,
+    ``v + a tau`` (:func:`extrapolate_pva`), plus the offboard jerk estimate for its horizon and
+    nothing past the age cap, because a held setpoint makes R_d jump at every update and the
+    differenced Omega_d spike (module docstring). ``vector`` None = motors off.
+    """
+
+    __slots__ = ("_off", "base_t_s", "jerk", "jerk_s", "max_s", "moving", "vector")
+
+    def __init__(
+        self,
+        vector: FloatArray | None,
+        base_t_s: float = 0.0,
+        jerk: FloatArray | None = None,
+        jerk_s: float = 0.0,
+        max_s: float = math.inf,
+    ) -> None:
+        self.vector = vector
+        self.base_t_s = base_t_s
+        self.jerk = np.zeros(3) if jerk is None else jerk
+        self.jerk_s = jerk_s
+        self.max_s = max_s
+        moving = False
+        if vector is not None:
+            v, a = vector[3:6], vector[6:9]
+            moving_axes = np.isfinite(v) & ((v != 0.0) | (np.isfinite(a) & (a != 0.0)))
+            moving = bool(moving_axes.any() or self.jerk.any())
+        self.moving = moving
+        self._off = np.full(11, math.nan)
+
+    @property
+    def motors_on(self) -> bool:
+        """Whether the vehicle is commanded at all (False: idle, motors off)."""
+        return self.vector is not None
+
+    def at(self, t_s: float) -> FloatArray:
+        """The setpoint vector for vehicle time ``t_s`` (NaN everywhere when motors are off)."""
+        vec = self.vector
+        if vec is None:
+            return self._off
+        if not self.moving:
+            return vec
+        sp = vec.copy()
+        tau = min(t_s - self.base_t_s, self.max_s)
+        sp[0:3], sp[3:6], sp[6:9] = extrapolate_pva(
+            sp[0:3], sp[3:6], sp[6:9], self.jerk, tau, self.jerk_s
+        )
+        return sp
 
 
 @dataclass(frozen=True, slots=True)
@@ -340,6 +393,19 @@ class Navigator:
         left = max(0.0, OFFBOARD_EXTRAPOLATION_MAX_S - age)
         jerk_left = max(0.0, self.offboard_jerk_horizon_s - age)
         return self._offboard_jerk, jerk_left, left
+
+    def setpoint_track(self, vector: FloatArray, t_s: float) -> SetpointTrack:
+        """The track the physics follows until the next tick, from this tick's setpoint vector.
+
+        In OFFBOARD it carries the stream's jerk estimate for ``offboard_jerk_horizon_s`` and
+        nothing past the age cap; in the other modes the setpoint's own feed-forward, unbounded
+        (the next tick replaces it).
+        """
+        if self.commander.mode is not FlightMode.OFFBOARD:
+            return SetpointTrack(vector, t_s)
+        jerk, jerk_s, max_s = self.offboard_extrapolation(t_s)
+        jerk = np.where(np.isfinite(vector[6:9]), jerk, 0.0)
+        return SetpointTrack(vector, t_s, jerk, jerk_s, max_s)
 
     def offboard_signal(self, now_s: float) -> bool:
         """PX4's offboard-signal check: the last setpoint is fresher than COM_OF_LOSS_T and

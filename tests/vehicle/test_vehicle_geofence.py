@@ -12,8 +12,8 @@ from matplotlib.path import Path as MplPath
 from vehicle_rig import M
 
 from links.geo import PX4_SITL_HOME, ned_to_geodetic
+from links.vocab import WireMissionItem
 from sim.geofence import Zone, breached, zones_from_items
-from sim.mission_exec import MissionItem
 
 
 @settings(max_examples=200, deadline=None)
@@ -47,9 +47,11 @@ def test_polygon_contains_matches_matplotlib(vertices, points) -> None:
         assert zone.contains(q) == bool(oracle.contains_point(q))
 
 
-def _fence_item(seq: int, cmd: int, p1: float, n: float, e: float) -> MissionItem:
+def _fence_item(seq: int, cmd: int, p1: float, n: float, e: float) -> WireMissionItem:
     lat, lon, _ = (float(x) for x in ned_to_geodetic(PX4_SITL_HOME, (n, e, 0.0)))
-    return MissionItem(seq, 5, cmd, 0, 1, p1, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0.0, 1)
+    return WireMissionItem(
+        seq, 5, cmd, 0, 1, p1, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0.0, 1
+    )
 
 
 def test_zones_from_items_and_breach_rules() -> None:

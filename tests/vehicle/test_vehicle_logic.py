@@ -10,6 +10,7 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from links.messages import FlightMode
+from links.vocab import MavMissionResult, WireMissionItem
 from sim.battery import Battery
 from sim.commander import (
     ARM_CHECKS,
@@ -21,9 +22,7 @@ from sim.commander import (
     Result,
 )
 from sim.mission_exec import (
-    MissionItem,
     MissionProtocol,
-    MissionResult,
     OutAck,
     OutCount,
     OutItem,
@@ -35,8 +34,8 @@ from sim.pathgen import straight_line_path
 GCS = (245, 190)
 
 
-def _item(seq: int, command: int = 16, mission_type: int = 0, frame: int = 6) -> MissionItem:
-    return MissionItem(
+def _item(seq: int, command: int = 16, mission_type: int = 0, frame: int = 6) -> WireMissionItem:
+    return WireMissionItem(
         seq,
         frame,
         command,
@@ -231,7 +230,7 @@ def test_straight_line_path_is_smooth_and_bounded(pts: list, cruise: float) -> N
 
 
 # ---------------------------------------------------------------------------- mission protocol
-def _upload(proto: MissionProtocol, items: list[MissionItem], now: float = 0.0) -> list:
+def _upload(proto: MissionProtocol, items: list[WireMissionItem], now: float = 0.0) -> list:
     out = proto.on_count(GCS, len(items), items[0].mission_type, now)
     log = list(out)
     while out and isinstance(out[-1], OutRequest):
@@ -245,7 +244,7 @@ def test_upload_download_round_trip_keeps_items_bit_for_bit() -> None:
     proto = MissionProtocol(lambda t, items: committed.append((t, items)))
     items = [_item(i) for i in range(5)]
     log = _upload(proto, items)
-    assert isinstance(log[-1], OutAck) and log[-1].result is MissionResult.ACCEPTED
+    assert isinstance(log[-1], OutAck) and log[-1].result is MavMissionResult.ACCEPTED
     assert [o.seq for o in log if isinstance(o, OutRequest)] == [0, 1, 2, 3, 4]
     assert committed == [(0, items)]
     (count,) = proto.on_request_list(GCS, 0)
@@ -255,7 +254,7 @@ def test_upload_download_round_trip_keeps_items_bit_for_bit() -> None:
     got = [b.item for b in back]
     assert [g.x for g in got] == [i.x for i in items]
     assert all(math.isnan(g.param4) for g in got)  # NaN stays NaN
-    assert proto.on_request_item(GCS, 5, 0)[0].result is MissionResult.INVALID_SEQUENCE
+    assert proto.on_request_item(GCS, 5, 0)[0].result is MavMissionResult.INVALID_SEQUENCE
 
 
 def test_duplicates_out_of_sequence_restart_and_timeout() -> None:
@@ -270,30 +269,30 @@ def test_duplicates_out_of_sequence_restart_and_timeout() -> None:
     assert proto.tick(0.3) == []
     outs = [o for t in np.arange(0.7, 3.0, 0.41) for o in proto.tick(float(t))]
     assert outs[:5] == [OutRequest(GCS, 1, 0)] * 5
-    assert isinstance(outs[5], OutAck) and outs[5].result is MissionResult.OPERATION_CANCELLED
+    assert isinstance(outs[5], OutAck) and outs[5].result is MavMissionResult.OPERATION_CANCELLED
     assert proto.upload is None and proto.stored[0] == [] and proto.dropped == 1
     # a repeated COUNT restarts the transfer from item 0
     proto.on_count(GCS, 4, 0, 5.0)
     proto.on_item(GCS, items[0], 5.0)
     assert proto.on_count(GCS, 4, 0, 5.1) == [OutRequest(GCS, 0, 0)]
     log = _upload(proto, items, 6.0)
-    assert log[-1].result is MissionResult.ACCEPTED and proto.stored[0] == items
+    assert log[-1].result is MavMissionResult.ACCEPTED and proto.stored[0] == items
 
 
 def test_fence_rally_clear_and_refusals() -> None:
     proto = MissionProtocol()
     fence = [_item(i, command=5001, mission_type=1, frame=5) for i in range(3)]
-    assert _upload(proto, fence)[-1].result is MissionResult.ACCEPTED
+    assert _upload(proto, fence)[-1].result is MavMissionResult.ACCEPTED
     assert proto.on_request_list(GCS, 1)[0].count == 3
     assert proto.on_request_list(GCS, 2)[0].count == 0
-    assert proto.on_count(GCS, 10_000, 0, 0.0)[0].result is MissionResult.NO_SPACE
-    bad = [MissionItem(0, 1, 16, 1, 1, 0, 0, 0, 0, 0, 0, 5.0)]  # local frame waypoint
-    assert _upload(proto, bad)[-1].result is MissionResult.UNSUPPORTED_FRAME
-    unknown = [MissionItem(0, 6, 99, 1, 1, 0, 0, 0, 0, 1, 1, 5.0)]
-    assert _upload(proto, unknown)[-1].result is MissionResult.UNSUPPORTED
-    assert proto.on_clear_all(GCS, 255)[0].result is MissionResult.ACCEPTED
+    assert proto.on_count(GCS, 10_000, 0, 0.0)[0].result is MavMissionResult.NO_SPACE
+    bad = [WireMissionItem(0, 1, 16, 1, 1, 0, 0, 0, 0, 0, 0, 5.0)]  # local frame waypoint
+    assert _upload(proto, bad)[-1].result is MavMissionResult.UNSUPPORTED_FRAME
+    unknown = [WireMissionItem(0, 6, 99, 1, 1, 0, 0, 0, 0, 1, 1, 5.0)]
+    assert _upload(proto, unknown)[-1].result is MavMissionResult.UNSUPPORTED
+    assert proto.on_clear_all(GCS, 255)[0].result is MavMissionResult.ACCEPTED
     assert proto.stored == {0: [], 1: [], 2: []}
-    assert proto.on_count(GCS, 0, 0, 0.0)[0].result is MissionResult.ACCEPTED
+    assert proto.on_count(GCS, 0, 0, 0.0)[0].result is MavMissionResult.ACCEPTED
 
 
 @settings(max_examples=150, deadline=None)
@@ -310,7 +309,7 @@ def test_mission_upload_over_lossy_channel_is_exact_or_cancelled(
     both ways, on a virtual clock: the vehicle either stores exactly the sent items or keeps its
     old mission; it never stores a partial or reordered one."""
     rnd = np.random.default_rng(seed)
-    committed: list[list[MissionItem]] = []
+    committed: list[list[WireMissionItem]] = []
     proto = MissionProtocol(lambda t, items: committed.append(list(items)))
     old = [_item(0)]
     proto.stored[0] = old
@@ -360,5 +359,5 @@ def test_mission_upload_over_lossy_channel_is_exact_or_cancelled(
         assert c == items  # anything ever committed is the exact mission
     if proto.stored[0] != items:
         assert proto.stored[0] == old
-    if done is MissionResult.ACCEPTED:
+    if done is MavMissionResult.ACCEPTED:
         assert proto.stored[0] == items

@@ -88,7 +88,7 @@ def test_mavsdk_connect_telemetry_arm_takeoff_land(mrig_factory) -> None:
     assert tel.battery().remaining_percent > 90.0
     tel.set_rate_position(10.0)  # SET_MESSAGE_INTERVAL(GLOBAL_POSITION_INT): raises unless ACKed
     link = r.ap.links[0]
-    assert link.interval_s["GLOBAL_POSITION_INT"] == pytest.approx(0.1)
+    assert r.ap.streams.interval_s(link, "GLOBAL_POSITION_INT") == pytest.approx(0.1)
     # Parameters through MAVSDK's param plugin (bytewise INT32, echo check) and the takeoff
     # altitude through the Action API (MIS_TAKEOFF_ALT).
     param = Param(r.system)

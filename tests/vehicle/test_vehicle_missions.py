@@ -24,7 +24,7 @@ def _fly_until_disarmed(rig, sim_budget_s: float) -> dict:
             continue
         kind = m.get_type()
         if kind == "MISSION_ITEM_REACHED":
-            log["reached"].append((m.seq, rig.ap._state.position_ned_m.copy()))
+            log["reached"].append((m.seq, rig.ap.state.position_ned_m.copy()))
         elif kind == "HEARTBEAT":
             log["modes"].append(_mode(m))
             armed = bool(m.base_mode & 128)
@@ -265,4 +265,4 @@ def test_other_airframes_take_off_hover_and_land(rig_factory, airframe: str) -> 
     assert gcs.set_mode(4, 6, armed=True) == 0
     rig.sim_wait(lambda: not rig.ap.commander.armed, 25.0, "land and disarm")
     assert rig.ap.stats()["physics_errors"] == 0
-    assert np.linalg.norm(rig.ap._state.position_ned_m[:2]) < 0.5
+    assert np.linalg.norm(rig.ap.state.position_ned_m[:2]) < 0.5

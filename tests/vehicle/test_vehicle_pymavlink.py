@@ -135,7 +135,7 @@ def test_exactly_one_ack_per_command_and_unknown_unsupported(rig_factory) -> Non
     assert gcs.command(400, 1).result == 0
     assert gcs.command(22, *[math.nan] * 7).result == 0
     rig.sim_wait(
-        lambda: not rig.ap._state.landed and rig.ap._state.position_ned_m[2] < -1.5, 10.0, "climb"
+        lambda: not rig.ap.state.landed and rig.ap.state.position_ned_m[2] < -1.5, 10.0, "climb"
     )
     assert gcs.command(400, 0).result == M.MAV_RESULT_DENIED
     assert gcs.command(400, 0, 21196).result == 0
@@ -417,7 +417,7 @@ def test_mission_flight_reaches_items_in_order_then_rtl(rig_factory) -> None:
         if kind == "LOCAL_POSITION_NED":
             lp = m
         elif kind == "MISSION_ITEM_REACHED":
-            s = rig.ap._state.position_ned_m
+            s = rig.ap.state.position_ned_m
             reached.append((m.seq, (float(s[0]), float(s[1]), float(s[2]))))
         elif kind == "HEARTBEAT":
             modes.append(_mode(m))

@@ -168,7 +168,7 @@ def test_fuzz_100k_frames_into_the_handlers_no_exception_escapes() -> None:
         if i % 2000 == 0:
             for _ in range(10):  # let the vehicle live meanwhile (physics, timers, emitters)
                 ap.step_physics()
-            ap._io_housekeeping()
+            ap.housekeeping()
             while sink.recv(0.0) is not None:
                 pass
     elapsed = time.perf_counter() - t0
@@ -181,7 +181,7 @@ def test_fuzz_100k_frames_into_the_handlers_no_exception_escapes() -> None:
     assert codec_stats["bad_crc"] > 1000 and codec_stats["truncated"] > 1000
     assert s["handled"] > 10_000 and s["other_target"] > 1000
     assert s["physics_errors"] == 0 and s["nav_errors"] == 0, ap.last_handler_error
-    assert np.all(np.isfinite(ap._state.position_ned_m))
+    assert np.all(np.isfinite(ap.state.position_ned_m))
     print(f"fuzz: 100k frames in {elapsed:.1f} s, {codec_stats}")
     # Still a working vehicle afterwards: it streams and answers a real client.
     ap.start()
@@ -215,7 +215,7 @@ def test_hostile_traffic_over_the_socket_while_hovering(rig_factory) -> None:
         "takeoff",
     )
     gcs.collect(0.5)
-    hover = rig.ap._state.position_ned_m.copy()
+    hover = rig.ap.state.position_ned_m.copy()
     # A second sender (another "system") blasts garbage at the vehicle's socket.
     rng = random.Random(5)
     evil = UdpEndpoint.open(f"udpout://127.0.0.1:{rig.link.endpoint.local_address[1]}")
@@ -241,8 +241,8 @@ def test_hostile_traffic_over_the_socket_while_hovering(rig_factory) -> None:
     # a flying, answering vehicle: our command is ACKed and it is finite and airborne or landed.
     ack = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert ack.result == M.MAV_RESULT_ACCEPTED
-    assert np.all(np.isfinite(rig.ap._state.position_ned_m))
-    assert np.linalg.norm(rig.ap._state.position_ned_m[:2] - hover[:2]) < 200.0
+    assert np.all(np.isfinite(rig.ap.state.position_ned_m))
+    assert np.linalg.norm(rig.ap.state.position_ned_m[:2] - hover[:2]) < 200.0
 
 
 @pytest.mark.system
@@ -253,7 +253,7 @@ def test_other_systems_are_ignored_and_hover_is_kept(rig_factory) -> None:
     assert gcs.command(22, *[math.nan] * 7).result == 0
     rig.sim_wait(lambda: rig.ap.commander.mode is HOLD_MODE, 15.0, "takeoff")
     gcs.collect(1.0)
-    before = rig.ap._state.position_ned_m.copy()
+    before = rig.ap.state.position_ned_m.copy()
     for target in ((2, 1), (1, 50), (255, 0)):
         gcs.mav.command_long_send(*target, 400, 0, 0, 21196, 0, 0, 0, 0, 0)  # kill, not for us
         gcs.mav.command_long_send(*target, 21, 0, 0, 0, 0, 0, 0, 0, 0)
@@ -263,7 +263,7 @@ def test_other_systems_are_ignored_and_hover_is_kept(rig_factory) -> None:
     msgs = gcs.collect(1.5)
     assert not [m for m in msgs if m.get_type() == "COMMAND_ACK"]
     assert rig.ap.commander.armed and rig.ap.commander.mode is HOLD_MODE
-    assert np.linalg.norm(rig.ap._state.position_ned_m - before) < 0.5
+    assert np.linalg.norm(rig.ap.state.position_ned_m - before) < 0.5
 
 
 @pytest.mark.system
@@ -294,7 +294,7 @@ def test_client_vanishing_mid_upload_keeps_old_mission_and_flight(rig_factory) -
     assert [a.type for a in acks] == [M.MAV_MISSION_OPERATION_CANCELLED]
     assert rig.ap.mission.upload is None and rig.ap.mission.dropped == 1
     assert len(rig.ap.mission.stored[0]) == 3  # the old mission is kept
-    assert rig.ap.commander.mode is HOLD_MODE and not rig.ap._state.landed
+    assert rig.ap.commander.mode is HOLD_MODE and not rig.ap.state.landed
     assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, 242).result == 0
 
 
