@@ -153,6 +153,17 @@ def test_offboard_loss_holds_then_lands() -> None:
     cmd2.request_mode(FlightMode.POSCTL, lost, 3.0)  # the user takes over: no action later
     cmd2.update(lost, 30.0)
     assert cmd2.mode is FlightMode.POSCTL
+    # Nobody takes over: the RTL action runs after COM_FAIL_ACT_T (the flight test checks that
+    # the vehicle then really returns and lands at home).
+    cmd3 = Commander(p)
+    cmd3.request_arm(Conditions(landed=True), 0.0)
+    cmd3.update(air, 0.5)
+    cmd3.request_mode(FlightMode.OFFBOARD, air, 1.0)
+    cmd3.update(lost, 2.0)
+    cmd3.update(lost, 2.0 + p.real("COM_FAIL_ACT_T") - 0.1)
+    assert cmd3.mode is FlightMode.HOLD
+    cmd3.update(lost, 2.0 + p.real("COM_FAIL_ACT_T") + 0.01)
+    assert cmd3.mode is FlightMode.RTL
 
 
 # ---------------------------------------------------------------------------- params

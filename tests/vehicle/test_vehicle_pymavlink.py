@@ -537,6 +537,54 @@ def test_offboard_setpoint_loss_failsafe_hold_then_land(rig_factory) -> None:
     rig.sim_wait(lambda: not rig.ap.commander.armed, 25.0, "land and disarm after failsafe")
 
 
+def test_offboard_loss_rtl_failsafe_flies_home_and_lands_there(rig_factory) -> None:
+    """COM_OBL_RC_ACT = 3: after the loss hold, RTL really returns: it flies back to home
+    (set at arming, here the origin), lands within NAV_ACC_RAD-like tolerance and disarms."""
+    rig = rig_factory(speed=4.0)
+    gcs = rig.gcs
+    mav = gcs.mav
+    gcs.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", 3, M.MAV_PARAM_TYPE_INT32)
+    gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == "COM_OBL_RC_ACT")
+    gcs.mav.param_set_send(1, 1, b"RTL_RETURN_ALT", 8.0, M.MAV_PARAM_TYPE_REAL32)
+    gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == "RTL_RETURN_ALT")
+    home = rig.ap.state.position_ned_m.copy()
+    far = (18.0, -6.0, -5.0)
+
+    def stream_until(pred, wall_s: float) -> None:
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end and not pred():
+            mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x09F8, *far, 0, 0, 0, 0, 0, 0, 0, 0)
+            gcs.collect(0.02)
+
+    stream_until(lambda: False, 0.3)
+    assert gcs.command(400, 1).result == 0
+    assert gcs.set_mode(*OFFBOARD, armed=True) == 0
+
+    def out_there() -> bool:
+        p = rig.ap.state.position_ned_m
+        return math.hypot(p[0] - far[0], p[1] - far[1]) < 1.0 and abs(p[2] - far[2]) < 1.0
+
+    stream_until(out_there, 40.0)
+    assert out_there(), "offboard flight out did not arrive"
+    # Stop streaming: HOLD, then the RTL action after COM_FAIL_ACT_T.
+    gcs.wait("HEARTBEAT", 5.0, lambda m: _mode(m) == HOLD)
+    gcs.wait("HEARTBEAT", 10.0, lambda m: _mode(m) == (4, 5))  # AUTO.RTL
+    track = []
+    end_wall = time.monotonic() + 120.0
+    while rig.ap.commander.armed and time.monotonic() < end_wall:
+        m = gcs.recv(0.05)
+        if m is not None and m.get_type() == "LOCAL_POSITION_NED":
+            track.append((m.x, m.y, m.z))
+    assert not rig.ap.commander.armed, "RTL did not end with a landing and disarm"
+    track = np.array(track)
+    # It flew back (not landed where it was): the track passes from far out to home...
+    assert np.hypot(track[0, 0] - far[0], track[0, 1] - far[1]) < 3.0
+    # ...and it stands on the ground at home.
+    p = rig.ap.state.position_ned_m
+    assert math.hypot(p[0] - home[0], p[1] - home[1]) < 1.0
+    assert abs(p[2] - home[2]) < 0.2 and rig.ap.state.landed
+
+
 def test_do_reposition_and_change_speed(rig_factory) -> None:
     rig = rig_factory(speed=6.0)
     gcs = rig.gcs
