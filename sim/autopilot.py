@@ -67,7 +67,6 @@ COUNTERS = (
     "other_target",
     "commands",
     "acks",
-    "physics_steps",
     "physics_late_steps",
     "physics_resyncs",
     "physics_errors",
@@ -150,7 +149,7 @@ class Autopilot:
         self._truth_sink = truth_sink
         self.truth_sink_last_error = ""
         self.counters = Counters(COUNTERS)
-        self.last_handler_error = ""
+        self._last_error = ""
         start = tuple(float(v) for v in cfg.start_position_ned_m)
         self.core = FlightCore(
             self.params, self.origin, cfg.system_id, np.array(start), path_generator
@@ -248,6 +247,11 @@ class Autopilot:
         """The open links, in the order they were added."""
         return list(self._links)
 
+    @property
+    def last_handler_error(self) -> str:
+        """The last counted error of the io side and of the physics side (for diagnostics)."""
+        return " | ".join(e for e in (self._last_error, self.runner.last_error) if e)
+
     def step_physics(self) -> None:
         """One physics step (for tests and tools that drive the clock themselves)."""
         self.runner.step()
@@ -298,6 +302,7 @@ class Autopilot:
         out: dict[str, Any] = self.counters.as_dict()
         core = self.core
         out["sim_time_s"] = self.runner.sim_t_s
+        out["physics_steps"] = self.runner.steps
         out["geofence_breaches"] = core.commander.geofence_breaches
         out["mission_uploads"] = self.mission.completed
         out["mission_uploads_dropped"] = self.mission.dropped
@@ -337,7 +342,7 @@ class Autopilot:
                 self.housekeeping()
             except Exception as err:  # counted: heartbeats must not stop because one part failed
                 self.counters.inc("io_errors")
-                self.last_handler_error = f"io: {type(err).__name__}: {err}"
+                self._last_error = f"io: {type(err).__name__}: {err}"
 
     def housekeeping(self) -> None:
         """One io pass besides the inbound messages: timers, events, urgent messages, streams."""
@@ -400,7 +405,7 @@ class Autopilot:
             link.send(msg, addr)
         except Exception as err:  # a message pymavlink cannot pack: counted, never fatal
             self.counters.inc("handler_errors")
-            self.last_handler_error = f"encode {msg.get_type()}: {type(err).__name__}: {err}"
+            self._last_error = f"encode {msg.get_type()}: {type(err).__name__}: {err}"
             return
         if addr is None and msg.get_type() == "HEARTBEAT":
             self.streams.heartbeat_sent(link, time.monotonic())
@@ -440,7 +445,7 @@ class Autopilot:
             self.counters.inc("handled")
         except Exception as err:  # a malformed message must never take the vehicle down
             self.counters.inc("handler_errors")
-            self.last_handler_error = f"{msg.get_type()}: {type(err).__name__}: {err}"
+            self._last_error = f"{msg.get_type()}: {type(err).__name__}: {err}"
         finally:
             # Sent after the lock is released, so a long reply never holds up the physics.
             for lk, out, to in outbox:

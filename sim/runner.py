@@ -156,6 +156,11 @@ class PhysicsRunner:
         self.snap = self.core.snapshot(self.state, self.thrust_max_newton)
         self._ring.append(self.snap)
 
+    @property
+    def steps(self) -> int:
+        """Physics steps run (written by the stepping thread under the lock, read anywhere)."""
+        return self._step_count
+
     def refresh(self) -> None:
         """Rebuild the current snapshot between ticks (a new home, a new mission; lock held)."""
         self.snap = self.core.snapshot(self.state, self.thrust_max_newton)
@@ -193,7 +198,6 @@ class PhysicsRunner:
             except SimError as err:
                 self._failure(err)
             self._step_count += 1
-            self.counters.inc("physics_steps")
             if self._record_truth and self._step_count % self._truth_every == 0:
                 self.state = self.vehicle.state
                 self.truth.append(core.truth_sample(self.state))
