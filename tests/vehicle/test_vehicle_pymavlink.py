@@ -543,8 +543,10 @@ def test_offboard_loss_rtl_failsafe_flies_home_and_lands_there(rig_factory) -> N
     rig = rig_factory(speed=4.0)
     gcs = rig.gcs
     mav = gcs.mav
-    gcs.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", 3, M.MAV_PARAM_TYPE_INT32)
+    rtl = struct.unpack("<f", struct.pack("<i", 3))[0]  # INT32 travels bytewise
+    gcs.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", rtl, M.MAV_PARAM_TYPE_INT32)
     gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == "COM_OBL_RC_ACT")
+    assert rig.ap.params.get("COM_OBL_RC_ACT") == 3
     gcs.mav.param_set_send(1, 1, b"RTL_RETURN_ALT", 8.0, M.MAV_PARAM_TYPE_REAL32)
     gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == "RTL_RETURN_ALT")
     home = rig.ap.state.position_ned_m.copy()
