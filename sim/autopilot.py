@@ -47,7 +47,8 @@ from sim.errors import SimError
 from sim.flight_core import FlightCore
 from sim.link import Address, VehicleLink
 from sim.mailbox import Mailbox
-from sim.mission_exec import MissionProtocol, MissionState
+from sim.mission_exec import MissionState
+from sim.mission_protocol import MissionProtocol
 from sim.mission_service import MissionService, out_message
 from sim.navigator import Navigator
 from sim.offboard import OffboardHandlers

@@ -1,18 +1,10 @@
-"""Missions: storage, the MAVLink mission protocol (vehicle side) and execution (PX4 semantics).
+"""Mission execution with PX4 semantics, on the navigator's clock.
 
-* :class:`WireMissionItem` holds an item exactly as uploaded (MISSION_ITEM_INT fields), so a
-  download returns it bit for bit (NaN stays NaN).
-* :class:`MissionProtocol` is the vehicle side of the MAVLink mission micro-service
-  (https://mavlink.io/en/services/mission.html): upload (COUNT → REQUEST_INT(seq) → ITEM_INT →
-  ... → ACK), download, clear, for mission types 0 (mission), 1 (fence) and 2 (rally). It is
-  pure: handlers return the messages to send (``Out*``), and :meth:`MissionProtocol.tick`
-  re-requests a missing item after ``retry_s`` (5 times, then the transfer is dropped and the
-  stored mission is kept). A repeated COUNT restarts the upload; duplicated items are ignored;
-  items out of sequence are ignored and the expected one is asked for again.
-* :class:`MissionExecutor` flies the stored mission with the flight tasks: takeoff, waypoints
-  (hold time p1, acceptance radius p2 else NAV_ACC_RAD, yaw p4), loiter time / delay, land (then
-  the commander's auto-disarm), RTL, DO_CHANGE_SPEED, DO_JUMP; it takes off by itself when
-  MISSION starts armed on the ground; reports MISSION_ITEM_REACHED on real arrival.
+:class:`MissionExecutor` flies the stored mission (``links.vocab.WireMissionItem`` items, as the
+protocol of ``sim.mission_protocol`` stored them) with the flight tasks: takeoff, waypoints
+(hold time p1, acceptance radius p2 else NAV_ACC_RAD, yaw p4), loiter time / delay, land (then
+the commander's auto-disarm), RTL, DO_CHANGE_SPEED, DO_JUMP; it takes off by itself when
+MISSION starts armed on the ground; reports MISSION_ITEM_REACHED on real arrival.
 """
 
 from __future__ import annotations
@@ -20,21 +12,13 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from links.geo import GeoOrigin, geodetic_to_ned
-from links.vocab import (
-    GLOBAL_FRAMES,
-    RELATIVE_ALT_FRAMES,
-    MavCmd,
-    MavFrame,
-    MavMissionResult,
-    MavMissionType,
-    WireMissionItem,
-)
+from links.vocab import RELATIVE_ALT_FRAMES, MavCmd, WireMissionItem
 from sim.flight_tasks import (
     FlightTask,
     HoldTask,
@@ -45,37 +29,10 @@ from sim.flight_tasks import (
     TakeoffTask,
     make_path,
 )
+from sim.mission_protocol import MISSION_FRAMES
 from sim.pathgen import PathGenerator
 
 FloatArray = NDArray[np.float64]
-
-#: NAV commands the executor flies; other ids below 100 are refused at upload.
-SUPPORTED_NAV = frozenset(
-    {
-        MavCmd.NAV_WAYPOINT,
-        MavCmd.NAV_LOITER_UNLIM,
-        MavCmd.NAV_LOITER_TIME,
-        MavCmd.NAV_RETURN_TO_LAUNCH,
-        MavCmd.NAV_LAND,
-        MavCmd.NAV_TAKEOFF,
-        MavCmd.NAV_DELAY,
-    }
-)
-#: Frames PX4 flies mission positions in (``mavlink_mission.cpp``): the global ones without the
-#: terrain frames, which it refuses (MAV_MISSION_UNSUPPORTED_FRAME).
-MISSION_FRAMES = GLOBAL_FRAMES - {MavFrame.GLOBAL_TERRAIN_ALT, MavFrame.GLOBAL_TERRAIN_ALT_INT}
-#: Mission types the vehicle stores (MAV_MISSION_TYPE_ALL clears them all).
-STORED_TYPES = (MavMissionType.MISSION, MavMissionType.FENCE, MavMissionType.RALLY)
-#: NAV commands whose x/y/z are a position.
-POSITION_NAV = frozenset(
-    {
-        MavCmd.NAV_WAYPOINT,
-        MavCmd.NAV_LOITER_UNLIM,
-        MavCmd.NAV_LOITER_TIME,
-        MavCmd.NAV_TAKEOFF,
-        MavCmd.NAV_LAND,
-    }
-)
 
 
 class MissionState(enum.IntEnum):
@@ -89,196 +46,6 @@ class MissionState(enum.IntEnum):
     COMPLETE = 5
 
 
-Peer = tuple[int, int]
-
-
-@dataclass(frozen=True, slots=True)
-class OutRequest:
-    """Send MISSION_REQUEST_INT(seq) to ``peer``."""
-
-    peer: Peer
-    seq: int
-    mission_type: int
-
-
-@dataclass(frozen=True, slots=True)
-class OutAck:
-    """Send MISSION_ACK(result) to ``peer``."""
-
-    peer: Peer
-    result: MavMissionResult
-    mission_type: int
-
-
-@dataclass(frozen=True, slots=True)
-class OutCount:
-    """Send MISSION_COUNT(count) to ``peer``."""
-
-    peer: Peer
-    count: int
-    mission_type: int
-
-
-@dataclass(frozen=True, slots=True)
-class OutItem:
-    """Send MISSION_ITEM_INT(item) to ``peer``."""
-
-    peer: Peer
-    item: WireMissionItem
-
-
-Out = OutRequest | OutAck | OutCount | OutItem
-
-
-def validate_item(item: WireMissionItem) -> MavMissionResult:
-    """Whether the executor can fly ``item`` (only mission_type 0 items are checked)."""
-    if item.mission_type != MavMissionType.MISSION:
-        return MavMissionResult.ACCEPTED
-    if item.frame in MISSION_FRAMES:
-        if abs(item.x) > 900_000_000:
-            return MavMissionResult.INVALID_PARAM5_X
-        if abs(item.y) > 1_800_000_000:
-            return MavMissionResult.INVALID_PARAM6_Y
-        if math.isfinite(item.z) and abs(item.z) > 20_000.0:
-            return MavMissionResult.INVALID_PARAM7
-    if item.command < 100:  # NAV commands
-        if item.command not in SUPPORTED_NAV:
-            return MavMissionResult.UNSUPPORTED
-        if item.command in POSITION_NAV and item.frame not in MISSION_FRAMES:
-            return MavMissionResult.UNSUPPORTED_FRAME
-    return MavMissionResult.ACCEPTED
-
-
-@dataclass(slots=True)
-class _Upload:
-    peer: Peer
-    mission_type: int
-    count: int
-    items: list[WireMissionItem] = field(default_factory=list)
-    last_activity_s: float = 0.0
-    retries: int = 0
-
-
-class MissionProtocol:
-    """Vehicle side of the mission micro-service, for mission types 0, 1 and 2.
-
-    Parameters
-    ----------
-    on_mission_changed
-        Called with (mission_type, items) after an upload or a clear was committed.
-    max_items
-        Capacity per type; a larger COUNT is answered NO_SPACE.
-    retry_s, max_retries
-        Re-request a missing item after ``retry_s`` (wall clock), at most ``max_retries``
-        times, then drop the transfer.
-    """
-
-    def __init__(
-        self,
-        on_mission_changed: Callable[[int, list[WireMissionItem]], None] | None = None,
-        *,
-        max_items: int = 1000,
-        retry_s: float = 0.4,
-        max_retries: int = 5,
-    ) -> None:
-        self.stored: dict[int, list[WireMissionItem]] = {t: [] for t in STORED_TYPES}
-        self._on_changed = on_mission_changed
-        self.max_items = max_items
-        self.retry_s = retry_s
-        self.max_retries = max_retries
-        self.upload: _Upload | None = None
-        #: Counts: transfers completed, dropped (client vanished), items ignored.
-        self.completed = 0
-        self.dropped = 0
-        self.ignored_items = 0
-
-    def _commit(self, mission_type: int, items: list[WireMissionItem]) -> None:
-        self.stored[mission_type] = items
-        if self._on_changed is not None:
-            self._on_changed(mission_type, items)
-
-    # ------------------------------------------------------------------ upload
-    def on_count(self, peer: Peer, count: int, mission_type: int, now_s: float) -> list[Out]:
-        """MISSION_COUNT: start (or restart) an upload; 0 clears."""
-        if mission_type not in self.stored:
-            return [OutAck(peer, MavMissionResult.UNSUPPORTED, mission_type)]
-        if count == 0:
-            self.upload = None
-            self._commit(mission_type, [])
-            return [OutAck(peer, MavMissionResult.ACCEPTED, mission_type)]
-        if count > self.max_items:
-            return [OutAck(peer, MavMissionResult.NO_SPACE, mission_type)]
-        self.upload = _Upload(peer, mission_type, count, last_activity_s=now_s)
-        return [OutRequest(peer, 0, mission_type)]
-
-    def on_item(self, peer: Peer, item: WireMissionItem, now_s: float) -> list[Out]:
-        """MISSION_ITEM_INT (or a converted MISSION_ITEM) during an upload."""
-        up = self.upload
-        if up is None or up.peer != peer or up.mission_type != item.mission_type:
-            self.ignored_items += 1
-            return []
-        expected = len(up.items)
-        if item.seq != expected:
-            self.ignored_items += 1
-            if item.seq > expected:  # out of sequence: ask again for the one we need
-                up.last_activity_s = now_s
-                return [OutRequest(peer, expected, up.mission_type)]
-            return []  # a duplicate of an item already stored
-        result = validate_item(item)
-        if result is not MavMissionResult.ACCEPTED:
-            self.upload = None
-            return [OutAck(peer, result, up.mission_type)]
-        up.items.append(item)
-        up.last_activity_s = now_s
-        up.retries = 0
-        if len(up.items) < up.count:
-            return [OutRequest(peer, len(up.items), up.mission_type)]
-        self.upload = None
-        self.completed += 1
-        self._commit(up.mission_type, up.items)
-        return [OutAck(peer, MavMissionResult.ACCEPTED, up.mission_type)]
-
-    def tick(self, now_s: float) -> list[Out]:
-        """Re-request the missing item on timeout; give up after ``max_retries``."""
-        up = self.upload
-        if up is None or now_s - up.last_activity_s < self.retry_s:
-            return []
-        if up.retries >= self.max_retries:
-            self.upload = None
-            self.dropped += 1
-            return [OutAck(up.peer, MavMissionResult.OPERATION_CANCELLED, up.mission_type)]
-        up.retries += 1
-        up.last_activity_s = now_s
-        return [OutRequest(up.peer, len(up.items), up.mission_type)]
-
-    # ------------------------------------------------------------------ download, clear
-    def on_request_list(self, peer: Peer, mission_type: int) -> list[Out]:
-        """MISSION_REQUEST_LIST → MISSION_COUNT."""
-        if mission_type not in self.stored:
-            return [OutAck(peer, MavMissionResult.UNSUPPORTED, mission_type)]
-        return [OutCount(peer, len(self.stored[mission_type]), mission_type)]
-
-    def on_request_item(self, peer: Peer, seq: int, mission_type: int) -> list[Out]:
-        """MISSION_REQUEST_INT (or MISSION_REQUEST) → the stored item."""
-        items = self.stored.get(mission_type)
-        if items is None:
-            return [OutAck(peer, MavMissionResult.UNSUPPORTED, mission_type)]
-        if not 0 <= seq < len(items):
-            return [OutAck(peer, MavMissionResult.INVALID_SEQUENCE, mission_type)]
-        return [OutItem(peer, items[seq])]
-
-    def on_clear_all(self, peer: Peer, mission_type: int) -> list[Out]:
-        """MISSION_CLEAR_ALL (type 255 clears all)."""
-        types = list(self.stored) if mission_type == MavMissionType.ALL else [mission_type]
-        if any(t not in self.stored for t in types):
-            return [OutAck(peer, MavMissionResult.UNSUPPORTED, mission_type)]
-        self.upload = None
-        for t in types:
-            self._commit(t, [])
-        return [OutAck(peer, MavMissionResult.ACCEPTED, mission_type)]
-
-
-# ====================================================================== execution
 @dataclass(frozen=True, slots=True)
 class MissionEvents:
     """What one executor update produced."""

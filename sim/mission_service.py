@@ -1,6 +1,6 @@
-"""Mission glue: MAVLink mission messages in, :class:`sim.mission_exec.MissionProtocol` outputs out.
+"""Mission glue: MAVLink mission messages in, ``MissionProtocol`` outputs out on the wire.
 
-The protocol itself is pure (``sim.mission_exec``); this room decodes the inbound messages
+The protocol itself is pure (``sim.mission_protocol``); this room decodes the inbound messages
 (MISSION_COUNT, MISSION_ITEM_INT and the deprecated float MISSION_ITEM through
 ``links.vocab.WireMissionItem``, MISSION_REQUEST_LIST, MISSION_REQUEST(_INT), MISSION_CLEAR_ALL,
 MISSION_SET_CURRENT) and turns each ``Out`` into its wire message: replies go to the sender on its
@@ -17,7 +17,7 @@ from sim.commander import Severity
 from sim.context import Context
 from sim.flight_core import FlightCore
 from sim.mailbox import Mailbox
-from sim.mission_exec import MissionProtocol, Out, OutAck, OutCount, OutItem, OutRequest
+from sim.mission_protocol import MissionProtocol, Out, OutAck, OutCount, OutItem, OutRequest
 from sim.runner import PhysicsRunner
 
 

@@ -21,7 +21,7 @@ from sim.commander import (
     Requirement,
     Result,
 )
-from sim.mission_exec import (
+from sim.mission_protocol import (
     MissionProtocol,
     OutAck,
     OutCount,
