@@ -33,6 +33,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -354,7 +355,7 @@ class Autopilot:
             events = core.commander.events.drain()
             snap = self.runner.snap
         for o in outs:
-            self._broadcast(lambda mav, o=o: out_message(mav, o))
+            self._broadcast(partial(out_message, out=o))
         with self._lock:
             for ev in events:
                 if ev.kind is EventKind.STATUSTEXT:
@@ -375,15 +376,11 @@ class Autopilot:
             urgent = self._urgent.drain()
             texts = core.statustext.drain()
         for seq in reached:
-            self._broadcast(lambda mav, s=seq: mav.mission_item_reached_encode(s))
+            self._broadcast(partial(_item_reached, seq=seq))
         for name in urgent:
-            self._broadcast(lambda mav, n=name: build(n, mav, self.runner.snap))
+            self._broadcast(partial(_named, name=name, snap=self.runner.snap))
         for sev, text in texts:
-            self._broadcast(
-                lambda mav, sv=sev, tx=text: mav.statustext_encode(
-                    sv, tx.encode("ascii", "replace")[:50], 0, 0
-                )
-            )
+            self._broadcast(partial(_statustext, severity=sev, text=text))
         self.streams.run(snap, self.runner.recent(), now_wall, self._send)
         self._drain_truth()
 
@@ -461,3 +458,15 @@ class Autopilot:
         if msg.target_system == 0:
             sysid, compid = ctx.peer
             ctx.reply(ctx.mav.ping_encode(msg.time_usec, msg.seq, sysid, compid))
+
+
+def _item_reached(mav: Any, seq: int) -> Any:
+    return mav.mission_item_reached_encode(seq)
+
+
+def _named(mav: Any, name: str, snap: Snapshot) -> Any:
+    return build(name, mav, snap)
+
+
+def _statustext(mav: Any, severity: int, text: str) -> Any:
+    return mav.statustext_encode(severity, text.encode("ascii", "replace")[:50], 0, 0)

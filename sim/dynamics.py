@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numba import njit
@@ -240,10 +241,10 @@ def step_rigid_body(
         float(mass_kg),
         float(gravity_m_s2),
         J,
-        np.linalg.inv(J),
+        cast(FloatArray, np.linalg.inv(J)),
         float(h_s),
     )
-    Om = np.linalg.solve(J, Pi)
+    Om = cast(FloatArray, np.linalg.solve(J, Pi))
     if iters < 0:
         raise NumericalError(
             f"LGVI Newton solve did not converge (|h Omega| = {h_s * np.linalg.norm(Om):.3g})"

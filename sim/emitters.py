@@ -46,6 +46,18 @@ SENSORS = (
     | M.MAV_SYS_STATUS_PREARM_CHECK
 )
 
+#: PX4's AUTO main mode (4): takeoff, hold, mission, RTL, land, ready.
+AUTO_MODES = frozenset(
+    {
+        FlightMode.READY,
+        FlightMode.TAKEOFF,
+        FlightMode.HOLD,
+        FlightMode.MISSION,
+        FlightMode.RTL,
+        FlightMode.LAND,
+    }
+)
+
 
 def _clamp_int(x: float, lo: int, hi: int) -> int:
     """Round and saturate into a MAVLink integer field (NaN -> 0: never raise in an emitter)."""
@@ -75,11 +87,12 @@ def heartbeat(mav: Any, snap: Snapshot) -> Any:
     if snap.armed:
         base |= M.MAV_MODE_FLAG_SAFETY_ARMED
     mode = snap.mode
-    if mode not in (FlightMode.MANUAL,):
+    auto = mode in AUTO_MODES
+    if mode is not FlightMode.MANUAL:
         base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
-    if mode in (FlightMode.POSCTL, FlightMode.OFFBOARD) or mode.value[0] == 4:
+    if mode in (FlightMode.POSCTL, FlightMode.OFFBOARD) or auto:
         base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
-    if mode.value[0] == 4:
+    if auto:
         base |= M.MAV_MODE_FLAG_AUTO_ENABLED
     status = M.MAV_STATE_ACTIVE if snap.armed else M.MAV_STATE_STANDBY
     if snap.failsafe:

@@ -154,7 +154,7 @@ class LandTask(FlightTask):
     linearly in between (PX4 ``FlightTaskAuto`` landing). After touchdown it idles (None).
     """
 
-    landed_state = LandedState.LANDING
+    landed_state: LandedState | None = LandedState.LANDING
 
     def __init__(self, point_ned_m: FloatArray, yaw_rad: float) -> None:
         self.point_ned_m = np.asarray(point_ned_m, dtype=np.float64).copy()
@@ -198,7 +198,7 @@ class LandTask(FlightTask):
 class TakeoffTask(FlightTask):
     """Climb vertically to an altitude at MPC_TKO_SPEED, then hold there (``done``)."""
 
-    landed_state = LandedState.TAKEOFF
+    landed_state: LandedState | None = LandedState.TAKEOFF
 
     def __init__(self, ctx: NavContext, target_ned_m: FloatArray, yaw_rad: float) -> None:
         start = ctx.position_ned_m.copy()

@@ -323,11 +323,12 @@ class MissionExecutor:
             self._advance(ctx, reached=False)
             return False
         elif cmd == MavCmd.DO_JUMP:
-            target, repeat = int(item.param1), int(item.param2) if math.isfinite(item.param2) else 0
+            jump_to = int(item.param1)
+            repeat = int(item.param2) if math.isfinite(item.param2) else 0
             done = self._jump_counts.get(self.current_seq, 0)
-            if 0 <= target < len(self.items) and (repeat < 0 or done < repeat):
+            if 0 <= jump_to < len(self.items) and (repeat < 0 or done < repeat):
                 self._jump_counts[self.current_seq] = done + 1
-                self.current_seq = target
+                self.current_seq = jump_to
                 self._current_changed = True
                 self._task = None
                 self._task_seq = None

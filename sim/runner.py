@@ -121,9 +121,8 @@ class PhysicsRunner:
         # Compile (or load from numba's cache) the physics kernel before anything is timed.
         warm = factory((0.0, 0.0, -5.0), 0.0)
         warm.step(Setpoint.hold(np.array([0.0, 0.0, -5.0]), 0.0))
-        self.vehicle: Any = None
-        self.thrust_max_newton = DEFAULT_THRUST_MAX_N
-        self._build(start_ned_m, start_yaw_rad)
+        self.vehicle: Any = factory(start_ned_m, start_yaw_rad)
+        self.thrust_max_newton = self._thrust_max(self.vehicle)
         self.dt_s = float(self.vehicle.dt_s)
         self._nav_every = max(1, round(rate_hz / nav_rate_hz))
         self._truth_every = max(1, round(rate_hz / truth_rate_hz))
@@ -141,15 +140,15 @@ class PhysicsRunner:
     # ------------------------------------------------------------------ model
     def _build(self, position_ned_m: Position, yaw_rad: float) -> None:
         self.vehicle = self._factory(position_ned_m, yaw_rad)
-        airframe = getattr(self.vehicle, "airframe", None)
+        self.thrust_max_newton = self._thrust_max(self.vehicle)
+
+    def _thrust_max(self, vehicle: Any) -> float:
+        airframe = getattr(vehicle, "airframe", None)
         if airframe is None:
             # A model that does not describe itself: the throttle in VFR_HUD uses the x500's.
             self.counters.inc("model_without_airframe")
-            self.thrust_max_newton = DEFAULT_THRUST_MAX_N
-        else:
-            self.thrust_max_newton = float(airframe.rotor_thrust_max_newton) * len(
-                airframe.rotor_positions_frd_m
-            )
+            return DEFAULT_THRUST_MAX_N
+        return float(airframe.rotor_thrust_max_newton) * len(airframe.rotor_positions_frd_m)
 
     def publish(self) -> None:
         """Publish a snapshot of now (call with the lock held)."""

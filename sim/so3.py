@@ -22,7 +22,7 @@ FloatArray = NDArray[np.float64]
 # Small dense products. Compiled, numba's ``@`` calls BLAS (gemm/gemv), whose call overhead
 # dominated the step (lgvi_step: 7.9 us with ``@``); explicit loops are several times faster.
 # With NUMBA_DISABLE_JIT=1 (the plain-numpy baseline) they are numpy's own ``@``.
-if _numba_config.DISABLE_JIT:
+if getattr(_numba_config, "DISABLE_JIT", 0):
 
     def mm(A: FloatArray, B: FloatArray) -> FloatArray:
         """Matrix product ``A @ B``."""

@@ -687,7 +687,7 @@ class Vehicle:
         sp[10] = rate
         vals = sp.tolist()  # plain floats: math.* on them is far cheaper than numpy reductions
         if any(math.isinf(x) for x in vals):
-            names = ("position_ned_m",) * 3 + ("velocity_ned_m_s",) * 3
+            names: tuple[str, ...] = ("position_ned_m",) * 3 + ("velocity_ned_m_s",) * 3
             names += ("acceleration_ned_m_s2",) * 3 + ("yaw_rad", "yaw_rate_rad_s")
             which = sorted({n for n, x in zip(names, vals, strict=True) if math.isinf(x)})
             raise SetpointError(

@@ -101,7 +101,7 @@ class ControllerGains:
             p=p,
             kappa=kappa,
             k_p=2.0 * jbar,
-            L_nm=tuple(tuple(float(x) for x in row) for row in L),
+            L_nm=tuple((float(r[0]), float(r[1]), float(r[2])) for r in L),
             eps_s=s0**2,
             eps_psi=float(np.mean(np.diag(L))) * psi0**2,
         )
