@@ -18,6 +18,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
+from links.codec import mavlink
 from links.messages import FlightMode
 from links.vocab import MavResult
 from sim.mailbox import Mailbox
@@ -32,26 +33,26 @@ Result = MavResult
 
 
 class LandedState(enum.IntEnum):
-    """MAV_LANDED_STATE (same numbers as MAVLink)."""
+    """MAV_LANDED_STATE (pymavlink's numbers)."""
 
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
+    UNDEFINED = mavlink.MAV_LANDED_STATE_UNDEFINED
+    ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+    IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
+    TAKEOFF = mavlink.MAV_LANDED_STATE_TAKEOFF
+    LANDING = mavlink.MAV_LANDED_STATE_LANDING
 
 
 class Severity(enum.IntEnum):
-    """MAV_SEVERITY of a STATUSTEXT."""
+    """MAV_SEVERITY of a STATUSTEXT (pymavlink's numbers)."""
 
-    EMERGENCY = 0
-    ALERT = 1
-    CRITICAL = 2
-    ERROR = 3
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
-    DEBUG = 7
+    EMERGENCY = mavlink.MAV_SEVERITY_EMERGENCY
+    ALERT = mavlink.MAV_SEVERITY_ALERT
+    CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
+    ERROR = mavlink.MAV_SEVERITY_ERROR
+    WARNING = mavlink.MAV_SEVERITY_WARNING
+    NOTICE = mavlink.MAV_SEVERITY_NOTICE
+    INFO = mavlink.MAV_SEVERITY_INFO
+    DEBUG = mavlink.MAV_SEVERITY_DEBUG
 
 
 class Requirement(enum.Enum):

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from links.codec import mavlink
 from links.geo import GeoOrigin, geodetic_to_ned
 from links.vocab import RELATIVE_ALT_FRAMES, MavCmd, WireMissionItem
 from sim.flight_tasks import (
@@ -36,14 +37,14 @@ FloatArray = NDArray[np.float64]
 
 
 class MissionState(enum.IntEnum):
-    """MISSION_STATE of MISSION_CURRENT."""
+    """MISSION_STATE of MISSION_CURRENT (pymavlink's numbers)."""
 
-    UNKNOWN = 0
-    NO_MISSION = 1
-    NOT_STARTED = 2
-    ACTIVE = 3
-    PAUSED = 4
-    COMPLETE = 5
+    UNKNOWN = mavlink.MISSION_STATE_UNKNOWN
+    NO_MISSION = mavlink.MISSION_STATE_NO_MISSION
+    NOT_STARTED = mavlink.MISSION_STATE_NOT_STARTED
+    ACTIVE = mavlink.MISSION_STATE_ACTIVE
+    PAUSED = mavlink.MISSION_STATE_PAUSED
+    COMPLETE = mavlink.MISSION_STATE_COMPLETE
 
 
 @dataclass(frozen=True, slots=True)
