@@ -10,6 +10,7 @@ API (stable)::
     codec = MavlinkCodec(system_id=245, component_id=190)      # ground side
     frame = codec.encode(codec.mav.heartbeat_encode(6, 8, 0, 0, 4))   # bytes for one datagram
     for msg in codec.decode(datagram):      # never raises; rejected frames are counted
+    codec.decode_stream(chunk)              # the same for a byte stream cut anywhere (serial)
         msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), msg.to_dict()
     codec.stats.as_dict()                   # counts of accepted and rejected frames, by reason
     mavlink.MAV_CMD_NAV_TAKEOFF             # the dialect module (constants, enums)
@@ -51,6 +52,15 @@ __all__ = [
 _SIGNING_EPOCH_UNIX_S = 1420070400.0
 _V2_MARKER = mavlink.PROTOCOL_MARKER_V2
 _V1_MARKER = mavlink.PROTOCOL_MARKER_V1
+
+
+def _impossible_v2_header(data: bytes, start: int) -> bool:
+    """A v2 start marker whose incompat_flags has a bit other than "signed": not a frame."""
+    return (
+        len(data) > start + 2
+        and data[start] == _V2_MARKER
+        and (data[start + 2] & ~mavlink.MAVLINK_IFLAG_SIGNED) != 0
+    )
 
 
 class SigningKeyError(LinkError):
@@ -214,6 +224,8 @@ class MavlinkCodec:
             self._rx.signing.secret_key = bytes(signing_key)
             self._rx.signing.link_id = link_id
             self._rx.signing.timestamp = signing_timestamp_now()
+        #: Bytes of an incomplete frame at the end of the last :meth:`decode_stream` chunk.
+        self._stream_tail = b""
 
     # ------------------------------------------------------------------ encoding
     def encode(self, msg: Any) -> bytes:
@@ -240,24 +252,53 @@ class MavlinkCodec:
         """
         self.stats.datagrams += 1
         try:
-            return self._decode(bytes(datagram))
+            out, _tail = self._decode(bytes(datagram), stream=False)
         except Exception:  # the parser must never take the link down
             self.stats.other_errors += 1
             return []
+        return out
 
-    def _decode(self, data: bytes) -> list[Any]:
+    def decode_stream(self, chunk: bytes | bytearray | memoryview) -> list[Any]:
+        """Decode a byte stream (a serial port) cut anywhere: the frames completed so far.
+
+        The bytes of a frame not yet complete are kept for the next call. A start marker
+        (0xFD/0xFE) inside noise announces a "frame" that then fails its CRC: the parser
+        resumes one byte after that marker, so the real frames it overlapped are still found
+        (the cost is latency: up to one announced length, <= 280 bytes, before it is decided).
+        Never raises; rejections are counted as in :meth:`decode`.
+        """
+        data = self._stream_tail + bytes(chunk)
+        try:
+            out, self._stream_tail = self._decode(data, stream=True)
+        except Exception:  # the parser must never take the link down
+            self.stats.other_errors += 1
+            self._stream_tail = b""
+            return []
+        return out
+
+    def _decode(self, data: bytes, *, stream: bool) -> tuple[list[Any], bytes]:
         rx = self._rx
-        rx.buf = bytearray(data)
+        buf = rx.buf = bytearray(data)
         rx.buf_index = 0
         rx.expected_length = mavlink.HEADER_LEN_V1 + 2
         rx.have_prefix_error = False
         out: list[Any] = []
+        tail = b""
         while rx.buf_len() > 0:
             start = rx.buf_index
             m = rx.parse_char(b"")
             if m is None:
                 # Not enough bytes left for the frame the header announces.
-                self.stats.truncated += 1
+                if stream and _impossible_v2_header(data, start):
+                    # Decided now rather than after up to 280 more bytes: no such frame exists.
+                    self.stats.bad_length += 1
+                    rx.buf_index = start + 1
+                    rx.expected_length = mavlink.HEADER_LEN_V1 + 2
+                    continue
+                if stream:
+                    tail = data[start:]
+                else:
+                    self.stats.truncated += 1
                 break
             kind = m.get_type()
             if kind == "BAD_DATA":
@@ -271,7 +312,8 @@ class MavlinkCodec:
                 self._count_bad(reason, data, start)
                 # Re-synchronise: the "frame" may have been a stray marker byte inside garbage or
                 # a corrupted frame; restart one byte after its start so a valid frame within it
-                # is still found.
+                # is still found. (pymavlink drops its buffer when a frame ends at its end.)
+                rx.buf = buf
                 rx.buf_index = start + 1
                 rx.expected_length = mavlink.HEADER_LEN_V1 + 2
                 continue
@@ -279,6 +321,7 @@ class MavlinkCodec:
                 # Its CRC cannot be checked without the message's CRC_EXTRA: it may be garbage
                 # that happens to hold a marker, so re-synchronise as after a bad frame.
                 self.stats.unknown_id += 1
+                rx.buf = buf
                 rx.buf_index = start + 1
                 rx.expected_length = mavlink.HEADER_LEN_V1 + 2
                 continue
@@ -286,7 +329,7 @@ class MavlinkCodec:
             out.append(m)
         rx.buf = bytearray()
         rx.buf_index = 0
-        return out
+        return out, tail
 
     def _count_bad(self, reason: str, data: bytes, start: int) -> None:
         if "CRC" in reason:

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from links.errors import AddressError, LogFormatError
 from links.messages import FlightMode
 from links.tlog import read_tlog
+from links.url import parse_destination
 
 __all__ = [
     "LogMessage",
@@ -51,7 +52,6 @@ __all__ = [
     "Summary",
     "align_to_plan",
     "open_log",
-    "parse_udp_target",
     "planned_path_from_plan_json",
     "planned_trajectory_from_plan_json",
     "restream",
@@ -884,22 +884,6 @@ def write_plots(
 # --- re-streaming ------------------------------------------------------------------------------
 
 
-def parse_udp_target(address: str) -> tuple[str, int]:
-    """``HOST:PORT``, ``udp:HOST:PORT``, ``udp://HOST:PORT`` or ``udpout://HOST:PORT``."""
-    a = address.strip()
-    for prefix in ("udpout://", "udp://", "udpout:", "udp:"):
-        if a.startswith(prefix):
-            a = a[len(prefix) :]
-            break
-    host, sep, port_s = a.rpartition(":")
-    if not sep or not port_s.isdigit() or not (0 < int(port_s) < 65536):
-        raise AddressError(
-            f"bad UDP address {address!r}: use HOST:PORT, e.g. 127.0.0.1:14550 "
-            "(QGroundControl listens there)"
-        )
-    return host or "127.0.0.1", int(port_s)
-
-
 @dataclass(frozen=True, slots=True)
 class RestreamStats:
     """What a re-stream sent: frames, bytes, the log time span covered and the wall time."""
@@ -938,7 +922,7 @@ def restream(
     """
     if speed is not None and not (speed > 0 and math.isfinite(speed)):
         raise AddressError(f"--speed must be a positive number or 'max', got {speed}")
-    host, port = parse_udp_target(address)
+    host, port = parse_destination(address)
     frames = mavlink_frames(log, start_s, end_s)
     if not frames:
         raise LogFormatError(

@@ -1,4 +1,4 @@
-"""One bound UDP socket per MAVLink link, addressed the way MAVSDK spells connection URLs.
+"""The endpoint of a MAVLink link: one bound UDP socket, or a serial port; opened from a URL.
 
 Both ends use it: the vehicle (``sim.autopilot``) and the ground side (``mission.fly``). MAVLink
 over UDP needs ONE socket that both sends and receives, because a peer learns where to answer
@@ -10,6 +10,9 @@ URLs (MAVSDK v2+ spelling, ``cpp/src/mavsdk/core/cli_arg.cpp``)::
     udpout://HOST:PORT   bind an ephemeral port (or ``bind=``); send to HOST:PORT from the start,
                          and also answer any other peer that talks to this socket
     HOST:PORT            the same as udpout:// (the vehicle's ``--udp`` / ``--gcs`` form)
+    serial:///dev/ttyUSB0:57600   a serial port (``links.serial_port``, pyserial)
+
+The one URL parser is ``links.url.parse_url``; :func:`open_endpoint` opens any of them.
 
 API (stable)::
 
@@ -17,6 +20,8 @@ API (stable)::
     got = ep.recv(timeout_s=1.0)                        # (bytes, (host, port)) or None
     ep.send(frame)                                      # to every current peer; returns count
     ep.send_to(frame, addr); ep.peers(); ep.local_address; ep.close()  (or use ``with``)
+    msgs = ep.decode(codec, got[0])                     # pymavlink messages (links.codec)
+    ep = open_endpoint("serial:///dev/ttyUSB0:57600")  # the same interface over a serial port
 
 Learned peers are forgotten after ``peer_timeout_s`` (10 s, as MAVSDK does) without traffic from
 them; the fixed remote of ``udpout`` is never forgotten. Sends never block: a full socket buffer
@@ -30,63 +35,81 @@ import select
 import socket
 import threading
 import time
-from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 
 from links.errors import AddressError
+from links.url import DEFAULT_BAUD, LinkUrl, parse_url
 
-__all__ = ["Address", "UdpEndpoint", "UdpUrl", "parse_url"]
+if TYPE_CHECKING:
+    from links.codec import MavlinkCodec
+
+__all__ = ["Address", "Endpoint", "UdpEndpoint", "UdpUrl", "open_endpoint", "parse_url"]
 
 Address = tuple[str, int]
 _MAX_DATAGRAM = 65535
 
 
-@dataclass(frozen=True, slots=True)
-class UdpUrl:
-    """A parsed connection URL: ``mode`` is "udpin" (bind here) or "udpout" (send there)."""
+#: The parsed URL type (kept under its first name; the one parser lives in ``links.url``).
+UdpUrl = LinkUrl
 
-    mode: Literal["udpin", "udpout"]
-    host: str
-    port: int
+
+@runtime_checkable
+class Endpoint(Protocol):
+    """What both ends of a link need of a transport: UDP (:class:`UdpEndpoint`) or a serial
+    port (``links.serial_port.SerialEndpoint``). Open one with :func:`open_endpoint`.
+
+    ``recv`` returns raw bytes (a datagram, or a chunk of a byte stream); ``decode`` turns
+    them into pymavlink messages with the link's codec in the way the transport needs (one
+    datagram at a time, or a stream cut anywhere), so callers never frame bytes themselves.
+    """
+
+    description: str
+    sent: int
+    send_errors: int
+    received: int
 
     @property
-    def address(self) -> Address:
-        """``(host, port)`` as the socket module takes it."""
-        return (self.host, self.port)
+    def local_address(self) -> Address: ...
+
+    @property
+    def remote(self) -> Address | None: ...
+
+    def peers(self) -> list[Address]: ...
+
+    def fileno(self) -> int: ...
+
+    def send(self, data: bytes) -> int: ...
+
+    def send_to(self, data: bytes, addr: Address) -> bool: ...
+
+    def recv(self, timeout_s: float = 0.0) -> tuple[bytes, Address] | None: ...
+
+    def decode(self, codec: MavlinkCodec, data: bytes) -> list[Any]: ...
+
+    def close(self) -> None: ...
 
 
-def parse_url(url: str) -> UdpUrl:
-    """Parse ``udpin://host:port``, ``udpout://host:port`` or ``host:port``.
+def open_endpoint(
+    url: str,
+    *,
+    bind: str | None = None,
+    bare: Literal["udpin", "udpout"] = "udpout",
+    default_baud: int = DEFAULT_BAUD,
+    peer_timeout_s: float = 10.0,
+) -> Endpoint:
+    """Open the endpoint any connection URL names: UDP (udpin/udpout/udp/HOST:PORT) or serial.
 
     Raises
     ------
     AddressError
-        For any other scheme, a missing or non-numeric port, or a port outside 0..65535.
+        Malformed URL, an address that cannot be bound, or a serial port that cannot be opened.
     """
-    text = url.strip()
-    mode: Literal["udpin", "udpout"] = "udpout"
-    if "://" in text:
-        scheme, _, rest = text.partition("://")
-        scheme = scheme.lower()
-        if scheme == "udpin":
-            mode = "udpin"
-        elif scheme == "udpout":
-            mode = "udpout"
-        else:
-            raise AddressError(
-                f"unsupported connection URL {url!r}: use udpin://HOST:PORT, udpout://HOST:PORT "
-                "or HOST:PORT"
-            )
-        text = rest
-    host, sep, port_text = text.rpartition(":")
-    if not sep or not host or not port_text.isdigit():
-        raise AddressError(f"bad address {url!r}: expected HOST:PORT, e.g. 127.0.0.1:14540")
-    port = int(port_text)
-    if not 0 <= port <= 65535:
-        raise AddressError(f"bad port in {url!r}: must be within 0..65535")
-    if mode == "udpout" and port == 0:
-        raise AddressError(f"bad address {url!r}: a destination needs a non-zero port")
-    return UdpUrl(mode, host, port)
+    parsed = parse_url(url, bare=bare, default_baud=default_baud)
+    if parsed.is_serial:
+        from links.serial_port import SerialEndpoint
+
+        return SerialEndpoint(parsed.device, parsed.baud)
+    return UdpEndpoint.open(str(parsed), bind=bind, peer_timeout_s=peer_timeout_s)
 
 
 class UdpEndpoint:
@@ -110,6 +133,9 @@ class UdpEndpoint:
         self._closed = False
         host, port = sock.getsockname()[:2]
         self._local: Address = (str(host), int(port))
+        where = remote if remote is not None else self._local
+        #: Where this endpoint talks, for messages ("HOST:PORT": the remote, else the bound one).
+        self.description = f"{where[0]}:{where[1]}"
         #: Datagrams sent, datagrams that could not be sent, datagrams received.
         self.sent = 0
         self.send_errors = 0
@@ -132,6 +158,8 @@ class UdpEndpoint:
             Malformed URL, or the address cannot be bound (in use, not local).
         """
         parsed = parse_url(url)
+        if parsed.is_serial:
+            raise AddressError(f"{url!r} is a serial port, not UDP: open it with open_endpoint")
         if parsed.mode == "udpin":
             local = parsed.address
             remote: Address | None = None
@@ -227,6 +255,10 @@ class UdpEndpoint:
         if not ready:
             return None
         return self._recv_nowait()
+
+    def decode(self, codec: MavlinkCodec, data: bytes) -> list[Any]:
+        """The messages in one received datagram (whole frames, each parsed on its own)."""
+        return codec.decode(data)
 
     def _recv_nowait(self) -> tuple[bytes, Address] | None:
         try:

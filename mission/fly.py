@@ -53,7 +53,7 @@ from links.codec import MavlinkCodec, mavlink
 from links.geo import GeoOrigin, geodetic_to_ned, ned_to_geodetic
 from links.log import McapLogger
 from links.messages import FlightMode
-from links.transport import UdpEndpoint
+from links.transport import Endpoint, open_endpoint
 from mission.errors import FlightError, InputError
 from mission.types import Trajectory
 
@@ -65,8 +65,6 @@ __all__ = [
     "FlightOptions",
     "FlightPlan",
     "FlightSummary",
-    "MavlinkFramer",
-    "SerialEndpoint",
     "SetpointStreamer",
     "VehicleLink",
     "fly",
@@ -275,7 +273,7 @@ class VehicleLink:
 
     def __init__(
         self,
-        endpoint: UdpEndpoint,
+        endpoint: Endpoint,
         logger: McapLogger | None,
         *,
         clock_rate: float = 1.0,
@@ -431,7 +429,7 @@ class VehicleLink:
                 continue
             data, _addr = got
             mono_ns = time.monotonic_ns()
-            for msg in self.codec.decode(data):
+            for msg in self.endpoint.decode(self.codec, data):
                 self._handle(msg, mono_ns)
 
     def _handle(self, msg: Any, mono_ns: int) -> None:
@@ -516,7 +514,7 @@ class VehicleLink:
     def _hb_loop(self) -> None:
         while not self._stop.wait(1.0):
             # udpout (the ground speaks first, PX4 SITL's 14580): heartbeats before any answer.
-            if self.target is not None or getattr(self.endpoint, "remote", None) is not None:
+            if self.target is not None or self.endpoint.remote is not None:
                 self.send(
                     self.codec.mav.heartbeat_encode(
                         mavlink.MAV_TYPE_GCS,
@@ -542,146 +540,6 @@ class VehicleLink:
         """STATUSTEXT lines received since ``since_mono`` (time.monotonic())."""
         with self.lock:
             return [t for m, _s, t in self.tel.statustext if m >= since_mono]
-
-
-# ---------------------------------------------------------------------------------------------
-# Serial radios
-# ---------------------------------------------------------------------------------------------
-
-_BAUDS = {
-    9600: "B9600", 19200: "B19200", 38400: "B38400", 57600: "B57600", 115200: "B115200",
-    230400: "B230400", 460800: "B460800", 500000: "B500000", 921600: "B921600",
-    1000000: "B1000000", 1500000: "B1500000", 2000000: "B2000000",
-}  # fmt: skip
-
-
-class MavlinkFramer:
-    """Cuts a MAVLink byte stream (a serial link) into whole frames for the codec.
-
-    A datagram carries whole frames; a serial read does not. Frames are delimited from the
-    header (v2: 0xFD, len, incompat flags: 12 + len bytes, + 13 when signed; v1: 0xFE, len:
-    8 + len); garbage before a start marker is dropped. The codec checks each frame's CRC, so a
-    marker that was really payload costs one rejected frame, after which the search resumes
-    one byte later.
-    """
-
-    def __init__(self) -> None:
-        self._buf = bytearray()
-
-    def feed(self, data: bytes) -> list[bytes]:
-        """Add bytes; return the complete frames now available (in order)."""
-        buf = self._buf
-        buf += data
-        out = []
-        while True:
-            i = next((k for k, b in enumerate(buf) if b in (0xFD, 0xFE)), -1)
-            if i < 0:
-                buf.clear()
-                break
-            if i:
-                del buf[:i]
-            if len(buf) < 3:
-                break
-            if buf[0] == 0xFD:
-                size = 12 + buf[1] + (13 if buf[2] & 0x01 else 0)
-            else:
-                size = 8 + buf[1]
-            if len(buf) < size:
-                break
-            out.append(bytes(buf[:size]))
-            del buf[:size]
-        return out
-
-
-class SerialEndpoint:
-    """A serial port (a telemetry radio, a USB link) with the UdpEndpoint interface ``fly`` uses.
-
-    Raw 8N1 through the standard library (``termios``), no pyserial needed. Received bytes are
-    re-framed with :class:`MavlinkFramer`, so ``recv`` returns whole frames like a datagram.
-    """
-
-    def __init__(self, device: str, baud: int = 57600) -> None:
-        import os
-        import termios
-
-        if baud not in _BAUDS or not hasattr(termios, _BAUDS[baud]):
-            raise InputError(f"unsupported baud rate {baud}; use one of {sorted(_BAUDS)}")
-        try:
-            fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        except OSError as err:
-            raise FlightError(f"cannot open serial device {device}: {err.strerror}") from None
-        try:
-            attrs = termios.tcgetattr(fd)
-            speed = getattr(termios, _BAUDS[baud])
-            attrs[0] = 0  # iflag: no translation, no flow control
-            attrs[1] = 0  # oflag: raw
-            attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL
-            attrs[3] = 0  # lflag: no echo, no canonical mode, no signals
-            attrs[4] = attrs[5] = speed
-            attrs[6][termios.VMIN] = 0
-            attrs[6][termios.VTIME] = 0
-            termios.tcsetattr(fd, termios.TCSANOW, attrs)
-        except termios.error as err:
-            os.close(fd)
-            raise FlightError(f"{device} is not a serial port: {err}") from None
-        self._fd = fd
-        self.device = device
-        self.baud = baud
-        self._framer = MavlinkFramer()
-        self._ready: collections.deque[bytes] = collections.deque()
-        self._wlock = threading.Lock()
-        self.description = f"serial {device} at {baud} baud"
-        self.local_address = (device, baud)
-        self.remote = None
-
-    def send(self, data: bytes) -> int:
-        """Write one frame (blocking until the kernel took it all)."""
-        import os
-
-        view = memoryview(data)
-        with self._wlock:
-            while view:
-                try:
-                    n = os.write(self._fd, view)
-                except BlockingIOError:
-                    time.sleep(0.001)  # the device's output buffer is full
-                    continue
-                except OSError:
-                    return 0
-                view = view[n:]
-        return 1
-
-    def recv(self, timeout_s: float = 0.0) -> tuple[bytes, tuple[str, int]] | None:
-        """One whole MAVLink frame, or None after ``timeout_s``."""
-        import os
-        import select
-
-        deadline = time.monotonic() + timeout_s
-        while not self._ready:
-            left = deadline - time.monotonic()
-            try:
-                ready, _, _ = select.select([self._fd], [], [], max(0.0, left))
-            except (OSError, ValueError):
-                return None
-            if ready:
-                try:
-                    data = os.read(self._fd, 4096)
-                except (BlockingIOError, InterruptedError):
-                    data = b""
-                except OSError:
-                    return None
-                self._ready.extend(self._framer.feed(data))
-            elif left <= 0:
-                return None
-        return self._ready.popleft(), self.local_address
-
-    def close(self) -> None:
-        """Close the device (idempotent)."""
-        import os
-
-        with contextlib.suppress(OSError):
-            os.close(self._fd)
-        self._fd = -1
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1015,10 +873,7 @@ class _Session:
             # A vehicle is talking but every frame fails the signature check: say so after 3 s.
             signing_mismatch = rejected_since is not None and time.monotonic() - rejected_since > 3
             if time.monotonic() > deadline or signing_mismatch:
-                host, port = link.endpoint.local_address
-                remote = link.endpoint.remote
-                where = f"{host}:{port}" if remote is None else f"{remote[0]}:{remote[1]}"
-                where = getattr(link.endpoint, "description", None) or where
+                where = link.endpoint.description
                 st = link.codec.stats
                 if st.bad_signature or st.unsigned_rejected:
                     raise FlightError(
@@ -1611,7 +1466,7 @@ def fly(
     log_path: str | Path,
     options: FlightOptions | None = None,
     *,
-    endpoint: UdpEndpoint | None = None,
+    endpoint: Endpoint | None = None,
     vehicle_description: str = "",
     on_summary: Callable[[FlightSummary], None] | None = None,
     watchdog: Callable[[], None] | None = None,
@@ -1633,7 +1488,7 @@ def fly(
     traj = plan.trajectory
     if traj.t_s.size < 2:
         raise InputError("the plan's trajectory has fewer than 2 samples; re-run uavmission plan")
-    ep = endpoint if endpoint is not None else UdpEndpoint.open(url)
+    ep = endpoint if endpoint is not None else open_endpoint(url)
     logger = McapLogger(
         log_path,
         "ground",

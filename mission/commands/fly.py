@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-import re
 import signal
 import subprocess
 import sys
@@ -30,6 +29,7 @@ from typing import Annotated, Any
 
 import typer
 
+from links.url import looks_like_url
 from mission.errors import FlightError, InputError
 
 __all__ = ["default_plan", "register"]
@@ -251,7 +251,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fly a plan over MAVLink (offboard setpoints or a mission), logging to MCAP."""
         from links.codec import load_signing_key
-        from links.transport import UdpEndpoint
+        from links.transport import UdpEndpoint, open_endpoint
+        from links.url import parse_url
         from mission.fly import FlightOptions, fly
 
         if mode not in ("offboard", "mission"):
@@ -319,8 +320,11 @@ def register(app: typer.Typer) -> None:
             _note(f"started the built-in vehicle (pid {vehicle.proc.pid}, speed {speed:g})")
         else:
             assert addr is not None
-            url = addr if "://" in addr else f"udpin://{addr}"
-            endpoint = UdpEndpoint.open(url)
+            parsed = parse_url(addr, bare="udpin")
+            if parsed.is_serial:
+                raise InputError(f"{addr} is a serial port: fly over it with --serial DEVICE")
+            url = str(parsed)
+            endpoint = open_endpoint(url)
             desc = url
         _note(f"flying {plan} ({mode}) via {url}; log {log_path}")
         try:
@@ -349,15 +353,12 @@ def register(app: typer.Typer) -> None:
         del summary
 
 
-_ADDRESS = re.compile(r"^(udpin://|udpout://|udp://)?[\w.\-]+:\w+$")
-
-
 def _split_targets(targets: list[str]) -> tuple[Path | None, str | None]:
     """The positional words: at most one plan file and one vehicle address, in any order."""
     plan: Path | None = None
     addr: str | None = None
     for word in targets:
-        if "://" in word or (_ADDRESS.match(word) and not word.endswith(".json")):
+        if looks_like_url(word):
             if addr is not None:
                 raise InputError(f"two vehicle addresses given ({addr}, {word}); give one")
             addr = word
@@ -422,9 +423,10 @@ def _fly_serial(
     dev: str, baud: int, plan: Any, log_path: Path, opts: Any, summary_json: Path | None = None
 ) -> None:
     """The same session over a serial port (a telemetry radio or a USB link)."""
-    from mission.fly import SerialEndpoint, fly
+    from links.transport import open_endpoint
+    from mission.fly import fly
 
-    endpoint = SerialEndpoint(dev, baud)
+    endpoint = open_endpoint(f"serial://{dev}:{baud}")
     _note(f"flying over serial {dev} at {baud} baud; log {log_path}")
     fly(
         f"serial:{dev}",

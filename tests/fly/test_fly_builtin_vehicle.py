@@ -383,14 +383,17 @@ def test_newcomers_first_command_plans_and_flies_the_default_scenario(tmp_path: 
 def test_serial_link_flight_through_a_pty_bridge(tmp_path: Path, plan_path: Path) -> None:
     """``--serial``: the session over a pseudo-terminal, bridged byte-wise to the vehicle's UDP.
 
-    The pty merges and splits frames as a radio's serial port does; the framer must cope.
+    The pty merges and splits frames as a radio's serial port does; the endpoint's stream
+    decoding (pymavlink's parser) must cope.
     """
     import os
 
+    from links.codec import MavlinkCodec
+    from links.transport import open_endpoint
     from mission.commands.fly import _load_plan
-    from mission.fly import FlightOptions, MavlinkFramer, SerialEndpoint, fly
+    from mission.fly import FlightOptions, fly
 
-    framer = MavlinkFramer()
+    bridge = MavlinkCodec(0, 0)  # only re-frames the ground's bytes for the UDP side
     ep, vehicle = _builtin(tmp_path, plan_path, 3.0, "serial")
     master, slave = os.openpty()
     stop = threading.Event()
@@ -413,15 +416,15 @@ def test_serial_link_flight_through_a_pty_bridge(tmp_path: Path, plan_path: Path
             r, _, _ = select.select([master], [], [], 0.1)
             if r and peer:
                 # The UDP side wants whole frames per datagram (as MAVProxy re-frames).
-                for frame in framer.feed(os.read(master, 4096)):
-                    ep.send_to(frame, peer[0])
+                for msg in bridge.decode_stream(os.read(master, 4096)):
+                    ep.send_to(bytes(msg.get_msgbuf()), peer[0])
 
     threads = [
         threading.Thread(target=f, daemon=True) for f in (vehicle_to_serial, serial_to_vehicle)
     ]
     for t in threads:
         t.start()
-    serial = SerialEndpoint(os.ttyname(slave), 115200)
+    serial = open_endpoint(f"serial://{os.ttyname(slave)}:115200")
     try:
         summary = fly(
             "serial",

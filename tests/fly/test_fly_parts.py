@@ -173,37 +173,3 @@ def test_cli_missing_plan_file(tmp_path: Path, monkeypatch) -> None:
     assert "does not exist" in result.stderr.strip().splitlines()[-1]
 
 
-@settings(max_examples=60, deadline=None, derandomize=True)
-@given(
-    st.lists(st.integers(0, 3), min_size=1, max_size=12),
-    st.lists(st.integers(1, 40), min_size=1, max_size=30),
-    st.binary(max_size=20),
-)
-def test_framer_recovers_frames_from_any_chunking(kinds, cuts, garbage) -> None:
-    """A serial stream cut anywhere, with garbage in front, gives back every frame intact."""
-    from mission.fly import MavlinkFramer
-
-    codec = MavlinkCodec(1, 1)
-    mav = codec.mav
-    makers = [
-        lambda: mav.heartbeat_encode(2, 12, 129, 393216, 4),
-        lambda: mav.statustext_encode(6, b"hello serial"),
-        lambda: mav.local_position_ned_encode(10, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3),
-        lambda: mav.command_ack_encode(400, 0),
-    ]
-    frames = [codec.encode(makers[k]()) for k in kinds]
-    stream = bytes(b for b in garbage if b not in (0xFD, 0xFE)) + b"".join(frames)
-    framer = MavlinkFramer()
-    got: list[bytes] = []
-    pos = 0
-    i = 0
-    while pos < len(stream):
-        step = cuts[i % len(cuts)]
-        got += framer.feed(stream[pos : pos + step])
-        pos += step
-        i += 1
-    assert got == frames
-    rx = MavlinkCodec(245, 190)
-    assert [m.get_type() for f in got for m in rx.decode(f)] == [
-        ["HEARTBEAT", "STATUSTEXT", "LOCAL_POSITION_NED", "COMMAND_ACK"][k] for k in kinds
-    ]
