@@ -68,7 +68,8 @@ def export_benchmark(n_waypoints: int = 1000, repeats: int = 5) -> dict[str, flo
     """
     from pymavlink import mavutil, mavwp
 
-    from mission.commands.files import export_text, mission_from_plan
+    from mission.commands.files import export_text
+    from mission.files.convert import mission_from_plan
     from mission.files.qgc_plan import read_plan_file
     from mission.files.wpl import read_wpl
 

@@ -4,7 +4,7 @@ Run: ``.venv/bin/python bench/links.py`` (about 2.5 minutes; ``--quick`` for a 1
 
 Each row is measured against a named baseline in the same run:
 
-1. **Setpoint stream jitter** -- ``mission.fly.SetpointStreamer`` sending real
+1. **Setpoint stream jitter** -- ``mission.ground.SetpointStreamer`` sending real
    SET_POSITION_TARGET_LOCAL_NED frames at 50 Hz over loopback UDP for 60 s; p50/p99/max of
    |period - 20 ms| at the sender and at the receiving socket. Baseline: the naive loop
    ``send(); time.sleep(0.02)`` (relative sleeps), which drifts. Target p99 < 5 ms.
@@ -15,7 +15,7 @@ Each row is measured against a named baseline in the same run:
 3. **Replay at --speed max** -- ``links.replay.open_log`` + ``restream(speed=None)`` of a
    60 s flight-like log to a loopback UDP socket: frames/s and times real time.
    Baseline: real time (1x), and a bare ``sendto`` loop over the same frames (upper bound).
-4. **Export of a 1,000-waypoint plan** -- ``mission.commands.files.mission_from_plan`` +
+4. **Export of a 1,000-waypoint plan** -- ``mission.files.convert.mission_from_plan`` +
    ``export_text`` to QGC ``.plan`` and WPL 110, and reading both back. Baseline: pymavlink's
    ``mavwp.MAVWPLoader.save`` (MAVProxy's waypoint writer) on the same 1,000 items.
 """
@@ -44,7 +44,7 @@ sys.path.insert(0, str(REPO))
 
 from links.codec import MavlinkCodec  # noqa: E402
 from links.log import McapLogger, mavlink_payload  # noqa: E402
-from mission.fly import SetpointStreamer, period_error_stats  # noqa: E402
+from mission.ground import SetpointStreamer, period_error_stats  # noqa: E402
 
 
 def _receiver(sock: socket.socket, stamps: list[float], stop: threading.Event) -> None:
@@ -257,8 +257,9 @@ def bench_export(n_wp: int) -> list[tuple[str, float, int]]:
     from pymavlink.dialects.v20 import common as m
 
     from links.geo import PX4_SITL_HOME
-    from mission.commands.files import export_text, mission_from_plan
+    from mission.commands.files import export_text
     from mission.commands.plan import build_plan_document
+    from mission.files.convert import mission_from_plan
     from mission.files.qgc_plan import read_plan_file
     from mission.files.wpl import read_wpl
     from mission.traj import TrajConfig

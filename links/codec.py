@@ -3,7 +3,7 @@
 This is the only module that decodes MAVLink bytes. It is pure: no sockets, no threads. One
 ``MavlinkCodec`` belongs to one end of one link (its own system/component id and its own
 outgoing sequence number); both the vehicle (``sim.autopilot``) and the ground side
-(``mission.fly``) use it.
+(``mission.ground``) use it.
 
 API (stable)::
 

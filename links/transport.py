@@ -1,6 +1,6 @@
 """The endpoint of a MAVLink link: one bound UDP socket, or a serial port; opened from a URL.
 
-Both ends use it: the vehicle (``sim.autopilot``) and the ground side (``mission.fly``). MAVLink
+Both ends use it: the vehicle (``sim.autopilot``) and the ground side (``mission.ground``). MAVLink
 over UDP needs ONE socket that both sends and receives, because a peer learns where to answer
 from the source address of what it receives (MAVSDK does exactly that).
 

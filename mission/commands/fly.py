@@ -75,7 +75,7 @@ def default_plan(out_path: Path) -> tuple[Path, str]:
 
 def _load_plan(path: Path) -> Any:
     from mission.files.planjson import read_plan
-    from mission.fly import FlightPlan
+    from mission.ground import FlightPlan
 
     doc = read_plan(path)
     return FlightPlan(
@@ -253,7 +253,7 @@ def register(app: typer.Typer) -> None:
         from links.codec import load_signing_key
         from links.transport import UdpEndpoint, open_endpoint
         from links.url import parse_url
-        from mission.fly import FlightOptions, fly
+        from mission.ground import FlightOptions, fly
 
         if mode not in ("offboard", "mission"):
             raise InputError(f"--mode must be offboard or mission, got {mode!r}")
@@ -424,7 +424,7 @@ def _fly_serial(
 ) -> None:
     """The same session over a serial port (a telemetry radio or a USB link)."""
     from links.transport import open_endpoint
-    from mission.fly import fly
+    from mission.ground import fly
 
     endpoint = open_endpoint(f"serial://{dev}:{baud}")
     _note(f"flying over serial {dev} at {baud} baud; log {log_path}")

@@ -4,9 +4,12 @@ A :class:`Mission` is what QGroundControl, Mission Planner, MAVProxy, PX4 and Ar
 a home position (WGS-84, altitude AMSL) and an ordered list of :class:`MissionItem` (MAVLink
 ``MISSION_ITEM_INT`` fields: command, frame, param1..4, x/y = lat/lon in degrees, z in metres).
 The project's own waypoints are local NED; they never appear here as LOCAL_NED items (neither PX4
-nor ArduPilot accepts MAV_FRAME_LOCAL_NED in a mission). The conversion NED <-> WGS-84 is done by
-the caller with ``links.geo`` (pymap3d) so that this package stays free of ``links`` imports; the
-functions here take and return geodetic points with the altitude relative to home.
+nor ArduPilot accepts MAV_FRAME_LOCAL_NED in a mission). The conversion NED <-> WGS-84 is done in
+``mission.files.convert`` with ``links.geo`` (pymap3d); the functions here take and return geodetic
+points with the altitude relative to home. MAV_CMD and MAV_FRAME are ``links.vocab``'s
+(pymavlink's numbers; re-exported here under their old names), and :meth:`MissionItem.to_wire`
+and :meth:`MissionItem.from_wire` convert to and from the one wire item,
+``links.vocab.WireMissionItem``.
 
 PX4's acceptance rules are those of ``PX4/PX4-Autopilot src/modules/mavlink/mavlink_mission.cpp
 parse_mavlink_mission_item`` (FORMATS.md section 3): :func:`px4_refusal` says, for one item, what
@@ -18,9 +21,9 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Literal
 
+from links.vocab import MavCmd, MavFrame, WireMissionItem
 from mission.errors import InputError
 
 __all__ = [
@@ -38,39 +41,6 @@ __all__ = [
     "px4_refusal",
     "upload_items",
 ]
-
-
-class MavFrame(IntEnum):
-    """MAV_FRAME values that occur in mission files (MAVLink common.xml)."""
-
-    GLOBAL = 0
-    LOCAL_NED = 1
-    MISSION = 2
-    GLOBAL_RELATIVE_ALT = 3
-    LOCAL_ENU = 4
-    GLOBAL_INT = 5
-    GLOBAL_RELATIVE_ALT_INT = 6
-    LOCAL_OFFSET_NED = 7
-    GLOBAL_TERRAIN_ALT = 10
-    GLOBAL_TERRAIN_ALT_INT = 11
-
-
-class MavCmd(IntEnum):
-    """The MAV_CMD values this module gives a meaning to (numbers checked against pymavlink)."""
-
-    NAV_WAYPOINT = 16
-    NAV_LOITER_UNLIM = 17
-    NAV_LOITER_TURNS = 18
-    NAV_LOITER_TIME = 19
-    NAV_RETURN_TO_LAUNCH = 20
-    NAV_LAND = 21
-    NAV_TAKEOFF = 22
-    NAV_LOITER_TO_ALT = 31
-    NAV_SPLINE_WAYPOINT = 82
-    DO_JUMP = 177
-    DO_CHANGE_SPEED = 178
-    DO_SET_ROI_LOCATION = 195
-    DO_SET_ROI = 201
 
 
 #: Frames with a WGS-84 position; the value says what z is measured from.
@@ -154,7 +124,22 @@ _MAV_ROI_LOCATION = 3
 _MAV_ROI_NONE_WPNEXT_WPINDEX = frozenset({0, 1, 2})
 
 #: Commands whose x/y/z is a place the vehicle flies to (the rest are actions or ROI targets).
-_NAV_POSITION_COMMANDS = frozenset({16, 17, 18, 19, 21, 22, 31, 82})
+_NAV_POSITION_COMMANDS = frozenset(
+    {
+        MavCmd.NAV_WAYPOINT,
+        MavCmd.NAV_LOITER_UNLIM,
+        MavCmd.NAV_LOITER_TURNS,
+        MavCmd.NAV_LOITER_TIME,
+        MavCmd.NAV_LAND,
+        MavCmd.NAV_TAKEOFF,
+        MavCmd.NAV_LOITER_TO_ALT,
+        MavCmd.NAV_SPLINE_WAYPOINT,
+    }
+)
+#: Commands flown as a plain waypoint through their position (their shape is not kept).
+_SHAPED_WAYPOINTS = frozenset(_NAV_POSITION_COMMANDS - {MavCmd.NAV_WAYPOINT, MavCmd.NAV_LAND,
+                                                        MavCmd.NAV_TAKEOFF})  # fmt: skip
+_LOCAL_FRAMES = frozenset({MavFrame.LOCAL_NED, MavFrame.LOCAL_ENU, MavFrame.LOCAL_OFFSET_NED})
 
 
 @dataclass(frozen=True, slots=True)
@@ -207,6 +192,41 @@ class MissionItem:
     def flies_to_position(self) -> bool:
         """True for navigation commands that move the vehicle to x/y/z."""
         return self.command in _NAV_POSITION_COMMANDS and self.is_global
+
+    def to_wire(self, seq: int, *, current: bool = False) -> WireMissionItem:
+        """This item as MISSION_ITEM_INT carries it at sequence number ``seq``."""
+        x, y, z = self.int_fields()
+        return WireMissionItem(
+            seq=seq,
+            frame=int(self.frame),
+            command=int(self.command),
+            current=int(current),
+            autocontinue=int(self.autocontinue),
+            param1=float(self.param1),
+            param2=float(self.param2),
+            param3=float(self.param3),
+            param4=float(self.param4),
+            x=x,
+            y=y,
+            z=float(z),
+        )
+
+    @classmethod
+    def from_wire(cls, wire: WireMissionItem) -> MissionItem:
+        """The file model of a received item (degE7 back to degrees for global frames)."""
+        scale = 1e-7 if wire.frame in _ALT_REFERENCE else 1.0
+        return cls(
+            command=wire.command,
+            frame=wire.frame,
+            param1=wire.param1,
+            param2=wire.param2,
+            param3=wire.param3,
+            param4=wire.param4,
+            x_lat_deg=wire.x * scale,
+            y_lon_deg=wire.y * scale,
+            z_alt_m=wire.z,
+            autocontinue=bool(wire.autocontinue),
+        )
 
     def int_fields(self) -> tuple[int, int, float]:
         """(x, y, z) as sent in MISSION_ITEM_INT: lat/lon * 1e7 rounded to int32, z float.
@@ -307,14 +327,8 @@ def px4_refusal(item: MissionItem) -> str | None:
         if cmd in (80, 201) and int(item.param1) not in _MAV_ROI_NONE_WPNEXT_WPINDEX:
             return f"MAV_MISSION_INVALID_PARAM1: ROI command {cmd} in frame 2 needs param1 0/1/2"
         return None
-    names = {
-        1: "LOCAL_NED",
-        4: "LOCAL_ENU",
-        7: "LOCAL_OFFSET_NED",
-        10: "GLOBAL_TERRAIN_ALT",
-        11: "GLOBAL_TERRAIN_ALT_INT",
-    }
-    return f"MAV_MISSION_UNSUPPORTED_FRAME: frame {frame} ({names.get(frame, 'unknown')})"
+    name = MavFrame(frame).name if frame in MavFrame._value2member_map_ else "unknown"
+    return f"MAV_MISSION_UNSUPPORTED_FRAME: frame {frame} ({name})"
 
 
 def check_px4(items: Iterable[MissionItem]) -> None:
@@ -449,7 +463,7 @@ def flight_path(mission: Mission) -> FlightPath:
     near_null_island = abs(mission.home_lat_deg) < 0.1 and abs(mission.home_lon_deg) < 0.1
     for seq, it in enumerate(mission.items):
         where = f"item {seq} (command {it.command})"
-        if it.frame in (1, 4, 7):
+        if it.frame in _LOCAL_FRAMES:
             raise InputError(
                 f"{where} uses local frame {it.frame}: mission files must be global "
                 "(lat/lon); re-export it with global coordinates"
@@ -493,7 +507,7 @@ def flight_path(mission: Mission) -> FlightPath:
             end = "land"
             _note_rest(mission.items, seq, notes)
             break
-        if it.command in (17, 18, 19, 31, 82):
+        if it.command in _SHAPED_WAYPOINTS:
             notes.append(f"{where}: flown as a plain waypoint (loiter/spline shape not kept)")
         if it.x_lat_deg == 0.0 and it.y_lon_deg == 0.0 and not near_null_island:
             # ArduPilot / Mission Planner: lat/lon 0 means "where the vehicle is" (typical for

@@ -228,7 +228,7 @@ def _builtin(tmp_path: Path, plan_path: Path, speed: float, stem: str, start_at_
 def test_link_lost_mid_flight_is_reported_and_the_log_kept(tmp_path: Path, plan_path: Path) -> None:
     from mission.commands.fly import _load_plan
     from mission.errors import FlightError
-    from mission.fly import FlightOptions, fly
+    from mission.ground import FlightOptions, fly
 
     ep, vehicle = _builtin(tmp_path, plan_path, 2.0, "lost")
     killed_at: list[float] = []
@@ -275,12 +275,13 @@ def test_refusals_come_with_the_vehicle_reason(tmp_path: Path, plan_path: Path) 
     from links.log import McapLogger
     from mission.commands.fly import _load_plan
     from mission.errors import FlightError
-    from mission.fly import FlightOptions, SetpointStreamer, VehicleLink, _Session
+    from mission.ground import FlightOptions, Session, SetpointStreamer, VehicleLink
+    from mission.ground.offboard import setpoint_message
 
     ep, vehicle = _builtin(tmp_path, plan_path, 1.0, "refuse")
     logger = McapLogger(tmp_path / "refuse.mcap", "ground")
     link = VehicleLink(ep, logger)
-    session = _Session(link, _load_plan(plan_path), FlightOptions(status=False), logger)
+    session = Session(link, _load_plan(plan_path), FlightOptions(status=False), logger)
     session.startup_allowance_s = 60.0
     link.start()
     try:
@@ -290,8 +291,8 @@ def test_refusals_come_with_the_vehicle_reason(tmp_path: Path, plan_path: Path) 
         with pytest.raises(FlightError, match=r"refused mode OFFBOARD.*no offboard setpoint"):
             session.set_mode("OFFBOARD")
         # OFFBOARD on the ground, then the stream stops: arming in it is refused.
-        session.current_setpoint = (np.array([0.0, 0.0, -1.0]), np.zeros(3), np.zeros(3), 0.0)
-        streamer = SetpointStreamer(50.0, link.send, session._setpoint_msg)
+        session.record.hold_setpoint((np.array([0.0, 0.0, -1.0]), np.zeros(3), np.zeros(3), 0.0))
+        streamer = SetpointStreamer(50.0, link.send, lambda: setpoint_message(session))
         streamer.start()
         time.sleep(0.5)
         session.set_mode("OFFBOARD")
@@ -391,7 +392,7 @@ def test_serial_link_flight_through_a_pty_bridge(tmp_path: Path, plan_path: Path
     from links.codec import MavlinkCodec
     from links.transport import open_endpoint
     from mission.commands.fly import _load_plan
-    from mission.fly import FlightOptions, fly
+    from mission.ground import FlightOptions, fly
 
     bridge = MavlinkCodec(0, 0)  # only re-frames the ground's bytes for the UDP side
     ep, vehicle = _builtin(tmp_path, plan_path, 3.0, "serial")
@@ -568,7 +569,7 @@ def test_plan_with_a_geodetic_origin_is_flown_where_it_is_on_earth(tmp_path: Pat
     vehicle's frame (NED -> WGS-84 -> NED through pymap3d)."""
     from links.geo import PX4_SITL_HOME, ned_to_geodetic
     from mission.commands.fly import _load_plan
-    from mission.fly import FlightOptions, fly
+    from mission.ground import FlightOptions, fly
 
     plan = json.loads(_short_plan(tmp_path / "p.json").read_text())
     lat, lon, alt = ned_to_geodetic(PX4_SITL_HOME, [5.0, -3.0, 0.0])
@@ -615,7 +616,7 @@ def test_signed_link_flies_and_a_wrong_key_is_named(tmp_path: Path, plan_path: P
 
     from mission.commands.fly import _load_plan
     from mission.errors import FlightError
-    from mission.fly import FlightOptions, fly
+    from mission.ground import FlightOptions, fly
 
     ep, vehicle = _builtin(tmp_path, plan_path, 1.0, "wrongkey")
     try:

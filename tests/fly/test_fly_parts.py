@@ -17,7 +17,7 @@ from hypothesis.extra.numpy import arrays
 from mcap.reader import make_reader
 
 from links.codec import MavlinkCodec
-from mission.fly import SetpointStreamer, path_deviation_m
+from mission.ground import SetpointStreamer, path_deviation_m
 
 REPO = Path(__file__).resolve().parents[2]
 UAVMISSION = [sys.executable, "-m", "mission"]

@@ -1,0 +1,384 @@
+"""The ground side's link: the rx thread that owns the vehicle's telemetry, commands, the clock.
+
+Threads and ownership: the receive thread (``mavlink-rx``) is the only writer of
+:class:`Telemetry`, the waiter list's deliveries and the clock anchors, always under
+``VehicleLink.lock``; it also calls ``on_state`` (the session's recorder) for every
+LOCAL_POSITION_NED, with the live telemetry it owns. Every other thread reads through
+:meth:`VehicleLink.telemetry` (a copy taken under the lock) or the locked views (clock, mode,
+silence), never the live object. ``send`` may be called from any thread (the codec's sequence
+number is guarded by ``_tx_lock``).
+
+Transport: any ``links.transport.Endpoint`` (UDP or a serial port); the endpoint decodes what
+it received with the link's codec (pymavlink), so this module never frames bytes.
+"""
+
+from __future__ import annotations
+
+import collections
+import copy
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from links.codec import MavlinkCodec, mavlink
+from links.log import McapLogger
+from links.transport import Endpoint
+from links.vocab import enum_name
+from mission.errors import FlightError
+from mission.ground.dialect import Dialect, dialect_for
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["GCS_COMPID", "GCS_SYSID", "Telemetry", "VehicleLink"]
+
+GCS_SYSID, GCS_COMPID = 245, 190  # the ids MAVSDK uses as a ground station
+
+
+@dataclass(slots=True)
+class Telemetry:
+    """The latest of what the vehicle said (written by the rx thread only, under the lock)."""
+
+    sysid: int = 0
+    autopilot: int = -1
+    custom_mode: int = 0
+    base_mode: int = 0
+    armed: bool = False
+    landed_state: int = 0
+    position_ned_m: FloatArray | None = None
+    velocity_ned_m_s: FloatArray = field(default_factory=lambda: np.zeros(3))
+    position_time_s: float = math.nan
+    attitude_q_wxyz: FloatArray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    home_lla: tuple[float, float, float] | None = None
+    home_ned_m: FloatArray | None = None
+    sensors_present: int = 0
+    sensors_health: int = 0
+    sys_status_seen: bool = False
+    battery_pct: float = math.nan
+    voltage_v: float = math.nan
+    current_a: float = math.nan
+    thrust_newton: float = math.nan
+    throttle_pct: float = math.nan
+    peak_throttle_pct: float = math.nan
+    mission_seq: int = -1
+    mission_state: int = 0
+    reached: set[int] = field(default_factory=set)
+    statustext: collections.deque = field(default_factory=lambda: collections.deque(maxlen=50))
+    last_rx_mono: float = 0.0
+    heartbeat_count: int = 0
+
+    def copy(self) -> Telemetry:
+        """A snapshot: the arrays are replaced (never mutated) on update, the containers copied."""
+        out = copy.copy(self)
+        out.reached = set(self.reached)
+        out.statustext = collections.deque(self.statustext, maxlen=self.statustext.maxlen)
+        return out
+
+
+class VehicleLink:
+    """MAVLink client over one UDP endpoint: receive thread, command/ack, mode changes, clock.
+
+    Messages are decoded with the project's codec, logged (``logger``), folded into
+    :class:`Telemetry`, and handed to any waiter registered with :meth:`expect` *before* the
+    request that provokes them is sent (so no answer can be missed).
+    """
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        logger: McapLogger | None,
+        *,
+        clock_rate: float = 1.0,
+        log_sent: bool = True,
+        on_state: Callable[[Telemetry, Any], None] | None = None,
+        signing_key: bytes | None = None,
+    ) -> None:
+        self.endpoint = endpoint
+        self.codec = MavlinkCodec(GCS_SYSID, GCS_COMPID, signing_key=signing_key)
+        # Decodes what we send, for /mavlink_tx (kept apart from the receive statistics).
+        self._tx_decoder = MavlinkCodec(GCS_SYSID, GCS_COMPID, signing_key=signing_key)
+        self._tx_lock = threading.Lock()
+        self.logger = logger
+        self._clock_rate = float(clock_rate)
+        self.log_sent = log_sent
+        self.on_state = on_state
+        self.tel = Telemetry()
+        self.lock = threading.RLock()
+        self._target: tuple[int, int] | None = None
+        self._waiters: list[tuple[frozenset[str], queue.Queue]] = []
+        self._clock_anchor: tuple[float, float] | None = None  # (vehicle s, monotonic s)
+        self._clock_first: tuple[float, float] | None = None
+        self._stop = threading.Event()
+        self._rx = threading.Thread(target=self._rx_loop, name="mavlink-rx", daemon=True)
+        self._hb = threading.Thread(target=self._hb_loop, name="gcs-heartbeat", daemon=True)
+        self._t0 = time.monotonic()
+
+    # ---- lifecycle ----------------------------------------------------------------------
+    def start(self) -> None:
+        """Start receiving and sending the GCS heartbeat (1 Hz, once a vehicle is known)."""
+        self._rx.start()
+        self._hb.start()
+
+    def close(self) -> None:
+        """Stop the threads and close the socket."""
+        self._stop.set()
+        for t in (self._rx, self._hb):
+            if t.is_alive():
+                t.join(timeout=2)
+        self.endpoint.close()
+
+    # ---- shared views -------------------------------------------------------------------
+    @property
+    def target(self) -> tuple[int, int] | None:
+        """(sysid, compid) of the vehicle's autopilot once its HEARTBEAT arrived, else None."""
+        with self.lock:
+            return self._target
+
+    def telemetry(self) -> Telemetry:
+        """A consistent copy of the telemetry (any thread)."""
+        with self.lock:
+            return self.tel.copy()
+
+    @property
+    def dialect(self) -> Dialect:
+        """The autopilot family's dialect (PX4 until a HEARTBEAT says otherwise)."""
+        with self.lock:
+            return dialect_for(self.tel.autopilot)
+
+    @property
+    def clock_rate(self) -> float:
+        """Vehicle seconds per wall second (set once measured, see ``Session``)."""
+        with self.lock:
+            return self._clock_rate
+
+    @clock_rate.setter
+    def clock_rate(self, value: float) -> None:
+        with self.lock:
+            self._clock_rate = float(value)
+
+    # ---- clock --------------------------------------------------------------------------
+    def vehicle_time_s(self) -> float:
+        """The vehicle's clock now (s since its boot), extrapolated from the last timed message."""
+        with self.lock:
+            anchor, rate = self._clock_anchor, self._clock_rate
+        if anchor is None:
+            return math.nan
+        boot_s, mono = anchor
+        # Extrapolate at most 1 s of wall time: a silent vehicle's clock is not known to run
+        # (so a lost link freezes the trajectory instead of playing it into the void).
+        return boot_s + min(time.monotonic() - mono, 1.0) * rate
+
+    def clock_span_s(self) -> float:
+        """Wall seconds between the first and the latest timed message."""
+        with self.lock:
+            a, b = self._clock_first, self._clock_anchor
+        return 0.0 if a is None or b is None else b[1] - a[1]
+
+    def measured_clock_rate(self) -> float | None:
+        """Vehicle seconds per wall second since the first timed message (None before 1 s)."""
+        with self.lock:
+            a, b = self._clock_first, self._clock_anchor
+        if a is None or b is None or b[1] - a[1] < 1.0:
+            return None
+        return (b[0] - a[0]) / (b[1] - a[1])
+
+    def silence_s(self) -> float:
+        """Seconds since anything arrived from the vehicle (inf before the first message)."""
+        with self.lock:
+            last = self.tel.last_rx_mono
+        return math.inf if last == 0.0 else time.monotonic() - last
+
+    # ---- sending ------------------------------------------------------------------------
+    def send(self, msg: Any) -> None:
+        """Encode, send to the vehicle, and log it on ``/mavlink_tx``."""
+        with self._tx_lock:  # the streamer and the session both send
+            frame = self.codec.encode(msg)
+            self.endpoint.send(frame)
+        if self.logger is not None and self.log_sent:
+            decoded = self._tx_decoder.decode(frame)
+            if decoded:
+                self.logger.log_mavlink(decoded[0], direction="tx", raw=frame)
+
+    def gcs_time_ms(self) -> int:
+        """Milliseconds since this ground station started (its ``time_boot_ms``)."""
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+
+    def expect(self, *types: str) -> queue.Queue:
+        """Register a waiter for messages of these types from the vehicle; see :meth:`done`."""
+        q: queue.Queue = queue.Queue()
+        with self.lock:
+            self._waiters.append((frozenset(types), q))
+        return q
+
+    def done(self, q: queue.Queue) -> None:
+        """Unregister a waiter."""
+        with self.lock:
+            self._waiters = [(t, w) for t, w in self._waiters if w is not q]
+
+    def command_long(
+        self,
+        command: int,
+        params: Sequence[float] = (),
+        *,
+        timeout_s: float = 0.5,
+        retries: int = 4,
+    ) -> int:
+        """Send COMMAND_LONG (NaN for unset params) and return the ACK's MAV_RESULT.
+
+        Retries byte-identically (confirmation 0) as MAVSDK does; raises FlightError if the
+        vehicle never answers.
+        """
+        target = self.target
+        assert target is not None
+        p = [math.nan] * 7
+        for i, v in enumerate(params):
+            p[i] = float(v)
+        msg = self.codec.mav.command_long_encode(*target, command, 0, *p)
+        q = self.expect("COMMAND_ACK")
+        try:
+            for _ in range(retries):
+                self.send(msg)
+                deadline = time.monotonic() + timeout_s
+                while (left := deadline - time.monotonic()) > 0:
+                    try:
+                        ack = q.get(timeout=left)
+                    except queue.Empty:
+                        break
+                    if ack.command == command:
+                        if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                            deadline = time.monotonic() + 3.0
+                            continue
+                        return int(ack.result)
+        finally:
+            self.done(q)
+        name = enum_name("MAV_CMD", command) if command in mavlink.enums["MAV_CMD"] else command
+        silence = self.silence_s()
+        if silence > 1.5:
+            raise FlightError(
+                f"link lost: nothing from the vehicle for {silence:.1f} s (no answer to {name})"
+            )
+        raise FlightError(
+            f"the vehicle did not acknowledge {name} after {retries} tries; check the link"
+        )
+
+    # ---- receiving ----------------------------------------------------------------------
+    def _rx_loop(self) -> None:
+        while not self._stop.is_set():
+            got = self.endpoint.recv(timeout_s=0.1)
+            if got is None:
+                continue
+            data, _addr = got
+            mono_ns = time.monotonic_ns()
+            for msg in self.endpoint.decode(self.codec, data):
+                self._handle(msg, mono_ns)
+
+    def _handle(self, msg: Any, mono_ns: int) -> None:
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.logger is not None:
+            self.logger.log_mavlink(msg, received_monotonic_ns=mono_ns)
+        if src[1] != 1 and not (kind == "HEARTBEAT" and self._target is None):
+            return  # only the autopilot component speaks for the vehicle
+        with self.lock:
+            tel = self.tel
+            if kind == "HEARTBEAT":
+                if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or src[1] != 1:
+                    return  # another ground station, a camera, ...
+                if self._target is None:
+                    self._target = (src[0], 1)
+                    tel.sysid = src[0]
+                elif src[0] != self._target[0]:
+                    return
+                tel.autopilot = int(msg.autopilot)
+                tel.custom_mode = int(msg.custom_mode)
+                tel.base_mode = int(msg.base_mode)
+                tel.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                tel.heartbeat_count += 1
+            elif self._target is None or src[0] != self._target[0]:
+                return
+            tel.last_rx_mono = mono_ns * 1e-9
+            boot_ms = getattr(msg, "time_boot_ms", None)
+            if boot_ms is not None:
+                self._clock_anchor = (boot_ms * 1e-3, mono_ns * 1e-9)
+                if self._clock_first is None:
+                    self._clock_first = self._clock_anchor
+            if kind == "LOCAL_POSITION_NED":
+                tel.position_ned_m = np.array([msg.x, msg.y, msg.z])
+                tel.velocity_ned_m_s = np.array([msg.vx, msg.vy, msg.vz])
+                tel.position_time_s = msg.time_boot_ms * 1e-3
+            elif kind == "ATTITUDE_QUATERNION":
+                tel.attitude_q_wxyz = np.array([msg.q1, msg.q2, msg.q3, msg.q4])
+            elif kind == "EXTENDED_SYS_STATE":
+                if msg.landed_state != 0:
+                    tel.landed_state = int(msg.landed_state)
+            elif kind == "SYS_STATUS":
+                tel.sys_status_seen = True
+                tel.sensors_present = int(msg.onboard_control_sensors_present)
+                tel.sensors_health = int(msg.onboard_control_sensors_health)
+                if msg.battery_remaining >= 0:
+                    tel.battery_pct = float(msg.battery_remaining)
+                if msg.voltage_battery != 65535 and math.isnan(tel.voltage_v):
+                    tel.voltage_v = msg.voltage_battery * 1e-3
+                if msg.current_battery >= 0 and math.isnan(tel.current_a):
+                    tel.current_a = msg.current_battery * 1e-2
+            elif kind == "BATTERY_STATUS":
+                cells = [v for v in msg.voltages if v != 65535]
+                if cells:
+                    tel.voltage_v = sum(cells) * 1e-3
+                if msg.current_battery >= 0:
+                    tel.current_a = msg.current_battery * 1e-2
+                if msg.battery_remaining >= 0:
+                    tel.battery_pct = float(msg.battery_remaining)
+            elif kind == "HOME_POSITION":
+                tel.home_lla = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+                tel.home_ned_m = np.array([msg.x, msg.y, msg.z])
+            elif kind == "STATUSTEXT":
+                tel.statustext.append((time.monotonic(), int(msg.severity), str(msg.text)))
+            elif kind == "MISSION_CURRENT":
+                tel.mission_seq = int(msg.seq)
+                tel.mission_state = int(getattr(msg, "mission_state", 0) or 0)
+            elif kind == "MISSION_ITEM_REACHED":
+                tel.reached.add(int(msg.seq))
+            elif kind == "VFR_HUD":
+                tel.throttle_pct = float(msg.throttle)
+                if tel.armed and not tel.peak_throttle_pct >= tel.throttle_pct:
+                    tel.peak_throttle_pct = tel.throttle_pct
+            elif kind == "NAMED_VALUE_FLOAT" and msg.name.startswith(("thrust", "THRUST")):
+                tel.thrust_newton = float(msg.value)
+            waiters = [q for types, q in self._waiters if kind in types]
+        for q in waiters:
+            q.put(msg)
+        if kind == "LOCAL_POSITION_NED" and self.on_state is not None:
+            # This thread is the telemetry's only writer: the callback may read it unlocked.
+            self.on_state(self.tel, msg)
+
+    def _hb_loop(self) -> None:
+        while not self._stop.wait(1.0):
+            # udpout (the ground speaks first, PX4 SITL's 14580): heartbeats before any answer.
+            if self.target is not None or self.endpoint.remote is not None:
+                self.send(
+                    self.codec.mav.heartbeat_encode(
+                        mavlink.MAV_TYPE_GCS,
+                        mavlink.MAV_AUTOPILOT_INVALID,
+                        0,
+                        0,
+                        mavlink.MAV_STATE_ACTIVE,
+                    )
+                )
+
+    # ---- views --------------------------------------------------------------------------
+    def mode_name(self) -> str:
+        """The vehicle's mode as text, in its family's spelling (PX4 or ArduPilot Copter names)."""
+        with self.lock:
+            return dialect_for(self.tel.autopilot).mode_name(self.tel)
+
+    def recent_statustext(self, since_mono: float) -> list[str]:
+        """STATUSTEXT lines received since ``since_mono`` (time.monotonic())."""
+        with self.lock:
+            return [t for m, _s, t in self.tel.statustext if m >= since_mono]

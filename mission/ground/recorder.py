@@ -1,0 +1,257 @@
+"""The flight record: what the vehicle did against the plan, measured on the vehicle's clock.
+
+Three threads meet here, so everything is behind one lock: the rx thread calls
+:meth:`FlightRecorder.on_state` for each LOCAL_POSITION_NED (tracking error, flown points, armed
+time, energy, peak thrust) and logs the state; the setpoint streamer asks
+:meth:`FlightRecorder.next_setpoint`; the session's thread sets the phase, the playback start and
+the mission range, and reads :meth:`view` (status line) and :meth:`summary` (the end figures).
+
+Tracking error (offboard): each sample is compared with the plan at that sample's own
+``time_boot_ms`` minus the playback start, so link latency does not count as error. Mission: the
+distance to the planned path (the trajectory's polyline), and the closest approach per waypoint.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from links.log import McapLogger
+from mission.ground.dialect import dialect_for
+from mission.ground.metrics import path_deviation_m
+from mission.ground.types import FlightSummary
+from mission.types import Trajectory
+
+if TYPE_CHECKING:
+    from mission.ground.link import Telemetry
+
+FloatArray = NDArray[np.float64]
+Setpoint = tuple[FloatArray, FloatArray, FloatArray, float]
+
+__all__ = ["FlightRecorder", "RecorderView"]
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderView:
+    """What the status line shows of the record."""
+
+    phase: str
+    t0_vehicle_s: float | None
+    last_error_m: float
+
+
+class FlightRecorder:
+    """The record of one flight (thread-safe; see the module docstring)."""
+
+    def __init__(self, trajectory: Trajectory, waypoints_ned_m: FloatArray, mode: str,
+                 logger: McapLogger) -> None:  # fmt: skip
+        self._lock = threading.Lock()
+        self.mode = mode
+        self.logger = logger
+        self._phase = "connecting"
+        self._traj = trajectory
+        self._waypoints = np.asarray(waypoints_ned_m, dtype=np.float64)
+        self._t0: float | None = None  # playback start on the vehicle's clock
+        self._mission_range: tuple[int, int] | None = None
+        self._setpoint: Setpoint | None = None
+        self._track_err: list[float] = []
+        self._flight_positions: list[FloatArray] = []
+        self._armed_positions: list[FloatArray] = []
+        self._armed_since_s: float | None = None
+        self._armed_time_s = 0.0
+        self._energy_j = 0.0
+        self._energy_last_s: float | None = None
+        self._peak_thrust = math.nan
+        self._last_error_m = math.nan
+
+    # ---- the session's thread ------------------------------------------------------------
+    @property
+    def phase(self) -> str:
+        with self._lock:
+            return self._phase
+
+    @phase.setter
+    def phase(self, value: str) -> None:
+        with self._lock:
+            self._phase = value
+
+    @property
+    def trajectory(self) -> Trajectory:
+        with self._lock:
+            return self._traj
+
+    @property
+    def waypoints_ned_m(self) -> FloatArray:
+        with self._lock:
+            return self._waypoints
+
+    def move_plan(self, trajectory: Trajectory, waypoints_ned_m: FloatArray) -> None:
+        """The plan expressed in the vehicle's frame (before anything is flown)."""
+        with self._lock:
+            self._traj = trajectory
+            self._waypoints = np.asarray(waypoints_ned_m, dtype=np.float64)
+
+    def start_playback(self, t0_vehicle_s: float) -> None:
+        """The trajectory (or the mission) starts now on the vehicle's clock."""
+        with self._lock:
+            self._t0 = t0_vehicle_s
+
+    def set_mission_range(self, first: int, end: int) -> None:
+        """Mission seqs [first, end) during which the path deviation is measured."""
+        with self._lock:
+            self._mission_range = (first, end)
+
+    def hold_setpoint(self, setpoint: Setpoint) -> None:
+        """The setpoint streamed until the playback starts."""
+        with self._lock:
+            self._setpoint = setpoint
+
+    def view(self) -> RecorderView:
+        with self._lock:
+            return RecorderView(self._phase, self._t0, self._last_error_m)
+
+    # ---- the streamer's thread -----------------------------------------------------------
+    def next_setpoint(self, t_vehicle_s: float) -> Setpoint | None:
+        """The setpoint for vehicle time ``t_vehicle_s``: the plan once playing (zero velocity
+        and acceleration after its end), else the held one."""
+        with self._lock:
+            t0, traj = self._t0, self._traj
+            if self.mode == "offboard" and t0 is not None and math.isfinite(t_vehicle_s):
+                p, v, a, yaw = traj.at(t_vehicle_s - t0)
+                if t_vehicle_s - t0 > traj.duration_s:
+                    v = a = np.zeros(3)
+                self._setpoint = (p, v, a, yaw)
+            return self._setpoint
+
+    # ---- the rx thread -------------------------------------------------------------------
+    def on_state(self, tel: Telemetry, msg: Any) -> None:
+        """Fold one LOCAL_POSITION_NED in and log the state (rx thread; it owns ``tel``)."""
+        t_s = msg.time_boot_ms * 1e-3
+        p = np.array([msg.x, msg.y, msg.z])
+        err: float | None = None
+        sp_pos = None
+        with self._lock:
+            phase, traj = self._phase, self._traj
+            if self._t0 is not None and self.mode == "offboard":
+                tt = t_s - self._t0
+                if 0.0 <= tt <= traj.duration_s:
+                    ref, _v, _a, _y = traj.at(tt)
+                    err = float(np.linalg.norm(p - ref))
+                    self._track_err.append(err)
+                    sp_pos = ref
+            rng = self._mission_range
+            in_mission = (
+                phase == "mission" and rng is not None and rng[0] <= tel.mission_seq < rng[1]
+            )
+            if (phase in ("trajectory", "hold") or in_mission) and tel.armed:
+                self._flight_positions.append(p)
+                if self.mode == "mission":
+                    err = float(path_deviation_m(p[None, :], traj.position_ned_m)[0])
+            if tel.armed and phase in ("trajectory", "hold", "mission", "landing"):
+                self._armed_positions.append(p)
+            if err is not None:
+                self._last_error_m = err
+            self._fold_armed_time_and_energy(tel, t_s)
+            if math.isfinite(tel.thrust_newton):
+                self._peak_thrust = (
+                    tel.thrust_newton
+                    if math.isnan(self._peak_thrust)
+                    else max(self._peak_thrust, tel.thrust_newton)
+                )
+            if self._setpoint is not None and sp_pos is None:
+                sp_pos = self._setpoint[0]
+        self.logger.log_state(
+            int(msg.time_boot_ms) * 1_000_000,
+            position_ned_m=p,
+            velocity_ned_m_s=(msg.vx, msg.vy, msg.vz),
+            attitude_q_wxyz=tel.attitude_q_wxyz,
+            mode=dialect_for(tel.autopilot).mode_name(tel),
+            armed=tel.armed,
+            thrust_newton=tel.thrust_newton if math.isfinite(tel.thrust_newton) else None,
+            battery_remaining_pct=tel.battery_pct if math.isfinite(tel.battery_pct) else None,
+            setpoint_position_ned_m=sp_pos,
+            tracking_error_m=err,
+        )
+
+    def _fold_armed_time_and_energy(self, tel: Telemetry, t_s: float) -> None:
+        # Armed time and battery energy, on the vehicle's clock.
+        if tel.armed:
+            if self._armed_since_s is None:
+                self._armed_since_s = t_s
+            if self._energy_last_s is not None and math.isfinite(tel.voltage_v * tel.current_a):
+                self._energy_j += (
+                    tel.voltage_v * tel.current_a * max(0.0, t_s - self._energy_last_s)
+                )
+            self._energy_last_s = t_s
+        elif self._armed_since_s is not None:
+            self._armed_time_s += t_s - self._armed_since_s
+            self._armed_since_s = None
+            self._energy_last_s = None
+
+    # ---- the end -------------------------------------------------------------------------
+    def summary(
+        self,
+        outcome: str,
+        tel: Telemetry,
+        *,
+        planned_trajectory: Trajectory,
+        autopilot: str,
+        streamer_stats: tuple[int, float, float],
+        log_path: str,
+        mission_items: int | None,
+    ) -> FlightSummary:
+        """The end-of-flight figures from the record and a telemetry snapshot."""
+        with self._lock:
+            armed_since, armed_time = self._armed_since_s, self._armed_time_s
+            pts = np.asarray(self._flight_positions).reshape(-1, 3)
+            around = np.asarray(self._armed_positions).reshape(-1, 3)
+            track = np.asarray(self._track_err)
+            path, wps = self._traj.position_ned_m, self._waypoints
+            peak, energy = self._peak_thrust, self._energy_j
+        if armed_since is not None and math.isfinite(tel.position_time_s):
+            flight_time = armed_time + tel.position_time_s - armed_since
+        else:
+            flight_time = armed_time
+        # Offboard: against the trajectory (it was commanded); mission: against the straight
+        # waypoint legs (what a mission flies).
+        dev_path = path_deviation_m(pts, path) if pts.size else np.zeros(0)
+        dev_legs = path_deviation_m(pts, wps) if pts.size else np.zeros(0)
+        errs = track if self.mode == "offboard" else dev_path
+        if around.size:
+            miss = tuple(float(np.min(np.linalg.norm(around - w, axis=1))) for w in wps)
+        else:
+            miss = ()
+        if math.isfinite(peak):
+            thrust, source = peak, "reported by the vehicle"
+        else:
+            thrust = float(np.max(planned_trajectory.thrust_newton))
+            source = "planned; the vehicle reports no thrust"
+        n, rate, p99 = streamer_stats
+        return FlightSummary(
+            mode=self.mode,
+            autopilot=autopilot,
+            outcome=outcome,
+            flight_time_s=float(flight_time),
+            rms_tracking_error_m=float(np.sqrt(np.mean(errs**2))) if errs.size else math.nan,
+            max_tracking_error_m=float(np.max(errs)) if errs.size else math.nan,
+            max_path_deviation_m=float(np.max(dev_legs)) if dev_legs.size else math.nan,
+            waypoint_miss_m=miss,
+            tracking_samples=int(errs.size),
+            peak_thrust_newton=float(thrust),
+            peak_thrust_source=source,
+            energy_j=float(energy) if energy > 0 else math.nan,
+            setpoints_sent=n,
+            setpoint_rate_hz=rate,
+            setpoint_period_p99_error_ms=p99,
+            log_path=log_path,
+            statustext=tuple(t for _m, _s, t in tel.statustext),
+            peak_throttle_pct=tel.peak_throttle_pct,
+            mission_items_reached=None
+            if mission_items is None
+            else (len(tel.reached), mission_items),
+        )

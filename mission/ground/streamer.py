@@ -1,0 +1,95 @@
+"""The setpoint streamer: one thread sending at a fixed rate on absolute deadlines.
+
+Its only shared state is the list of send instants, which it alone appends to; readers take
+:meth:`SetpointStreamer.stats` (a copy) once it has stopped or while it runs (a list append is
+atomic in CPython, and the copy is taken before any arithmetic).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SetpointStreamer", "period_error_stats"]
+
+
+class SetpointStreamer:
+    """Sends a setpoint at a fixed rate from its own thread, on absolute deadlines (no drift).
+
+    ``sample()`` returns the message to send (or None to skip); it is called at each tick. The
+    period statistics of the actual send instants are kept for the summary and the benchmark.
+    Deadlines are absolute (``t0 + k T``), so a late tick is followed by a short one and the
+    mean rate stays exact; the period error left is the OS scheduler's wake-up latency (tens of
+    microseconds on an idle machine, up to a time slice when every core is busy).
+    """
+
+    def __init__(self, rate_hz: float, send: Callable[[Any], None], sample: Callable[[], Any]):
+        self.period_s = 1.0 / float(rate_hz)
+        self._send = send
+        self.sample = sample
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="setpoints", daemon=True)
+        self.send_times: list[float] = []
+        self.errors: list[BaseException] = []
+
+    def start(self) -> None:
+        """Start streaming."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop streaming (returns once the thread has ended)."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2)
+
+    @property
+    def running(self) -> bool:
+        """True while the thread streams."""
+        return self._thread.is_alive() and not self._stop.is_set()
+
+    def _loop(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            wait = next_t - time.monotonic()
+            if wait > 0.0 and self._stop.wait(wait):
+                break
+            t_send = time.monotonic()
+            try:
+                msg = self.sample()
+                if msg is not None:
+                    self._send(msg)
+                    self.send_times.append(t_send)
+            except Exception as err:  # a broken sample must not die silently
+                self.errors.append(err)
+                return
+            next_t += self.period_s
+            if time.monotonic() - next_t > max(10 * self.period_s, 0.25):
+                next_t = time.monotonic()  # the process was suspended: do not burst
+
+    def stats(self) -> tuple[int, float, float]:
+        """(count, mean rate in Hz, p99 of |period - nominal| in ms) of the sends so far."""
+        t = np.asarray(list(self.send_times))
+        if t.size < 3:
+            return int(t.size), math.nan, math.nan
+        d = np.diff(t)
+        err = np.abs(d - self.period_s) * 1e3
+        return int(t.size), float((t.size - 1) / (t[-1] - t[0])), float(np.percentile(err, 99))
+
+
+def period_error_stats(send_times: Iterable[float], period_s: float) -> dict[str, float]:
+    """p50/p99/max of |actual period - nominal| in ms, and the mean rate (for the benchmark)."""
+    t = np.asarray(list(send_times), dtype=np.float64)
+    d = np.diff(t)
+    err = np.abs(d - period_s) * 1e3
+    return {
+        "count": float(t.size),
+        "rate_hz": float((t.size - 1) / (t[-1] - t[0])),
+        "p50_ms": float(np.percentile(err, 50)),
+        "p99_ms": float(np.percentile(err, 99)),
+        "max_ms": float(err.max()),
+    }
