@@ -1,8 +1,8 @@
 """``uavmission export`` and ``uavmission import``: plan.json <-> QGC `.plan` / WPL `.waypoints`.
 
-This module is the glue between the local-NED world of plan.json and the WGS-84 world of mission
-files: it converts with ``links.geo`` (pymap3d, exact on the WGS-84 ellipsoid), which
-``mission.files`` may not import (import-linter: planning stays free of ``links``).
+The conversion between the local-NED world of plan.json and the WGS-84 world of mission files
+lives in ``mission.files.convert`` (:func:`mission_from_plan`, :func:`fence_from_map`,
+:func:`plan_from_mission`, re-exported here); this module parses options and prints.
 
 Origin rule of ``export``: ``--home`` if given, else plan.json's ``origin``, else PX4 SITL's home
 (47.397742, 8.545594, 488 m AMSL) with a note on stderr. Altitudes in the files are relative to
