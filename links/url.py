@@ -85,7 +85,7 @@ def _serial(rest: str, url: str, default_baud: int) -> LinkUrl:
     device, sep, baud_text = rest.rpartition(":")
     if not sep:
         device, baud_text = rest, ""
-    if not device.startswith("/") and not device.upper().startswith("COM"):
+    if not device:
         raise AddressError(
             f"bad serial URL {url!r}: expected serial:///dev/DEVICE:BAUD, "
             "e.g. serial:///dev/ttyUSB0:57600"

@@ -11,7 +11,8 @@
   vehicle K times faster than real time (the setpoints follow its clock).
 * ``--udp ADDR`` flies an existing vehicle: ``127.0.0.1:14540`` / ``udpin://HOST:PORT`` (listen
   there, PX4 SITL convention: the vehicle speaks first) or ``udpout://HOST:PORT`` (send first).
-* ``--serial DEV --baud N`` is the same session over a serial radio (pymavlink's serial port).
+* ``--serial DEV --baud N`` (or ``--serial serial:///dev/ttyUSB0:57600``) is the same session over
+  a serial radio (pyserial, framed by pymavlink).
 
 The log defaults to ``runs/flight-<UTC timestamp>.mcap``; the built-in vehicle writes its own
 ground-truth log beside it (``...-vehicle.mcap``) when it supports ``--log``.
@@ -424,9 +425,14 @@ def _fly_serial(
 ) -> None:
     """The same session over a serial port (a telemetry radio or a USB link)."""
     from links.transport import open_endpoint
+    from links.url import parse_url
     from mission.ground import fly
 
-    endpoint = open_endpoint(f"serial://{dev}:{baud}")
+    url = parse_url(dev if dev.startswith("serial://") else f"serial://{dev}:{baud}")
+    if not url.is_serial:
+        raise InputError(f"--serial {dev}: expected a device such as /dev/ttyUSB0")
+    dev, baud = url.device, url.baud
+    endpoint = open_endpoint(str(url))
     _note(f"flying over serial {dev} at {baud} baud; log {log_path}")
     fly(
         f"serial:{dev}",

@@ -146,6 +146,8 @@ def test_cli_without_a_vehicle_times_out_clearly(tmp_path: Path, free_udp_port: 
         (["127.0.0.1:14540"], "needs --udp in front of it"),
         ([], "say how to reach the vehicle"),
         (["--udp", "--log", "x.txt"], "--log must end in .mcap"),
+        (["--udp", "serial:///dev/ttyUSB0:57600"], "is a serial port: fly over it with --serial"),
+        (["--serial", "serial://:57600"], "bad serial URL"),
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2(tmp_path: Path, monkeypatch, args, message) -> None:
@@ -159,6 +161,21 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path: Path, monkeypatch, args, mes
     assert result.exit_code == 2, result.output
     lines = result.stderr.strip().splitlines()
     assert lines[-1].startswith("error: ") and message in lines[-1], result.stderr
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+
+
+def test_cli_missing_serial_device_is_one_line_exit_1(tmp_path: Path, monkeypatch) -> None:
+    from typer.testing import CliRunner
+
+    from mission.cli import app
+
+    plan = write_short_plan(tmp_path / "plan.json")
+    monkeypatch.chdir(tmp_path)
+    dev = str(tmp_path / "no-such-tty")
+    result = CliRunner().invoke(app, ["fly", str(plan), "--serial", dev, "--quiet"])
+    assert result.exit_code == 1, result.output
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: cannot open serial device {dev}"), result.stderr
     assert result.exception is None or isinstance(result.exception, SystemExit)
 
 

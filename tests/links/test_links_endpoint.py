@@ -123,6 +123,7 @@ def test_one_url_grammar() -> None:
     s = parse_url("serial:///dev/ttyUSB0:921600")
     assert (s.mode, s.device, s.baud) == ("serial", "/dev/ttyUSB0", 921600)
     assert parse_url("serial:///dev/ttyACM0").baud == 57600
+    assert parse_url("serial://ttyUSB0:9600").device == "ttyUSB0"  # a relative path
     for bad in (
         "tcp://1.2.3.4:5",
         "127.0.0.1",
@@ -130,7 +131,7 @@ def test_one_url_grammar() -> None:
         "h:70000",
         "udpout://h:0",
         "udpin://:14540",
-        "serial://ttyUSB0:57600",
+        "serial://:57600",
         "serial:///dev/ttyUSB0:fast",
     ):
         with pytest.raises(AddressError):
