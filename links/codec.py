@@ -252,11 +252,10 @@ class MavlinkCodec:
         """
         self.stats.datagrams += 1
         try:
-            out, _tail = self._decode(bytes(datagram), stream=False)
+            return self._decode(bytes(datagram), False)
         except Exception:  # the parser must never take the link down
             self.stats.other_errors += 1
             return []
-        return out
 
     def decode_stream(self, chunk: bytes | bytearray | memoryview) -> list[Any]:
         """Decode a byte stream (a serial port) cut anywhere: the frames completed so far.
@@ -269,14 +268,14 @@ class MavlinkCodec:
         """
         data = self._stream_tail + bytes(chunk)
         try:
-            out, self._stream_tail = self._decode(data, stream=True)
+            return self._decode(data, True)
         except Exception:  # the parser must never take the link down
             self.stats.other_errors += 1
             self._stream_tail = b""
             return []
-        return out
 
-    def _decode(self, data: bytes, *, stream: bool) -> tuple[list[Any], bytes]:
+    def _decode(self, data: bytes, stream: bool) -> list[Any]:
+        """The frames in ``data``; with ``stream``, an incomplete last frame is kept."""
         rx = self._rx
         buf = rx.buf = bytearray(data)
         rx.buf_index = 0
@@ -329,7 +328,9 @@ class MavlinkCodec:
             out.append(m)
         rx.buf = bytearray()
         rx.buf_index = 0
-        return out, tail
+        if stream:
+            self._stream_tail = tail
+        return out
 
     def _count_bad(self, reason: str, data: bytes, start: int) -> None:
         if "CRC" in reason:

@@ -49,6 +49,8 @@ FloatArray = NDArray[np.float64]
 FIRMWARE_TYPES = {"px4": 12, "ardupilot": 3, "generic": 0}
 #: Upper bound of trajectory samples an import produces (km-scale missions get a coarser h).
 MAX_IMPORT_SAMPLES = 20_000
+#: The items that carry a plan waypoint (an enum member lookup per item is slow on 3.11).
+_WAYPOINT_COMMANDS = frozenset({int(MavCmd.NAV_TAKEOFF), int(MavCmd.NAV_WAYPOINT)})
 
 
 def _stderr_note(text: str) -> None:
@@ -85,11 +87,7 @@ def mission_from_waypoints(
 
 def waypoint_heights_m(mission: Mission) -> list[float]:
     """Height above home of each takeoff/waypoint item (one per plan waypoint, in order)."""
-    return [
-        it.z_alt_m
-        for it in mission.items
-        if it.command in (MavCmd.NAV_TAKEOFF, MavCmd.NAV_WAYPOINT)
-    ]
+    return [it.z_alt_m for it in mission.items if it.command in _WAYPOINT_COMMANDS]
 
 
 def mission_from_plan(
