@@ -5,8 +5,8 @@ Threads and ownership: the receive thread (``mavlink-rx``) is the only writer of
 ``VehicleLink.lock``; it also calls ``on_state`` (the session's recorder) for every
 LOCAL_POSITION_NED, with the live telemetry it owns. Every other thread reads through
 :meth:`VehicleLink.telemetry` (a copy taken under the lock) or the locked views (clock, mode,
-silence), never the live object. ``send`` may be called from any thread (the codec's sequence
-number is guarded by ``_tx_lock``).
+silence), never the live object. ``send`` may be called from any thread (encoding, sending and
+logging what was sent happen under ``_tx_lock``).
 
 Transport: any ``links.transport.Endpoint`` (UDP or a serial port); the endpoint decodes what
 it received with the link's codec (pymavlink), so this module never frames bytes.
@@ -197,13 +197,15 @@ class VehicleLink:
     # ---- sending ------------------------------------------------------------------------
     def send(self, msg: Any) -> None:
         """Encode, send to the vehicle, and log it on ``/mavlink_tx``."""
-        with self._tx_lock:  # the streamer and the session both send
+        # The streamer and the session both send: the sequence number, the tx decoder's parser
+        # state and the order of /mavlink_tx follow one lock.
+        with self._tx_lock:
             frame = self.codec.encode(msg)
             self.endpoint.send(frame)
-        if self.logger is not None and self.log_sent:
-            decoded = self._tx_decoder.decode(frame)
-            if decoded:
-                self.logger.log_mavlink(decoded[0], direction="tx", raw=frame)
+            if self.logger is not None and self.log_sent:
+                decoded = self._tx_decoder.decode(frame)
+                if decoded:
+                    self.logger.log_mavlink(decoded[0], direction="tx", raw=frame)
 
     def gcs_time_ms(self) -> int:
         """Milliseconds since this ground station started (its ``time_boot_ms``)."""
