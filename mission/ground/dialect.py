@@ -177,6 +177,5 @@ def dialect_for(autopilot: int) -> Dialect:
 
 def autopilot_name(autopilot: int) -> str:
     """PX4, ArduPilot, or ``autopilot N``."""
-    return {MavAutopilot.PX4: "PX4", MavAutopilot.ARDUPILOTMEGA: "ArduPilot"}.get(
-        autopilot, f"autopilot {autopilot}"
-    )
+    names: dict[int, str] = {MavAutopilot.PX4: "PX4", MavAutopilot.ARDUPILOTMEGA: "ArduPilot"}
+    return names.get(autopilot, f"autopilot {autopilot}")
