@@ -169,7 +169,7 @@ class ImpairmentRelay:
         if impair is None:
             impair = Impairment()
         if isinstance(impair, Impairment):
-            self.impair: dict[Direction, Impairment] = {d: impair for d in DIRECTIONS}
+            self.impair: dict[Direction, Impairment] = dict.fromkeys(DIRECTIONS, impair)
         else:
             unknown = set(impair) - set(DIRECTIONS)
             if unknown:
@@ -396,7 +396,9 @@ def parse_blackout(text: str) -> tuple[float, float]:
     """``"START+DURATION"`` (each a duration, e.g. ``10+3`` or ``10s+500ms``) -> (start, length)."""
     start, sep, length = text.partition("+")
     if not sep:
-        raise ValueError(f"--blackout must be START+DURATION (e.g. 10+3 or 10s+500ms), got {text!r}")
+        raise ValueError(
+            f"--blackout must be START+DURATION (e.g. 10+3 or 10s+500ms), got {text!r}"
+        )
     s = parse_duration(start, "--blackout start")
     d = parse_duration(length, "--blackout duration")
     if d <= 0:

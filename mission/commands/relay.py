@@ -26,7 +26,7 @@ __all__ = ["parse_pair", "register"]
 
 
 def parse_pair(text: str, what: str, parse: Any) -> tuple[Any, Any]:
-    """``"V"`` or ``"V_TO/V_FROM"`` -> (to, from) with ``parse(part)`` (ValueError -> InputError)."""
+    """``"V"`` or ``"V_TO/V_FROM"`` -> (to, from) via ``parse`` (ValueError -> InputError)."""
     parts = text.split("/")
     if len(parts) not in (1, 2) or not all(p.strip() for p in parts):
         raise InputError(f"{what} takes VALUE or TO/FROM (e.g. 0.05 or 0.05/0.2), got {text!r}")
@@ -65,7 +65,7 @@ def register(app: typer.Typer) -> None:
         ] = "0",
         jitter: Annotated[
             str,
-            typer.Option("--jitter", help="Uniform ± jitter on the delay (reorders), V or TO/FROM."),
+            typer.Option("--jitter", help="Uniform ± jitter on the delay, V or TO/FROM."),
         ] = "0",
         duplicate: Annotated[
             str, typer.Option("--duplicate", help="Probability of a second copy, V or TO/FROM.")
