@@ -6,9 +6,13 @@
   (https://mavlink.io/en/services/mission.html): upload (COUNT → REQUEST_INT(seq) → ITEM_INT →
   ... → ACK), download, clear, for mission types 0 (mission), 1 (fence) and 2 (rally). It is
   pure: handlers return the messages to send (``Out*``), and :meth:`MissionProtocol.tick`
-  re-requests a missing item after ``retry_s`` (5 times, then the transfer is dropped and the
-  stored mission is kept). A repeated COUNT restarts the upload; duplicated items are ignored;
-  items out of sequence are ignored and the expected one is asked for again.
+  re-requests a missing item every ``retry_s`` (0.25 s) until nothing has been received for
+  ``timeout_s`` (5 s), then the transfer is dropped and the stored mission is kept -- PX4's
+  ``MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT`` and ``MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT``
+  (``mavlink_mission.h``), so a lossy link slows an upload down instead of cancelling it. A
+  repeated COUNT restarts the upload; duplicated items are ignored; items out of sequence are
+  ignored and the expected one is asked for again; the last item repeated after the upload
+  completed is answered with ACCEPTED again (PX4: the GCS missed the final ACK).
 * :class:`MissionExecutor` flies the stored mission with the flight tasks: takeoff, waypoints
   (hold time p1, acceptance radius p2 else NAV_ACC_RAD, yaw p4), loiter time / delay, land (then
   the commander's auto-disarm), RTL, DO_CHANGE_SPEED, DO_JUMP; it takes off by itself when
@@ -194,8 +198,9 @@ class _Upload:
     mission_type: int
     count: int
     items: list[MissionItem] = field(default_factory=list)
-    last_activity_s: float = 0.0
+    last_activity_s: float = 0.0  # last request sent (the retry timer)
     retries: int = 0
+    last_received_s: float = 0.0  # last item received (the protocol timeout)
 
 
 class MissionProtocol:
@@ -207,9 +212,9 @@ class MissionProtocol:
         Called with (mission_type, items) after an upload or a clear was committed.
     max_items
         Capacity per type; a larger COUNT is answered NO_SPACE.
-    retry_s, max_retries
-        Re-request a missing item after ``retry_s`` (wall clock), at most ``max_retries``
-        times, then drop the transfer.
+    retry_s, timeout_s
+        Re-request a missing item every ``retry_s`` (wall clock) until nothing was received
+        from the client for ``timeout_s``, then drop the transfer (PX4: 0.25 s and 5 s).
     """
 
     def __init__(
@@ -217,15 +222,17 @@ class MissionProtocol:
         on_mission_changed: Callable[[int, list[MissionItem]], None] | None = None,
         *,
         max_items: int = 1000,
-        retry_s: float = 0.4,
-        max_retries: int = 5,
+        retry_s: float = 0.25,
+        timeout_s: float = 5.0,
     ) -> None:
         self.stored: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
         self._on_changed = on_mission_changed
         self.max_items = max_items
         self.retry_s = retry_s
-        self.max_retries = max_retries
+        self.timeout_s = timeout_s
         self.upload: _Upload | None = None
+        #: (peer, mission_type, last seq) of the last completed upload: its final ACK may be lost
+        self._last_done: tuple[Peer, int, int] | None = None
         #: Counts: transfers completed, dropped (client vanished), items ignored.
         self.completed = 0
         self.dropped = 0
@@ -243,19 +250,29 @@ class MissionProtocol:
             return [OutAck(peer, MissionResult.UNSUPPORTED, mission_type)]
         if count == 0:
             self.upload = None
+            self._last_done = None
             self._commit(mission_type, [])
             return [OutAck(peer, MissionResult.ACCEPTED, mission_type)]
         if count > self.max_items:
             return [OutAck(peer, MissionResult.NO_SPACE, mission_type)]
-        self.upload = _Upload(peer, mission_type, count, last_activity_s=now_s)
+        self.upload = _Upload(
+            peer, mission_type, count, last_activity_s=now_s, last_received_s=now_s
+        )
+        self._last_done = None
         return [OutRequest(peer, 0, mission_type)]
 
     def on_item(self, peer: Peer, item: MissionItem, now_s: float) -> list[Out]:
         """MISSION_ITEM_INT (or a converted MISSION_ITEM) during an upload."""
         up = self.upload
+        if up is None and self._last_done == (peer, item.mission_type, item.seq):
+            # PX4 (handle_mission_item_both, IDLE): the GCS repeats the last item because the
+            # final ACK was lost; acknowledge again instead of leaving it to time out.
+            self.ignored_items += 1
+            return [OutAck(peer, MissionResult.ACCEPTED, item.mission_type)]
         if up is None or up.peer != peer or up.mission_type != item.mission_type:
             self.ignored_items += 1
             return []
+        up.last_received_s = now_s
         expected = len(up.items)
         if item.seq != expected:
             self.ignored_items += 1
@@ -274,18 +291,21 @@ class MissionProtocol:
             return [OutRequest(peer, len(up.items), up.mission_type)]
         self.upload = None
         self.completed += 1
+        self._last_done = (peer, up.mission_type, up.count - 1)
         self._commit(up.mission_type, up.items)
         return [OutAck(peer, MissionResult.ACCEPTED, up.mission_type)]
 
     def tick(self, now_s: float) -> list[Out]:
-        """Re-request the missing item on timeout; give up after ``max_retries``."""
+        """Re-request the missing item every ``retry_s``; give up after ``timeout_s`` of silence."""
         up = self.upload
-        if up is None or now_s - up.last_activity_s < self.retry_s:
+        if up is None:
             return []
-        if up.retries >= self.max_retries:
+        if now_s - up.last_received_s > self.timeout_s:
             self.upload = None
             self.dropped += 1
             return [OutAck(up.peer, MissionResult.OPERATION_CANCELLED, up.mission_type)]
+        if now_s - up.last_activity_s < self.retry_s:
+            return []
         up.retries += 1
         up.last_activity_s = now_s
         return [OutRequest(up.peer, len(up.items), up.mission_type)]
@@ -312,6 +332,7 @@ class MissionProtocol:
         if any(t not in self.stored for t in types):
             return [OutAck(peer, MissionResult.UNSUPPORTED, mission_type)]
         self.upload = None
+        self._last_done = None
         for t in types:
             self._commit(t, [])
         return [OutAck(peer, MissionResult.ACCEPTED, mission_type)]

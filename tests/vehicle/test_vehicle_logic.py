@@ -266,11 +266,16 @@ def test_duplicates_out_of_sequence_restart_and_timeout() -> None:
     assert proto.on_item(GCS, items[0], 0.1) == []  # duplicate: ignored
     assert proto.on_item(GCS, items[2], 0.2) == [OutRequest(GCS, 1, 0)]  # out of sequence
     assert proto.on_item((1, 2), items[1], 0.2) == []  # someone else's item
-    # lost item: re-requested after the retry period, 5 times, then dropped
+    # lost item: re-requested every retry period (PX4: 0.25 s) while the client is silent, then
+    # dropped once nothing arrived from it for the protocol timeout (PX4: 5 s since t = 0.2)
     assert proto.tick(0.3) == []
-    outs = [o for t in np.arange(0.7, 3.0, 0.41) for o in proto.tick(float(t))]
-    assert outs[:5] == [OutRequest(GCS, 1, 0)] * 5
-    assert isinstance(outs[5], OutAck) and outs[5].result is MissionResult.OPERATION_CANCELLED
+    ticks = [(float(t), proto.tick(float(t))) for t in np.arange(0.55, 6.0, 0.3)]
+    requests = [t for t, outs in ticks if outs == [OutRequest(GCS, 1, 0)]]
+    assert requests == [t for t, _ in ticks if t - 0.2 <= 5.0]
+    t_cancel, outs = next((t, outs) for t, outs in ticks if t not in requests)
+    assert t_cancel - 0.2 > 5.0 and t_cancel - 0.3 <= 5.2
+    assert isinstance(outs[0], OutAck) and outs[0].result is MissionResult.OPERATION_CANCELLED
+    assert all(outs == [] for t, outs in ticks if t > t_cancel)
     assert proto.upload is None and proto.stored[0] == [] and proto.dropped == 1
     # a repeated COUNT restarts the transfer from item 0
     proto.on_count(GCS, 4, 0, 5.0)
@@ -362,3 +367,28 @@ def test_mission_upload_over_lossy_channel_is_exact_or_cancelled(
         assert proto.stored[0] == old
     if done is MissionResult.ACCEPTED:
         assert proto.stored[0] == items
+
+
+def test_lost_final_ack_is_answered_again_and_silence_not_retries_ends_a_transfer() -> None:
+    """PX4 (mavlink_mission.cpp): the last item repeated after completion gets ACCEPTED again;
+    a client that keeps sending items keeps the transfer alive however many re-requests."""
+    proto = MissionProtocol()
+    items = [_item(i) for i in range(3)]
+    assert _upload(proto, items)[-1].result is MissionResult.ACCEPTED
+    again = proto.on_item(GCS, items[2], 1.0)
+    assert len(again) == 1 and again[0].result is MissionResult.ACCEPTED
+    assert proto.on_item(GCS, items[1], 1.0) == []  # not the last one: ignored
+    assert proto.on_item((1, 2), items[2], 1.0) == []  # another client: ignored
+    assert proto.stored[0] == items and proto.completed == 1
+    proto.on_count(GCS, 3, 0, 10.0)
+    proto.on_item(GCS, items[0], 10.0)
+    for k in range(40):  # 10 s of re-requests, an item (a duplicate) heard every 0.5 s
+        t = 10.25 + 0.25 * k
+        proto.tick(t)
+        if k % 2:
+            proto.on_item(GCS, items[0], t)
+    assert proto.upload is not None and proto.upload.retries >= 20
+    assert _upload(proto, items, 21.0)[-1].result is MissionResult.ACCEPTED
+    assert proto.on_item(GCS, items[2], 21.0)[0].result is MissionResult.ACCEPTED
+    proto.on_clear_all(GCS, 0)
+    assert proto.on_item(GCS, items[2], 22.0) == []  # nothing completed since the clear
