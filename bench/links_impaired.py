@@ -67,6 +67,7 @@ def run_one(loss: float, n_items: int, seed: int) -> dict[str, float]:
             "loss": loss,
             "upload_s": up.seconds,
             "upload_rerequests": up.rerequests,
+            "upload_requests": up.received,
             "upload_resends": up.retries,
             "download_s": down.seconds,
             "download_rerequests": down.retries,
@@ -103,7 +104,7 @@ def main() -> None:
     for col in (
         "loss",
         "upload s",
-        "vehicle re-req",
+        "requests seen (again)",
         "GCS resends",
         "download s",
         "dl re-req",
@@ -118,7 +119,7 @@ def main() -> None:
         t.add_row(
             f"{r['loss']:.0%}",
             f"{r['upload_s']:.2f}",
-            f"{r['upload_rerequests']:.0f}",
+            f"{r['upload_requests']:.0f} ({r['upload_rerequests']:.0f})",
             f"{r['upload_resends']:.0f}",
             f"{r['download_s']:.2f}",
             f"{r['download_rerequests']:.0f}",

@@ -63,7 +63,8 @@ class Transfer:
 
     sent: int = 0
     retries: int = 0  # sent again by this client
-    rerequests: int = 0  # requests the vehicle repeated (upload)
+    rerequests: int = 0  # requests for an item the vehicle had asked for already (upload)
+    received: int = 0  # protocol messages received
     seconds: float = 0.0
     result: Any = None
     items: list[Any] = field(default_factory=list)
@@ -111,6 +112,7 @@ def upload_mission(gcs: Gcs, items: list[Any], deadline_s: float, retry_s: float
         if not 0 <= msg.seq < n:
             continue
         last_activity = now
+        out.received += 1
         out.rerequests += msg.seq in asked
         asked.add(int(msg.seq))
         gcs.mav.send(items[msg.seq])
