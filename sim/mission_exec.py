@@ -6,10 +6,14 @@
   (https://mavlink.io/en/services/mission.html): upload (COUNT → REQUEST_INT(seq) → ITEM_INT →
   ... → ACK), download, clear, for mission types 0 (mission), 1 (fence) and 2 (rally). It is
   pure: handlers return the messages to send (``Out*``), and :meth:`MissionProtocol.tick`
-  re-requests a missing item every ``retry_s`` (0.25 s) until nothing has been received for
+  re-requests a missing item after a retransmission timeout until nothing has been received for
   ``timeout_s`` (5 s), then the transfer is dropped and the stored mission is kept -- PX4's
-  ``MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT`` and ``MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT``
-  (``mavlink_mission.h``), so a lossy link slows an upload down instead of cancelling it. A
+  ``MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT`` (``mavlink_mission.h``), so a lossy link slows an
+  upload down instead of cancelling it. The retransmission timeout adapts to the link's round
+  trip (RFC 6298: SRTT + 4 RTTVAR from request-to-item times, Karn's rule), within
+  ``[min_retry_s, retry_s]`` = [0.05, 0.25] s: never slower than PX4's fixed
+  ``MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT`` (0.25 s), much faster on a short link (a 100-item
+  upload through 20 % loss each way takes ~14 s at a fixed 0.25 s). A
   repeated COUNT restarts the upload; duplicated items are ignored; items out of sequence are
   ignored and the expected one is asked for again; the last item repeated after the upload
   completed is answered with ACCEPTED again (PX4: the GCS missed the final ACK).
@@ -212,9 +216,11 @@ class MissionProtocol:
         Called with (mission_type, items) after an upload or a clear was committed.
     max_items
         Capacity per type; a larger COUNT is answered NO_SPACE.
-    retry_s, timeout_s
-        Re-request a missing item every ``retry_s`` (wall clock) until nothing was received
-        from the client for ``timeout_s``, then drop the transfer (PX4: 0.25 s and 5 s).
+    retry_s, min_retry_s, timeout_s
+        Re-request a missing item after the adaptive retransmission timeout (within
+        ``[min_retry_s, retry_s]``, ``retry_s`` until a round trip was measured; wall clock)
+        until nothing was received from the client for ``timeout_s``, then drop the transfer
+        (PX4: a fixed 0.25 s and 5 s).
     """
 
     def __init__(
@@ -223,13 +229,18 @@ class MissionProtocol:
         *,
         max_items: int = 1000,
         retry_s: float = 0.25,
+        min_retry_s: float = 0.05,
         timeout_s: float = 5.0,
     ) -> None:
         self.stored: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
         self._on_changed = on_mission_changed
         self.max_items = max_items
         self.retry_s = retry_s
+        self.min_retry_s = min_retry_s
         self.timeout_s = timeout_s
+        #: Smoothed round trip and its variation (RFC 6298), None until measured.
+        self.srtt_s: float | None = None
+        self.rttvar_s = 0.0
         self.upload: _Upload | None = None
         #: (peer, mission_type, last seq) of the last completed upload: its final ACK may be lost
         self._last_done: tuple[Peer, int, int] | None = None
@@ -284,6 +295,8 @@ class MissionProtocol:
         if result is not MissionResult.ACCEPTED:
             self.upload = None
             return [OutAck(peer, result, up.mission_type)]
+        if up.retries == 0:  # Karn: a re-requested item says nothing about the round trip
+            self._rtt_sample(now_s - up.last_activity_s)
         up.items.append(item)
         up.last_activity_s = now_s
         up.retries = 0
@@ -295,8 +308,24 @@ class MissionProtocol:
         self._commit(up.mission_type, up.items)
         return [OutAck(peer, MissionResult.ACCEPTED, up.mission_type)]
 
+    def _rtt_sample(self, rtt_s: float) -> None:
+        rtt_s = max(0.0, rtt_s)
+        if self.srtt_s is None:
+            self.srtt_s, self.rttvar_s = rtt_s, rtt_s / 2.0
+        else:
+            self.rttvar_s = 0.75 * self.rttvar_s + 0.25 * abs(self.srtt_s - rtt_s)
+            self.srtt_s = 0.875 * self.srtt_s + 0.125 * rtt_s
+
+    @property
+    def retransmit_s(self) -> float:
+        """The current re-request timeout (RFC 6298 RTO clamped to [min_retry_s, retry_s])."""
+        if self.srtt_s is None:
+            return self.retry_s
+        rto = self.srtt_s + 4.0 * self.rttvar_s
+        return min(self.retry_s, max(self.min_retry_s, rto))
+
     def tick(self, now_s: float) -> list[Out]:
-        """Re-request the missing item every ``retry_s``; give up after ``timeout_s`` of silence."""
+        """Re-request the missing item on timeout; give up after ``timeout_s`` of silence."""
         up = self.upload
         if up is None:
             return []
@@ -304,7 +333,7 @@ class MissionProtocol:
             self.upload = None
             self.dropped += 1
             return [OutAck(up.peer, MissionResult.OPERATION_CANCELLED, up.mission_type)]
-        if now_s - up.last_activity_s < self.retry_s:
+        if now_s - up.last_activity_s < self.retransmit_s:
             return []
         up.retries += 1
         up.last_activity_s = now_s

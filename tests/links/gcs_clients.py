@@ -78,11 +78,12 @@ def item_int(seq: int, lat_e7: int, lon_e7: int, alt_m: float, command: int = 16
     )  # fmt: skip
 
 
-def upload_mission(gcs: Gcs, items: list[Any], deadline_s: float, retry_s: float = 0.1) -> Transfer:
+def upload_mission(gcs: Gcs, items: list[Any], deadline_s: float, retry_s: float = 0.5) -> Transfer:
     """Upload ``items`` (MISSION_ITEM_INT messages, seq 0..n-1); returns the final ACK's result.
 
-    ``retry_s`` (0.1 s) is shorter than the vehicle's re-request period (PX4: 0.25 s), so a lost
-    item is sent again before the vehicle asks; a lost request still waits for the vehicle.
+    The vehicle drives the transfer (its re-requests recover lost items and lost requests);
+    after ``retry_s`` of silence this client re-sends MISSION_COUNT (no request yet) or the last
+    item (the vehicle's final ACK was lost, or the link is very bad).
     """
     t0 = time.monotonic()
     out = Transfer()

@@ -392,3 +392,28 @@ def test_lost_final_ack_is_answered_again_and_silence_not_retries_ends_a_transfe
     assert proto.on_item(GCS, items[2], 21.0)[0].result is MissionResult.ACCEPTED
     proto.on_clear_all(GCS, 0)
     assert proto.on_item(GCS, items[2], 22.0) == []  # nothing completed since the clear
+
+
+def test_re_request_timeout_follows_the_round_trip_within_bounds() -> None:
+    """RFC 6298 on request -> item times: a short link re-requests after min_retry_s, a slow or
+    erratic one never later than PX4's fixed 0.25 s; the first request waits the full 0.25 s."""
+    items = [_item(i) for i in range(30)]
+
+    def first_rerequest(rtt: float) -> float:
+        proto = MissionProtocol()
+        now = 0.0
+        proto.on_count(GCS, 30, 0, now)
+        for it in items[:20]:
+            now += rtt
+            proto.on_item(GCS, it, now)
+        t = now
+        while not proto.tick(t):  # item 20 is lost: when does the vehicle ask again?
+            t += 0.001
+        return t - now
+
+    assert first_rerequest(0.002) == pytest.approx(0.05, abs=0.002)
+    assert first_rerequest(0.04) == pytest.approx(0.05, abs=0.002)  # 0.04 + 4 * ~0
+    assert first_rerequest(0.5) == pytest.approx(0.25, abs=0.002)
+    fresh = MissionProtocol()
+    fresh.on_count(GCS, 3, 0, 0.0)
+    assert fresh.tick(0.2) == [] and fresh.tick(0.251) == [OutRequest(GCS, 0, 0)]
