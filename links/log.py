@@ -61,6 +61,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
+from links import dense
 from links.errors import LogFormatError
 
 __all__ = [
@@ -731,16 +732,16 @@ class McapLogger:
         stamp = _stamp(fg, t_ns)
         ident = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
         traj = self._plan.get("trajectory") or {}
-        pts = traj.get("position") or []
-        step = max(1, len(pts) // 2000)
+        try:  # JSON lists (plan.json v1) or an encoded array (v2, links.dense)
+            path = dense.as_array(traj.get("position") or []).reshape(-1, 3)
+        except (TypeError, ValueError):
+            path = dense.as_array([]).reshape(-1, 3)
+        step = max(1, len(path) // 2000)
+        pts = path[::step].tolist() + ([path[-1].tolist()] if (len(path) - 1) % step else [])
         poses = [
             fg.Pose(position=fg.Vector3(**_xyz(enu_from_ned(p))), orientation=ident)
-            for p in pts[::step]
+            for p in pts
         ]
-        if pts and (len(pts) - 1) % step:
-            poses.append(
-                fg.Pose(position=fg.Vector3(**_xyz(enu_from_ned(pts[-1]))), orientation=ident)
-            )
         self._write_fg(
             "/plan/path", fg.PosesInFrame(timestamp=stamp, frame_id="map", poses=poses), t_ns
         )

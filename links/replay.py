@@ -40,6 +40,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 from numpy.typing import NDArray
 
+from links import dense
 from links.errors import AddressError, LogFormatError
 from links.messages import FlightMode
 from links.tlog import read_tlog
@@ -517,9 +518,9 @@ def planned_trajectory_from_plan_json(
     t = traj.get("t") if isinstance(traj, dict) else None
     if not pts:
         pts, t = doc.get("waypoints"), None
-    try:
-        a = np.asarray(pts, dtype=np.float64)
-        ta = None if t is None else np.asarray(t, dtype=np.float64)
+    try:  # JSON lists (plan.json v1) or encoded arrays (v2, links.dense)
+        a = dense.as_array(pts)
+        ta = None if t is None else dense.as_array(t)
     except (TypeError, ValueError):
         return None
     if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] == 0:

@@ -315,6 +315,10 @@ def register(app: typer.Typer) -> None:
         plot: Annotated[
             Path | None, typer.Option("--plot", help="Directory for the PNG figures.")
         ] = None,
+        baselines: Annotated[
+            bool,
+            typer.Option("--baselines", help="Also compute and store the three baselines."),
+        ] = False,
     ) -> None:
         """Generate the optimal trajectory through waypoints, compare baselines, write plan.json."""
         from mission.files.planjson import write_plan
@@ -369,6 +373,7 @@ def register(app: typer.Typer) -> None:
         doc, results = build_plan_document(
             wps,
             config,
+            baselines=baselines,
             map_doc=map_plan.map_doc if map_plan else None,
             planner_doc=map_plan.planner_doc if map_plan else None,
         )

@@ -1,6 +1,6 @@
 """plan.json: the project's versioned, self-describing exchange format for a planned trajectory.
 
-Layout (version 1; all positions local NED in metres, SI units, ``null`` for absent values)::
+Layout (version 2; all positions local NED in metres, SI units, ``null`` for absent values)::
 
     {"format": "uavmission.plan", "version": 1, "frame": "local_ned",
      "origin": null | {"lat_deg", "lon_deg", "alt_amsl_m"},
@@ -17,8 +17,18 @@ Layout (version 1; all positions local NED in metres, SI units, ``null`` for abs
      "baselines": {"cubic_spline_not_a_knot": {"trajectory": {...}, "metrics": {...}}, ...},
      "generator": {...}, "map": {...} (optional), "planner": {...} (optional)}
 
+Every dense series of a ``trajectory`` (t, position, ..., yaw) is either a JSON list (version 1,
+and allowed in version 2) or, as :func:`write_plan` writes it in version 2, an encoded array
+object (``links.dense``: base64 of little-endian float32 or float64, with dtype, shape, byte
+shuffle and zlib): ``t`` always float64, the other series float32 by default -- the precision
+of the MAVLink setpoints that carry them (SET_POSITION_TARGET_LOCAL_NED fields are float),
+0.06 mm at 1 km -- or float64 with ``precision="float64"`` (exact round trip). A one-hour survey
+is ~10 MB instead of ~500 MB of text. Baselines are stored only when the plan has them
+(``plan --baselines``). See docs/plan-format.md.
+
 :func:`write_plan` and :func:`read_plan` are symmetric; ``read_plan`` validates everything it
-reads and raises :class:`mission.errors.InputError` with a one-line message otherwise.
+reads and raises :class:`mission.errors.InputError` with a one-line message otherwise; it reads
+version 1 and 2 files, and skips decoding the baselines with ``baselines=False``.
 """
 
 from __future__ import annotations
@@ -33,6 +43,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from links import dense
 from mission import __version__
 from mission.errors import InputError
 from mission.types import GeoOrigin, Trajectory, Waypoints
@@ -43,8 +54,12 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 
 FORMAT = "uavmission.plan"
-VERSION = 1
+VERSION = 2
+#: Versions :func:`plan_from_dict` reads (1: JSON lists only).
+READABLE_VERSIONS = (1, 2)
 FRAME = "local_ned"
+#: ``precision`` of the written series: None keeps JSON lists (in-memory use, small plans).
+PRECISIONS = {"float32": "<f4", "float64": "<f8"}
 
 _TRAJ_KEYS = (
     ("t", "t_s", 1),
@@ -119,10 +134,24 @@ def _finite_or_none(x: Any) -> Any:
     return x
 
 
-def trajectory_to_dict(traj: Trajectory) -> dict[str, Any]:
-    """The ``trajectory`` object of plan.json (keys t, position, ..., thrust_direction, yaw)."""
-    out: dict[str, Any] = {key: getattr(traj, attr).tolist() for key, attr, _ in _TRAJ_KEYS}
-    out["yaw"] = traj.yaw_rad.tolist()
+def _series(values: FloatArray, precision: str | None, key: str) -> Any:
+    if precision is None:
+        return values.tolist()
+    if precision not in PRECISIONS:
+        raise InputError(f"plan precision must be float32 or float64, got {precision!r}")
+    # sample times stay float64: 1e-7 relative of an hour is 0.4 ms, more than a sample's jitter
+    return dense.encode(values, "<f8" if key == "t" else PRECISIONS[precision])
+
+
+def trajectory_to_dict(traj: Trajectory, precision: str | None = None) -> dict[str, Any]:
+    """The ``trajectory`` object of plan.json (keys t, position, ..., thrust_direction, yaw).
+
+    ``precision`` None: JSON lists; "float32"/"float64": encoded arrays (module docstring).
+    """
+    out: dict[str, Any] = {
+        key: _series(getattr(traj, attr), precision, key) for key, attr, _ in _TRAJ_KEYS
+    }
+    out["yaw"] = _series(traj.yaw_rad, precision, "yaw")
     out["waypoint_indices"] = traj.waypoint_indices.tolist()
     return out
 
@@ -131,8 +160,12 @@ def _array(obj: dict[str, Any], key: str, where: str, tail: int | None) -> Float
     if key not in obj:
         raise InputError(f"plan.json: {where} lacks key {key!r}")
     try:
-        arr = np.asarray(obj[key], dtype=np.float64)
-    except (TypeError, ValueError):
+        arr = dense.as_array(obj[key])
+    except ValueError as err:
+        if dense.is_encoded(obj[key]):
+            raise InputError(f"plan.json: {where}.{key}: {err}") from None
+        raise InputError(f"plan.json: {where}.{key} is not a numeric array") from None
+    except TypeError:
         raise InputError(f"plan.json: {where}.{key} is not a numeric array") from None
     want_ndim = 1 if tail in (None, 1) else 2
     if arr.ndim != want_ndim or (want_ndim == 2 and arr.shape[1] != tail):
@@ -159,7 +192,7 @@ def trajectory_from_dict(
             raise InputError(f"plan.json: {where}.{key} has {rows} rows, t has {n}")
     if n > 1 and np.any(np.diff(arrays["t_s"]) <= 0.0):
         raise InputError(f"plan.json: {where}.t must be strictly increasing")
-    yaw = np.asarray(obj.get("yaw") or np.zeros(n), dtype=np.float64)
+    yaw = _array(obj, "yaw", where, None) if obj.get("yaw") else np.zeros(n)
     if yaw.shape != (n,) or not np.all(np.isfinite(yaw)):
         raise InputError(f"plan.json: {where}.yaw must be {n} finite numbers")
     wpi = obj.get("waypoint_indices")
@@ -175,8 +208,8 @@ def trajectory_from_dict(
     )
 
 
-def plan_to_dict(doc: PlanDocument) -> dict[str, Any]:
-    """The JSON object of a plan document."""
+def plan_to_dict(doc: PlanDocument, *, precision: str | None = None) -> dict[str, Any]:
+    """The JSON object of a plan document (series as lists, or encoded with ``precision``)."""
     out: dict[str, Any] = {
         "format": FORMAT,
         "version": VERSION,
@@ -202,10 +235,10 @@ def plan_to_dict(doc: PlanDocument) -> dict[str, Any]:
             "jerk_ned_m_s3": doc.initial_state_ned[3].tolist(),
         },
         "terminal_rest": bool(doc.terminal_rest),
-        "trajectory": trajectory_to_dict(doc.trajectory),
+        "trajectory": trajectory_to_dict(doc.trajectory, precision),
         "metrics": doc.metrics,
         "baselines": {
-            name: {"trajectory": trajectory_to_dict(b.trajectory), "metrics": b.metrics}
+            name: {"trajectory": trajectory_to_dict(b.trajectory, precision), "metrics": b.metrics}
             for name, b in doc.baselines.items()
         },
         "generator": doc.generator,
@@ -217,13 +250,14 @@ def plan_to_dict(doc: PlanDocument) -> dict[str, Any]:
     return _finite_or_none(out)
 
 
-def write_plan(path: str | Path, doc: PlanDocument) -> Path:
-    """Write ``doc`` as plan.json (UTF-8, strict JSON: non-finite numbers become null)."""
+def write_plan(path: str | Path, doc: PlanDocument, *, precision: str = "float32") -> Path:
+    """Write ``doc`` as plan.json version 2 (UTF-8, strict JSON: non-finite numbers become null;
+    series encoded at ``precision``, see the module docstring)."""
     p = Path(path)
+    obj = plan_to_dict(doc, precision=precision)
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(plan_to_dict(doc), allow_nan=False, separators=(",", ":"))
-        p.write_text(text + "\n", encoding="utf-8")
+        p.write_text(json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n", "utf-8")
     except OSError as err:
         raise InputError(f"cannot write plan file {p}: {err.strerror or err}") from None
     return p
@@ -238,15 +272,20 @@ def _number(obj: dict[str, Any], key: str, positive: bool = True) -> float:
     return float(val)
 
 
-def plan_from_dict(obj: Any) -> PlanDocument:
-    """Validate and parse a plan.json object (the inverse of :func:`plan_to_dict`)."""
+def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
+    """Validate and parse a plan.json object (the inverse of :func:`plan_to_dict`).
+
+    ``baselines=False`` leaves the baselines out (not decoded, not validated): what a reader
+    that only flies or shows the optimal trajectory needs.
+    """
     if not isinstance(obj, dict):
         raise InputError("plan.json: top level must be a JSON object")
     if obj.get("format") != FORMAT:
         raise InputError(f"plan.json: 'format' must be {FORMAT!r}, got {obj.get('format')!r}")
-    if obj.get("version") != VERSION:
+    if obj.get("version") not in READABLE_VERSIONS or isinstance(obj.get("version"), bool):
         raise InputError(
-            f"plan.json: version {obj.get('version')!r} is not supported (this reader: {VERSION})"
+            f"plan.json: version {obj.get('version')!r} is not supported (this reader: "
+            f"{', '.join(map(str, READABLE_VERSIONS))}); upgrade uavmission"
         )
     if obj.get("frame") != FRAME:
         raise InputError(f"plan.json: 'frame' must be {FRAME!r}, got {obj.get('frame')!r}")
@@ -284,7 +323,7 @@ def plan_from_dict(obj: Any) -> PlanDocument:
     if not isinstance(obj.get("terminal_rest"), bool):
         raise InputError("plan.json: 'terminal_rest' must be true or false")
     traj = trajectory_from_dict(obj.get("trajectory"), "trajectory", mass, g, idx)
-    base_obj = obj.get("baselines") or {}
+    base_obj = (obj.get("baselines") or {}) if baselines else {}
     if not isinstance(base_obj, dict):
         raise InputError("plan.json: 'baselines' must be an object")
     baselines: dict[str, PlanBaseline] = {}
@@ -323,8 +362,11 @@ def plan_from_dict(obj: Any) -> PlanDocument:
     )
 
 
-def read_plan(path: str | Path) -> PlanDocument:
-    """Read and validate a plan.json; :class:`InputError` (one line) on anything malformed."""
+def read_plan(path: str | Path, *, baselines: bool = True) -> PlanDocument:
+    """Read and validate a plan.json; :class:`InputError` (one line) on anything malformed.
+
+    ``baselines=False``: see :func:`plan_from_dict`.
+    """
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -336,7 +378,7 @@ def read_plan(path: str | Path) -> PlanDocument:
         obj = json.loads(text)
     except json.JSONDecodeError as err:
         raise InputError(f"{p} is not JSON: {err.msg} at line {err.lineno}") from None
-    return plan_from_dict(obj)
+    return plan_from_dict(obj, baselines=baselines)
 
 
 def weights_document(config: TrajConfig, result: TrajectoryResult | None = None) -> dict[str, Any]:

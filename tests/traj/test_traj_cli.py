@@ -31,6 +31,7 @@ def test_plan_indoor_scenario_writes_plan_and_plots(tmp_path: Path) -> None:
             str(out),
             "--plot",
             str(tmp_path / "fig"),
+            "--baselines",
         ]
     )
     assert res.exit_code == 0, res.output
@@ -56,6 +57,7 @@ def test_plan_json_with_times_and_csv(tmp_path: Path) -> None:
     doc = read_plan(out)
     assert doc.h_s == 0.02 and doc.mass_kg == 2.0
     assert list(doc.waypoint_times_s) == [0.0, 2.0, 4.0]
+    assert doc.baselines == {} and "spline" not in res.stdout  # baselines only on request
     csv = tmp_path / "w.csv"
     csv.write_text("n,e,d\n0,0,-1\n3,0,-1\n3,3,-1.5\n")
     res = _run(["--waypoints", str(csv), "--out", str(tmp_path / "b.json"), "--speed", "1.0"])

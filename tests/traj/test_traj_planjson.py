@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import base64
 import json
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -30,9 +32,17 @@ def document():
     return doc, results
 
 
-def test_round_trip_is_exact(tmp_path: Path, document) -> None:
+def _stored(values: np.ndarray, precision: str, attr: str) -> np.ndarray:
+    """What a series becomes at a precision: numpy's own rounding to float32 (not the codec's)."""
+    if precision == "float32" and attr not in ("t_s", "waypoint_indices"):
+        return values.astype(np.float32).astype(np.float64)
+    return values
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_round_trip_is_exact(tmp_path: Path, document, precision: str) -> None:
     doc, results = document
-    path = write_plan(tmp_path / "sub" / "plan.json", doc)
+    path = write_plan(tmp_path / "sub" / "plan.json", doc, precision=precision)
     back = read_plan(path)
     for attr in (
         "t_s",
@@ -45,23 +55,41 @@ def test_round_trip_is_exact(tmp_path: Path, document) -> None:
         "thrust_direction_ned",
         "waypoint_indices",
     ):
-        np.testing.assert_array_equal(getattr(back.trajectory, attr), getattr(doc.trajectory, attr))
+        np.testing.assert_array_equal(
+            getattr(back.trajectory, attr), _stored(getattr(doc.trajectory, attr), precision, attr)
+        )
     np.testing.assert_array_equal(back.waypoints_ned_m, INDOOR)
     assert back.h_s == 0.01 and back.mass_kg == 1.5 and back.gravity_m_s2 == 9.81
     assert back.origin == doc.origin and back.planner == {"name": "manual"}
     assert set(back.baselines) == {"cubic_spline_not_a_knot", "cubic_spline_clamped", "min_snap"}
     nak = back.baselines["cubic_spline_not_a_knot"]
     np.testing.assert_array_equal(
-        nak.trajectory.position_ned_m, results[1].trajectory.position_ned_m
+        nak.trajectory.position_ned_m,
+        _stored(results[1].trajectory.position_ned_m, precision, "position_ned_m"),
     )
     assert back.metrics["peak_thrust_newton"] == results[0].peak_thrust_newton
-    assert plan_to_dict(back) == plan_to_dict(doc)
+    # exact at the stored precision: writing what was read gives the same document
+    assert plan_to_dict(back, precision=precision) == plan_to_dict(doc, precision=precision)
+    if precision == "float64":
+        assert plan_to_dict(back) == plan_to_dict(doc)
+
+
+def _independent_decode(obj: dict) -> np.ndarray:
+    """The encoded-array layout of docs/plan-format.md, decoded with base64/zlib/numpy only."""
+    raw = zlib.decompress(base64.b64decode(obj["data"]))
+    itemsize = int(obj["dtype"][2:])
+    count = int(np.prod(obj["shape"]))
+    if obj.get("filter") == "shuffle":
+        raw = bytes(np.frombuffer(raw, np.uint8).reshape(itemsize, count).T.ravel())
+    kind = {"f": "float", "i": "int"}[obj["dtype"][1]]
+    arr = np.frombuffer(raw, dtype=np.dtype(f"<{kind[0]}{itemsize}"))
+    return arr.reshape(obj["shape"], order=obj.get("order", "C")).astype(np.float64)
 
 
 def test_document_is_self_describing(tmp_path: Path, document) -> None:
     doc, _ = document
     obj = json.loads(write_plan(tmp_path / "p.json", doc).read_text())
-    assert obj["format"] == "uavmission.plan" and obj["version"] == 1
+    assert obj["format"] == "uavmission.plan" and obj["version"] == 2
     assert obj["frame"] == "local_ned"
     w = obj["weights"]
     assert np.array(w["Q"]).shape == (12, 12) and np.array(w["R"]).shape == (3, 3)
@@ -70,11 +98,24 @@ def test_document_is_self_describing(tmp_path: Path, document) -> None:
     assert obj["initial_state"]["position_ned_m"] == list(INDOOR[0])
     idx = obj["waypoint_indices"]
     assert obj["waypoint_times_s"] == pytest.approx([i * obj["h_s"] for i in idx])
-    # re-derive the thrust from the stored samples (eq. 22)
-    a = np.array(obj["trajectory"]["acceleration"])
+    tr = obj["trajectory"]
+    assert tr["t"]["dtype"] == "<f8" and tr["position"]["dtype"] == "<f4"
+    t = _independent_decode(tr["t"])
+    np.testing.assert_array_equal(t, doc.trajectory.t_s)
+    np.testing.assert_allclose(
+        _independent_decode(tr["position"]), doc.trajectory.position_ned_m, rtol=0, atol=1e-6
+    )
+    # re-derive the thrust from the stored samples (eq. 22), to float32 precision
+    a = _independent_decode(tr["acceleration"])
     a[:, 2] -= obj["gravity_m_s2"]
     f = obj["mass_kg"] * np.linalg.norm(a, axis=1)
-    np.testing.assert_allclose(f, obj["trajectory"]["thrust"], rtol=1e-12)
+    np.testing.assert_allclose(f, _independent_decode(tr["thrust"]), rtol=1e-6)
+    # float64 storage keeps eq. 22 to rounding
+    obj64 = json.loads(write_plan(tmp_path / "p64.json", doc, precision="float64").read_text())
+    a = _independent_decode(obj64["trajectory"]["acceleration"])
+    a[:, 2] -= obj64["gravity_m_s2"]
+    f = obj64["mass_kg"] * np.linalg.norm(a, axis=1)
+    np.testing.assert_allclose(f, _independent_decode(obj64["trajectory"]["thrust"]), rtol=1e-12)
 
 
 def _mutate(tmp_path: Path, document, fn) -> Path:
@@ -90,7 +131,7 @@ def _mutate(tmp_path: Path, document, fn) -> Path:
     ("mutation", "match"),
     [
         (lambda o: o.update(format="other"), "format"),
-        (lambda o: o.update(version=2), "version"),
+        (lambda o: o.update(version=3), "version"),
         (lambda o: o.update(frame="enu"), "frame"),
         (lambda o: o.pop("waypoints"), "waypoints"),
         (lambda o: o.update(h_s=-1), "h_s"),
@@ -110,6 +151,59 @@ def test_malformed_plans_raise_one_line_input_error(
     with pytest.raises(InputError, match=match) as info:
         read_plan(_mutate(tmp_path, document, mutation))
     assert "\n" not in str(info.value)
+
+
+def _mutate_encoded(tmp_path: Path, document, fn) -> Path:
+    doc, _ = document
+    obj = plan_to_dict(doc, precision="float32")
+    fn(obj)
+    p = tmp_path / "bad2.json"
+    p.write_text(json.dumps(obj))
+    return p
+
+
+def _truncate(arr: dict) -> None:
+    raw = zlib.decompress(base64.b64decode(arr["data"]))
+    arr["data"] = base64.b64encode(zlib.compress(raw[:-4])).decode()
+
+
+@pytest.mark.parametrize(
+    ("mutation", "match"),
+    [
+        (lambda o: o["trajectory"]["position"].update(data="%%%"), "base64"),
+        (lambda o: o["trajectory"]["position"].update(dtype="<f2"), "dtype"),
+        (lambda o: o["trajectory"]["position"].update(shape=[3]), "shape"),
+        (lambda o: o["trajectory"]["velocity"].update(compression="lz4"), "compression"),
+        (lambda o: _truncate(o["trajectory"]["jerk"]), "bytes"),
+        (lambda o: o["trajectory"]["snap"].update(data=base64.b64encode(b"xx").decode()), "zlib"),
+        (lambda o: o["trajectory"]["yaw"].update(shape="n"), "shape"),
+    ],
+)
+def test_malformed_encoded_series_raise_one_line_input_error(
+    tmp_path: Path, document, mutation, match: str
+) -> None:
+    with pytest.raises(InputError, match=match) as info:
+        read_plan(_mutate_encoded(tmp_path, document, mutation))
+    assert "\n" not in str(info.value) and "plan.json" in str(info.value)
+
+
+def test_version_1_files_still_read_and_baselines_can_be_skipped(tmp_path: Path, document) -> None:
+    doc, _ = document
+    v1 = plan_to_dict(doc)  # version 1 had exactly this layout, with JSON lists
+    v1["version"] = 1
+    p = tmp_path / "v1.json"
+    p.write_text(json.dumps(v1))
+    back = read_plan(p)
+    np.testing.assert_array_equal(back.trajectory.position_ned_m, doc.trajectory.position_ned_m)
+    assert set(back.baselines) == set(doc.baselines)
+    # without baselines nothing of them is decoded, so a broken one does not matter
+    v1["baselines"]["min_snap"]["trajectory"] = "broken"
+    p.write_text(json.dumps(v1))
+    with pytest.raises(InputError, match=r"baselines\.min_snap"):
+        read_plan(p)
+    lean = read_plan(p, baselines=False)
+    assert lean.baselines == {}
+    np.testing.assert_array_equal(lean.trajectory.thrust_newton, doc.trajectory.thrust_newton)
 
 
 def test_not_json_and_missing(tmp_path: Path) -> None:
@@ -134,6 +228,24 @@ def test_property_round_trip_random_plans(tmp_path: Path, points, rest: bool) ->
     doc, _ = build_plan_document(
         Waypoints(np.array(points)), TrajConfig(terminal_rest=rest), baselines=len(points) < 4
     )
-    back = read_plan(write_plan(tmp_path / "r.json", doc))
+    back = read_plan(write_plan(tmp_path / "r.json", doc, precision="float64"))
     assert plan_to_dict(back) == plan_to_dict(doc)
     assert back.terminal_rest is rest
+    back32 = read_plan(write_plan(tmp_path / "r32.json", doc))
+    assert plan_to_dict(back32, precision="float32") == plan_to_dict(doc, precision="float32")
+    np.testing.assert_allclose(
+        back32.trajectory.position_ned_m, doc.trajectory.position_ned_m, rtol=1e-7, atol=1e-9
+    )
+
+
+def test_replay_and_log_read_the_encoded_series(document) -> None:
+    from links.replay import planned_trajectory_from_plan_json
+
+    doc, _ = document
+    lists = json.dumps(plan_to_dict(doc)).encode()
+    packed = json.dumps(plan_to_dict(doc, precision="float32")).encode()
+    t1, p1 = planned_trajectory_from_plan_json(lists)
+    t2, p2 = planned_trajectory_from_plan_json(packed)
+    np.testing.assert_array_equal(t1, t2)
+    np.testing.assert_allclose(p2, p1, rtol=0, atol=1e-6)
+    assert len(packed) < len(lists) / 3
