@@ -40,9 +40,12 @@ def is_encoded(value: Any) -> bool:
 
 
 def encode(
-    array: Any, dtype: str = "<f8", *, order: str = "F", shuffle: bool = True, level: int = 6
+    array: Any, dtype: str = "<f8", *, order: str = "F", shuffle: bool = True, level: int = 3
 ) -> dict[str, Any]:
-    """``array`` as an encoded object of ``dtype`` (values are cast: float32 rounds)."""
+    """``array`` as an encoded object of ``dtype`` (values are cast: float32 rounds).
+
+    ``level`` 3: after the shuffle, zlib levels above 3 gain ~15 % of size for twice the time.
+    """
     if dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
     if order not in ("C", "F"):
