@@ -249,3 +249,17 @@ def test_replay_and_log_read_the_encoded_series(document) -> None:
     np.testing.assert_array_equal(t1, t2)
     np.testing.assert_allclose(p2, p1, rtol=0, atol=1e-6)
     assert len(packed) < len(lists) / 3
+
+
+def test_a_survey_plan_file_is_compact(tmp_path: Path) -> None:
+    """Dense samples cost bytes, not kilobytes: a 2-minute lawnmower at 100 Hz (version 1 wrote
+    ~1.3 kB per sample with baselines, ~330 B without)."""
+    legs = [[(0.0, 10.0 * k, -30.0), (200.0, 10.0 * k, -30.0)] for k in range(4)]
+    pts = np.array([p for k, leg in enumerate(legs) for p in (leg if k % 2 == 0 else leg[::-1])])
+    doc, _ = build_plan_document(Waypoints(pts), TrajConfig(speed_m_s=5.0), baselines=False)
+    n = doc.trajectory.t_s.size
+    assert n > 10_000
+    size = write_plan(tmp_path / "s.json", doc).stat().st_size
+    assert size < 64 * n, size / n
+    back = read_plan(tmp_path / "s.json", baselines=False)
+    assert back.trajectory.t_s.size == n and back.baselines == {}
