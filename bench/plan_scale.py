@@ -12,8 +12,9 @@ planned with ``plan --speed 5`` (trapezoidal time allocation, 2 m/s^2):
 Baseline: the same command from ``git main`` (extracted with ``git archive`` into a temporary
 directory) in the same run. Each plan runs in its own process after one untimed warm-up run
 (numba's cache, imports); peak RSS is the child's ``ru_maxrss`` (``os.wait4``). A run whose RSS
-passes ``--rss-cap`` is stopped and reported as such. Targets (issue 12): the one-hour survey
-in <= 10 s, <= 500 MB, plan file <= 20 MB.
+passes ``--rss-cap`` is stopped and reported as such. CPU seconds (user + system of the child)
+are the figure to compare on a shared machine; wall seconds are the target's unit. Targets
+(issue 12): the one-hour survey in <= 10 s, <= 500 MB, plan file <= 20 MB.
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ def run_plan(code_dir: Path, wp_file: Path, out: Path, cap_mb: float) -> dict[st
         raise SystemExit(f"plan failed in {code_dir}: {err.strip()[-300:]}")
     return {
         "wall_s": wall,
+        "cpu_s": usage.ru_utime + usage.ru_stime,
         "rss_mb": usage.ru_maxrss / 1024,
         "file_mb": out.stat().st_size / 1e6 if out.exists() and not capped else float("nan"),
         "capped": float(capped),
@@ -149,7 +151,8 @@ def main() -> None:
                     r = run_plan(code, wp, tmpd / f"out-{label[:4]}-{len(wps)}.json", args.rss_cap)
                     rows.append({"survey": name, "waypoints": len(wps), "code": label, **r})
     t = Table(title=f"plan --speed 5 on lawnmower surveys (baseline: main {rev}, same run)")
-    for col in ("survey", "wps", "code", "wall s", "peak RSS MB", "plan file MB", "vs main"):
+    cols = ("survey", "wps", "code", "wall s", "CPU s", "peak RSS MB", "plan file MB", "vs main")
+    for col in cols:
         t.add_column(col, justify="right")
     for r in rows:
         base = next(
@@ -158,7 +161,7 @@ def main() -> None:
         ratio = ""
         if base is not None and r["code"] != "main" and not base["capped"]:
             ratio = (
-                f"time /{base['wall_s'] / r['wall_s']:.1f}, RSS /{base['rss_mb'] / r['rss_mb']:.1f}"
+                f"CPU /{base['cpu_s'] / r['cpu_s']:.1f}, RSS /{base['rss_mb'] / r['rss_mb']:.1f}"
                 f", file /{base['file_mb'] / r['file_mb']:.0f}"
             )
         elif base is not None and base["capped"] and r["code"] != "main":
@@ -169,6 +172,7 @@ def main() -> None:
             str(r["waypoints"]),
             r["code"],
             f"{r['wall_s']:.2f}",
+            f"{r['cpu_s']:.2f}",
             f"{r['rss_mb']:.0f}{cap}",
             f"{r['file_mb']:.2f}",
             ratio,

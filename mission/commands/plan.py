@@ -28,7 +28,6 @@ from rich.table import Table
 from mission.errors import InputError
 from mission.files.planjson import document_from_result
 from mission.traj import TrajConfig, TrajectoryResult, TrajWeights, generate
-from mission.traj import baselines as bl
 from mission.types import GeoOrigin, Waypoints
 
 BASELINE_NAMES = ("cubic_spline_not_a_knot", "cubic_spline_clamped", "min_snap")
@@ -127,6 +126,8 @@ def build_plan_document(
     base_cfg = replace(config, stretch_to_feasible=False)
     results = [opt]
     if baselines:
+        from mission.traj import baselines as bl  # scipy.interpolate: only when asked for
+
         results += bl.all_baselines(same_times, base_cfg)
     generator = {
         "method": "discrete-time optimal trajectory (paper Section III), Riccati / banded KKT",
