@@ -32,7 +32,8 @@ def test_round_trip_is_numpy_cast(arr, dtype: str, order: str, shuffle: bool) ->
     assert back.shape == arr.shape and back.dtype == np.dtype(dtype)
     np.testing.assert_array_equal(back, arr.astype(dtype))  # numpy's cast is the oracle
     np.testing.assert_array_equal(dense.as_array(obj), arr.astype(dtype).astype(np.float64))
-    np.testing.assert_array_equal(dense.as_array(arr.tolist()), arr)
+    if arr.size:  # an empty (0, 0) list is just [] in JSON
+        np.testing.assert_array_equal(dense.as_array(arr.tolist()), arr)
 
 
 def test_layout_is_the_documented_one() -> None:
