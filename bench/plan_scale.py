@@ -104,19 +104,22 @@ def run_plan(code_dir: Path, wp_file: Path, out: Path, cap_mb: float) -> dict[st
     }
 
 
-def _extract_main(dest: Path) -> str:
-    rev = subprocess.run(
-        ["git", "-C", str(REPO), "rev-parse", "--short", "main"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.strip()
+def _extract_main(dest: Path) -> str | None:
+    """``git main`` (or origin/main) into ``dest/main``; None where the clone has neither."""
+    for ref in ("main", "origin/main"):
+        got = subprocess.run(
+            ["git", "-C", str(REPO), "rev-parse", "--short", ref], capture_output=True, text=True
+        )
+        if got.returncode == 0:
+            break
+    else:
+        return None
     archive = dest / "main.tar"
     with archive.open("wb") as f:
-        subprocess.run(["git", "-C", str(REPO), "archive", "main"], stdout=f, check=True)
+        subprocess.run(["git", "-C", str(REPO), "archive", ref], stdout=f, check=True)
     with tarfile.open(archive) as tar:
         tar.extractall(dest / "main", filter="data")
-    return rev
+    return f"{ref} {got.stdout.strip()}"
 
 
 def main() -> None:
@@ -134,23 +137,28 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="plan_scale_") as tmp:
         tmpd = Path(tmp)
         rev = _extract_main(tmpd)
+        codes = [("this branch", REPO)]
+        if rev is None:
+            console.print("no main branch in this clone: no baseline rows")
+        else:
+            codes.insert(0, ("main", tmpd / "main"))
         warm = tmpd / "warm.json"
         warm.write_text(json.dumps({"waypoints": survey_waypoints(20.0, 10.0, 10.0)}))
         with console.status("planning") as status:
-            for label, code in (("main", tmpd / "main"), ("this branch", REPO)):
+            for label, code in codes if not args.smoke else ():  # smoke: figures not warmed
                 status.update(f"warm-up: {label}")
                 run_plan(code, warm, tmpd / "w.json", args.rss_cap)
             for name, (ln, we, sp) in cases.items():
                 wp = tmpd / f"{name.replace(' ', '')}.json"
                 wps = survey_waypoints(ln, we, sp)
                 wp.write_text(json.dumps({"waypoints": wps}))
-                for label, code in (("main", tmpd / "main"), ("this branch", REPO)):
+                for label, code in codes:
                     if label == "main" and name == "60 min" and not args.full:
                         continue
                     status.update(f"{name}: {label}")
                     r = run_plan(code, wp, tmpd / f"out-{label[:4]}-{len(wps)}.json", args.rss_cap)
                     rows.append({"survey": name, "waypoints": len(wps), "code": label, **r})
-    t = Table(title=f"plan --speed 5 on lawnmower surveys (baseline: main {rev}, same run)")
+    t = Table(title=f"plan --speed 5 on lawnmower surveys (baseline: {rev}, same run)")
     cols = ("survey", "wps", "code", "wall s", "CPU s", "peak RSS MB", "plan file MB", "vs main")
     for col in cols:
         t.add_column(col, justify="right")

@@ -31,7 +31,11 @@ from numpy.typing import NDArray
 
 __all__ = ["DTYPES", "as_array", "decode", "encode", "is_encoded"]
 
-DTYPES = {"<f4": np.dtype("<f4"), "<f8": np.dtype("<f8"), "<i8": np.dtype("<i8")}
+DTYPES: dict[str, np.dtype[Any]] = {
+    "<f4": np.dtype("<f4"),
+    "<f8": np.dtype("<f8"),
+    "<i8": np.dtype("<i8"),
+}
 
 
 def is_encoded(value: Any) -> bool:
@@ -51,7 +55,7 @@ def encode(
     if order not in ("C", "F"):
         raise ValueError(f"order must be 'C' or 'F', got {order!r}")
     a = np.asarray(array).astype(DTYPES[dtype], copy=False)
-    raw = a.tobytes(order=order)
+    raw = a.tobytes(order="F" if order == "F" else "C")
     if shuffle and a.dtype.itemsize > 1 and a.size:
         raw = np.frombuffer(raw, np.uint8).reshape(a.size, a.dtype.itemsize).T.tobytes()
     out: dict[str, Any] = {"dtype": dtype, "shape": list(a.shape), "order": order}
