@@ -35,6 +35,8 @@ class Peer:
 
     def __init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # a loaded machine may not schedule the reader for a while: room for a few thousand
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.05)
         self.address = self.sock.getsockname()
@@ -74,7 +76,7 @@ def peers():
 
 
 def _pump(a: Peer, to: tuple[str, int], n: int, spacing_s: float = 0.0) -> list[float]:
-    """Send n numbered datagrams; bursts of 50 when ``spacing_s`` is 0 (socket buffers)."""
+    """Send n numbered datagrams; bursts of 20 when ``spacing_s`` is 0 (socket buffers)."""
     sent = []
     t_next = time.monotonic()
     for k in range(n):
@@ -82,8 +84,8 @@ def _pump(a: Peer, to: tuple[str, int], n: int, spacing_s: float = 0.0) -> list[
         if spacing_s > 0:
             t_next += spacing_s
             time.sleep(max(0.0, t_next - time.monotonic()))
-        elif k % 50 == 49:
-            time.sleep(0.004)
+        elif k % 20 == 19:
+            time.sleep(0.005)
     return sent
 
 
