@@ -2,10 +2,10 @@
 
 Put it between ``fly`` and any vehicle, e.g. the built-in one::
 
-    uavmission relay --listen 127.0.0.1:14550 --to 127.0.0.1:14540 --loss 0.05 \\
+    uavmission relay --listen 127.0.0.1:14560 --to 127.0.0.1:14540 --loss 0.05 \\
         --delay 30ms --jitter 20ms --seed 1
-    uavmission sim --udp 127.0.0.1:14550        # the vehicle talks to the relay
-    uavmission fly --udp                        # fly listens on 14540 (udpin)
+    uavmission sim --udp 127.0.0.1:14560 --gcs none   # the vehicle talks to the relay
+    uavmission fly plan.json --udp udpin://127.0.0.1:14540
 
 Each impairment takes one value for both directions or ``TO/FROM`` (``to``: from the first
 peer at ``--listen`` towards ``--to``; ``from``: the answers). Counters per direction are printed
@@ -58,7 +58,7 @@ def register(app: typer.Typer) -> None:
         to: Annotated[str, typer.Option("--to", help="HOST:PORT of the other peer (required).")],
         listen: Annotated[
             str, typer.Option("--listen", help="HOST:PORT to bind; the first peer talks here.")
-        ] = "127.0.0.1:14550",
+        ] = "127.0.0.1:14560",
         loss: Annotated[str, typer.Option("--loss", help="Drop probability, V or TO/FROM.")] = "0",
         delay: Annotated[
             str, typer.Option("--delay", help="Fixed delay (30ms, 0.1s), V or TO/FROM.")
