@@ -143,7 +143,10 @@ class _Pending:
 
 
 def _addr(text: str, what: str) -> Address:
-    url = parse_url(text if "://" in text else f"udpin://{text}")
+    try:
+        url = parse_url(text if "://" in text else f"udpin://{text}")
+    except AddressError as err:  # name the user's text, not the URL built from it
+        raise AddressError(str(err).replace(repr(f"udpin://{text}"), repr(text))) from None
     return url.address if what == "listen" else (socket.gethostbyname(url.host), url.port)
 
 
