@@ -1,18 +1,10 @@
-"""Missions: storage, the MAVLink mission protocol (vehicle side) and execution (PX4 semantics).
+"""Mission execution with PX4 semantics, on the navigator's clock.
 
-* :class:`MissionItem` holds an item exactly as uploaded (MISSION_ITEM_INT fields), so a
-  download returns it bit for bit (NaN stays NaN).
-* :class:`MissionProtocol` is the vehicle side of the MAVLink mission micro-service
-  (https://mavlink.io/en/services/mission.html): upload (COUNT → REQUEST_INT(seq) → ITEM_INT →
-  ... → ACK), download, clear, for mission types 0 (mission), 1 (fence) and 2 (rally). It is
-  pure: handlers return the messages to send (``Out*``), and :meth:`MissionProtocol.tick`
-  re-requests a missing item after ``retry_s`` (5 times, then the transfer is dropped and the
-  stored mission is kept). A repeated COUNT restarts the upload; duplicated items are ignored;
-  items out of sequence are ignored and the expected one is asked for again.
-* :class:`MissionExecutor` flies the stored mission with the flight tasks: takeoff, waypoints
-  (hold time p1, acceptance radius p2 else NAV_ACC_RAD, yaw p4), loiter time / delay, land (then
-  the commander's auto-disarm), RTL, DO_CHANGE_SPEED, DO_JUMP; it takes off by itself when
-  MISSION starts armed on the ground; reports MISSION_ITEM_REACHED on real arrival.
+:class:`MissionExecutor` flies the stored mission (``links.vocab.WireMissionItem`` items, as the
+protocol of ``sim.mission_protocol`` stored them) with the flight tasks: takeoff, waypoints
+(hold time p1, acceptance radius p2 else NAV_ACC_RAD, yaw p4), loiter time / delay, land (then
+the commander's auto-disarm), RTL, DO_CHANGE_SPEED, DO_JUMP; it takes off by itself when
+MISSION starts armed on the ground; reports MISSION_ITEM_REACHED on real arrival.
 """
 
 from __future__ import annotations
@@ -20,12 +12,14 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from links.codec import mavlink
 from links.geo import GeoOrigin, geodetic_to_ned
+from links.vocab import RELATIVE_ALT_FRAMES, MavCmd, WireMissionItem
 from sim.flight_tasks import (
     FlightTask,
     HoldTask,
@@ -36,288 +30,23 @@ from sim.flight_tasks import (
     TakeoffTask,
     make_path,
 )
+from sim.mission_protocol import MISSION_FRAMES
 from sim.pathgen import PathGenerator
 
 FloatArray = NDArray[np.float64]
 
-# MAV_CMD numbers used here (kept numeric so sim needs no pymavlink).
-NAV_WAYPOINT = 16
-NAV_LOITER_UNLIM = 17
-NAV_LOITER_TIME = 19
-NAV_RETURN_TO_LAUNCH = 20
-NAV_LAND = 21
-NAV_TAKEOFF = 22
-NAV_DELAY = 93
-DO_JUMP = 177
-DO_CHANGE_SPEED = 178
-#: NAV commands the executor flies; other ids below 100 are refused at upload.
-SUPPORTED_NAV = frozenset(
-    {
-        NAV_WAYPOINT,
-        NAV_LOITER_UNLIM,
-        NAV_LOITER_TIME,
-        NAV_RETURN_TO_LAUNCH,
-        NAV_LAND,
-        NAV_TAKEOFF,
-        NAV_DELAY,
-    }
-)
-# MAV_FRAME
-FRAME_GLOBAL = 0
-FRAME_MISSION = 2
-FRAME_GLOBAL_RELATIVE_ALT = 3
-FRAME_GLOBAL_INT = 5
-FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-GLOBAL_FRAMES = frozenset(
-    {FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT}
-)
-RELATIVE_FRAMES = frozenset({FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT})
-
-
-class MissionResult(enum.IntEnum):
-    """MAV_MISSION_RESULT."""
-
-    ACCEPTED = 0
-    ERROR = 1
-    UNSUPPORTED_FRAME = 2
-    UNSUPPORTED = 3
-    NO_SPACE = 4
-    INVALID = 5
-    INVALID_PARAM5_X = 10
-    INVALID_PARAM6_Y = 11
-    INVALID_PARAM7 = 12
-    INVALID_SEQUENCE = 13
-    DENIED = 14
-    OPERATION_CANCELLED = 15
-
 
 class MissionState(enum.IntEnum):
-    """MISSION_STATE of MISSION_CURRENT."""
+    """MISSION_STATE of MISSION_CURRENT (pymavlink's numbers)."""
 
-    UNKNOWN = 0
-    NO_MISSION = 1
-    NOT_STARTED = 2
-    ACTIVE = 3
-    PAUSED = 4
-    COMPLETE = 5
-
-
-@dataclass(frozen=True, slots=True)
-class MissionItem:
-    """One item exactly as MISSION_ITEM_INT carries it."""
-
-    seq: int
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
-    mission_type: int = 0
+    UNKNOWN = mavlink.MISSION_STATE_UNKNOWN
+    NO_MISSION = mavlink.MISSION_STATE_NO_MISSION
+    NOT_STARTED = mavlink.MISSION_STATE_NOT_STARTED
+    ACTIVE = mavlink.MISSION_STATE_ACTIVE
+    PAUSED = mavlink.MISSION_STATE_PAUSED
+    COMPLETE = mavlink.MISSION_STATE_COMPLETE
 
 
-Peer = tuple[int, int]
-
-
-@dataclass(frozen=True, slots=True)
-class OutRequest:
-    """Send MISSION_REQUEST_INT(seq) to ``peer``."""
-
-    peer: Peer
-    seq: int
-    mission_type: int
-
-
-@dataclass(frozen=True, slots=True)
-class OutAck:
-    """Send MISSION_ACK(result) to ``peer``."""
-
-    peer: Peer
-    result: MissionResult
-    mission_type: int
-
-
-@dataclass(frozen=True, slots=True)
-class OutCount:
-    """Send MISSION_COUNT(count) to ``peer``."""
-
-    peer: Peer
-    count: int
-    mission_type: int
-
-
-@dataclass(frozen=True, slots=True)
-class OutItem:
-    """Send MISSION_ITEM_INT(item) to ``peer``."""
-
-    peer: Peer
-    item: MissionItem
-
-
-Out = OutRequest | OutAck | OutCount | OutItem
-
-
-def validate_item(item: MissionItem) -> MissionResult:
-    """Whether the executor can fly ``item`` (only mission_type 0 items are checked)."""
-    if item.mission_type != 0:
-        return MissionResult.ACCEPTED
-    if item.frame in GLOBAL_FRAMES:
-        if abs(item.x) > 900_000_000:
-            return MissionResult.INVALID_PARAM5_X
-        if abs(item.y) > 1_800_000_000:
-            return MissionResult.INVALID_PARAM6_Y
-        if math.isfinite(item.z) and abs(item.z) > 20_000.0:
-            return MissionResult.INVALID_PARAM7
-    if item.command < 100:  # NAV commands
-        if item.command not in SUPPORTED_NAV:
-            return MissionResult.UNSUPPORTED
-        needs_position = item.command in (
-            NAV_WAYPOINT,
-            NAV_LOITER_UNLIM,
-            NAV_LOITER_TIME,
-            NAV_TAKEOFF,
-            NAV_LAND,
-        )
-        if needs_position and item.frame not in GLOBAL_FRAMES:
-            return MissionResult.UNSUPPORTED_FRAME
-    return MissionResult.ACCEPTED
-
-
-@dataclass(slots=True)
-class _Upload:
-    peer: Peer
-    mission_type: int
-    count: int
-    items: list[MissionItem] = field(default_factory=list)
-    last_activity_s: float = 0.0
-    retries: int = 0
-
-
-class MissionProtocol:
-    """Vehicle side of the mission micro-service, for mission types 0, 1 and 2.
-
-    Parameters
-    ----------
-    on_mission_changed
-        Called with (mission_type, items) after an upload or a clear was committed.
-    max_items
-        Capacity per type; a larger COUNT is answered NO_SPACE.
-    retry_s, max_retries
-        Re-request a missing item after ``retry_s`` (wall clock), at most ``max_retries``
-        times, then drop the transfer.
-    """
-
-    def __init__(
-        self,
-        on_mission_changed: Callable[[int, list[MissionItem]], None] | None = None,
-        *,
-        max_items: int = 1000,
-        retry_s: float = 0.4,
-        max_retries: int = 5,
-    ) -> None:
-        self.stored: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
-        self._on_changed = on_mission_changed
-        self.max_items = max_items
-        self.retry_s = retry_s
-        self.max_retries = max_retries
-        self.upload: _Upload | None = None
-        #: Counts: transfers completed, dropped (client vanished), items ignored.
-        self.completed = 0
-        self.dropped = 0
-        self.ignored_items = 0
-
-    def _commit(self, mission_type: int, items: list[MissionItem]) -> None:
-        self.stored[mission_type] = items
-        if self._on_changed is not None:
-            self._on_changed(mission_type, items)
-
-    # ------------------------------------------------------------------ upload
-    def on_count(self, peer: Peer, count: int, mission_type: int, now_s: float) -> list[Out]:
-        """MISSION_COUNT: start (or restart) an upload; 0 clears."""
-        if mission_type not in self.stored:
-            return [OutAck(peer, MissionResult.UNSUPPORTED, mission_type)]
-        if count == 0:
-            self.upload = None
-            self._commit(mission_type, [])
-            return [OutAck(peer, MissionResult.ACCEPTED, mission_type)]
-        if count > self.max_items:
-            return [OutAck(peer, MissionResult.NO_SPACE, mission_type)]
-        self.upload = _Upload(peer, mission_type, count, last_activity_s=now_s)
-        return [OutRequest(peer, 0, mission_type)]
-
-    def on_item(self, peer: Peer, item: MissionItem, now_s: float) -> list[Out]:
-        """MISSION_ITEM_INT (or a converted MISSION_ITEM) during an upload."""
-        up = self.upload
-        if up is None or up.peer != peer or up.mission_type != item.mission_type:
-            self.ignored_items += 1
-            return []
-        expected = len(up.items)
-        if item.seq != expected:
-            self.ignored_items += 1
-            if item.seq > expected:  # out of sequence: ask again for the one we need
-                up.last_activity_s = now_s
-                return [OutRequest(peer, expected, up.mission_type)]
-            return []  # a duplicate of an item already stored
-        result = validate_item(item)
-        if result is not MissionResult.ACCEPTED:
-            self.upload = None
-            return [OutAck(peer, result, up.mission_type)]
-        up.items.append(item)
-        up.last_activity_s = now_s
-        up.retries = 0
-        if len(up.items) < up.count:
-            return [OutRequest(peer, len(up.items), up.mission_type)]
-        self.upload = None
-        self.completed += 1
-        self._commit(up.mission_type, up.items)
-        return [OutAck(peer, MissionResult.ACCEPTED, up.mission_type)]
-
-    def tick(self, now_s: float) -> list[Out]:
-        """Re-request the missing item on timeout; give up after ``max_retries``."""
-        up = self.upload
-        if up is None or now_s - up.last_activity_s < self.retry_s:
-            return []
-        if up.retries >= self.max_retries:
-            self.upload = None
-            self.dropped += 1
-            return [OutAck(up.peer, MissionResult.OPERATION_CANCELLED, up.mission_type)]
-        up.retries += 1
-        up.last_activity_s = now_s
-        return [OutRequest(up.peer, len(up.items), up.mission_type)]
-
-    # ------------------------------------------------------------------ download, clear
-    def on_request_list(self, peer: Peer, mission_type: int) -> list[Out]:
-        """MISSION_REQUEST_LIST → MISSION_COUNT."""
-        if mission_type not in self.stored:
-            return [OutAck(peer, MissionResult.UNSUPPORTED, mission_type)]
-        return [OutCount(peer, len(self.stored[mission_type]), mission_type)]
-
-    def on_request_item(self, peer: Peer, seq: int, mission_type: int) -> list[Out]:
-        """MISSION_REQUEST_INT (or MISSION_REQUEST) → the stored item."""
-        items = self.stored.get(mission_type)
-        if items is None:
-            return [OutAck(peer, MissionResult.UNSUPPORTED, mission_type)]
-        if not 0 <= seq < len(items):
-            return [OutAck(peer, MissionResult.INVALID_SEQUENCE, mission_type)]
-        return [OutItem(peer, items[seq])]
-
-    def on_clear_all(self, peer: Peer, mission_type: int) -> list[Out]:
-        """MISSION_CLEAR_ALL (type 255 clears all)."""
-        types = list(self.stored) if mission_type == 255 else [mission_type]
-        if any(t not in self.stored for t in types):
-            return [OutAck(peer, MissionResult.UNSUPPORTED, mission_type)]
-        self.upload = None
-        for t in types:
-            self._commit(t, [])
-        return [OutAck(peer, MissionResult.ACCEPTED, mission_type)]
-
-
-# ====================================================================== execution
 @dataclass(frozen=True, slots=True)
 class MissionEvents:
     """What one executor update produced."""
@@ -349,7 +78,7 @@ class MissionExecutor:
         self.origin = origin
         self._home = home_ned_m
         self.path_generator = path_generator
-        self.items: list[MissionItem] = []
+        self.items: list[WireMissionItem] = []
         self.current_seq = 0
         self.state = MissionState.NO_MISSION
         self.speed_override_m_s: float | None = None
@@ -368,7 +97,7 @@ class MissionExecutor:
         """A non-empty mission is stored (uploads are validated item by item)."""
         return bool(self.items)
 
-    def load(self, items: list[MissionItem]) -> None:
+    def load(self, items: list[WireMissionItem]) -> None:
         """Replace the mission (after an upload or a clear)."""
         self.items = list(items)
         flagged = [i for i, it in enumerate(self.items) if it.current]
@@ -411,19 +140,19 @@ class MissionExecutor:
         self._reset_task()
 
     # ------------------------------------------------------------------ geometry
-    def item_position_ned(self, item: MissionItem, ctx: NavContext) -> FloatArray:
+    def item_position_ned(self, item: WireMissionItem, ctx: NavContext) -> FloatArray:
         """NED position of a global item; 0/0 lat/lon or NaN alt mean "here"."""
         here = ctx.position_ned_m
-        if item.frame not in GLOBAL_FRAMES or (item.x == 0 and item.y == 0):
+        if item.frame not in MISSION_FRAMES or (item.x == 0 and item.y == 0):
             ned = here.copy()
         else:
             home = self._home()
             home_alt_amsl = self.origin.alt_amsl_m - float(home[2])
-            alt = item.z + home_alt_amsl if item.frame in RELATIVE_FRAMES else item.z
+            alt = item.z + home_alt_amsl if item.frame in RELATIVE_ALT_FRAMES else item.z
             if not math.isfinite(alt):
                 alt = self.origin.alt_amsl_m - float(here[2])
             ned = geodetic_to_ned(self.origin, (item.x * 1e-7, item.y * 1e-7, alt))
-        if item.frame in GLOBAL_FRAMES and not math.isfinite(item.z):
+        if item.frame in MISSION_FRAMES and not math.isfinite(item.z):
             ned[2] = here[2]
         return np.asarray(ned, dtype=np.float64)
 
@@ -476,7 +205,7 @@ class MissionExecutor:
                 # Armed on the ground with a non-takeoff item: PX4 takes off by itself first.
                 if (
                     ctx.landed
-                    and item.command not in (NAV_TAKEOFF,)
+                    and item.command not in (MavCmd.NAV_TAKEOFF,)
                     and not isinstance(self._task, TakeoffTask)
                 ):
                     self._task = self._auto_takeoff(ctx)
@@ -501,7 +230,7 @@ class MissionExecutor:
         home = self._home()
         target_height = ctx.params.real("MIS_TAKEOFF_ALT")
         for it in self.items[self.current_seq :]:
-            if it.command < 100 and it.frame in GLOBAL_FRAMES and it.command != NAV_LAND:
+            if it.command < 100 and it.frame in MISSION_FRAMES and it.command != MavCmd.NAV_LAND:
                 target_height = max(
                     target_height, float(home[2]) - float(self.item_position_ned(it, ctx)[2])
                 )
@@ -516,7 +245,11 @@ class MissionExecutor:
         while True:
             it = self.items[chain[-1]]
             nxt = chain[-1] + 1
-            if it.param1 > 0 or nxt >= len(self.items) or self.items[nxt].command != NAV_WAYPOINT:
+            if (
+                it.param1 > 0
+                or nxt >= len(self.items)
+                or self.items[nxt].command != MavCmd.NAV_WAYPOINT
+            ):
                 return chain
             chain.append(nxt)
 
@@ -531,24 +264,26 @@ class MissionExecutor:
         self._chain = list(seqs)
 
     @staticmethod
-    def _leg_yaw(item: MissionItem, start: FloatArray, end: FloatArray, yaw_now: float) -> float:
-        if item.command == NAV_WAYPOINT and math.isfinite(item.param4):
+    def _leg_yaw(
+        item: WireMissionItem, start: FloatArray, end: FloatArray, yaw_now: float
+    ) -> float:
+        if item.command == MavCmd.NAV_WAYPOINT and math.isfinite(item.param4):
             return math.radians(item.param4)
         d = end[:2] - start[:2]
         if float(np.hypot(d[0], d[1])) > 2.0:
             return math.atan2(float(d[1]), float(d[0]))
         return yaw_now
 
-    def _start_item(self, item: MissionItem, ctx: NavContext) -> bool:
+    def _start_item(self, item: WireMissionItem, ctx: NavContext) -> bool:
         """Create the task of ``item``; False if it completed at once (DO_* items)."""
         self._task_seq = self.current_seq
         self._hold_until_s = None
         cmd = item.command
-        if cmd == NAV_WAYPOINT:
+        if cmd == MavCmd.NAV_WAYPOINT:
             self._fly_to(self._chain_from(self.current_seq), ctx)
-        elif cmd in (NAV_LOITER_TIME, NAV_LOITER_UNLIM):
+        elif cmd in (MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LOITER_UNLIM):
             self._fly_to([self.current_seq], ctx)
-        elif cmd == NAV_TAKEOFF:
+        elif cmd == MavCmd.NAV_TAKEOFF:
             target = self.item_position_ned(item, ctx)
             home = self._home()
             height = max(float(home[2]) - float(target[2]), 0.5)
@@ -558,7 +293,7 @@ class MissionExecutor:
                 self._task = TakeoffTask(ctx, climb_to, ctx.yaw_rad)
             else:
                 self._task = HoldTask(ctx.position_ned_m, ctx.yaw_rad)
-        elif cmd == NAV_LAND:
+        elif cmd == MavCmd.NAV_LAND:
             target = self.item_position_ned(item, ctx)
             target[2] = ctx.position_ned_m[2]
             if float(np.hypot(*(target[:2] - ctx.position_ned_m[:2]))) > 1.0:
@@ -571,16 +306,16 @@ class MissionExecutor:
                 self._task = PathTask(path, ctx.t_s, ctx.yaw_rad)
             else:
                 self._task = LandTask(target, ctx.yaw_rad)
-        elif cmd == NAV_DELAY:
+        elif cmd == MavCmd.NAV_DELAY:
             self._task = HoldTask(HoldTask.stopping_point(ctx), ctx.yaw_rad)
             self._hold_until_s = ctx.t_s + max(
                 0.0, item.param1 if math.isfinite(item.param1) else 0.0
             )
-        elif cmd == NAV_RETURN_TO_LAUNCH:
+        elif cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
             self._rtl = True
             self._advance(ctx)
             return False
-        elif cmd == DO_CHANGE_SPEED:
+        elif cmd == MavCmd.DO_CHANGE_SPEED:
             speed = item.param2
             if math.isfinite(speed) and speed > 0:
                 self.speed_override_m_s = float(speed)
@@ -588,12 +323,13 @@ class MissionExecutor:
                 self.speed_override_m_s = None
             self._advance(ctx, reached=False)
             return False
-        elif cmd == DO_JUMP:
-            target, repeat = int(item.param1), int(item.param2) if math.isfinite(item.param2) else 0
+        elif cmd == MavCmd.DO_JUMP:
+            jump_to = int(item.param1)
+            repeat = int(item.param2) if math.isfinite(item.param2) else 0
             done = self._jump_counts.get(self.current_seq, 0)
-            if 0 <= target < len(self.items) and (repeat < 0 or done < repeat):
+            if 0 <= jump_to < len(self.items) and (repeat < 0 or done < repeat):
                 self._jump_counts[self.current_seq] = done + 1
-                self.current_seq = target
+                self.current_seq = jump_to
                 self._current_changed = True
                 self._task = None
                 self._task_seq = None
@@ -606,12 +342,16 @@ class MissionExecutor:
             return False
         return True
 
-    def _within(self, item: MissionItem, ctx: NavContext) -> bool:
+    def _within(self, item: WireMissionItem, ctx: NavContext) -> bool:
         target = self.item_position_ned(item, ctx)
         p = ctx.params
         radius = (
             item.param2
-            if (item.command == NAV_WAYPOINT and math.isfinite(item.param2) and item.param2 > 0)
+            if (
+                item.command == MavCmd.NAV_WAYPOINT
+                and math.isfinite(item.param2)
+                and item.param2 > 0
+            )
             else p.real("NAV_ACC_RAD")
         )
         d = target - ctx.position_ned_m
@@ -619,19 +359,19 @@ class MissionExecutor:
             "NAV_MC_ALT_RAD"
         )
 
-    def _check_item(self, item: MissionItem, ctx: NavContext) -> bool:
+    def _check_item(self, item: WireMissionItem, ctx: NavContext) -> bool:
         """Whether the current item finished in this update (then it has been advanced)."""
         task = self._task
         cmd = item.command
         if task is None:
             return False
         task.update(ctx)
-        if cmd == NAV_TAKEOFF:
+        if cmd == MavCmd.NAV_TAKEOFF:
             if task.done or isinstance(task, HoldTask):
                 self._advance(ctx)
                 return True
             return False
-        if cmd == NAV_LAND:
+        if cmd == MavCmd.NAV_LAND:
             if isinstance(task, PathTask) and task.done:
                 self._task = LandTask(task.end_ned_m, ctx.yaw_rad)
                 return False
@@ -639,12 +379,12 @@ class MissionExecutor:
                 self._advance(ctx)
                 return True
             return False
-        if cmd == NAV_DELAY:
+        if cmd == MavCmd.NAV_DELAY:
             if self._hold_until_s is not None and ctx.t_s >= self._hold_until_s:
                 self._advance(ctx)
                 return True
             return False
-        if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM):
+        if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LOITER_UNLIM):
             if self._hold_until_s is not None:
                 if ctx.t_s >= self._hold_until_s:
                     self._advance(ctx)
@@ -667,11 +407,11 @@ class MissionExecutor:
                         self._fly_to(remaining, ctx)
                 return False
             hold = item.param1 if math.isfinite(item.param1) else 0.0
-            if cmd == NAV_LOITER_UNLIM:
+            if cmd == MavCmd.NAV_LOITER_UNLIM:
                 self._task = HoldTask(self.item_position_ned(item, ctx), ctx.yaw_rad)
                 return False
             last_of_chain = not self._chain or self.current_seq == self._chain[-1]
-            if hold > 0.0 or (last_of_chain and cmd != NAV_WAYPOINT):
+            if hold > 0.0 or (last_of_chain and cmd != MavCmd.NAV_WAYPOINT):
                 self._task = HoldTask(
                     self.item_position_ned(item, ctx), getattr(task, "yaw_rad", ctx.yaw_rad)
                 )

@@ -13,7 +13,6 @@ from typing import Any
 
 from mission.files.planjson import PlanDocument, document_from_result
 from mission.traj import TrajConfig, TrajectoryResult, generate
-from mission.traj import baselines as bl
 from mission.types import GeoOrigin, Waypoints
 
 __all__ = ["build_plan_document"]
@@ -45,6 +44,8 @@ def build_plan_document(
     base_cfg = replace(config, stretch_to_feasible=False)
     results = [opt]
     if baselines:
+        from mission.traj import baselines as bl  # scipy.interpolate: only when asked for
+
         results += bl.all_baselines(same_times, base_cfg)
     generator = {
         "method": "discrete-time optimal trajectory (paper Section III), Riccati / banded KKT",

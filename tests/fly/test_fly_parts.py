@@ -17,7 +17,7 @@ from hypothesis.extra.numpy import arrays
 from mcap.reader import make_reader
 
 from links.codec import MavlinkCodec
-from mission.fly import SetpointStreamer, path_deviation_m
+from mission.ground import SetpointStreamer, path_deviation_m
 
 REPO = Path(__file__).resolve().parents[2]
 UAVMISSION = [sys.executable, "-m", "mission"]
@@ -146,6 +146,8 @@ def test_cli_without_a_vehicle_times_out_clearly(tmp_path: Path, free_udp_port: 
         (["127.0.0.1:14540"], "needs --udp in front of it"),
         ([], "say how to reach the vehicle"),
         (["--udp", "--log", "x.txt"], "--log must end in .mcap"),
+        (["--udp", "serial:///dev/ttyUSB0:57600"], "is a serial port: fly over it with --serial"),
+        (["--serial", "serial://:57600"], "bad serial URL"),
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2(tmp_path: Path, monkeypatch, args, message) -> None:
@@ -162,6 +164,21 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path: Path, monkeypatch, args, mes
     assert result.exception is None or isinstance(result.exception, SystemExit)
 
 
+def test_cli_missing_serial_device_is_one_line_exit_1(tmp_path: Path, monkeypatch) -> None:
+    from typer.testing import CliRunner
+
+    from mission.cli import app
+
+    plan = write_short_plan(tmp_path / "plan.json")
+    monkeypatch.chdir(tmp_path)
+    dev = str(tmp_path / "no-such-tty")
+    result = CliRunner().invoke(app, ["fly", str(plan), "--serial", dev, "--quiet"])
+    assert result.exit_code == 1, result.output
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: cannot open serial device {dev}"), result.stderr
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+
+
 def test_cli_missing_plan_file(tmp_path: Path, monkeypatch) -> None:
     from typer.testing import CliRunner
 
@@ -173,37 +190,3 @@ def test_cli_missing_plan_file(tmp_path: Path, monkeypatch) -> None:
     assert "does not exist" in result.stderr.strip().splitlines()[-1]
 
 
-@settings(max_examples=60, deadline=None, derandomize=True)
-@given(
-    st.lists(st.integers(0, 3), min_size=1, max_size=12),
-    st.lists(st.integers(1, 40), min_size=1, max_size=30),
-    st.binary(max_size=20),
-)
-def test_framer_recovers_frames_from_any_chunking(kinds, cuts, garbage) -> None:
-    """A serial stream cut anywhere, with garbage in front, gives back every frame intact."""
-    from mission.fly import MavlinkFramer
-
-    codec = MavlinkCodec(1, 1)
-    mav = codec.mav
-    makers = [
-        lambda: mav.heartbeat_encode(2, 12, 129, 393216, 4),
-        lambda: mav.statustext_encode(6, b"hello serial"),
-        lambda: mav.local_position_ned_encode(10, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3),
-        lambda: mav.command_ack_encode(400, 0),
-    ]
-    frames = [codec.encode(makers[k]()) for k in kinds]
-    stream = bytes(b for b in garbage if b not in (0xFD, 0xFE)) + b"".join(frames)
-    framer = MavlinkFramer()
-    got: list[bytes] = []
-    pos = 0
-    i = 0
-    while pos < len(stream):
-        step = cuts[i % len(cuts)]
-        got += framer.feed(stream[pos : pos + step])
-        pos += step
-        i += 1
-    assert got == frames
-    rx = MavlinkCodec(245, 190)
-    assert [m.get_type() for f in got for m in rx.decode(f)] == [
-        ["HEARTBEAT", "STATUSTEXT", "LOCAL_POSITION_NED", "COMMAND_ACK"][k] for k in kinds
-    ]
