@@ -32,6 +32,7 @@ class SerialPortError(LinkError):
     """The serial device cannot be opened (missing, busy, not a serial port, no permission)."""
 
 _READ_SIZE = 4096
+_WRITE_TIMEOUT_S = 0.5
 
 
 class SerialEndpoint:
@@ -49,14 +50,20 @@ class SerialEndpoint:
 
     def __init__(self, device: str, baud: int = 57600) -> None:
         try:
-            # timeout=0: reads never block (recv waits in select, on its own timeout).
-            self._port = serial.Serial(device, baud, timeout=0, write_timeout=None)
+            # timeout=0: reads never block (recv waits in select, on its own timeout). A write
+            # that cannot drain in _WRITE_TIMEOUT_S (nobody reads a pty, a wedged driver) is
+            # dropped and counted, as a full UDP buffer drops a datagram: a sender never stalls.
+            self._port = serial.Serial(device, baud, timeout=0, write_timeout=_WRITE_TIMEOUT_S)
         except ValueError as err:
             raise AddressError(f"unsupported baud rate {baud} for {device}: {err}") from None
         except serial.SerialException as err:
             raise SerialPortError(
                 f"cannot open serial device {device}: {err}; check the device and its permissions"
             ) from None
+        # Bytes queued before this end opened are stale (a pty or a driver may hold seconds of
+        # them): they would be read as one burst and skew the peer's measured clock rate.
+        with contextlib.suppress(serial.SerialException, OSError):
+            self._port.reset_input_buffer()
         self.device = device
         self.baud = baud
         self._wlock = threading.Lock()
@@ -84,7 +91,7 @@ class SerialEndpoint:
         return int(self._port.fileno())
 
     def send(self, data: bytes) -> int:
-        """Write one frame (blocking until the driver took it all); 1, or 0 on an error."""
+        """Write one frame (waiting at most 0.5 s for the driver to take it); 1, or 0 if not."""
         try:
             with self._wlock:
                 self._port.write(data)
