@@ -28,7 +28,6 @@ from rich.table import Table
 from mission.errors import InputError
 from mission.files.planjson import document_from_result
 from mission.traj import TrajConfig, TrajectoryResult, TrajWeights, generate
-from mission.traj import baselines as bl
 from mission.types import GeoOrigin, Waypoints
 
 BASELINE_NAMES = ("cubic_spline_not_a_knot", "cubic_spline_clamped", "min_snap")
@@ -127,6 +126,8 @@ def build_plan_document(
     base_cfg = replace(config, stretch_to_feasible=False)
     results = [opt]
     if baselines:
+        from mission.traj import baselines as bl  # scipy.interpolate: only when asked for
+
         results += bl.all_baselines(same_times, base_cfg)
     generator = {
         "method": "discrete-time optimal trajectory (paper Section III), Riccati / banded KKT",
@@ -315,6 +316,10 @@ def register(app: typer.Typer) -> None:
         plot: Annotated[
             Path | None, typer.Option("--plot", help="Directory for the PNG figures.")
         ] = None,
+        baselines: Annotated[
+            bool,
+            typer.Option("--baselines", help="Also compute and store the three baselines."),
+        ] = False,
     ) -> None:
         """Generate the optimal trajectory through waypoints, compare baselines, write plan.json."""
         from mission.files.planjson import write_plan
@@ -369,6 +374,7 @@ def register(app: typer.Typer) -> None:
         doc, results = build_plan_document(
             wps,
             config,
+            baselines=baselines,
             map_doc=map_plan.map_doc if map_plan else None,
             planner_doc=map_plan.planner_doc if map_plan else None,
         )

@@ -10,6 +10,7 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from links.messages import FlightMode
+from links.vocab import MavMissionResult, WireMissionItem
 from sim.battery import Battery
 from sim.commander import (
     ARM_CHECKS,
@@ -20,10 +21,8 @@ from sim.commander import (
     Requirement,
     Result,
 )
-from sim.mission_exec import (
-    MissionItem,
+from sim.mission_protocol import (
     MissionProtocol,
-    MissionResult,
     OutAck,
     OutCount,
     OutItem,
@@ -35,8 +34,8 @@ from sim.pathgen import straight_line_path
 GCS = (245, 190)
 
 
-def _item(seq: int, command: int = 16, mission_type: int = 0, frame: int = 6) -> MissionItem:
-    return MissionItem(
+def _item(seq: int, command: int = 16, mission_type: int = 0, frame: int = 6) -> WireMissionItem:
+    return WireMissionItem(
         seq,
         frame,
         command,
@@ -154,6 +153,17 @@ def test_offboard_loss_holds_then_lands() -> None:
     cmd2.request_mode(FlightMode.POSCTL, lost, 3.0)  # the user takes over: no action later
     cmd2.update(lost, 30.0)
     assert cmd2.mode is FlightMode.POSCTL
+    # Nobody takes over: the RTL action runs after COM_FAIL_ACT_T (the flight test checks that
+    # the vehicle then really returns and lands at home).
+    cmd3 = Commander(p)
+    cmd3.request_arm(Conditions(landed=True), 0.0)
+    cmd3.update(air, 0.5)
+    cmd3.request_mode(FlightMode.OFFBOARD, air, 1.0)
+    cmd3.update(lost, 2.0)
+    cmd3.update(lost, 2.0 + p.real("COM_FAIL_ACT_T") - 0.1)
+    assert cmd3.mode is FlightMode.HOLD
+    cmd3.update(lost, 2.0 + p.real("COM_FAIL_ACT_T") + 0.01)
+    assert cmd3.mode is FlightMode.RTL
 
 
 # ---------------------------------------------------------------------------- params
@@ -231,7 +241,7 @@ def test_straight_line_path_is_smooth_and_bounded(pts: list, cruise: float) -> N
 
 
 # ---------------------------------------------------------------------------- mission protocol
-def _upload(proto: MissionProtocol, items: list[MissionItem], now: float = 0.0) -> list:
+def _upload(proto: MissionProtocol, items: list[WireMissionItem], now: float = 0.0) -> list:
     out = proto.on_count(GCS, len(items), items[0].mission_type, now)
     log = list(out)
     while out and isinstance(out[-1], OutRequest):
@@ -245,7 +255,7 @@ def test_upload_download_round_trip_keeps_items_bit_for_bit() -> None:
     proto = MissionProtocol(lambda t, items: committed.append((t, items)))
     items = [_item(i) for i in range(5)]
     log = _upload(proto, items)
-    assert isinstance(log[-1], OutAck) and log[-1].result is MissionResult.ACCEPTED
+    assert isinstance(log[-1], OutAck) and log[-1].result is MavMissionResult.ACCEPTED
     assert [o.seq for o in log if isinstance(o, OutRequest)] == [0, 1, 2, 3, 4]
     assert committed == [(0, items)]
     (count,) = proto.on_request_list(GCS, 0)
@@ -255,7 +265,7 @@ def test_upload_download_round_trip_keeps_items_bit_for_bit() -> None:
     got = [b.item for b in back]
     assert [g.x for g in got] == [i.x for i in items]
     assert all(math.isnan(g.param4) for g in got)  # NaN stays NaN
-    assert proto.on_request_item(GCS, 5, 0)[0].result is MissionResult.INVALID_SEQUENCE
+    assert proto.on_request_item(GCS, 5, 0)[0].result is MavMissionResult.INVALID_SEQUENCE
 
 
 def test_duplicates_out_of_sequence_restart_and_timeout() -> None:
@@ -266,34 +276,39 @@ def test_duplicates_out_of_sequence_restart_and_timeout() -> None:
     assert proto.on_item(GCS, items[0], 0.1) == []  # duplicate: ignored
     assert proto.on_item(GCS, items[2], 0.2) == [OutRequest(GCS, 1, 0)]  # out of sequence
     assert proto.on_item((1, 2), items[1], 0.2) == []  # someone else's item
-    # lost item: re-requested after the retry period, 5 times, then dropped
+    # lost item: re-requested every retry period (PX4: 0.25 s) while the client is silent, then
+    # dropped once nothing arrived from it for the protocol timeout (PX4: 5 s since t = 0.2)
     assert proto.tick(0.3) == []
-    outs = [o for t in np.arange(0.7, 3.0, 0.41) for o in proto.tick(float(t))]
-    assert outs[:5] == [OutRequest(GCS, 1, 0)] * 5
-    assert isinstance(outs[5], OutAck) and outs[5].result is MissionResult.OPERATION_CANCELLED
+    ticks = [(float(t), proto.tick(float(t))) for t in np.arange(0.55, 6.0, 0.3)]
+    requests = [t for t, outs in ticks if outs == [OutRequest(GCS, 1, 0)]]
+    assert requests == [t for t, _ in ticks if t - 0.2 <= 5.0]
+    t_cancel, outs = next((t, outs) for t, outs in ticks if t not in requests)
+    assert t_cancel - 0.2 > 5.0 and t_cancel - 0.3 <= 5.2
+    assert isinstance(outs[0], OutAck) and outs[0].result is MavMissionResult.OPERATION_CANCELLED
+    assert all(outs == [] for t, outs in ticks if t > t_cancel)
     assert proto.upload is None and proto.stored[0] == [] and proto.dropped == 1
     # a repeated COUNT restarts the transfer from item 0
     proto.on_count(GCS, 4, 0, 5.0)
     proto.on_item(GCS, items[0], 5.0)
     assert proto.on_count(GCS, 4, 0, 5.1) == [OutRequest(GCS, 0, 0)]
     log = _upload(proto, items, 6.0)
-    assert log[-1].result is MissionResult.ACCEPTED and proto.stored[0] == items
+    assert log[-1].result is MavMissionResult.ACCEPTED and proto.stored[0] == items
 
 
 def test_fence_rally_clear_and_refusals() -> None:
     proto = MissionProtocol()
     fence = [_item(i, command=5001, mission_type=1, frame=5) for i in range(3)]
-    assert _upload(proto, fence)[-1].result is MissionResult.ACCEPTED
+    assert _upload(proto, fence)[-1].result is MavMissionResult.ACCEPTED
     assert proto.on_request_list(GCS, 1)[0].count == 3
     assert proto.on_request_list(GCS, 2)[0].count == 0
-    assert proto.on_count(GCS, 10_000, 0, 0.0)[0].result is MissionResult.NO_SPACE
-    bad = [MissionItem(0, 1, 16, 1, 1, 0, 0, 0, 0, 0, 0, 5.0)]  # local frame waypoint
-    assert _upload(proto, bad)[-1].result is MissionResult.UNSUPPORTED_FRAME
-    unknown = [MissionItem(0, 6, 99, 1, 1, 0, 0, 0, 0, 1, 1, 5.0)]
-    assert _upload(proto, unknown)[-1].result is MissionResult.UNSUPPORTED
-    assert proto.on_clear_all(GCS, 255)[0].result is MissionResult.ACCEPTED
+    assert proto.on_count(GCS, 10_000, 0, 0.0)[0].result is MavMissionResult.NO_SPACE
+    bad = [WireMissionItem(0, 1, 16, 1, 1, 0, 0, 0, 0, 0, 0, 5.0)]  # local frame waypoint
+    assert _upload(proto, bad)[-1].result is MavMissionResult.UNSUPPORTED_FRAME
+    unknown = [WireMissionItem(0, 6, 99, 1, 1, 0, 0, 0, 0, 1, 1, 5.0)]
+    assert _upload(proto, unknown)[-1].result is MavMissionResult.UNSUPPORTED
+    assert proto.on_clear_all(GCS, 255)[0].result is MavMissionResult.ACCEPTED
     assert proto.stored == {0: [], 1: [], 2: []}
-    assert proto.on_count(GCS, 0, 0, 0.0)[0].result is MissionResult.ACCEPTED
+    assert proto.on_count(GCS, 0, 0, 0.0)[0].result is MavMissionResult.ACCEPTED
 
 
 @settings(max_examples=150, deadline=None)
@@ -310,7 +325,7 @@ def test_mission_upload_over_lossy_channel_is_exact_or_cancelled(
     both ways, on a virtual clock: the vehicle either stores exactly the sent items or keeps its
     old mission; it never stores a partial or reordered one."""
     rnd = np.random.default_rng(seed)
-    committed: list[list[MissionItem]] = []
+    committed: list[list[WireMissionItem]] = []
     proto = MissionProtocol(lambda t, items: committed.append(list(items)))
     old = [_item(0)]
     proto.stored[0] = old
@@ -360,5 +375,55 @@ def test_mission_upload_over_lossy_channel_is_exact_or_cancelled(
         assert c == items  # anything ever committed is the exact mission
     if proto.stored[0] != items:
         assert proto.stored[0] == old
-    if done is MissionResult.ACCEPTED:
+    if done is MavMissionResult.ACCEPTED:
         assert proto.stored[0] == items
+
+
+def test_lost_final_ack_is_answered_again_and_silence_not_retries_ends_a_transfer() -> None:
+    """PX4 (mavlink_mission.cpp): the last item repeated after completion gets ACCEPTED again;
+    a client that keeps sending items keeps the transfer alive however many re-requests."""
+    proto = MissionProtocol()
+    items = [_item(i) for i in range(3)]
+    assert _upload(proto, items)[-1].result is MavMissionResult.ACCEPTED
+    again = proto.on_item(GCS, items[2], 1.0)
+    assert len(again) == 1 and again[0].result is MavMissionResult.ACCEPTED
+    assert proto.on_item(GCS, items[1], 1.0) == []  # not the last one: ignored
+    assert proto.on_item((1, 2), items[2], 1.0) == []  # another client: ignored
+    assert proto.stored[0] == items and proto.completed == 1
+    proto.on_count(GCS, 3, 0, 10.0)
+    proto.on_item(GCS, items[0], 10.0)
+    for k in range(40):  # 10 s of re-requests, an item (a duplicate) heard every 0.5 s
+        t = 10.25 + 0.25 * k
+        proto.tick(t)
+        if k % 2:
+            proto.on_item(GCS, items[0], t)
+    assert proto.upload is not None and proto.upload.retries >= 20
+    assert _upload(proto, items, 21.0)[-1].result is MavMissionResult.ACCEPTED
+    assert proto.on_item(GCS, items[2], 21.0)[0].result is MavMissionResult.ACCEPTED
+    proto.on_clear_all(GCS, 0)
+    assert proto.on_item(GCS, items[2], 22.0) == []  # nothing completed since the clear
+
+
+def test_re_request_timeout_follows_the_round_trip_within_bounds() -> None:
+    """RFC 6298 on request -> item times: a short link re-requests after min_retry_s, a slow or
+    erratic one never later than PX4's fixed 0.25 s; the first request waits the full 0.25 s."""
+    items = [_item(i) for i in range(30)]
+
+    def first_rerequest(rtt: float) -> float:
+        proto = MissionProtocol()
+        now = 0.0
+        proto.on_count(GCS, 30, 0, now)
+        for it in items[:20]:
+            now += rtt
+            proto.on_item(GCS, it, now)
+        t = now
+        while not proto.tick(t):  # item 20 is lost: when does the vehicle ask again?
+            t += 0.001
+        return t - now
+
+    assert first_rerequest(0.002) == pytest.approx(0.05, abs=0.002)
+    assert first_rerequest(0.04) == pytest.approx(0.05, abs=0.002)  # 0.04 + 4 * ~0
+    assert first_rerequest(0.5) == pytest.approx(0.25, abs=0.002)
+    fresh = MissionProtocol()
+    fresh.on_count(GCS, 3, 0, 0.0)
+    assert fresh.tick(0.2) == [] and fresh.tick(0.251) == [OutRequest(GCS, 0, 0)]
