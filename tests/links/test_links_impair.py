@@ -277,10 +277,15 @@ def _cli(*args: str) -> list[str]:
     ],
 )
 def test_cli_bad_values_are_one_line(args: list[str], match: str) -> None:
-    out = subprocess.run(_cli(*args), capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2
+    from typer.testing import CliRunner
+
+    from mission.cli import app
+
+    out = CliRunner().invoke(app, ["relay", *args])
+    assert out.exit_code == 2, out.output
     lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and match in lines[0] and "Traceback" not in out.stderr
+    assert len(lines) == 1 and match in lines[0], out.stderr
+    assert "Traceback" not in out.output
 
 
 def test_cli_relays_and_prints_counters_on_ctrl_c(peers) -> None:
