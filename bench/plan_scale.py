@@ -9,8 +9,9 @@ planned with ``plan --speed 5`` (trapezoidal time allocation, 2 m/s^2):
 * 16 min: 400 x 200 m, 20 m spacing, 22 waypoints (the issue's case);
 * 60 min: 400 x 800 m, 20 m spacing, 82 waypoints.
 
-Baseline: the same command from ``git main`` (extracted with ``git archive`` into a temporary
-directory) in the same run. Each plan runs in its own process after one untimed warm-up run
+Baseline: the same command from ``git main`` (or ``--base REF``; ``--base 7e54c95`` is main
+before plan.json version 2) extracted with ``git archive`` into a temporary directory, in the
+same run. Each plan runs in its own process after one untimed warm-up run
 (numba's cache, imports); peak RSS is the child's ``ru_maxrss`` (``os.wait4``). A run whose RSS
 passes ``--rss-cap`` is stopped and reported as such. CPU seconds (user + system of the child)
 are the figure to compare on a shared machine; wall seconds are the target's unit. Targets
@@ -104,9 +105,9 @@ def run_plan(code_dir: Path, wp_file: Path, out: Path, cap_mb: float) -> dict[st
     }
 
 
-def _extract_main(dest: Path) -> str | None:
-    """``git main`` (or origin/main) into ``dest/main``; None where the clone has neither."""
-    for ref in ("main", "origin/main"):
+def _extract_main(dest: Path, base: str = "main") -> str | None:
+    """``git <base>`` (or origin/main) into ``dest/main``; None where the clone has neither."""
+    for ref in (base, "origin/main"):
         got = subprocess.run(
             ["git", "-C", str(REPO), "rev-parse", "--short", ref], capture_output=True, text=True
         )
@@ -128,6 +129,9 @@ def main() -> None:
     ap.add_argument("--full", action="store_true", help="also the baseline at 60 min (GBs)")
     ap.add_argument("--rss-cap", type=float, default=2500.0, help="stop a run above this MB")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument(
+        "--base", default="main", help="git ref of the baseline (e.g. 7e54c95: before plan.json v2)"
+    )
     args = ap.parse_args()
     console = Console(width=140)
     cases = {"2 min": (200.0, 40.0, 20.0)} if args.smoke else {}
@@ -136,7 +140,7 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory(prefix="plan_scale_") as tmp:
         tmpd = Path(tmp)
-        rev = _extract_main(tmpd)
+        rev = _extract_main(tmpd, args.base)
         codes = [("this branch", REPO)]
         if rev is None:
             console.print("no main branch in this clone: no baseline rows")
