@@ -145,7 +145,7 @@ def main() -> None:
         if rev is None:
             console.print("no main branch in this clone: no baseline rows")
         else:
-            codes.insert(0, ("main", tmpd / "main"))
+            codes.insert(0, ("base", tmpd / "main"))
         warm = tmpd / "warm.json"
         warm.write_text(json.dumps({"waypoints": survey_waypoints(20.0, 10.0, 10.0)}))
         with console.status("planning") as status:
@@ -157,27 +157,27 @@ def main() -> None:
                 wps = survey_waypoints(ln, we, sp)
                 wp.write_text(json.dumps({"waypoints": wps}))
                 for label, code in codes:
-                    if label == "main" and name == "60 min" and not args.full:
+                    if label == "base" and name == "60 min" and not args.full:
                         continue
                     status.update(f"{name}: {label}")
                     r = run_plan(code, wp, tmpd / f"out-{label[:4]}-{len(wps)}.json", args.rss_cap)
                     rows.append({"survey": name, "waypoints": len(wps), "code": label, **r})
     t = Table(title=f"plan --speed 5 on lawnmower surveys (baseline: {rev}, same run)")
-    cols = ("survey", "wps", "code", "wall s", "CPU s", "peak RSS MB", "plan file MB", "vs main")
+    cols = ("survey", "wps", "code", "wall s", "CPU s", "peak RSS MB", "plan file MB", "vs base")
     for col in cols:
         t.add_column(col, justify="right")
     for r in rows:
         base = next(
-            (b for b in rows if b["survey"] == r["survey"] and b["code"] == "main"), None
+            (b for b in rows if b["survey"] == r["survey"] and b["code"] == "base"), None
         )
         ratio = ""
-        if base is not None and r["code"] != "main" and not base["capped"]:
+        if base is not None and r["code"] != "base" and not base["capped"]:
             ratio = (
                 f"CPU /{base['cpu_s'] / r['cpu_s']:.1f}, RSS /{base['rss_mb'] / r['rss_mb']:.1f}"
                 f", file /{base['file_mb'] / r['file_mb']:.0f}"
             )
-        elif base is not None and base["capped"] and r["code"] != "main":
-            ratio = "main stopped at the RSS cap"
+        elif base is not None and base["capped"] and r["code"] != "base":
+            ratio = "base stopped at the RSS cap"
         cap = " (stopped: cap)" if r["capped"] else ""
         t.add_row(
             r["survey"],
@@ -190,7 +190,7 @@ def main() -> None:
             ratio,
         )
     console.print(t)
-    hour = next((r for r in rows if r["survey"] == "60 min" and r["code"] != "main"), None)
+    hour = next((r for r in rows if r["survey"] == "60 min" and r["code"] != "base"), None)
     if hour is not None:
         for what, ok, val in (
             ("60 min plans in <= 10 s", hour["wall_s"] <= 10.0, f"{hour['wall_s']:.2f} s"),
