@@ -9,8 +9,9 @@ planned with ``plan --speed 5`` (trapezoidal time allocation, 2 m/s^2):
 * 16 min: 400 x 200 m, 20 m spacing, 22 waypoints (the issue's case);
 * 60 min: 400 x 800 m, 20 m spacing, 82 waypoints.
 
-Baseline: the same command from ``git main`` (extracted with ``git archive`` into a temporary
-directory) in the same run. Each plan runs in its own process after one untimed warm-up run
+Baseline: the same command from ``git main`` (or ``--base REF``; ``--base 7e54c95`` is main
+before plan.json version 2) extracted with ``git archive`` into a temporary directory, in the
+same run. Each plan runs in its own process after one untimed warm-up run
 (numba's cache, imports); peak RSS is the child's ``ru_maxrss`` (``os.wait4``). A run whose RSS
 passes ``--rss-cap`` is stopped and reported as such. CPU seconds (user + system of the child)
 are the figure to compare on a shared machine; wall seconds are the target's unit. Targets
@@ -104,9 +105,9 @@ def run_plan(code_dir: Path, wp_file: Path, out: Path, cap_mb: float) -> dict[st
     }
 
 
-def _extract_main(dest: Path) -> str | None:
-    """``git main`` (or origin/main) into ``dest/main``; None where the clone has neither."""
-    for ref in ("main", "origin/main"):
+def _extract_main(dest: Path, base: str = "main") -> str | None:
+    """``git <base>`` (or origin/main) into ``dest/main``; None where the clone has neither."""
+    for ref in (base, "origin/main"):
         got = subprocess.run(
             ["git", "-C", str(REPO), "rev-parse", "--short", ref], capture_output=True, text=True
         )
@@ -128,6 +129,9 @@ def main() -> None:
     ap.add_argument("--full", action="store_true", help="also the baseline at 60 min (GBs)")
     ap.add_argument("--rss-cap", type=float, default=2500.0, help="stop a run above this MB")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument(
+        "--base", default="main", help="git ref of the baseline (e.g. 7e54c95: before plan.json v2)"
+    )
     args = ap.parse_args()
     console = Console(width=140)
     cases = {"2 min": (200.0, 40.0, 20.0)} if args.smoke else {}
@@ -136,12 +140,12 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory(prefix="plan_scale_") as tmp:
         tmpd = Path(tmp)
-        rev = _extract_main(tmpd)
+        rev = _extract_main(tmpd, args.base)
         codes = [("this branch", REPO)]
         if rev is None:
             console.print("no main branch in this clone: no baseline rows")
         else:
-            codes.insert(0, ("main", tmpd / "main"))
+            codes.insert(0, ("base", tmpd / "main"))
         warm = tmpd / "warm.json"
         warm.write_text(json.dumps({"waypoints": survey_waypoints(20.0, 10.0, 10.0)}))
         with console.status("planning") as status:
@@ -153,27 +157,27 @@ def main() -> None:
                 wps = survey_waypoints(ln, we, sp)
                 wp.write_text(json.dumps({"waypoints": wps}))
                 for label, code in codes:
-                    if label == "main" and name == "60 min" and not args.full:
+                    if label == "base" and name == "60 min" and not args.full:
                         continue
                     status.update(f"{name}: {label}")
                     r = run_plan(code, wp, tmpd / f"out-{label[:4]}-{len(wps)}.json", args.rss_cap)
                     rows.append({"survey": name, "waypoints": len(wps), "code": label, **r})
     t = Table(title=f"plan --speed 5 on lawnmower surveys (baseline: {rev}, same run)")
-    cols = ("survey", "wps", "code", "wall s", "CPU s", "peak RSS MB", "plan file MB", "vs main")
+    cols = ("survey", "wps", "code", "wall s", "CPU s", "peak RSS MB", "plan file MB", "vs base")
     for col in cols:
         t.add_column(col, justify="right")
     for r in rows:
         base = next(
-            (b for b in rows if b["survey"] == r["survey"] and b["code"] == "main"), None
+            (b for b in rows if b["survey"] == r["survey"] and b["code"] == "base"), None
         )
         ratio = ""
-        if base is not None and r["code"] != "main" and not base["capped"]:
+        if base is not None and r["code"] != "base" and not base["capped"]:
             ratio = (
                 f"CPU /{base['cpu_s'] / r['cpu_s']:.1f}, RSS /{base['rss_mb'] / r['rss_mb']:.1f}"
                 f", file /{base['file_mb'] / r['file_mb']:.0f}"
             )
-        elif base is not None and base["capped"] and r["code"] != "main":
-            ratio = "main stopped at the RSS cap"
+        elif base is not None and base["capped"] and r["code"] != "base":
+            ratio = "base stopped at the RSS cap"
         cap = " (stopped: cap)" if r["capped"] else ""
         t.add_row(
             r["survey"],
@@ -186,7 +190,7 @@ def main() -> None:
             ratio,
         )
     console.print(t)
-    hour = next((r for r in rows if r["survey"] == "60 min" and r["code"] != "main"), None)
+    hour = next((r for r in rows if r["survey"] == "60 min" and r["code"] != "base"), None)
     if hour is not None:
         for what, ok, val in (
             ("60 min plans in <= 10 s", hour["wall_s"] <= 10.0, f"{hour['wall_s']:.2f} s"),
