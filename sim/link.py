@@ -1,11 +1,13 @@
 """One vehicle link: a transport endpoint plus its MAVLink codec, behind a narrow interface.
 
-This is the only room of ``sim`` that knows which transport carries the frames (today
-``links.transport.UdpEndpoint`` framed by ``links.codec.MavlinkCodec``). The rest of the vehicle
+This is the only room of ``sim`` that knows which transport carries the frames: the shared
+``links.transport.Endpoint`` (UDP, or a serial port through pyserial, opened from a connection URL
+by ``links.transport.open_endpoint``) with a ``links.codec.MavlinkCodec``. The rest of the vehicle
 uses four verbs: :meth:`VehicleLink.send` (to one peer, or to every current peer),
 :meth:`VehicleLink.receive` (one datagram, decoded), :meth:`VehicleLink.fileno` (for ``select``)
 and :meth:`VehicleLink.close`, plus ``mav`` (pymavlink's message factory) to build messages.
-Swapping the transport for a shared ``links`` endpoint changes this file only.
+A serial endpoint frames a byte stream (``Endpoint.decode``), so the vehicle answers on a serial
+port just as on UDP.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from __future__ import annotations
 from typing import Any
 
 from links.codec import MavlinkCodec
-from links.transport import UdpEndpoint
+from links.transport import Endpoint, open_endpoint
 
 Address = tuple[str, int]
 
@@ -25,7 +27,7 @@ class VehicleLink:
     the io thread only.
     """
 
-    def __init__(self, name: str, endpoint: UdpEndpoint, codec: MavlinkCodec) -> None:
+    def __init__(self, name: str, endpoint: Endpoint, codec: MavlinkCodec) -> None:
         self.name = name
         self.endpoint = endpoint
         self.codec = codec
@@ -39,8 +41,9 @@ class VehicleLink:
         signing_key: bytes | None = None,
         bind: str | None = None,
     ) -> VehicleLink:
-        """Open the endpoint ``url`` describes (``links.transport`` grammar), as component 1."""
-        endpoint = UdpEndpoint.open(url, bind=bind)
+        """Open the endpoint ``url`` names (``links.url`` grammar; a bare HOST:PORT is udpout),
+        as component 1."""
+        endpoint = open_endpoint(url, bind=bind)
         return cls(url, endpoint, MavlinkCodec(system_id, 1, signing_key=signing_key))
 
     @property
@@ -64,11 +67,11 @@ class VehicleLink:
         got = self.endpoint.recv(0.0)
         if got is None:
             return None
-        return self.codec.decode(got[0]), got[1]
+        return self.endpoint.decode(self.codec, got[0]), got[1]
 
     def decode(self, data: bytes) -> list[Any]:
-        """The messages of one datagram (bad frames are counted in the codec's stats)."""
-        return self.codec.decode(data)
+        """The messages of one datagram or stream chunk (bad frames counted in the codec)."""
+        return self.endpoint.decode(self.codec, data)
 
     def fileno(self) -> int:
         """The transport's descriptor, for ``select``."""
