@@ -286,12 +286,24 @@ def test_client_vanishing_mid_upload_keeps_old_mission_and_flight(rig_factory) -
     for i in range(2):
         gcs.mav.mission_item_int_send(1, 1, i, *_wp(i, 1, 1, 5)[1:], 0)
     gcs.wait("MISSION_REQUEST_INT", 2.0, lambda m: m.seq == 2)
-    # ... the client vanishes: the vehicle re-requests item 2 a few times, then gives up.
-    quiet = gcs.collect(3.5)
-    rereq = [m for m in quiet if m.get_type() == "MISSION_REQUEST_INT"]
-    assert 3 <= len(rereq) <= 6 and all(m.seq == 2 for m in rereq)
-    acks = [m for m in quiet if m.get_type() == "MISSION_ACK"]
-    assert [a.type for a in acks] == [M.MAV_MISSION_OPERATION_CANCELLED]
+    # ... the client vanishes: the vehicle re-requests item 2 (PX4: every retry_s at most, here
+    # the adaptive RTO within [min_retry_s, retry_s]) until timeout_s of silence, then gives up.
+    proto = rig.ap.mission
+    t_quiet = time.monotonic()
+    quiet = []
+    while time.monotonic() - t_quiet < proto.timeout_s + 1.5:
+        m = gcs.recv(0.05)
+        if m is not None:
+            quiet.append((time.monotonic(), m))
+    rereq = [(t, m) for t, m in quiet if m.get_type() == "MISSION_REQUEST_INT"]
+    acks = [(t, m) for t, m in quiet if m.get_type() == "MISSION_ACK"]
+    assert [m.type for _, m in acks] == [M.MAV_MISSION_OPERATION_CANCELLED]
+    t_cancel = acks[0][0]
+    assert len(rereq) >= 3 and all(m.seq == 2 for _, m in rereq)
+    assert all(t <= t_cancel for t, _ in rereq)  # nothing asked for after giving up
+    assert len(rereq) <= proto.timeout_s / proto.min_retry_s + 2
+    # Gave up after the silence timeout, not before (the wall clock of this test, generous).
+    assert t_cancel - t_quiet >= proto.timeout_s - 0.5
     assert rig.ap.mission.upload is None and rig.ap.mission.dropped == 1
     assert len(rig.ap.mission.stored[0]) == 3  # the old mission is kept
     assert rig.ap.commander.mode is HOLD_MODE and not rig.ap.state.landed
