@@ -1,8 +1,8 @@
 """MCAP telemetry logs that Foxglove opens without setup, and their crash-recovery path.
 
 One module writes both the ground station's log (``uavmission fly``) and the vehicle's
-ground-truth log (``uavmission sim --log``); the conventions are those of ``notes/mcap.md`` and
-``shared/FORMATS.md`` section 4:
+ground-truth log (``uavmission sim --log``); the conventions are those of ``docs/logs.md`` (and
+``shared/FORMATS.md`` section 4):
 
 * ``/mavlink/<NAME>`` -- every MAVLink message received, decoded by pymavlink to a ``json``
   message with a ``jsonschema`` schema named ``mavlink.<NAME>`` that is generated from
@@ -16,14 +16,16 @@ ground-truth log (``uavmission sim --log``); the conventions are those of ``note
   SDK's embedded FileDescriptorSet as schema (schema encoding ``protobuf``, names
   ``foxglove.<Type>``): ``/tf`` (FrameTransform ``map`` -> ``base_link``), ``/uav/pose``
   (PoseInFrame), ``/uav/gps`` (LocationFix), ``/plan/path`` and ``/uav/trail`` (PosesInFrame),
-  ``/world/scene`` (SceneUpdate: waypoints, obstacles, room bounds), ``/log`` (Log).
+  ``/world/scene`` (SceneUpdate), ``/log`` (Log). What the scene and the paths show comes from
+  the caller as ``links.scene`` primitives (``mission.review.scene`` draws the plan's waypoints
+  and path and the map's bounds and obstacles): this module does not read plans or maps.
   Foxglove's 3D panel is ENU/FLU; the vehicle is NED/FRD, so positions map as
   (x, y, z)_ENU = (E, N, -D) and attitudes as q_ENU<-FLU = q_P * q_NED<-FRD * q_S, where
   P (NED -> ENU, a 180 deg turn about (1, 1, 0)/sqrt 2) and S = diag(1, -1, -1) (FLU -> FRD,
   180 deg about x) are both proper rotations.
 * ``/uav/state`` -- json, schema ``uav.State``: the numeric channel for Foxglove's Plot panel.
-* The plan is attached (``plan.json``, ``application/json``); a metadata record ``uavmission``
-  holds {"version", "role", "vehicle", "start_time_utc"}.
+* The plan is attached verbatim (``plan.json``, ``application/json``); a metadata record
+  ``uavmission`` holds {"version", "role", "vehicle", "start_time_utc"}.
 
 ``log_time`` (= ``publish_time``) is the vehicle's clock in nanoseconds: ``time_boot_ms * 1e6``
 for MAVLink messages that carry it, and for those that do not, the receive instant mapped onto the
@@ -34,9 +36,9 @@ Crash safety: the file is written by foxglove-sdk's MCAP writer (the Rust ``mcap
 15x faster than the pure-Python writer) chunked (lz4), fully indexed, with chunk, data-section,
 summary and attachment CRCs. A background thread closes the open chunk and flushes the file every
 ``flush_period_s`` (0.5 s by default) whenever something new was logged, so a SIGKILLed process
-loses at most that much. Such a file has no summary section; ``recover_log`` reads it linearly
-with the official stream reader (CRCs checked), keeps every complete chunk and record, and writes
-a complete, indexed copy (``python -m links.log recover IN.mcap OUT.mcap``).
+loses at most that much. Such a file has no summary section; ``recover_log`` reads it through
+``links.logread`` (the official stream reader, CRCs checked), keeps every complete chunk and
+record, and writes a complete, indexed copy (``python -m links.log recover IN.mcap OUT.mcap``).
 """
 
 from __future__ import annotations
@@ -46,7 +48,6 @@ import contextlib
 import datetime as _dt
 import json
 import math
-import struct
 import sys
 import threading
 import time
@@ -56,12 +57,10 @@ from importlib import metadata as _metadata
 from pathlib import Path
 from typing import Any, Literal
 
-from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
-from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
 from links.errors import LogFormatError
+from links.scene import Color, Scene
 
 __all__ = [
     "STATE_SCHEMA",
@@ -349,8 +348,11 @@ class McapLogger:
     ----------
     path : output file (parent directories are created; an existing file is replaced).
     role : ``"ground"`` or ``"vehicle"`` (metadata ``uavmission.role``).
-    plan_json_bytes : the plan.json the flight follows; attached, and drawn as ``/plan/path``
-        and ``/world/scene`` (waypoints; obstacles and bounds when the plan carries a map).
+    plan_json_bytes : the plan.json the flight follows, attached as ``plan.json`` verbatim (the
+        logger does not read it).
+    scene : what to draw (``links.scene``): ``/world/scene`` and paths such as ``/plan/path``,
+        built by whoever knows the plan and map (``mission.review.scene``); see
+        :meth:`set_scene`.
     vehicle : free text stored in the metadata (autopilot, address, ...).
     metadata : extra key/value strings for the ``uavmission`` metadata record.
     flush_period_s : the most a SIGKILL can lose; also the chunk length in time.
@@ -372,6 +374,7 @@ class McapLogger:
         trail_period_s: float = 0.2,
         chunk_size: int = 4 * 1024 * 1024,
         live_port: int | None = None,
+        scene: Scene | None = None,
     ) -> None:
         if role not in ("ground", "vehicle"):
             raise ValueError(f"role must be 'ground' or 'vehicle', got {role!r}")
@@ -417,8 +420,8 @@ class McapLogger:
         self._trail_last_ns: int | None = None
         self._trail_published_ns: int | None = None
         self._trail_period_ns = int(trail_period_s * 1e9)
-        self._plan: dict[str, Any] | None = None
-        self._plan_published_ns: int | None = None
+        self._scene: Scene | None = None
+        self._scene_published_ns: int | None = None
         self._mission_seq: int | None = None
 
         meta = {
@@ -430,7 +433,7 @@ class McapLogger:
         meta.update(metadata or {})
         self._writer.write_metadata("uavmission", {k: str(v) for k, v in meta.items()})
         if plan_json_bytes is not None:
-            self._plan = json.loads(plan_json_bytes)
+            # Attached as it is: the logger never reads it (the plan is mission's business).
             now = time.time_ns()
             self._writer.attach(
                 create_time=now,
@@ -440,6 +443,8 @@ class McapLogger:
                 data=bytes(plan_json_bytes),
             )
         self._writer.flush()
+        if scene is not None:
+            self.set_scene(scene)
         self._flush_period_s = float(flush_period_s)
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
@@ -454,7 +459,7 @@ class McapLogger:
                     context=self._ctx,
                     capabilities=[foxglove.Capability.Time],
                 )
-            except Exception as err:  # the SDK raises its own error type on a taken port
+            except RuntimeError as err:  # FoxgloveError ("Failed to bind port ...") is one
                 self.close()
                 raise LogFormatError(
                     f"cannot serve the live view on 127.0.0.1:{live_port}: {err}; "
@@ -706,10 +711,10 @@ class McapLogger:
                 self._trail_last_ns = t
             if self._trail_published_ns is None or t - self._trail_published_ns >= 1_000_000_000:
                 self._publish_trail(t)
-            if self._plan is not None and (
-                self._plan_published_ns is None or t - self._plan_published_ns >= 10_000_000_000
+            if self._scene is not None and (
+                self._scene_published_ns is None or t - self._scene_published_ns >= 10_000_000_000
             ):
-                self._publish_plan(t)
+                self._publish_scene(t)
 
     def _publish_trail(self, t_ns: int) -> None:
         fg = _fg()
@@ -722,31 +727,40 @@ class McapLogger:
         self._write_fg("/uav/trail", msg, t_ns)
         self._trail_published_ns = t_ns
 
-    def _publish_plan(self, t_ns: int) -> None:
-        """``/plan/path`` and ``/world/scene`` from the attached plan (re-sent every 10 s so a
-        seek in Foxglove finds them)."""
-        assert self._plan is not None
-        self._plan_published_ns = t_ns
+    def _publish_scene(self, t_ns: int) -> None:
+        """``/world/scene`` and the scene's paths (re-sent every 10 s so a seek in Foxglove
+        finds them)."""
+        scene = self._scene
+        assert scene is not None
+        self._scene_published_ns = t_ns
         fg = _fg()
         stamp = _stamp(fg, t_ns)
         ident = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-        traj = self._plan.get("trajectory") or {}
-        pts = traj.get("position") or []
-        step = max(1, len(pts) // 2000)
-        poses = [
-            fg.Pose(position=fg.Vector3(**_xyz(enu_from_ned(p))), orientation=ident)
-            for p in pts[::step]
-        ]
-        if pts and (len(pts) - 1) % step:
-            poses.append(
-                fg.Pose(position=fg.Vector3(**_xyz(enu_from_ned(pts[-1]))), orientation=ident)
+        to_map = enu_from_ned if scene.frame == "ned" else (lambda p: p)
+        for path in scene.paths:
+            poses = [
+                fg.Pose(position=fg.Vector3(**_xyz(to_map(p))), orientation=ident)
+                for p in path.points
+            ]
+            self._write_fg(
+                path.topic, fg.PosesInFrame(timestamp=stamp, frame_id="map", poses=poses), t_ns
             )
-        self._write_fg(
-            "/plan/path", fg.PosesInFrame(timestamp=stamp, frame_id="map", poses=poses), t_ns
-        )
-        self._write_fg(
-            "/world/scene", fg.SceneUpdate(entities=_scene_entities(fg, self._plan, stamp)), t_ns
-        )
+        if scene.entities:
+            self._write_fg(
+                "/world/scene", fg.SceneUpdate(entities=_scene_entities(fg, scene, stamp)), t_ns
+            )
+
+    def set_scene(self, scene: Scene | None) -> None:
+        """Draw ``scene`` from the next state sample on (and every 10 s); None stops drawing.
+
+        Its ``notes`` (what the builder could not draw) go to ``/log`` as warnings."""
+        with self._lock:
+            if self._closed:
+                return
+            self._scene = None if scene is None or scene.empty else scene
+            self._scene_published_ns = None
+            for note in () if scene is None else scene.notes:
+                self._log_text_at(self._now_vehicle_ns(), f"scene: {note}", 3, "uavmission")
 
     # ---- attachments --------------------------------------------------------------------
     def attach(self, name: str, media_type: str, data: bytes, log_time_ns: int = 0) -> None:
@@ -822,136 +836,80 @@ def _xyz(p: Sequence[float]) -> dict[str, float]:
 _SEVERITY_TO_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 
 
-def _scene_entities(fg: Any, plan: dict[str, Any], stamp: Any) -> list[Any]:
-    """Waypoints (spheres + labels), and, when the plan carries a map, its bounds and obstacles."""
+def _fg_color(fg: Any, c: Color) -> Any:
+    return fg.Color(r=float(c.r), g=float(c.g), b=float(c.b), a=float(c.a))
+
+
+def _scene_entities(fg: Any, scene: Scene, stamp: Any) -> list[Any]:
+    """foxglove SceneEntities of a :class:`links.scene.Scene` (frame ``map``, ENU)."""
+    to_map = enu_from_ned if scene.frame == "ned" else (lambda p: (p[0], p[1], p[2]))
     ident = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-    entities = []
-    wps = plan.get("waypoints") or []
-    spheres, texts = [], []
-    for i, w in enumerate(wps):
-        pos = fg.Vector3(**_xyz(enu_from_ned(w)))
-        spheres.append(
-            fg.SpherePrimitive(
-                pose=fg.Pose(position=pos, orientation=ident),
-                size=fg.Vector3(x=0.2, y=0.2, z=0.2),
-                color=fg.Color(r=1.0, g=0.6, b=0.0, a=1.0),
-            )
-        )
-        x, y, z = enu_from_ned(w)
-        texts.append(
-            fg.TextPrimitive(
-                pose=fg.Pose(position=fg.Vector3(x=x, y=y, z=z + 0.25), orientation=ident),
-                billboard=True,
-                font_size=14.0,
-                scale_invariant=True,
-                color=fg.Color(r=1.0, g=1.0, b=1.0, a=1.0),
-                text=f"WP{i}",
-            )
-        )
-    if wps:
-        entities.append(
-            fg.SceneEntity(
-                timestamp=stamp, frame_id="map", id="waypoints", spheres=spheres, texts=texts
-            )
-        )
-    cubes, cylinders, lines = _map_primitives(fg, plan.get("map"), ident)
-    if cubes or cylinders or lines:
-        entities.append(
+
+    def pose(p: Sequence[float]) -> Any:
+        return fg.Pose(position=fg.Vector3(**_xyz(to_map(p))), orientation=ident)
+
+    def extent(size: Sequence[float]) -> Any:
+        # A size is a set of extents, not a point: swap axes, never negate them.
+        x, y, z = size if scene.frame == "enu" else (size[1], size[0], size[2])
+        return fg.Vector3(x=float(x), y=float(y), z=float(z))
+
+    out = []
+    for ent in scene.entities:
+        out.append(
             fg.SceneEntity(
                 timestamp=stamp,
                 frame_id="map",
-                id="obstacles",
-                cubes=cubes,
-                cylinders=cylinders,
-                lines=lines,
-            )
-        )
-    return entities
-
-
-def _iter_obstacles(m: dict[str, Any]) -> Iterable[dict[str, Any]]:
-    for key, kind in (("obstacles", ""), ("boxes", "box"), ("cylinders", "cylinder")):
-        for ob in m.get(key) or []:
-            if isinstance(ob, dict):
-                yield {"type": kind, **ob}
-
-
-def _map_primitives(fg: Any, m: Any, ident: Any) -> tuple[list[Any], list[Any], list[Any]]:
-    """Best-effort drawing of a map dict: axis-aligned boxes {min,max} (NED), vertical
-    cylinders {center|centre, radius, d_min/d_max or height}, and ``bounds`` {min,max}."""
-    cubes: list[Any] = []
-    cylinders: list[Any] = []
-    lines: list[Any] = []
-    if not isinstance(m, dict):
-        return cubes, cylinders, lines
-    grey = fg.Color(r=0.6, g=0.6, b=0.65, a=0.8)
-    for ob in _iter_obstacles(m):
-        try:
-            kind = str(ob.get("type") or ob.get("kind") or ob.get("shape") or "").lower()
-            lo_key = next((k for k in ("min_ned_m", "min", "lo") if k in ob), None)
-            if lo_key is not None or kind.startswith("box"):
-                hi_key = lo_key.replace("min", "max").replace("lo", "hi") if lo_key else "max"
-                lo = [float(v) for v in ob[lo_key or "min"]]
-                hi = [float(v) for v in ob[hi_key]]
-                c = [(a + b) / 2 for a, b in zip(lo, hi, strict=True)]
-                size = [abs(b - a) for a, b in zip(lo, hi, strict=True)]
-                cubes.append(
+                id=ent.id,
+                cubes=[
                     fg.CubePrimitive(
-                        pose=fg.Pose(
-                            position=fg.Vector3(**_xyz(enu_from_ned(c))), orientation=ident
-                        ),
-                        size=fg.Vector3(x=size[1], y=size[0], z=size[2]),
-                        color=grey,
+                        pose=pose(b.center), size=extent(b.size), color=_fg_color(fg, b.color)
                     )
-                )
-            elif kind.startswith("cyl") or "radius" in ob:
-                cen = ob.get("center_ne_m") or ob.get("center") or ob.get("centre")
-                r = float(ob["radius_m"] if "radius_m" in ob else ob["radius"])
-                d_lo = float(ob.get("d_min_m", ob.get("d_min", ob.get("top_d", -3.0))))
-                d_hi = float(ob.get("d_max_m", ob.get("d_max", ob.get("bottom_d", 0.0))))
-                cd = (d_lo + d_hi) / 2 if len(cen) < 3 else float(cen[2])
-                p = enu_from_ned([float(cen[0]), float(cen[1]), cd])
-                cylinders.append(
+                    for b in ent.boxes
+                ],
+                cylinders=[
                     fg.CylinderPrimitive(
-                        pose=fg.Pose(position=fg.Vector3(**_xyz(p)), orientation=ident),
-                        size=fg.Vector3(x=2 * r, y=2 * r, z=abs(d_hi - d_lo)),
+                        pose=pose(c.center),
+                        size=fg.Vector3(x=2 * c.radius, y=2 * c.radius, z=float(c.height)),
                         bottom_scale=1.0,
                         top_scale=1.0,
-                        color=grey,
+                        color=_fg_color(fg, c.color),
                     )
-                )
-        except (KeyError, TypeError, ValueError, StopIteration):
-            continue  # an obstacle shape this drawing does not know: skip it, never fail a log
-    b = m.get("bounds") or m.get("bounds_ned_m")
-    try:
-        if isinstance(b, dict):
-            lo = [float(v) for v in (b.get("min") or b.get("min_ned_m"))]
-            hi = [float(v) for v in (b.get("max") or b.get("max_ned_m"))]
-        elif isinstance(b, list) and len(b) == 3:  # [[n0,n1],[e0,e1],[d0,d1]]
-            lo = [float(r[0]) for r in b]
-            hi = [float(r[1]) for r in b]
-        else:
-            lo = hi = []
-        if lo and hi:
-            corners = [
-                enu_from_ned([n, e, d])
-                for n in (lo[0], hi[0])
-                for e in (lo[1], hi[1])
-                for d in (lo[2], hi[2])
-            ]
-            edges = [0, 1, 0, 2, 0, 4, 1, 3, 1, 5, 2, 3, 2, 6, 3, 7, 4, 5, 4, 6, 5, 7, 6, 7]
-            lines.append(
-                fg.LinePrimitive(
-                    type=fg.LinePrimitiveLineType.LineList,
-                    pose=fg.Pose(position=fg.Vector3(x=0.0, y=0.0, z=0.0), orientation=ident),
-                    thickness=0.02,
-                    points=[fg.Point3(**_xyz(corners[i])) for i in edges],
-                    color=fg.Color(r=0.3, g=0.8, b=1.0, a=1.0),
-                )
+                    for c in ent.cylinders
+                ],
+                spheres=[
+                    fg.SpherePrimitive(
+                        pose=pose(sp.center),
+                        size=fg.Vector3(x=sp.diameter, y=sp.diameter, z=sp.diameter),
+                        color=_fg_color(fg, sp.color),
+                    )
+                    for sp in ent.spheres
+                ],
+                texts=[
+                    fg.TextPrimitive(
+                        pose=pose(t.position),
+                        billboard=True,
+                        font_size=float(t.font_size),
+                        scale_invariant=True,
+                        color=_fg_color(fg, t.color),
+                        text=t.text,
+                    )
+                    for t in ent.labels
+                ],
+                lines=[
+                    fg.LinePrimitive(
+                        type=fg.LinePrimitiveLineType.LineList
+                        if ln.kind == "list"
+                        else fg.LinePrimitiveLineType.LineStrip,
+                        pose=fg.Pose(position=fg.Vector3(x=0.0, y=0.0, z=0.0), orientation=ident),
+                        thickness=float(ln.thickness),
+                        points=[fg.Point3(**_xyz(to_map(q))) for q in ln.points],
+                        color=_fg_color(fg, ln.color),
+                    )
+                    for ln in ent.lines
+                ],
             )
-    except (TypeError, ValueError, IndexError):
-        pass
-    return cubes, cylinders, lines
+        )
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -974,47 +932,29 @@ class RecoveryReport:
     complete: bool
     lost_bytes: int
     last_log_time_ns: int
+    dropped_messages: int = 0  # complete messages whose channel definition was lost
 
 
 def recover_log(src: str | Path, dst: str | Path) -> RecoveryReport:
     """Rewrite a (possibly truncated) MCAP log into a complete, indexed one.
 
-    The source is read linearly with the official ``mcap`` stream reader with CRC checks on;
-    every record up to the first incomplete or corrupt one is kept (a chunk is kept or dropped
-    whole, so no message is half-kept), and the copy is written with the official writer.
+    The source is read by the one reading path (``links.logread``: the official stream reader
+    with CRC checks for a file without footer); every record up to the first incomplete or
+    corrupt one is kept (a chunk is kept or dropped whole, so no message is half-kept), in file
+    order, and the copy is written with the official writer.
     Raises ``LogFormatError`` if the source is not an MCAP file at all.
     """
+    from links.logread import MCAP_MAGIC, open_log
+
     src = Path(src)
     dst = Path(dst)
     if src.resolve() == dst.resolve():
         raise LogFormatError("recover_log needs a different output path than its input")
-    size = src.stat().st_size
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    kept: list[Any] = []
-    complete = False
-    good_offset = 8
     with open(src, "rb") as f:
-        head = f.read(8)
-        if head != b"\x89MCAP0\r\n":
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise LogFormatError(f"{src} is not an MCAP file (bad magic)")
-        f.seek(0)
-        reader = StreamReader(f, skip_magic=False, validate_crcs=True)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message | Attachment | Metadata):
-                    kept.append(rec)
-                good_offset = f.tell()
-            complete = True
-        except (EndOfFile, McapError, CRCValidationError, struct.error, ValueError, RuntimeError):
-            pass
-        except Exception as err:  # lz4 raises its own error types on a cut frame
-            if "lz4" not in type(err).__module__.lower():
-                raise
+    log = open_log(src, allow_empty=True)
+    size = src.stat().st_size
     n_msgs = 0
     last_t = 0
     with open(dst, "wb") as out:
@@ -1022,41 +962,35 @@ def recover_log(src: str | Path, dst: str | Path) -> RecoveryReport:
         w.start(library=f"uavmission {_VERSION} recover_log")
         schema_map: dict[int, int] = {}
         channel_map: dict[int, int] = {}
-        for sid, s in schemas.items():
+        for sid, s in log._schema_records.items():
             schema_map[sid] = w.register_schema(s.name, s.encoding, s.data)
-        for cid, c in channels.items():
+        for cid, c in log._channel_records.items():
             channel_map[cid] = w.register_channel(
                 c.topic, c.message_encoding, schema_map.get(c.schema_id, 0), c.metadata
             )
-        n_att = n_meta = 0
-        for rec in kept:
-            if isinstance(rec, Message):
-                if rec.channel_id not in channel_map:
-                    continue
-                w.add_message(
-                    channel_map[rec.channel_id],
-                    log_time=rec.log_time,
-                    publish_time=rec.publish_time,
-                    data=rec.data,
-                    sequence=rec.sequence,
-                )
-                n_msgs += 1
-                last_t = max(last_t, rec.log_time)
-            elif isinstance(rec, Attachment):
-                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-                n_att += 1
-            else:
-                w.add_metadata(rec.name, rec.metadata)
-                n_meta += 1
+        dropped = 0
+        for cid, seq, t, pub, data in log.iter_file_order():
+            if cid not in channel_map:
+                dropped += 1  # a message whose channel record was lost with the tail
+                continue
+            w.add_message(channel_map[cid], log_time=t, publish_time=pub, data=data, sequence=seq)
+            n_msgs += 1
+            last_t = max(last_t, t)
+        for name, data in log.attachments.items():
+            media = log.attachment_types.get(name, "application/octet-stream")
+            w.add_attachment(time.time_ns(), 0, name, media, data)
+        for name, meta in log.metadata.items():
+            w.add_metadata(name, meta)
         w.finish()
     return RecoveryReport(
         messages=n_msgs,
         channels=len(channel_map),
-        attachments=n_att,
-        metadata=n_meta,
-        complete=complete,
-        lost_bytes=0 if complete else max(0, size - good_offset),
+        attachments=len(log.attachments),
+        metadata=len(log.metadata),
+        complete=log.complete,
+        lost_bytes=0 if log.complete else max(0, size - log.valid_bytes),
         last_log_time_ns=last_t,
+        dropped_messages=dropped,
     )
 
 
@@ -1070,6 +1004,8 @@ def _main(argv: list[str]) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     state = "complete (nothing lost)" if rep.complete else f"truncated, {rep.lost_bytes} B lost"
+    if rep.dropped_messages:
+        state += f"; {rep.dropped_messages} messages dropped (their channel was not in the file)"
     print(
         f"{argv[2]}: {rep.messages} messages on {rep.channels} channels, "
         f"{rep.attachments} attachments, {rep.metadata} metadata; source {state}"

@@ -55,6 +55,7 @@ from links.log import McapLogger
 from links.messages import FlightMode
 from links.transport import UdpEndpoint
 from mission.errors import FlightError, InputError
+from mission.review.scene import scene_from_plan_json
 from mission.types import Trajectory
 
 FloatArray = NDArray[np.float64]
@@ -1641,6 +1642,7 @@ def fly(
         vehicle=vehicle_description or url,
         metadata={"mode": opts.mode, "url": url},
         live_port=opts.live_port,
+        scene=scene_from_plan_json(plan.plan_json_bytes) if plan.plan_json_bytes else None,
     )
     if logger.live_url is not None:
         print(

@@ -370,24 +370,22 @@ def _split_targets(targets: list[str]) -> tuple[Path | None, str | None]:
 
 def _ground_truth_line(path: Path) -> str | None:
     """Peak thrust and rotor energy from the built-in vehicle's own log (what the ground cannot
-    measure), read back with the official reader; None if the log is not there."""
+    measure), read back through ``links.logread``; None if the log is not there."""
     import json
 
     import numpy as np
 
-    try:
-        from mcap.reader import make_reader
+    from links.errors import LogFormatError
+    from links.logread import open_log
 
+    try:
         t, f = [], []
-        with open(path, "rb") as fh:
-            for _s, _c, m in make_reader(fh, validate_crcs=True).iter_messages(
-                topics=["/uav/state"]
-            ):
-                st = json.loads(m.data)
-                if st["armed"] and st["thrust_newton"] is not None:
-                    t.append(st["t_s"])
-                    f.append(st["thrust_newton"])
-    except (OSError, ValueError, KeyError, ImportError):
+        for m in open_log(path).iter_messages(topics=["/uav/state"]):
+            st = json.loads(m.data)
+            if st["armed"] and st["thrust_newton"] is not None:
+                t.append(st["t_s"])
+                f.append(st["thrust_newton"])
+    except (OSError, ValueError, KeyError, LogFormatError):
         return None
     if len(f) < 2:
         return None

@@ -1,7 +1,9 @@
 """``uavmission replay LOG``: summary, plots, CSV and UDP re-streaming of an MCAP or tlog.
 
-The work is done in ``links.replay``; this command only validates the stored plan (with
-``mission.files.planjson``) and wires the options. With no action option it prints the summary.
+Reading, CSV and re-streaming are ``links`` (``links.logread``, ``links.replay``); the summary, the
+plan comparison and the plots are ``mission.review``. This command validates the stored plan
+(``mission.review.planned_trajectory``) and wires the options. With no action option it prints
+the summary. Every pass over the log is streamed (``docs/logs.md``).
 """
 
 from __future__ import annotations
@@ -37,21 +39,20 @@ def _planned(log: Any) -> tuple[Any, Any]:
 
     An attachment ``mission.files.planjson`` rejects is dropped (no plan comparison, a note).
     """
-    from mission.files.planjson import plan_from_dict
+    from mission.review import planned_trajectory
 
     data = log.attachments.get("plan.json")
     if data is None:
         return None, None
     try:
-        doc = plan_from_dict(json.loads(data))
-    except (InputError, ValueError) as err:
+        return planned_trajectory(data)
+    except InputError as err:
         print(
             f"note: the attached plan.json is not usable ({err}); no plan comparison",
             file=sys.stderr,
         )
         del log.attachments["plan.json"]
         return None, None
-    return doc.trajectory.t_s, doc.trajectory.position_ned_m
 
 
 def register(app: typer.Typer) -> None:
@@ -82,6 +83,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Summarise, plot, export or re-stream a flight log (MCAP or MAVLink .tlog)."""
         from links import replay
+        from mission import review
 
         rate = parse_speed(speed)
         if start is not None and end is not None and end < start:
@@ -92,19 +94,25 @@ def register(app: typer.Typer) -> None:
         plan_t, plan_p = _planned(log)
         do_summary = summary or as_json or (plot is None and csv is None and udp is None)
         if do_summary:
-            s = replay.summarize(log, start, end, plan_p, plan_t)
+            s = review.summarize(log, start, end, plan_p, plan_t)
             if as_json:
                 print(json.dumps(s.as_dict(), indent=2, default=list))
             else:
-                print(replay.summary_text(s), end="")
+                print(review.summary_text(s), end="")
         if plot is not None:
-            files = replay.write_plots(log, plot, start, end, plan_p, plan_t)
+            from mission.review.plots import write_plots
+
+            files = write_plots(log, plot, start, end, plan_p, plan_t)
             print(f"plots: {', '.join(str(f) for f in files)}")
         if csv is not None:
             files = replay.write_csv(log, csv, start, end)
             print(f"csv: {len(files)} files in {csv}")
         if udp is not None:
             _restream(replay, log, udp, rate, start, end)
+        if not do_summary:
+            for reason, n in sorted(log.dropped.items()):
+                if n:
+                    print(f"note: dropped {n} {reason}", file=sys.stderr)
 
 
 def _restream(

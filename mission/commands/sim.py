@@ -242,12 +242,14 @@ def register(app: typer.Typer) -> None:
         sink = None
         if log is not None:
             from links.log import McapLogger
+            from mission.review.scene import scene_from_plan_json
 
             logger = McapLogger(
                 log,
                 "vehicle",
                 plan_bytes,
                 vehicle=f"uavmission sim {airframe} {rate:g} Hz speed {speed:g}",
+                scene=scene_from_plan_json(plan_bytes) if plan_bytes else None,
             )
 
             def sink(sample: Any) -> None:

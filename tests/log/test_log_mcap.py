@@ -38,6 +38,7 @@ from links.log import (
     q_enu_flu_from_ned_frd,
     recover_log,
 )
+from mission.review.scene import scene_from_plan_json
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -59,6 +60,7 @@ PLAN = {
     # The map document of mission.maps.io (map_to_dict): the indoor room, a pillar, a desk.
     "map": {
         "bounds_ned_m": {"min": [0, 0, -3], "max": [8, 6, 0]},
+        "resolution_m": 0.5,
         "obstacles": [
             {
                 "type": "cylinder",
@@ -98,7 +100,11 @@ def _sample_messages():
 
 
 def _write_sample(path: Path) -> None:
-    with McapLogger(path, "ground", json.dumps(PLAN).encode(), vehicle="test") as log:
+    plan = json.dumps(PLAN).encode()
+    # The scene is built on the mission side (the logger does not read plans or maps).
+    with McapLogger(
+        path, "ground", plan, vehicle="test", scene=scene_from_plan_json(plan)
+    ) as log:
         for msg in _sample_messages():
             log.log_mavlink(received(msg))
         for i in range(50):

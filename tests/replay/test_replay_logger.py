@@ -13,6 +13,7 @@ from replay_testlogs import make_plan_bytes
 
 from links import replay
 from links.messages import FlightMode
+from mission import review
 
 
 def _fly(path: Path, snapshot: Path | None = None):
@@ -65,7 +66,7 @@ def test_replay_reads_the_loggers_file(logged) -> None:
     assert log.attachments["plan.json"] == plan
     assert log.metadata["uavmission"]["role"] == "ground"
     assert [raw for _, raw in replay.mavlink_frames(log)] == sent
-    s = replay.summarize(log)
+    s = review.summarize(log)
     assert s.position_source == "/uav/state"
     assert s.distance_m == pytest.approx(0.01 * 299)
     assert [m for _, m in s.modes] == ["POSCTL", "OFFBOARD"]

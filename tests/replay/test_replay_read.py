@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 
 from links import replay
 from links.errors import LogFormatError
+from mission import review
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +45,7 @@ def test_intact_mcap_is_read_in_log_time_order_with_plan_and_metadata(flight) ->
             (c.topic, m.log_time, m.data)
             for _, c, m in make_reader(f, validate_crcs=True).iter_messages(log_time_order=True)
         ]
-    assert [(m.topic, m.log_time_ns, m.data) for m in log.messages] == ref
+    assert [(m.topic, m.log_time_ns, m.data) for m in list(log.iter_messages())] == ref
     assert log.attachments["plan.json"] == flight.plan_bytes
     assert log.metadata["uavmission"]["role"] == "ground"
     frames = replay.mavlink_frames(log)
@@ -53,7 +54,7 @@ def test_intact_mcap_is_read_in_log_time_order_with_plan_and_metadata(flight) ->
 
 def test_summary_against_independent_computations(flight) -> None:
     log = replay.open_log(flight.path)
-    s = replay.summarize(log)
+    s = review.summarize(log)
     t, p = flight.t_state_s, flight.position_ned_m
     assert s.duration_s == pytest.approx(t[-1] - t[0], abs=1e-9)
     assert s.distance_m == pytest.approx(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
@@ -97,17 +98,17 @@ def test_summary_against_independent_computations(flight) -> None:
 
 def test_window_restricts_everything(flight) -> None:
     log = replay.open_log(flight.path)
-    s = replay.summarize(log, start_s=2.0, end_s=4.0)
+    s = review.summarize(log, start_s=2.0, end_s=4.0)
     assert s.window_s == pytest.approx((2.0, 4.0))
     per = {t: c for t, c, _ in s.messages_per_channel}
     assert per["/uav/state"] == 101  # 2.00, 2.02, ..., 4.00 at 50 Hz
     with pytest.raises(LogFormatError, match="no messages between"):
-        replay.summarize(log, start_s=100.0)
+        review.summarize(log, start_s=100.0)
 
 
 def test_mavlink_only_summary_uses_local_position_and_heartbeat(tmp_path: Path) -> None:
     fl = write_test_flight(tmp_path / "nostate.mcap", with_state=False)
-    s = replay.summarize(replay.open_log(fl.path))
+    s = review.summarize(replay.open_log(fl.path))
     assert s.position_source == "/mavlink/LOCAL_POSITION_NED"
     # Positions went through float32 on the wire.
     p32 = fl.position_ned_m.astype(np.float32).astype(np.float64)
@@ -134,15 +135,15 @@ def test_truncated_mcap_is_recovered_as_a_prefix(small_chunk_flight, tmp_path: P
         assert log.recovered, cut
         assert "truncated" in log.notes[0]
         assert log.attachments["plan.json"] == small_chunk_flight.plan_bytes  # written first
-        got = [(m.topic, m.log_time_ns, m.data) for m in log.messages]
-        want = [(m.topic, m.log_time_ns, m.data) for m in full.messages]
+        got = [(m.topic, m.log_time_ns, m.data) for m in list(log.iter_messages())]
+        want = [(m.topic, m.log_time_ns, m.data) for m in list(full.iter_messages())]
         # Chunks are kept whole and in order: the survivors are exactly a prefix of the log.
         assert 0 < len(got) < len(want) or cut >= len(data) - 30
         assert got == want[: len(got)]
     # The last cut loses only the footer region: every message survives.
     p = tmp_path / "nofooter.mcap"
     p.write_bytes(data[: len(data) - 1])
-    assert len(replay.open_log(p).messages) == len(full.messages)
+    assert len(list(replay.open_log(p).iter_messages())) == len(list(full.iter_messages()))
 
 
 @settings(
@@ -159,7 +160,7 @@ def test_any_cut_either_recovers_or_fails_with_one_line(small_chunk_flight, tmp_
     except LogFormatError as err:
         assert "\n" not in str(err)
         return
-    assert log.messages
+    assert list(log.iter_messages())
     assert log.recovered or cut == len(data)
 
 
@@ -175,8 +176,11 @@ def test_corrupted_chunk_is_rejected(tmp_path: Path, compression: str, match: st
     data[chunk.chunk_start_offset + chunk.chunk_length - 20] ^= 0xFF  # inside its records
     p = tmp_path / "corrupt.mcap"
     p.write_bytes(bytes(data))
-    with pytest.raises(LogFormatError, match=match):
-        replay.open_log(p)
+    # Reading is streamed: the corrupt chunk is found when it is read, as one line.
+    with pytest.raises(LogFormatError, match=match) as info:
+        for _ in replay.open_log(p).iter_messages():
+            pass
+    assert "\n" not in str(info.value)
 
 
 def test_tlog_matches_pymavlink_own_reader(tmp_path: Path) -> None:
@@ -184,7 +188,7 @@ def test_tlog_matches_pymavlink_own_reader(tmp_path: Path) -> None:
     frames = write_test_tlog(path, n=150)
     log = replay.open_log(path)
     assert log.kind == "tlog"
-    assert [(m.log_time_ns // 1000, m.data) for m in log.messages] == frames
+    assert [(m.log_time_ns // 1000, m.data) for m in list(log.iter_messages())] == frames
     assert replay.mavlink_frames(log) == [(us * 1000, raw) for us, raw in frames]
     # Oracle: pymavlink's mavutil tlog reader (MAVLink 2 dialect), in a clean process.
     code = (
@@ -208,10 +212,10 @@ def test_tlog_matches_pymavlink_own_reader(tmp_path: Path) -> None:
         check=True,
     )
     ref = json.loads(res.stdout)
-    mine = [[m.topic.split("/")[-1], m.log_time_ns // 1000] for m in log.messages]
+    mine = [[m.topic.split("/")[-1], m.log_time_ns // 1000] for m in list(log.iter_messages())]
     assert [r[0] for r in ref] == [r[0] for r in mine]
     assert all(abs(a[1] - b[1]) <= 1 for a, b in zip(ref, mine, strict=True))
-    s = replay.summarize(log)
+    s = review.summarize(log)
     assert s.distance_m == pytest.approx(0.1 * 149, rel=1e-5)
     assert [m for _, m in s.modes] == ["POSCTL", "OFFBOARD"]
 
@@ -223,12 +227,12 @@ def test_truncated_tlog_keeps_complete_records(tmp_path: Path) -> None:
     path.write_bytes(data[:-5])
     log = replay.open_log(path)
     assert log.recovered
-    assert [m.data for m in log.messages] == [raw for _, raw in frames[:-1]]
+    assert [m.data for m in list(log.iter_messages())] == [raw for _, raw in frames[:-1]]
 
 
 def test_mcap_json_payloads_carry_base64_raw(flight) -> None:
     log = replay.open_log(flight.path)
-    m = next(m for m in log.messages if m.topic == "/mavlink/HEARTBEAT")
+    m = next(m for m in list(log.iter_messages()) if m.topic == "/mavlink/HEARTBEAT")
     d = m.decoded()
     assert d is not None and base64.b64decode(d["_raw"]) == m.raw_mavlink()
 
@@ -272,7 +276,7 @@ def test_ardupilot_heartbeat_modes_are_named(tmp_path: Path) -> None:
         for i, mode in enumerate((0, 4, 6)):  # ArduCopter STABILIZE, GUIDED, RTL
             hb = mavlink.MAVLink_heartbeat_message(2, 3, 129, mode, 4, 3)
             f.write((1_767_225_600_000_000 + i * 1_000_000).to_bytes(8, "big") + hb.pack(mav))
-    s = replay.summarize(replay.open_log(path))
+    s = review.summarize(replay.open_log(path))
     assert [m for _, m in s.modes] == ["STABILIZE", "GUIDED", "RTL"]
 
 
@@ -281,8 +285,8 @@ def test_polyline_distance_kdtree_path_matches_brute_force(rng) -> None:
     t = np.linspace(0, 60, 6001)
     curve = np.column_stack([np.cos(t / 3) * 20, np.sin(t / 5) * 15, -5 - np.sin(t / 7)])
     pts = curve[rng.integers(0, t.size, 200)] + rng.normal(scale=0.5, size=(200, 3))
-    exact = replay.distance_to_polyline(pts, curve, max_exact_vertices=10**9)
-    fast = replay.distance_to_polyline(pts, curve, max_exact_vertices=100)
+    exact = review.distance_to_polyline(pts, curve, max_exact_vertices=10**9)
+    fast = review.distance_to_polyline(pts, curve, max_exact_vertices=100)
     np.testing.assert_allclose(fast, exact, rtol=0, atol=1e-12)
 
 
@@ -294,7 +298,7 @@ def test_alignment_is_fast_and_right_on_a_long_log() -> None:
     t_log = np.arange(0, 700, 0.02)
     flown = np.column_stack([np.interp(t_log - 37.123, t_plan, plan[:, i]) for i in range(3)])
     t0 = time.perf_counter()
-    tau, err = replay.align_to_plan(t_log, flown, t_plan, plan)
+    tau, err = review.align_to_plan(t_log, flown, t_plan, plan)
     assert time.perf_counter() - t0 < 20.0  # 35,000 samples x 60,000-sample plan
     assert tau == pytest.approx(37.123, abs=1e-3)
     assert np.sqrt(np.mean(err**2)) < 0.01
