@@ -1,145 +1,240 @@
-"""Benchmark: `uavmission replay` on a 60 s flight log -- open, summary, re-stream at --speed max.
+"""Benchmark: `uavmission replay` on big logs -- messages/s and peak RSS against log size.
 
-Run: ``.venv/bin/python bench/replay.py [--seconds 60]``
+Run: ``.venv/bin/python bench/replay.py [--sizes 0.1,1,5] [--smoke]`` (sizes in millions of
+messages; ``--smoke``: one 20k-message log, a few seconds).
 
-The log is written by the project's own logger (``links.log.McapLogger``: MAVLink json channels,
-``/uav/state``, Foxglove channels, plan attached). Baseline, in the same run: pymavlink's
-``mavutil`` reading the same frames from a ``.tlog`` and sending each ``get_msgbuf()`` over UDP,
-which is what ``mavplayback.py`` does. :func:`replay_benchmark` returns the numbers for other
-benchmarks (``bench/links.py``).
+The logs are written by the project's own logger (``links.log.McapLogger``) with the mix of a
+flight: per 20 ms tick LOCAL_POSITION_NED and ATTITUDE (``/mavlink/*`` json) and a state sample
+(``/uav/state``, ``/tf``, ``/uav/pose``); per second HEARTBEAT, SYS_STATUS, GLOBAL_POSITION_INT
+(+ ``/uav/gps``) and the trail. They are cached in ``$TMPDIR/uavmission-bench-replay-v1/`` (5 M
+messages take minutes to write; delete the folder to regenerate). No plan is attached, so the
+summary does not include the plan comparison (``mission.review.compare``).
+
+Each operation runs in a fresh process, which reports its wall time, CPU time and peak RSS
+(``ru_maxrss``):
+
+* ``baseline: mcap iter_messages`` -- the official ``mcap`` reader iterating every message in
+  log-time order (``make_reader(f, validate_crcs=True).iter_messages()``), doing nothing else;
+* ``read`` -- ``links.logread`` iterating every message (the one reading path);
+* ``--summary`` -- ``mission.review.summarize`` + ``summary_text`` (what the command prints);
+* ``--start/--end`` -- the summary of the 10 % window in the middle of the log (rate: messages
+  in the window per second);
+* ``--csv`` -- ``links.replay.write_csv`` of every channel;
+* ``--udp --speed max`` -- ``links.replay.restream`` of every MAVLink frame to a loopback socket.
+
+``x base`` is messages/s over the baseline's messages/s on the same log in the same run.
+Targets (issue 12): >= 100k messages/s and <= 400 MB RSS at >= 5 M messages.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
+import resource
 import socket
-import struct
+import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")  # before pymavlink's mavutil is imported (MAVLink 2)
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+REPO = Path(__file__).resolve().parents[1]
+# Run as a script, bench/ is sys.path[0]; keep the repository's packages first.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+sys.path.insert(0, str(REPO))
+
+CACHE = Path(tempfile.gettempdir()) / "uavmission-bench-replay-v1"
+OPS = ("baseline", "read", "summary", "window", "csv", "udp")
+LABELS = {
+    "baseline": "baseline: mcap iter_messages",
+    "read": "read (links.logread)",
+    "summary": "--summary",
+    "window": "--start/--end (10 % window)",
+    "csv": "--csv",
+    "udp": "--udp --speed max",
+}
 
 
-def _write_log(path: Path, seconds: float) -> list[bytes]:
-    from pymavlink.dialects.v20 import common as mavlink
+def write_log(path: Path, n_messages: int) -> int:
+    """A flight-like log of about ``n_messages`` messages, written by McapLogger."""
+    from pymavlink.dialects.v20 import common as m
+    from rich.progress import Progress
 
     from links.log import McapLogger
 
-    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    frames: list[bytes] = []
-    with McapLogger(path, "ground", None, vehicle="bench") as log:
-        for i in range(int(seconds * 50)):
-            boot_ms = 20 * i
-            msgs = [
-                mavlink.MAVLink_local_position_ned_message(boot_ms, 0.01 * i, 0, -1, 0.5, 0, 0),
-                mavlink.MAVLink_attitude_message(boot_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    vehicle = m.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def rx(x):  # packed by the vehicle, decoded by the ground: a real received message
+        raw = x.pack(vehicle)
+        return vehicle.decode(bytearray(raw)), raw
+
+    part = path.with_suffix(".part")
+    n = 0
+    k = 0
+    # A trail point per minute: the 1 Hz trail message stays small (the default 0.2 s would
+    # make it 5000 poses after 17 minutes, dwarfing everything else in a 5-hour log).
+    with (
+        McapLogger(part, "ground", vehicle="bench", trail_period_s=60.0) as log,
+        Progress(transient=True) as bar,
+    ):
+        task = bar.add_task(f"writing {path.name}", total=n_messages)
+        while n < n_messages:
+            t_ms = 10_000 + 20 * k
+            t = k * 0.02
+            x, y = 20 * math.cos(t / 60), 20 * math.sin(t / 60)
+            batch = [
+                m.MAVLink_local_position_ned_message(t_ms, x, y, -10, 0.3, -0.3, 0),
+                m.MAVLink_attitude_message(t_ms, 0.01, -0.02, t % 3, 0, 0, 0),
             ]
-            if i % 50 == 0:
-                msgs.append(mavlink.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3))
-            for m in msgs:
-                raw = m.pack(mav)
-                log.log_mavlink(mavlink.MAVLink(None).decode(bytearray(raw)), raw=raw)
-                frames.append(raw)
+            if k % 50 == 0:
+                batch += [
+                    m.MAVLink_heartbeat_message(2, 12, 129, 393216, 4, 3),
+                    m.MAVLink_sys_status_message(
+                        0, 0, 0, 500, 16000, 1000, 80 - k // 100_000, 0, 0, 0, 0, 0, 0
+                    ),
+                    m.MAVLink_global_position_int_message(
+                        t_ms, 473977420, 85455940, 500000, 10000, 0, 0, 0, 0
+                    ),
+                ]
+            for msg in batch:
+                decoded, raw = rx(msg)
+                log.log_mavlink(decoded, raw=raw)
             log.log_state(
-                boot_ms * 1_000_000,
-                position_ned_m=[0.01 * i, 0.0, -1.0],
-                velocity_ned_m_s=[0.5, 0.0, 0.0],
+                t_ms * 1_000_000,
+                position_ned_m=[x, y, -10.0],
+                velocity_ned_m_s=[0.3, -0.3, 0.0],
                 attitude_q_wxyz=[1.0, 0.0, 0.0, 0.0],
                 mode="OFFBOARD",
                 armed=True,
                 thrust_newton=14.7,
+                battery_remaining_pct=80.0,
+                setpoint_position_ned_m=[x, y, -10.05],
+                tracking_error_m=0.05,
             )
-    return frames
+            k += 1
+            if k % 500 == 0:
+                n = sum(log.message_counts.values())
+                bar.update(task, completed=n)
+        n = sum(log.message_counts.values())
+    part.replace(path)
+    return n
 
 
-def _drain(sock: socket.socket, stop: threading.Event) -> None:
-    sock.settimeout(0.1)
-    while not stop.is_set():
-        try:
-            sock.recv(65535)
-        except TimeoutError:
-            pass
+def cached_log(n_messages: int) -> Path:
+    CACHE.mkdir(parents=True, exist_ok=True)
+    path = CACHE / f"flight-{n_messages}.mcap"
+    if not path.exists():
+        t = time.perf_counter()
+        write_log(path, n_messages)
+        print(
+            f"wrote {path} ({path.stat().st_size / 1e6:.0f} MB) in {time.perf_counter() - t:.0f} s",
+            file=sys.stderr,
+        )
+    return path
 
 
-def replay_benchmark(seconds: float = 60.0) -> dict[str, float]:
-    """Seconds for open, summary and max-speed re-stream of a ``seconds`` long log; baseline."""
-    from pymavlink import mavutil
+def _worker(op: str, path: Path) -> dict[str, float]:
+    """Run one operation in this (fresh) process; messages handled, wall, CPU, peak RSS.
+
+    Imports come first and are not timed (process start-up is not what is measured)."""
+    from mcap.reader import make_reader
 
     from links import replay
+    from mission import review
 
-    out: dict[str, float] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "flight.mcap"
-        frames = _write_log(path, seconds)
-        tlog = Path(tmp) / "flight.tlog"
-        with open(tlog, "wb") as f:
-            for i, raw in enumerate(frames):
-                f.write(struct.pack(">Q", 1_767_225_600_000_000 + i * 6667) + raw)
-        rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        rx.bind(("127.0.0.1", 0))
-        port = rx.getsockname()[1]
-        stop = threading.Event()
-        th = threading.Thread(target=_drain, args=(rx, stop), daemon=True)
-        th.start()
-        try:
-            t0 = time.perf_counter()
-            log = replay.open_log(path)
-            out["open_s"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            replay.summarize(log)
-            out["summary_s"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            stats = replay.restream(log, f"127.0.0.1:{port}", None)
-            out["restream_s"] = time.perf_counter() - t0
-            out["frames"] = float(stats.frames)
-            out["log_span_s"] = stats.log_span_s
-            t0 = time.perf_counter()
-            tl = replay.open_log(tlog)
-            replay.restream(tl, f"127.0.0.1:{port}", None)
-            out["tlog_open_restream_s"] = time.perf_counter() - t0
-            # Baseline: mavplayback's loop (mavutil reads the tlog, sends each frame).
-            t0 = time.perf_counter()
-            m = mavutil.mavlink_connection(str(tlog))
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
-                while True:
-                    msg = m.recv_match()
-                    if msg is None:
-                        break
-                    tx.sendto(msg.get_msgbuf(), ("127.0.0.1", port))
-            out["baseline_mavutil_s"] = time.perf_counter() - t0
-        finally:
-            stop.set()
-            th.join(2)
-            rx.close()
-    return out
+    replay._protobuf_decoder()  # imports google.protobuf
+    t, c = time.perf_counter(), time.process_time()
+    n = 0
+    if op == "baseline":
+        with open(path, "rb") as f:
+            for _ in make_reader(f, validate_crcs=True).iter_messages(log_time_order=True):
+                n += 1
+    else:
+        log = replay.open_log(path)
+        if op == "read":
+            for _ in log.iter_messages():
+                n += 1
+        elif op == "summary":
+            s = review.summarize(log)
+            review.summary_text(s)
+            n = sum(c for _t, c, _r in s.messages_per_channel)
+        elif op == "window":
+            d = log.duration_s
+            s = review.summarize(log, 0.45 * d, 0.55 * d)
+            review.summary_text(s)
+            n = sum(c for _t, c, _r in s.messages_per_channel)
+        elif op == "csv":
+            with tempfile.TemporaryDirectory() as out:
+                replay.write_csv(log, out)
+            n = log.message_count or 0
+        elif op == "udp":
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
+                sink.bind(("127.0.0.1", 0))  # never read: the kernel drops what overflows
+                stats = replay.restream(log, f"127.0.0.1:{sink.getsockname()[1]}", None)
+            n = stats.frames
+    return {
+        "n": n,
+        "wall_s": time.perf_counter() - t,
+        "cpu_s": time.process_time() - c,
+        "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+
+
+def run_op(op: str, path: Path) -> dict[str, float]:
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    out = subprocess.run(
+        [sys.executable, __file__, "--worker", op, str(path)],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=False,
+    )
+    if out.returncode != 0:
+        raise SystemExit(f"bench worker {op} failed: {out.stderr.strip().splitlines()[-1:]}")
+    return json.loads(out.stdout)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--sizes", default="0.1,1,5", help="log sizes, millions of messages")
+    ap.add_argument("--ops", default=",".join(OPS), help=f"subset of {','.join(OPS)}")
+    ap.add_argument("--smoke", action="store_true", help="one 20k-message log (seconds)")
+    ap.add_argument("--worker", nargs=2, metavar=("OP", "PATH"), help=argparse.SUPPRESS)
     args = ap.parse_args()
-    r = replay_benchmark(args.seconds)
-    n = int(r["frames"])
-    print(f"replay of a {args.seconds:g} s log ({n} MAVLink frames to re-stream)")
-    print(f"{'step':<44}{'time [ms]':>11}{'frames/s':>12}{'x real time':>13}{'vs base':>9}")
-    base = r["baseline_mavutil_s"]
-    rows = [
-        ("open MCAP (CRC-checked)", r["open_s"], None),
-        ("summary", r["summary_s"], None),
-        ("re-stream --speed max (decode + send)", r["restream_s"], base),
-        ("open + re-stream the same frames as .tlog", r["tlog_open_restream_s"], base),
-        ("baseline: mavutil read + send (mavplayback)", base, base),
-    ]
-    for name, t, b in rows:
-        fps = f"{n / t:12,.0f}" if b is not None else " " * 12
-        rt = f"{r['log_span_s'] / t:13,.0f}" if b is not None else " " * 13
-        ratio = f"{b / t:8.2f}x" if b is not None else ""
-        print(f"{name:<44}{t * 1e3:>11.1f}{fps}{rt}{ratio:>9}")
+    if args.worker:
+        print(json.dumps(_worker(args.worker[0], Path(args.worker[1]))))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    sizes = [20_000] if args.smoke else [round(float(s) * 1e6) for s in args.sizes.split(",")]
+    ops = [o for o in OPS if o in args.ops.split(",")]
+    if "baseline" not in ops:
+        ops.insert(0, "baseline")
+    table = Table(title="replay: messages/s and peak RSS vs log size (each op a fresh process)")
+    for col in ("log", "operation", "messages", "wall s", "msg/s", "msg/CPU-s", "RSS MB", "x base"):
+        table.add_column(col, justify="left" if col in ("log", "operation") else "right")
+    for size in sizes:
+        path = cached_log(size)
+        base = None
+        for op in ops:
+            r = run_op(op, path)
+            rate = r["n"] / r["wall_s"]
+            if op == "baseline":
+                base = rate
+            table.add_row(
+                f"{size / 1e6:g} M ({path.stat().st_size / 1e6:.0f} MB)",
+                LABELS[op],
+                f"{int(r['n']):,}",
+                f"{r['wall_s']:.2f}",
+                f"{rate:,.0f}",
+                f"{r['n'] / max(r['cpu_s'], 1e-9):,.0f}",
+                f"{r['rss_mb']:.0f}",
+                f"{rate / base:.2f}" if base else "",
+            )
+    Console(width=150).print(table)
 
 
 if __name__ == "__main__":

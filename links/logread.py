@@ -35,7 +35,6 @@ logger, whose chunks are cut by time).
 from __future__ import annotations
 
 import base64
-import heapq
 import io
 import json
 import math
@@ -44,10 +43,10 @@ import zlib
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from operator import itemgetter
 from pathlib import Path
 from typing import Any, BinaryIO, Literal, NamedTuple
 
+import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import SeekingReader
@@ -57,7 +56,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 from links.errors import LogFormatError
 from links.tlog import TlogStream
 
-__all__ = ["MCAP_MAGIC", "LogFile", "LogMessage", "open_log"]
+__all__ = ["MCAP_MAGIC", "LogFile", "LogMessage", "MessageBatch", "open_log"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -65,7 +64,6 @@ _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
 _MSG_HEAD = _MSG.size
-_T0 = itemgetter(0)
 
 
 class LogMessage(NamedTuple):
@@ -120,6 +118,8 @@ class _ChunkRef:
     start_ns: int
     end_ns: int
     channel_ids: frozenset[int] | None  # None: unknown (no message index)
+    index_offset: int = 0  # file offset of the chunk's message index records (0: none)
+    index_length: int = 0
 
 
 @dataclass(slots=True)
@@ -193,26 +193,36 @@ class LogFile:
         if self.kind == "tlog":
             yield from self._iter_tlog(want, lo_s, hi_s)
             return
-        lo_ns, hi_ns = self.window_ns(start_s, end_s)
-        ids = None
-        if want is not None:
-            ids = frozenset(cid for cid, (t, _s, _e) in self._channels.items() if t in want)
-        t0 = self.t0_ns
         chans = self._channels
-        windowed = start_s is not None or end_s is not None
-        for t, cid, data in self._iter_raw(ids, lo_ns, hi_ns):
-            if windowed and not lo_s <= (t - t0) * 1e-9 <= hi_s:
-                continue
-            ch = chans.get(cid)
-            if ch is None:
-                self.dropped["messages on a channel the file never defines"] += 1
-                continue
-            yield LogMessage(t, ch[0], ch[1], ch[2], data)
+        for batch in self.iter_batches(topics, start_s, end_s):
+            yield from batch.messages(chans, self.dropped)
 
-    def _iter_raw(
-        self, ids: frozenset[int] | None, lo_ns: int, hi_ns: int
-    ) -> Iterator[tuple[int, int, bytes]]:
-        """(log_time, channel_id, data) in log-time order: chunks grouped by time overlap."""
+    def channel_ids(self, topics: Iterable[str]) -> frozenset[int]:
+        """Channel ids of the given topics (MCAP)."""
+        want = frozenset(topics)
+        return frozenset(cid for cid, (t, _s, _e) in self._channels.items() if t in want)
+
+    def topic_of(self, channel_id: int) -> str | None:
+        """The topic of a channel id, or None for an id the file never defines."""
+        ch = self._channels.get(channel_id)
+        return None if ch is None else ch[0]
+
+    def iter_batches(
+        self,
+        topics: Iterable[str] | None = None,
+        start_s: float | None = None,
+        end_s: float | None = None,
+    ) -> Iterator[MessageBatch]:
+        """The messages of :meth:`iter_messages` (MCAP only) as batches, one per chunk (or per
+        group of chunks overlapping in time): arrays of log times and channel ids in log-time
+        order, the bytes fetched only for the messages a caller asks for."""
+        if self.kind != "mcap":
+            raise TypeError("iter_batches reads MCAP files; iterate a tlog with iter_messages")
+        lo_ns, hi_ns = self.window_ns(start_s, end_s)
+        ids = None if topics is None else self.channel_ids(topics)
+        windowed = start_s is not None or end_s is not None
+        lo_s = -math.inf if start_s is None else float(start_s)
+        hi_s = math.inf if end_s is None else float(end_s)
         refs = [
             r
             for r in self._chunks
@@ -221,35 +231,40 @@ class LogFile:
             and (ids is None or r.channel_ids is None or not r.channel_ids.isdisjoint(ids))
         ]
         refs.sort(key=lambda r: (r.start_ns, r.offset))
-        loose = [m for m in self._loose if lo_ns <= m[0] <= hi_ns and (ids is None or m[1] in ids)]
         with open(self.path, "rb") as f:
             group: list[_ChunkRef] = []
-            group_end = -1
+            group_end = group_offset = -1
             for r in refs:
-                if group and r.start_ns > group_end:
-                    yield from self._merge(f, group, ids, lo_ns, hi_ns, None)
+                # A chunk that starts before the group ends overlaps it: merge. One that only
+                # touches it (starts at its end time, later in the file) follows as it is.
+                if group and (
+                    r.start_ns > group_end or (r.start_ns == group_end and r.offset > group_offset)
+                ):
+                    yield self._batch(f, group, ids, windowed, lo_s, hi_s)
                     group = []
+                if not group:
+                    group_end, group_offset = r.end_ns, r.offset
+                else:
+                    group_end, group_offset = max(group_end, r.end_ns), max(group_offset, r.offset)
                 group.append(r)
-                group_end = max(group_end, r.end_ns) if len(group) > 1 else r.end_ns
-            if group or loose:
-                yield from self._merge(f, group, ids, lo_ns, hi_ns, loose or None)
+            if group:
+                yield self._batch(f, group, ids, windowed, lo_s, hi_s)
+        if self._loose:
+            batch = _loose_batch(self._loose)
+            yield batch.select(ids, self.t0_ns, windowed, lo_s, hi_s)
 
-    def _merge(
+    def _batch(
         self,
         f: BinaryIO,
         group: list[_ChunkRef],
         ids: frozenset[int] | None,
-        lo_ns: int,
-        hi_ns: int,
-        loose: list[tuple[int, int, bytes]] | None,
-    ) -> Iterator[tuple[int, int, bytes]]:
-        lists = [_chunk_messages(f, r, ids, lo_ns, hi_ns, self) for r in group]
-        if loose:
-            lists.append(sorted(loose, key=_T0))
-        if len(lists) == 1:
-            yield from lists[0]
-        else:
-            yield from heapq.merge(*lists, key=_T0)
+        windowed: bool,
+        lo_s: float,
+        hi_s: float,
+    ) -> MessageBatch:
+        parts = [_chunk_batch(f, r, self.path) for r in sorted(group, key=lambda r: r.offset)]
+        batch = parts[0] if len(parts) == 1 else MessageBatch.concat(parts)
+        return batch.select(ids, self.t0_ns, windowed, lo_s, hi_s)
 
     def iter_file_order(self) -> Iterator[tuple[int, int, int, int, bytes]]:
         """(channel_id, sequence, log_time, publish_time, data) of every message in file order
@@ -330,32 +345,169 @@ def _read_chunk(f: BinaryIO, offset: int, where: Path) -> bytes:
         ) from None
 
 
-def _chunk_messages(
-    f: BinaryIO, ref: _ChunkRef, ids: frozenset[int] | None, lo_ns: int, hi_ns: int, log: LogFile
-) -> list[tuple[int, int, bytes]]:
-    """The wanted messages of one chunk, sorted by log time (stable)."""
-    buf = _read_chunk(f, ref.offset, log.path)
-    out: list[tuple[int, int, bytes]] = []
-    append = out.append
-    rec, msg = _REC.unpack_from, _MSG.unpack_from
-    i, n = 0, len(buf)
+_HDR = np.arange(9 + _MSG_HEAD)  # record header + message header, bytes
+
+
+class MessageBatch:
+    """Messages of one chunk (or a group of overlapping chunks), sorted by log time (stable).
+
+    ``log_time_ns`` (uint64) and ``channel_id`` (uint16) are arrays; message bytes stay in the
+    decompressed chunk until :meth:`data` or :meth:`messages` takes them.
+    """
+
+    __slots__ = ("_buf", "_start", "_stop", "channel_id", "log_time_ns")
+
+    def __init__(
+        self, buf: bytes, log_time_ns: Any, channel_id: Any, start: Any, stop: Any
+    ) -> None:
+        self._buf = buf
+        self.log_time_ns = log_time_ns
+        self.channel_id = channel_id
+        self._start = start
+        self._stop = stop
+
+    def __len__(self) -> int:
+        return int(self.log_time_ns.size)
+
+    @staticmethod
+    def concat(parts: list[MessageBatch]) -> MessageBatch:
+        shift = np.cumsum([0] + [len(p._buf) for p in parts[:-1]])
+        return MessageBatch(
+            b"".join(p._buf for p in parts),
+            np.concatenate([p.log_time_ns for p in parts]),
+            np.concatenate([p.channel_id for p in parts]),
+            np.concatenate([p._start + k for p, k in zip(parts, shift, strict=True)]),
+            np.concatenate([p._stop + k for p, k in zip(parts, shift, strict=True)]),
+        )
+
+    def select(
+        self, ids: frozenset[int] | None, t0_ns: int, windowed: bool, lo_s: float, hi_s: float
+    ) -> MessageBatch:
+        """Keep the wanted channels and the window, then sort by (log time, file position)."""
+        keep = None
+        if ids is not None:
+            keep = np.isin(self.channel_id, np.fromiter(ids, dtype=np.uint16, count=len(ids)))
+        if windowed:
+            # The same float expression as a per-message check: (t - t0) * 1e-9 in [lo, hi].
+            rel = (self.log_time_ns.astype(np.int64) - np.int64(t0_ns)) * 1e-9
+            w = (rel >= lo_s) & (rel <= hi_s)
+            keep = w if keep is None else keep & w
+        t, c, a, b = self.log_time_ns, self.channel_id, self._start, self._stop
+        if keep is not None:
+            t, c, a, b = t[keep], c[keep], a[keep], b[keep]
+        order = np.lexsort((a, t))
+        return MessageBatch(self._buf, t[order], c[order], a[order], b[order])
+
+    def data(self, i: int) -> bytes:
+        """The bytes of message i."""
+        return self._buf[int(self._start[i]) : int(self._stop[i])]
+
+    def messages(
+        self, channels: dict[int, tuple[str, str, str]], dropped: Counter[str] | None = None
+    ) -> list[LogMessage]:
+        """All messages of the batch as :class:`LogMessage` (unknown channels are dropped and
+        counted in ``dropped``)."""
+        buf = self._buf
+        new = tuple.__new__
+        cls = LogMessage
+        rows = zip(
+            self.log_time_ns.tolist(),
+            self.channel_id.tolist(),
+            self._start.tolist(),
+            self._stop.tolist(),
+            strict=True,
+        )
+        try:
+            # One comprehension per chunk: far cheaper than a generator step per message.
+            return [new(cls, (t, *channels[c], buf[a:b], None)) for t, c, a, b in rows]
+        except KeyError:
+            pass
+        out = []
+        for t, c, a, b in zip(
+            self.log_time_ns.tolist(),
+            self.channel_id.tolist(),
+            self._start.tolist(),
+            self._stop.tolist(),
+            strict=True,
+        ):
+            ch = channels.get(c)
+            if ch is None:
+                if dropped is not None:
+                    dropped["messages on a channel the file never defines"] += 1
+                continue
+            out.append(new(cls, (t, *ch, buf[a:b], None)))
+        return out
+
+
+def _loose_batch(loose: list[tuple[int, int, bytes]]) -> MessageBatch:
+    sizes = np.array([len(d) for _t, _c, d in loose], dtype=np.int64)
+    stop = np.cumsum(sizes)
+    return MessageBatch(
+        b"".join(d for _t, _c, d in loose),
+        np.array([t for t, _c, _d in loose], dtype=np.uint64),
+        np.array([c for _t, c, _d in loose], dtype=np.uint16),
+        stop - sizes,
+        stop,
+    )
+
+
+def _index_offsets(f: BinaryIO, ref: _ChunkRef, where: Path) -> Any:
+    """Offsets of the chunk's message records, from its message index records."""
+    f.seek(ref.index_offset)
+    raw = f.read(ref.index_length)
+    out = []
+    i, n = 0, len(raw)
     try:
         while i < n:
-            op, length = rec(buf, i)
-            body = i + 9
-            i = body + length
-            if op == _OP_MESSAGE:
-                cid, _seq, t, _pub = msg(buf, body)
-                if lo_ns <= t <= hi_ns and (ids is None or cid in ids):
-                    append((t, cid, buf[body + _MSG_HEAD : i]))
-    except struct.error:
-        raise LogFormatError(
-            f"{log.path}: a chunk ends inside a record: the file is corrupt"
-        ) from None
+            op, length = _REC.unpack_from(raw, i)
+            if op == 0x07:  # MessageIndex: channel_id u16, pairs byte length u32, pairs
+                (nbytes,) = struct.unpack_from("<I", raw, i + 9 + 2)
+                pairs = np.frombuffer(raw, dtype="<u8", count=nbytes // 8, offset=i + 9 + 6)
+                out.append(pairs[1::2])
+            i += 9 + length
+    except (struct.error, ValueError):
+        raise LogFormatError(f"{where}: a message index is cut or corrupt") from None
+    return np.concatenate(out).astype(np.int64) if out else np.zeros(0, dtype=np.int64)
+
+
+def _walk_offsets(buf: bytes) -> Any:
+    """Offsets of the message records of a chunk without index: a walk over its records."""
+    out = []
+    rec = _REC.unpack_from
+    i, n = 0, len(buf)
+    while i < n:
+        op, length = rec(buf, i)
+        if op == _OP_MESSAGE:
+            out.append(i)
+        i += 9 + length
     if i != n:
-        raise LogFormatError(f"{log.path}: a chunk's last record overruns it: the file is corrupt")
-    out.sort(key=_T0)
-    return out
+        raise struct.error("chunk record overruns the chunk")
+    return np.array(out, dtype=np.int64)
+
+
+def _chunk_batch(f: BinaryIO, ref: _ChunkRef, where: Path) -> MessageBatch:
+    """Read, decompress and CRC-check one chunk; its messages' times, channels and extents."""
+    buf = _read_chunk(f, ref.offset, where)
+    try:
+        offsets = _index_offsets(f, ref, where) if ref.index_length else _walk_offsets(buf)
+    except struct.error:
+        raise LogFormatError(f"{where}: a chunk's records are cut: the file is corrupt") from None
+    n = len(buf)
+    if offsets.size and (offsets.min() < 0 or offsets.max() + _HDR.size > n):
+        raise LogFormatError(f"{where}: a message index points outside its chunk: corrupt file")
+    b = np.frombuffer(buf, dtype=np.uint8)
+    hdr = b[offsets[:, None] + _HDR]  # (N, 31): opcode, length, channel, seq, times
+    length = hdr[:, 1:9].copy().view("<u8").ravel().astype(np.int64)
+    stop = offsets + 9 + length
+    if offsets.size and (np.any(hdr[:, 0] != _OP_MESSAGE) or stop.max() > n):
+        raise LogFormatError(f"{where}: a message index does not match its chunk: corrupt file")
+    return MessageBatch(
+        buf,
+        hdr[:, 15:23].copy().view("<u8").ravel(),
+        hdr[:, 9:11].copy().view("<u2").ravel(),
+        offsets + 9 + _MSG_HEAD,
+        stop,
+    )
 
 
 def _chunk_channels(buf: bytes) -> tuple[list[Schema], list[Channel], int, int, set[int]]:
@@ -457,6 +609,8 @@ def _open_mcap(p: Path, allow_empty: bool = False) -> LogFile:
                     ci.message_start_time,
                     ci.message_end_time,
                     frozenset(ci.message_index_offsets) or None,
+                    min(ci.message_index_offsets.values(), default=0),
+                    ci.message_index_length if ci.message_index_offsets else 0,
                 )
             )
         try:

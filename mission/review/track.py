@@ -12,13 +12,14 @@ from __future__ import annotations
 import json
 import math
 from array import array
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from links.logread import LogFile
+from links.logread import LogFile, LogMessage
 from links.messages import FlightMode
 
 __all__ = ["TRACKING_MODES", "ChannelStats", "Track", "extract_track", "tracking_mask"]
@@ -71,6 +72,8 @@ class ChannelStats:
 
 
 def _num(v: Any) -> float:
+    if type(v) is float:  # the common case first: this runs for every sample
+        return v
     return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
 
 
@@ -82,10 +85,12 @@ def _a(buf: array[float], dim: int = 0) -> FloatArray:
 class _Modes:
     def __init__(self) -> None:
         self.changes: list[tuple[float, str]] = []
+        self.last: str | None = None
 
     def add(self, t: float, mode: str) -> None:
-        if not self.changes or self.changes[-1][1] != mode:
+        if mode != self.last:
             self.changes.append((t, mode))
+            self.last = mode
 
 
 def extract_track(
@@ -99,49 +104,43 @@ def extract_track(
     t0 = log.t0_ns
     use_state = prefer_state and log.kind == "mcap" and _STATE in log.topics()
     stats = ChannelStats()
-    counts, first_last = stats.counts, stats.first_last
+    counts = stats.counts
     ts, pos, th_t, th, er_t, er, b_t, b = (array("d") for _ in range(8))
     tgt_t, tgt = array("d"), array("d")
     pw_t, pw = array("d"), array("d")
     modes = _Modes()
     loads = json.loads
-    for m in log.iter_messages(start_s=start_s, end_s=end_s):
+    wanted = {_SYS, *((_STATE,) if use_state else _MAV_TRACK)}
+    for m in _counted(log, start_s, end_s, stats, wanted):
         topic, tn = m.topic, m.log_time_ns
-        n = counts.get(topic)
-        if n is None:
-            counts[topic] = 1
-            first_last[topic] = (tn, tn)
-        else:
-            counts[topic] = n + 1
-            first_last[topic] = (first_last[topic][0], tn)
-        if topic == _STATE and use_state:
+        if topic == _STATE:
             try:
-                d = loads(m.data)
-            except ValueError:
+                d = loads(m.data.decode())
+            except ValueError:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
                 log.dropped[f"{topic}: messages that are not JSON"] += 1
                 continue
             t = (tn - t0) * 1e-9
             p = d.get("position_ned_m")
-            if isinstance(p, list) and len(p) == 3:
+            if type(p) is list and len(p) == 3:
                 q = [_num(v) for v in p]
-                if all(v == v for v in q):
+                if q[0] == q[0] and q[1] == q[1] and q[2] == q[2]:
                     ts.append(t)
                     pos.extend(q)
             f = _num(d.get("thrust_newton"))
-            if math.isfinite(f):
+            if f - f == 0.0:  # finite (NaN and inf give NaN)
                 th_t.append(t)
                 th.append(f)
             e = _num(d.get("tracking_error_m"))
-            if math.isfinite(e):
+            if e - e == 0.0:
                 er_t.append(t)
                 er.append(e)
             bp = _num(d.get("battery_remaining_pct"))
-            if math.isfinite(bp):
+            if bp - bp == 0.0:
                 b_t.append(t)
                 b.append(bp)
             mode = d.get("mode")
-            if isinstance(mode, str):
-                modes.add(t, mode + ("" if d.get("armed", True) else " (disarmed)"))
+            if type(mode) is str:
+                modes.add(t, mode if d.get("armed", True) else mode + " (disarmed)")
         elif topic == _SYS:
             d = m.decoded() or {}
             t = (tn - t0) * 1e-9
@@ -164,9 +163,9 @@ def extract_track(
             elif d.get("type") != 6 and d.get("autopilot") != 8:  # HEARTBEAT of a vehicle
                 armed = int(_num(d.get("base_mode")) or 0) & 128
                 modes.add(t, _heartbeat_mode(d) + ("" if armed else " (disarmed)"))
-    if first_last:
-        stats.first_ns = min(a for a, _ in first_last.values())
-        stats.last_ns = max(b_ for _, b_ in first_last.values())
+    if stats.first_last:
+        stats.first_ns = min(a for a, _ in stats.first_last.values())
+        stats.last_ns = max(b_ for _, b_ in stats.first_last.values())
     if use_state and not len(ts) and not counts.get(_STATE):
         # The channel exists but has nothing in this window: fall back to MAVLink.
         track, _ = extract_track(log, start_s, end_s, prefer_state=False)
@@ -193,6 +192,52 @@ def extract_track(
         _a(b_t), _a(b), tuple(modes.changes), _a(pw_t), _a(pw),
     )  # fmt: skip
     return track, stats
+
+
+def _counted(
+    log: LogFile, start_s: float | None, end_s: float | None, stats: ChannelStats, wanted: set[str]
+) -> Iterator[LogMessage]:
+    """Count every message of the window into ``stats``; yield those of ``wanted`` topics.
+
+    MCAP goes by batches (``LogFile.iter_batches``): counts and first/last times come from the
+    arrays, and only the wanted messages' bytes are taken out of the chunk.
+    """
+    counts, first_last = stats.counts, stats.first_last
+    if log.kind != "mcap":
+        for m in log.iter_messages(start_s=start_s, end_s=end_s):
+            topic, tn = m.topic, m.log_time_ns
+            n = counts.get(topic)
+            if n is None:
+                counts[topic] = 1
+                first_last[topic] = (tn, tn)
+            else:
+                counts[topic] = n + 1
+                first_last[topic] = (first_last[topic][0], tn)
+            if topic in wanted:
+                yield m
+        return
+    wanted_ids = np.fromiter(log.channel_ids(wanted), dtype=np.uint16)
+    chans = log._channels
+    for batch in log.iter_batches(start_s=start_s, end_s=end_s):
+        cid, t = batch.channel_id, batch.log_time_ns
+        if not cid.size:
+            continue
+        ids, first, n = np.unique(cid, return_index=True, return_counts=True)
+        _, last_rev = np.unique(cid[::-1], return_index=True)
+        last = cid.size - 1 - last_rev
+        for c, i, j, k in zip(ids.tolist(), first.tolist(), last.tolist(), n.tolist(), strict=True):
+            topic = log.topic_of(c)
+            if topic is None:
+                log.dropped["messages on a channel the file never defines"] += k
+                continue
+            a, b = int(t[i]), int(t[j])
+            old = first_last.get(topic)
+            counts[topic] = counts.get(topic, 0) + k
+            first_last[topic] = (a, b) if old is None else (min(old[0], a), max(old[1], b))
+        for i in np.flatnonzero(np.isin(cid, wanted_ids)).tolist():
+            c = int(cid[i])
+            topic, schema, enc = chans[c]
+            yield LogMessage(int(t[i]), topic, schema, enc, batch.data(i))
 
 
 def tracking_mask(track: Track) -> NDArray[np.bool_]:
