@@ -22,6 +22,7 @@ from typing import IO, Any
 
 from links.errors import AddressError, LogFormatError
 from links.logread import LogFile, LogMessage, open_log
+from links.pbdict import dict_converter
 
 __all__ = [
     "LogFile",
@@ -56,6 +57,56 @@ def _flatten(prefix: str, v: Any, out: dict[str, Any]) -> None:
         out[prefix] = v
 
 
+class _Shape(Exception):
+    """A message whose structure differs from the one a row function was compiled for."""
+
+
+_NOT_LEAF = frozenset({dict, list, tuple, bytes, bytearray})
+
+
+def compile_row(sample: dict[str, Any], skip: frozenset[str] = frozenset({"_raw"})) -> Any:
+    """A function d -> [values] that flattens dicts of ``sample``'s exact shape (same keys,
+    same list lengths, scalars where it has scalars) in the column order of :func:`_flatten`,
+    and raises ``_Shape`` for any other (the caller then takes the general path). Generated
+    once per channel: the CSV writer's hot path, where a recursive walk costs most. None when
+    the sample has bytes (the general path base64-encodes them)."""
+    checks: list[str] = []
+    leaves: list[str] = []
+    n = [0]
+
+    def walk(expr: str, v: Any, top: bool = False) -> bool:
+        if isinstance(v, dict | list | tuple):
+            n[0] += 1
+            x = f"v{n[0]}"
+            kind = "dict" if isinstance(v, dict) else type(v).__name__
+            checks.append(f"    {x} = {expr}")
+            checks.append(f"    if type({x}) is not {kind} or len({x}) != {len(v)}: raise _Shape")
+            items = v.items() if isinstance(v, dict) else enumerate(v)
+            return all(walk(f"{x}[{k!r}]", item) for k, item in items if not (top and k in skip))
+        if isinstance(v, bytes | bytearray):
+            return False
+        leaves.append(expr)
+        return True
+
+    if not walk("d", sample, top=True):
+        return None
+    src = "\n".join(
+        [
+            "def row(d):",
+            *checks,
+            f"    out = [{', '.join(leaves)}]",
+            "    if not _NOT_LEAF.isdisjoint(map(type, out)): raise _Shape",
+            "    return out",
+        ]
+    )
+    env: dict[str, Any] = {"_Shape": _Shape, "_NOT_LEAF": _NOT_LEAF}
+    try:
+        exec(compile(src, "<csv row>", "exec"), env)
+    except (SyntaxError, RecursionError, MemoryError):  # absurdly deep or wide: general path
+        return None
+    return env["row"]
+
+
 def _protobuf_decoder() -> Callable[[str, bytes, bytes], dict[str, Any]]:
     """A protobuf -> dict decoder built from the schema's own FileDescriptorSet (the file is
     self-describing: no generated classes needed). Raises ``LogFormatError`` on a schema the
@@ -72,11 +123,16 @@ def _protobuf_decoder() -> Callable[[str, bytes, bytes], dict[str, Any]]:
                 pool = descriptor_pool.DescriptorPool()
                 for fd in fds.file:
                     pool.Add(fd)
-                cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+                msg_cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
             except (KeyError, TypeError, ValueError) as err:
                 raise LogFormatError(f"protobuf schema {schema_name}: {err}") from None
-            cache[schema_name] = cls
-        msg = cls.FromString(data)
+            cls = cache[schema_name] = (msg_cls, dict_converter(msg_cls.DESCRIPTOR))
+        msg = cls[0].FromString(data)
+        if cls[1] is not None:
+            try:
+                return cls[1](msg)  # type: ignore[no-any-return]
+            except KeyError:  # a closed enum with an unknown number: MessageToDict says so
+                pass
         # Keep zero-valued fields so that every row has every column.
         return json_format.MessageToDict(
             msg, preserving_proto_field_name=True, always_print_fields_with_no_presence=True
@@ -99,24 +155,44 @@ class _TopicCsv:
         self.path = path
         self.columns: dict[str, None] = {}
         self.fh: IO[str] | None = None
-        self.writer: csv.DictWriter[str] | None = None
+        self.writer: Any = None
+        self.row_fn: Any = None  # compiled for the first message's shape
         self.grew = False
         self.rows = 0
+
+    def write_message(self, t: str, d: dict[str, Any]) -> None:
+        """One row from a decoded message: the compiled fast path, else the general one."""
+        fn = self.row_fn
+        if fn is not None:
+            try:
+                values = fn(d)
+            except (_Shape, KeyError, IndexError, TypeError):
+                values = None
+            if values is not None:
+                values.insert(0, t)
+                self.writer.writerow(values)  # the first row's columns, in order
+                self.rows += 1
+                return
+        flat: dict[str, Any] = {"log_time_s": t}
+        _flatten("", {k: v for k, v in d.items() if k != "_raw"}, flat)
+        first = self.writer is None
+        self.write(flat)
+        if first:
+            self.row_fn = compile_row(d)
 
     def write(self, row: dict[str, Any]) -> None:
         if self.writer is None:
             self.columns = dict.fromkeys(row)
             self.fh = open(self.path, "w", newline="")
-            self.writer = csv.DictWriter(self.fh, fieldnames=list(self.columns), restval="")
-            self.writer.writeheader()
+            self.writer = csv.writer(self.fh)
+            self.writer.writerow(list(self.columns))
         elif row.keys() - self.columns.keys():
             for k in row:
                 if k not in self.columns:
                     self.columns[k] = None
-                    self.grew = True
-            # New columns go to the row too; the final header will name them.
-            self.writer.fieldnames = list(self.columns)
-        self.writer.writerow(row)
+                    self.grew = True  # the final header will name them
+        # As csv.DictWriter(restval="") would write it, over the columns known so far.
+        self.writer.writerow([row.get(k, "") for k in self.columns])
         self.rows += 1
 
     def finish(self) -> None:
@@ -175,12 +251,10 @@ def write_csv(
         if d is None:
             log.dropped[f"{topic}: messages that could not be decoded for CSV"] += 1
             continue
-        flat: dict[str, Any] = {"log_time_s": f"{(m.log_time_ns - t0) * 1e-9:.9f}"}
-        _flatten("", {k: v for k, v in d.items() if k != "_raw"}, flat)
         tc = files.get(topic)
         if tc is None:
             tc = files[topic] = _TopicCsv(out / f"{_safe_name(topic)}.csv")
-        tc.write(flat)
+        tc.write_message(f"{(m.log_time_ns - t0) * 1e-9:.9f}", d)
     written = []
     for topic, enc in seen.items():
         tc = files.get(topic)
