@@ -317,7 +317,7 @@ def enu_from_ned(p_ned: Sequence[float]) -> tuple[float, float, float]:
 # --------------------------------------------------------------------------------------------
 
 
-def _fg():
+def _fg() -> Any:
     """foxglove.messages, imported on first use (it loads a compiled extension)."""
     import foxglove.messages as fg
 

@@ -47,8 +47,10 @@ class _Unsupported(Exception):
     pass
 
 
-def dict_converter(desc: _d.Descriptor) -> Callable[[Any], dict[str, Any]] | None:
-    """A function message -> dict (as MessageToDict, see the module docstring), or None."""
+def dict_converter(desc: Any) -> Callable[[Any], dict[str, Any]] | None:
+    """A function message -> dict (as MessageToDict, see the module docstring), or None.
+
+    ``desc`` is a message type's descriptor (``cls.DESCRIPTOR``; the upb runtime's own type)."""
     env: dict[str, Any] = {"_double": _double, "_float": _float, "_b64": _b64}
     src: list[str] = []
     done: dict[str, str] = {}
@@ -57,7 +59,8 @@ def dict_converter(desc: _d.Descriptor) -> Callable[[Any], dict[str, Any]] | Non
     except _Unsupported:
         return None
     exec(compile("\n".join(src), f"<pbdict {desc.full_name}>", "exec"), env)
-    return env[name]  # type: ignore[no-any-return]
+    fn: Callable[[Any], dict[str, Any]] = env[name]
+    return fn
 
 
 def _gen(desc: _d.Descriptor, src: list[str], env: dict[str, Any], done: dict[str, str]) -> str:
@@ -93,15 +96,18 @@ def _value(f: _d.FieldDescriptor, src: list[str], env: dict[str, Any], done: dic
     """An expression template ({0} = the value) converting one field value."""
     ct = f.cpp_type
     if ct == _d.FieldDescriptor.CPPTYPE_MESSAGE:
+        assert f.message_type is not None  # a message field has its type
         return _gen(f.message_type, src, env, done) + "({0})"
     if ct == _d.FieldDescriptor.CPPTYPE_ENUM:
-        if f.enum_type.full_name == "google.protobuf.NullValue":
+        et = f.enum_type
+        assert et is not None  # an enum field has its type
+        if et.full_name == "google.protobuf.NullValue":
             return "None"
-        var = "e_" + f.enum_type.full_name.replace(".", "_")
-        env[var] = {v.number: v.name for v in f.enum_type.values}
+        var = "e_" + et.full_name.replace(".", "_")
+        env[var] = {v.number: v.name for v in et.values}
         # An unknown number prints as the number (open enums); MessageToDict raises for closed
         # ones, and so does this (KeyError), sending the caller to MessageToDict.
-        return f"{var}[{{0}}]" if f.enum_type.is_closed else f"{var}.get({{0}}, {{0}})"
+        return f"{var}[{{0}}]" if et.is_closed else f"{var}.get({{0}}, {{0}})"
     if ct == _d.FieldDescriptor.CPPTYPE_STRING:
         return "_b64({0})" if f.type == _d.FieldDescriptor.TYPE_BYTES else "str({0})"
     if ct == _d.FieldDescriptor.CPPTYPE_BOOL:

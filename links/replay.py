@@ -130,7 +130,7 @@ def _protobuf_decoder() -> Callable[[str, bytes, bytes], dict[str, Any]]:
         msg = cls[0].FromString(data)
         if cls[1] is not None:
             try:
-                return cls[1](msg)  # type: ignore[no-any-return]
+                return cls[1](msg)
             except KeyError:  # a closed enum with an unknown number: MessageToDict says so
                 pass
         # Keep zero-valued fields so that every row has every column.
