@@ -98,6 +98,18 @@ class LogMessage(NamedTuple):
             return None
         if self.encoding == "mavlink":
             return self.data
+        if self.encoding == "json":
+            # The logger writes ``_raw`` last: take it without decoding the whole payload. Any
+            # other layout (a quote inside the tail) takes the JSON path below.
+            data = self.data
+            i = data.rfind(b'"_raw":"')
+            if i >= 0 and data.endswith(b'"}'):
+                tail = data[i + 8 : -2]
+                if b'"' not in tail:
+                    try:
+                        return base64.b64decode(tail, validate=True)
+                    except ValueError:
+                        pass
         d = self.decoded()
         raw = None if d is None else d.get("_raw")
         if isinstance(raw, bytes):
