@@ -1,4 +1,4 @@
-"""Test logs for the replay tests, written with the official ``mcap`` Writer per notes/mcap.md.
+"""Test logs for the replay tests, written with the official ``mcap`` Writer per docs/logs.md.
 
 A synthetic but self-consistent flight: the vehicle follows the plan's trajectory with a known
 vertical offset, reports LOCAL_POSITION_NED / ATTITUDE at 50 Hz (``time_boot_ms``), HEARTBEAT at
@@ -48,7 +48,7 @@ def make_plan_bytes() -> bytes:
 
 
 def mavlink_schema(cls: Any) -> dict[str, Any]:
-    """JSON schema of a /mavlink/<NAME> channel from pymavlink's definition (notes/mcap.md)."""
+    """JSON schema of a /mavlink/<NAME> channel from pymavlink's definition (docs/logs.md)."""
     types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
     lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
     props: dict[str, Any] = {}
