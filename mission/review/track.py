@@ -78,7 +78,10 @@ def _num(v: Any) -> float:
 
 
 def _a(buf: array[float], dim: int = 0) -> FloatArray:
-    a = np.frombuffer(buf, dtype=np.float64).copy() if len(buf) else np.zeros(0)
+    # A view of the buffer, not a copy (the buffers are not appended to after the pass).
+    a = np.frombuffer(buf, dtype=np.float64) if len(buf) else np.zeros(0)
+    if not len(buf) and dim:
+        return np.zeros((0, dim))
     return a.reshape(-1, dim) if dim else a
 
 
