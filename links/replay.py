@@ -23,6 +23,7 @@ from typing import IO, Any
 from links.errors import AddressError, LogFormatError
 from links.logread import LogFile, LogMessage, open_log
 from links.pbdict import dict_converter
+from links.url import parse_destination
 
 __all__ = [
     "LogFile",
@@ -32,7 +33,6 @@ __all__ = [
     "iter_mavlink_frames",
     "mavlink_frames",
     "open_log",
-    "parse_udp_target",
     "restream",
     "write_csv",
 ]
@@ -270,22 +270,6 @@ def write_csv(
 # --- re-streaming ------------------------------------------------------------------------------
 
 
-def parse_udp_target(address: str) -> tuple[str, int]:
-    """``HOST:PORT``, ``udp:HOST:PORT``, ``udp://HOST:PORT`` or ``udpout://HOST:PORT``."""
-    a = address.strip()
-    for prefix in ("udpout://", "udp://", "udpout:", "udp:"):
-        if a.startswith(prefix):
-            a = a[len(prefix) :]
-            break
-    host, sep, port_s = a.rpartition(":")
-    if not sep or not port_s.isdigit() or not (0 < int(port_s) < 65536):
-        raise AddressError(
-            f"bad UDP address {address!r}: use HOST:PORT, e.g. 127.0.0.1:14550 "
-            "(QGroundControl listens there)"
-        )
-    return host or "127.0.0.1", int(port_s)
-
-
 @dataclass(frozen=True, slots=True)
 class RestreamStats:
     """What a re-stream sent: frames, bytes, the log time span covered and the wall time."""
@@ -335,7 +319,7 @@ def restream(
     """
     if speed is not None and not (speed > 0 and math.isfinite(speed)):
         raise AddressError(f"--speed must be a positive number or 'max', got {speed}")
-    host, port = parse_udp_target(address)
+    host, port = parse_destination(address)
     total = _mavlink_total(log) if start_s is None and end_s is None else None
     t_first = t_last = None
     sent = nbytes = 0

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from links import dense
 from links.scene import (
     Box,
     Color,
@@ -116,8 +117,8 @@ def scene_from_plan_json(data: bytes) -> Scene:
 def _points(v: Any, what: str, notes: list[str]) -> np.ndarray | None:
     if v is None:
         return None
-    try:
-        a = np.asarray(v, dtype=np.float64)
+    try:  # JSON lists (plan.json v1) or an encoded array (v2, links.dense)
+        a = dense.as_array(v)
     except (TypeError, ValueError):
         a = np.zeros((0,))
     if a.ndim != 2 or a.shape[1] != 3 or not np.all(np.isfinite(a)):

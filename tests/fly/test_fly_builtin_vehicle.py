@@ -228,7 +228,7 @@ def _builtin(tmp_path: Path, plan_path: Path, speed: float, stem: str, start_at_
 def test_link_lost_mid_flight_is_reported_and_the_log_kept(tmp_path: Path, plan_path: Path) -> None:
     from mission.commands.fly import _load_plan
     from mission.errors import FlightError
-    from mission.fly import FlightOptions, fly
+    from mission.ground import FlightOptions, fly
 
     ep, vehicle = _builtin(tmp_path, plan_path, 2.0, "lost")
     killed_at: list[float] = []
@@ -275,12 +275,13 @@ def test_refusals_come_with_the_vehicle_reason(tmp_path: Path, plan_path: Path) 
     from links.log import McapLogger
     from mission.commands.fly import _load_plan
     from mission.errors import FlightError
-    from mission.fly import FlightOptions, SetpointStreamer, VehicleLink, _Session
+    from mission.ground import FlightOptions, Session, SetpointStreamer, VehicleLink
+    from mission.ground.offboard import setpoint_message
 
     ep, vehicle = _builtin(tmp_path, plan_path, 1.0, "refuse")
     logger = McapLogger(tmp_path / "refuse.mcap", "ground")
     link = VehicleLink(ep, logger)
-    session = _Session(link, _load_plan(plan_path), FlightOptions(status=False), logger)
+    session = Session(link, _load_plan(plan_path), FlightOptions(status=False), logger)
     session.startup_allowance_s = 60.0
     link.start()
     try:
@@ -290,8 +291,8 @@ def test_refusals_come_with_the_vehicle_reason(tmp_path: Path, plan_path: Path) 
         with pytest.raises(FlightError, match=r"refused mode OFFBOARD.*no offboard setpoint"):
             session.set_mode("OFFBOARD")
         # OFFBOARD on the ground, then the stream stops: arming in it is refused.
-        session.current_setpoint = (np.array([0.0, 0.0, -1.0]), np.zeros(3), np.zeros(3), 0.0)
-        streamer = SetpointStreamer(50.0, link.send, session._setpoint_msg)
+        session.record.hold_setpoint((np.array([0.0, 0.0, -1.0]), np.zeros(3), np.zeros(3), 0.0))
+        streamer = SetpointStreamer(50.0, link.send, lambda: setpoint_message(session))
         streamer.start()
         time.sleep(0.5)
         session.set_mode("OFFBOARD")
@@ -383,14 +384,17 @@ def test_newcomers_first_command_plans_and_flies_the_default_scenario(tmp_path: 
 def test_serial_link_flight_through_a_pty_bridge(tmp_path: Path, plan_path: Path) -> None:
     """``--serial``: the session over a pseudo-terminal, bridged byte-wise to the vehicle's UDP.
 
-    The pty merges and splits frames as a radio's serial port does; the framer must cope.
+    The pty merges and splits frames as a radio's serial port does; the endpoint's stream
+    decoding (pymavlink's parser) must cope.
     """
     import os
 
+    from links.codec import MavlinkCodec
+    from links.transport import open_endpoint
     from mission.commands.fly import _load_plan
-    from mission.fly import FlightOptions, MavlinkFramer, SerialEndpoint, fly
+    from mission.ground import FlightOptions, fly
 
-    framer = MavlinkFramer()
+    bridge = MavlinkCodec(0, 0)  # only re-frames the ground's bytes for the UDP side
     ep, vehicle = _builtin(tmp_path, plan_path, 3.0, "serial")
     master, slave = os.openpty()
     stop = threading.Event()
@@ -413,15 +417,15 @@ def test_serial_link_flight_through_a_pty_bridge(tmp_path: Path, plan_path: Path
             r, _, _ = select.select([master], [], [], 0.1)
             if r and peer:
                 # The UDP side wants whole frames per datagram (as MAVProxy re-frames).
-                for frame in framer.feed(os.read(master, 4096)):
-                    ep.send_to(frame, peer[0])
+                for msg in bridge.decode_stream(os.read(master, 4096)):
+                    ep.send_to(bytes(msg.get_msgbuf()), peer[0])
 
     threads = [
         threading.Thread(target=f, daemon=True) for f in (vehicle_to_serial, serial_to_vehicle)
     ]
     for t in threads:
         t.start()
-    serial = SerialEndpoint(os.ttyname(slave), 115200)
+    serial = open_endpoint(f"serial://{os.ttyname(slave)}:115200")
     try:
         summary = fly(
             "serial",
@@ -565,7 +569,7 @@ def test_plan_with_a_geodetic_origin_is_flown_where_it_is_on_earth(tmp_path: Pat
     vehicle's frame (NED -> WGS-84 -> NED through pymap3d)."""
     from links.geo import PX4_SITL_HOME, ned_to_geodetic
     from mission.commands.fly import _load_plan
-    from mission.fly import FlightOptions, fly
+    from mission.ground import FlightOptions, fly
 
     plan = json.loads(_short_plan(tmp_path / "p.json").read_text())
     lat, lon, alt = ned_to_geodetic(PX4_SITL_HOME, [5.0, -3.0, 0.0])
@@ -612,7 +616,7 @@ def test_signed_link_flies_and_a_wrong_key_is_named(tmp_path: Path, plan_path: P
 
     from mission.commands.fly import _load_plan
     from mission.errors import FlightError
-    from mission.fly import FlightOptions, fly
+    from mission.ground import FlightOptions, fly
 
     ep, vehicle = _builtin(tmp_path, plan_path, 1.0, "wrongkey")
     try:
