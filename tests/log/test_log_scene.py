@@ -78,3 +78,16 @@ def test_a_map_the_parser_rejects_is_not_drawn_and_said_on_the_log(tmp_path: Pat
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         texts = [d.message for _s, c, _m, d in reader.iter_decoded_messages(topics=["/log"])]
     assert any(t.startswith("scene: the plan's map is not drawn") for t in texts)
+
+
+def test_plan_json_v2_encoded_arrays_are_drawn_like_lists() -> None:
+    from links import dense
+
+    t = np.linspace(0.0, 1.0, 7)
+    traj = np.column_stack([t, 2 * t, -1 - t])
+    as_lists = json.loads(_plan(None, n_traj=7))
+    encoded = dict(as_lists, trajectory={"position": dense.encode(traj)})
+    a = scene_from_plan_json(json.dumps(as_lists).encode())
+    b = scene_from_plan_json(json.dumps(encoded).encode())
+    assert not b.notes
+    np.testing.assert_allclose(np.array(b.paths[0].points), np.array(a.paths[0].points))
