@@ -111,23 +111,42 @@ def _point_segment_distance(p: FloatArray, a: FloatArray, b: FloatArray) -> Floa
 
 
 def distance_to_polyline(
-    points: FloatArray, polyline: FloatArray, max_exact_vertices: int = 5000
+    points: FloatArray,
+    polyline: FloatArray,
+    max_exact_vertices: int = 5000,
+    prune_above: int = 2_000_000,
 ) -> FloatArray:
     """Euclidean distance of each point (K, 3) to the polyline (M, 3) (nearest segment).
 
-    Up to ``max_exact_vertices`` every segment is checked (chunked, exact). Longer polylines
-    (long, finely sampled plans) check the segments around the 16 nearest vertices found with
-    a KD-tree (scipy), which is exact whenever the vertex spacing is small against the distance
-    to the path -- true for a sampled trajectory.
+    Up to ``max_exact_vertices`` the result is exact: every segment is checked (chunked) or,
+    when K x M exceeds ``prune_above`` (a long log against a sampled plan), only the 16 segments
+    with the nearest midpoints (KD-tree) for each point whose bound proves the rest farther:
+    a segment j with midpoint c_j and half-length h_j is at least |p - c_j| - max h away, so
+    if the 16th nearest midpoint minus max h is no nearer than the best of the 16, no other
+    segment is nearer; points without that proof are checked against every segment. Longer
+    polylines (long, finely sampled plans) check the segments around the 16 nearest vertices
+    found with a KD-tree (scipy), which is exact whenever the vertex spacing is small against
+    the distance to the path -- true for a sampled trajectory.
     """
     if polyline.shape[0] == 1:
         return np.linalg.norm(points - polyline[0], axis=1)
     if polyline.shape[0] <= max_exact_vertices:
         a, b = polyline[:-1], polyline[1:]
         out = np.empty(points.shape[0])
-        for s in range(0, points.shape[0], 256):  # chunks keep memory at 256 x M x 3
-            p = points[s : s + 256, None, :]
-            out[s : s + 256] = np.min(_point_segment_distance(p, a[None], b[None]), axis=1)
+        todo = np.arange(points.shape[0])
+        if points.shape[0] * a.shape[0] > prune_above and a.shape[0] > 16:
+            from scipy.spatial import cKDTree
+
+            half_max = float(np.max(np.linalg.norm(b - a, axis=1))) / 2
+            dk, seg = cKDTree((a + b) / 2).query(points, k=16)
+            d = _point_segment_distance(points[:, None, :], a[seg], b[seg])
+            best = np.min(d, axis=1)
+            proven = dk[:, -1] - half_max >= best
+            out[proven] = best[proven]
+            todo = np.flatnonzero(~proven)
+        for s in range(0, todo.size, 256):  # chunks keep memory at 256 x M x 3
+            i = todo[s : s + 256]
+            out[i] = np.min(_point_segment_distance(points[i, None, :], a[None], b[None]), axis=1)
         return out
     from scipy.spatial import cKDTree
 

@@ -4,6 +4,7 @@ bounded memory of the summary, the CSV fast paths against their general forms, d
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import tracemalloc
 from pathlib import Path
@@ -198,3 +199,34 @@ def test_messages_on_an_undefined_channel_are_counted_and_shown(tmp_path: Path) 
     assert dict(s.dropped) == {"messages on a channel the file never defines": 3}
     assert "dropped: 3 messages on a channel the file never defines" in review.summary_text(s)
     assert s.distance_m == pytest.approx(9.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    m=st.integers(18, 300),
+    k=st.integers(1, 400),
+    spread=st.floats(0.01, 20.0),
+)
+def test_pruned_polyline_distance_is_the_brute_force_minimum(seed, m, k, spread) -> None:
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    curve = np.cumsum(rng.normal(scale=rng.uniform(0.01, 3.0), size=(m, 3)), axis=0)
+    pts = curve[rng.integers(0, m, k)] + rng.normal(scale=spread, size=(k, 3))
+    ref = np.array(
+        [min(_segment(p, a, b) for a, b in itertools.pairwise(curve)) for p in pts]
+    )
+    got = review.distance_to_polyline(pts, curve, prune_above=0)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+    # The pruned path picks the same minimum as the chunked every-segment path, bit for bit.
+    np.testing.assert_array_equal(got, review.distance_to_polyline(pts, curve))
+
+
+def _segment(p, a, b) -> float:
+    """Point-to-segment distance, written out (the oracle)."""
+    import numpy as np
+
+    ab = b - a
+    u = 0.0 if not ab.any() else min(1.0, max(0.0, float(np.dot(p - a, ab) / np.dot(ab, ab))))
+    return float(np.linalg.norm(p - (a + u * ab)))
