@@ -78,6 +78,15 @@ def solve_sparse_oracle(
         else:
             hx[sl, sl] = hx[sl, sl] + s_j * (c.T @ c)
             gx[sl] -= s_j * (c.T @ y_j)
+    if problem.accel_weights is not None:
+        # h/2 c_i ||a_i - a_ref||^2 on x_1..x_N (x_0 is fixed: its term is a constant)
+        c_acc = np.asarray(problem.accel_weights, dtype=np.float64)[1:]
+        a_ref = np.zeros(3) if problem.accel_target is None else problem.accel_target
+        acc_idx = (12 * np.arange(n)[:, None] + 6 + np.arange(3)[None, :]).ravel()
+        extra = np.zeros(nx)
+        extra[acc_idx] = h * np.repeat(c_acc, 3)
+        hx = (hx.tocsr() + scipy.sparse.diags(extra)).tolil()
+        gx[acc_idx] -= h * (c_acc[:, None] * np.asarray(a_ref)[None, :]).ravel()
     s_t = np.kron(problem.terminal_weight, eye3)
     sl = slice(12 * (n - 1), 12 * n)
     hx[sl, sl] = hx[sl, sl] + s_t
@@ -157,6 +166,7 @@ def solve_banded(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
         cols.append(bb + c_off)
         vals.append(np.broadcast_to(np.asarray(val, dtype=np.float64), bb.shape).copy())
 
+    has_acc = problem.accel_weights is not None
     every = np.arange(n, dtype=np.int64)
     not_first = every[1:]
     not_last = every[:-1]
@@ -171,7 +181,7 @@ def solve_banded(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
                 put(1 + r_, c_ - 5, a[r_, c_], not_first)  # lambda row: A x_i
             if a[c_, r_] != 0.0:
                 put(5 + r_, 11 + c_, a[c_, r_], not_last)  # x row: A' lambda_{i+2}
-            if q[r_, c_] != 0.0:
+            if q[r_, c_] != 0.0 and not (has_acc and r_ == 2 and c_ == 2):
                 put(5 + r_, 5 + c_, q[r_, c_], every)
     s_sum, y = _merged_waypoints(problem)
     s_next = s_sum[1:]  # weight at x_{i+1}
@@ -181,6 +191,11 @@ def solve_banded(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
     put(9, 5, np.where(has_wp, 1.0, 0.0), every)
     put(9, 9, reg, every)
     rhs = np.zeros((n_unk, 3))
+    if problem.accel_weights is not None:
+        # the x row of a_{i+1} carries c_{i+1} (a - a_ref): c on the diagonal, c a_ref on the RHS
+        c_acc, a_ref = problem.accel_terms()
+        put(7, 7, q[2, 2] + c_acc[1:], every)  # one entry: the band is assigned, not summed
+        rhs[base + 7] = c_acc[1:, None] * a_ref[None, :]
     rhs[1:5] = -(a @ problem.x0)
     rhs[base + 9] = np.where(has_wp[:, None], y[1:], 0.0)
     for t_idx, d in enumerate(term_d):

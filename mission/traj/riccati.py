@@ -158,6 +158,125 @@ def _eta_and_rollout(
     return xs, us
 
 
+@numba.njit(cache=True, fastmath=False)
+def _backward_gains_tv(
+    a: FloatArray,
+    b: FloatArray,
+    q: FloatArray,
+    r: float,
+    p_n: FloatArray,
+    w_diag: FloatArray,
+    c_acc: FloatArray,
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+    """Gains of the sweep with a time-varying acceleration weight ``c_acc[i]`` added to Q.
+
+    The update is written in Joseph form ``P_i = Q_i + (A - b G)' P (A - b G) + r G' G`` (a sum
+    of PSD terms) instead of ``A'PA - s G'G``: algebraically equal, but an error in ``G`` enters
+    ``P`` only to second order, which keeps about three more digits near large waypoint
+    penalties (the subtraction of the plain form cancels numbers of size S/h).
+    """
+    n = w_diag.shape[0] - 1
+    gains = np.empty((n, 4))
+    s_out = np.empty(n)
+    p = p_n.copy()
+    pb = np.empty(4)
+    acl = np.empty((4, 4))
+    pacl = np.empty((4, 4))
+    g = np.empty(4)
+    for i in range(n - 1, -1, -1):
+        s = r
+        for row in range(4):
+            acc = 0.0
+            for col in range(4):
+                acc += p[row, col] * b[col]
+            pb[row] = acc
+            s += b[row] * acc
+        for col in range(4):
+            acc = 0.0
+            for m in range(4):
+                acc += pb[m] * a[m, col]
+            g[col] = acc / s
+            gains[i, col] = g[col]
+        s_out[i] = s
+        for row in range(4):
+            for col in range(4):
+                acl[row, col] = a[row, col] - b[row] * g[col]
+        for row in range(4):
+            for col in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += p[row, m] * acl[m, col]
+                pacl[row, col] = acc
+        for row in range(4):
+            for col in range(row, 4):
+                acc = q[row, col] + r * g[row] * g[col]
+                for m in range(4):
+                    acc += acl[m, row] * pacl[m, col]
+                if row == 0 and col == 0:
+                    acc += w_diag[i]
+                if row == 2 and col == 2:
+                    acc += c_acc[i]
+                p[row, col] = acc
+        for row in range(4):
+            for col in range(row):
+                p[row, col] = p[col, row]
+    return gains, s_out
+
+
+@numba.njit(cache=True, fastmath=False)
+def _eta_and_rollout_tv(
+    a: FloatArray,
+    b: FloatArray,
+    gains: FloatArray,
+    s_arr: FloatArray,
+    eta_n: FloatArray,
+    w_lin: FloatArray,
+    c_acc: FloatArray,
+    a_ref: FloatArray,
+    x0: FloatArray,
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+    """:func:`_eta_and_rollout` plus the linear term ``-c_acc[i] a_ref`` of ``c ||a - a_ref||^2``."""
+    n = gains.shape[0]
+    ncol = x0.shape[1]
+    eta = np.empty((n + 1, 4, ncol))
+    for row in range(4):
+        for c in range(ncol):
+            eta[n, row, c] = eta_n[row, c]
+    acl = np.empty((4, 4))
+    for i in range(n - 1, -1, -1):
+        for row in range(4):
+            for col in range(4):
+                acl[row, col] = a[row, col] - b[row] * gains[i, col]
+        for c in range(ncol):
+            for row in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += acl[m, row] * eta[i + 1, m, c]
+                eta[i, row, c] = acc
+            eta[i, 0, c] -= w_lin[i, c]
+            eta[i, 2, c] -= c_acc[i] * a_ref[c]
+    xs = np.empty((n + 1, 4, ncol))
+    us = np.zeros((n + 1, ncol))
+    for row in range(4):
+        for c in range(ncol):
+            xs[0, row, c] = x0[row, c]
+    for i in range(n):
+        for c in range(ncol):
+            beta = 0.0
+            gx = 0.0
+            for m in range(4):
+                beta += b[m] * eta[i + 1, m, c]
+                gx += gains[i, m] * xs[i, m, c]
+            u = -gx - beta / s_arr[i]
+            us[i, c] = u
+            for row in range(4):
+                acc = b[row] * u
+                for m in range(4):
+                    acc += a[row, m] * xs[i, m, c]
+                xs[i + 1, row, c] = acc
+    return xs, us
+
+
 @numba.njit(cache=True)
 def _quadratic_sum(states: FloatArray, q: FloatArray) -> float:  # pragma: no cover - compiled
     """``sum_i sum_axis x' Q x`` over (N+1, 4, 3) states (a loop: no BLAS threads to contend)."""
@@ -188,6 +307,10 @@ class LqProblem:
     terminal_weight : (4, 4) S_T on x_N (zero matrix = the paper's free end).
     terminal_target : (4, 3) x_T per axis (only the entries S_T weights matter).
     x0 : (4, 3) initial state per axis.
+    accel_weights : optional (N+1,) time-varying weights ``c_i >= 0`` of an extra stage term
+        ``h/2 c_i ||a_i - a_ref||^2`` (the peak-thrust objective's weights; with
+        ``a_ref = g e3`` it is ``c_i f_i^2 / m^2``, eq. 22). None: the paper's constant Q only.
+    accel_target : (3,) ``a_ref`` of that term (NED); None means zero.
     """
 
     h_s: float
@@ -200,6 +323,14 @@ class LqProblem:
     terminal_weight: FloatArray
     terminal_target: FloatArray
     x0: FloatArray
+    accel_weights: FloatArray | None = None
+    accel_target: FloatArray | None = None
+
+    def accel_terms(self) -> tuple[FloatArray, FloatArray]:
+        """``(c (N+1,), a_ref (3,))`` of the time-varying acceleration term (zeros if absent)."""
+        c = np.zeros(self.n_steps + 1) if self.accel_weights is None else self.accel_weights
+        a_ref = np.zeros(3) if self.accel_target is None else self.accel_target
+        return np.ascontiguousarray(c, dtype=np.float64), np.asarray(a_ref, dtype=np.float64)
 
     def scaled_penalties(self) -> tuple[FloatArray, FloatArray]:
         """``(w_diag (N+1,), w_lin (N+1, 3))``: ``sum S_j/h`` and ``sum S_j y_j / h`` per index."""
@@ -225,6 +356,10 @@ def cost(problem: LqProblem, states: FloatArray, snap: FloatArray) -> float:
     dx = states[-1] - problem.terminal_target
     s_t = np.where(np.isfinite(problem.terminal_weight), problem.terminal_weight, 0.0)
     term = 0.5 * float(np.einsum("ac,ab,bc->", dx, s_t, dx))
+    if problem.accel_weights is not None:
+        c_acc, a_ref = problem.accel_terms()
+        da = states[:, 2, :] - a_ref
+        stage += 0.5 * h * float(np.sum(c_acc * np.einsum("ic,ic->i", da, da)))
     return float(stage + wp + term)
 
 
@@ -238,6 +373,11 @@ def warm_up() -> None:
         a, b1, gains, s_arr, np.zeros((4, 3)), np.zeros((3, 3)), np.zeros((4, 3))
     )
     _quadratic_sum(xs, q)
+    c3 = np.zeros(3)
+    gains, s_arr = _backward_gains_tv(a, b1, q, 1.0, q, np.zeros(3), c3)
+    _eta_and_rollout_tv(
+        a, b1, gains, s_arr, np.zeros((4, 3)), np.zeros((3, 3)), c3, c3, np.zeros((4, 3))
+    )
 
 
 def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
@@ -257,6 +397,26 @@ def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
     if problem.n_steps == 0:
         x = problem.x0[None, :, :].copy()
         return x, np.zeros((1, 3))
+    if problem.accel_weights is not None:
+        c_acc, a_ref = problem.accel_terms()
+        p_n = p_n.copy()
+        p_n[2, 2] += c_acc[-1]
+        eta_n = eta_n.copy()
+        eta_n[2, :] -= c_acc[-1] * a_ref
+        gains, s_arr = _backward_gains_tv(
+            a, b1, np.ascontiguousarray(problem.q_axis), float(problem.r), p_n, w_diag, c_acc
+        )
+        return _eta_and_rollout_tv(
+            a,
+            b1,
+            gains,
+            s_arr,
+            np.ascontiguousarray(eta_n),
+            w_lin,
+            c_acc,
+            a_ref,
+            np.ascontiguousarray(problem.x0),
+        )
     gains, s_arr = _backward_gains(a, b1, problem.q_axis, float(problem.r), p_n, w_diag)
     return _eta_and_rollout(
         a, b1, gains, s_arr, np.ascontiguousarray(eta_n), w_lin, np.ascontiguousarray(problem.x0)
