@@ -80,13 +80,13 @@ def solve_sparse_oracle(
             gx[sl] -= s_j * (c.T @ y_j)
     if problem.accel_weights is not None:
         # h/2 c_i ||a_i - a_ref||^2 on x_1..x_N (x_0 is fixed: its term is a constant)
-        c_acc = np.asarray(problem.accel_weights, dtype=np.float64)[1:]
-        a_ref = np.zeros(3) if problem.accel_target is None else problem.accel_target
+        c_all, a_all = problem.accel_terms()
+        c_acc, a_ref = c_all[1:], a_all[1:]
         acc_idx = (12 * np.arange(n)[:, None] + 6 + np.arange(3)[None, :]).ravel()
         extra = np.zeros(nx)
         extra[acc_idx] = h * np.repeat(c_acc, 3)
         hx = (hx.tocsr() + scipy.sparse.diags(extra)).tolil()
-        gx[acc_idx] -= h * (c_acc[:, None] * np.asarray(a_ref)[None, :]).ravel()
+        gx[acc_idx] -= h * (c_acc[:, None] * a_ref).ravel()
     s_t = np.kron(problem.terminal_weight, eye3)
     sl = slice(12 * (n - 1), 12 * n)
     hx[sl, sl] = hx[sl, sl] + s_t
@@ -195,7 +195,7 @@ def solve_banded(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
         # the x row of a_{i+1} carries c_{i+1} (a - a_ref): c on the diagonal, c a_ref on the RHS
         c_acc, a_ref = problem.accel_terms()
         put(7, 7, q[2, 2] + c_acc[1:], every)  # one entry: the band is assigned, not summed
-        rhs[base + 7] = c_acc[1:, None] * a_ref[None, :]
+        rhs[base + 7] = c_acc[1:, None] * a_ref[1:]
     rhs[1:5] = -(a @ problem.x0)
     rhs[base + 9] = np.where(has_wp[:, None], y[1:], 0.0)
     for t_idx, d in enumerate(term_d):

@@ -231,11 +231,11 @@ def _eta_and_rollout_tv(
     s_arr: FloatArray,
     eta_n: FloatArray,
     w_lin: FloatArray,
-    c_acc: FloatArray,
-    a_ref: FloatArray,
+    lin_acc: FloatArray,
     x0: FloatArray,
 ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
-    """:func:`_eta_and_rollout` plus the linear term ``-c_acc[i] a_ref`` of ``c ||a - a_ref||^2``."""
+    """:func:`_eta_and_rollout` plus ``lin_acc[i] = c_i a_ref_i``, the linear part of the term
+    ``c_i/2 ||a_i - a_ref_i||^2`` (per axis column)."""
     n = gains.shape[0]
     ncol = x0.shape[1]
     eta = np.empty((n + 1, 4, ncol))
@@ -254,7 +254,7 @@ def _eta_and_rollout_tv(
                     acc += acl[m, row] * eta[i + 1, m, c]
                 eta[i, row, c] = acc
             eta[i, 0, c] -= w_lin[i, c]
-            eta[i, 2, c] -= c_acc[i] * a_ref[c]
+            eta[i, 2, c] -= lin_acc[i, c]
     xs = np.empty((n + 1, 4, ncol))
     us = np.zeros((n + 1, ncol))
     for row in range(4):
@@ -310,7 +310,7 @@ class LqProblem:
     accel_weights : optional (N+1,) time-varying weights ``c_i >= 0`` of an extra stage term
         ``h/2 c_i ||a_i - a_ref||^2`` (the peak-thrust objective's weights; with
         ``a_ref = g e3`` it is ``c_i f_i^2 / m^2``, eq. 22). None: the paper's constant Q only.
-    accel_target : (3,) ``a_ref`` of that term (NED); None means zero.
+    accel_target : ``a_ref`` of that term, (3,) or per sample (N+1, 3) (NED); None: zero.
     """
 
     h_s: float
@@ -327,10 +327,12 @@ class LqProblem:
     accel_target: FloatArray | None = None
 
     def accel_terms(self) -> tuple[FloatArray, FloatArray]:
-        """``(c (N+1,), a_ref (3,))`` of the time-varying acceleration term (zeros if absent)."""
-        c = np.zeros(self.n_steps + 1) if self.accel_weights is None else self.accel_weights
+        """``(c (N+1,), a_ref (N+1, 3))`` of the time-varying acceleration term (zeros if absent)."""
+        n1 = self.n_steps + 1
+        c = np.zeros(n1) if self.accel_weights is None else self.accel_weights
         a_ref = np.zeros(3) if self.accel_target is None else self.accel_target
-        return np.ascontiguousarray(c, dtype=np.float64), np.asarray(a_ref, dtype=np.float64)
+        a_ref = np.broadcast_to(np.asarray(a_ref, dtype=np.float64), (n1, 3))
+        return np.ascontiguousarray(c, dtype=np.float64), np.ascontiguousarray(a_ref)
 
     def scaled_penalties(self) -> tuple[FloatArray, FloatArray]:
         """``(w_diag (N+1,), w_lin (N+1, 3))``: ``sum S_j/h`` and ``sum S_j y_j / h`` per index."""
@@ -376,7 +378,7 @@ def warm_up() -> None:
     c3 = np.zeros(3)
     gains, s_arr = _backward_gains_tv(a, b1, q, 1.0, q, np.zeros(3), c3)
     _eta_and_rollout_tv(
-        a, b1, gains, s_arr, np.zeros((4, 3)), np.zeros((3, 3)), c3, c3, np.zeros((4, 3))
+        a, b1, gains, s_arr, np.zeros((4, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((4, 3))
     )
 
 
@@ -402,7 +404,7 @@ def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
         p_n = p_n.copy()
         p_n[2, 2] += c_acc[-1]
         eta_n = eta_n.copy()
-        eta_n[2, :] -= c_acc[-1] * a_ref
+        eta_n[2, :] -= c_acc[-1] * a_ref[-1]
         gains, s_arr = _backward_gains_tv(
             a, b1, np.ascontiguousarray(problem.q_axis), float(problem.r), p_n, w_diag, c_acc
         )
@@ -413,8 +415,7 @@ def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
             s_arr,
             np.ascontiguousarray(eta_n),
             w_lin,
-            c_acc,
-            a_ref,
+            c_acc[:, None] * a_ref,
             np.ascontiguousarray(problem.x0),
         )
     gains, s_arr = _backward_gains(a, b1, problem.q_axis, float(problem.r), p_n, w_diag)
