@@ -14,6 +14,9 @@ FloatArray = NDArray[np.float64]
 
 Solver = Literal["auto", "riccati", "banded"]
 
+#: ``"peak"``: the peak-thrust objective (default); ``"snap"``: the paper's Problem 2 as stated.
+Objective = Literal["peak", "snap"]
+
 
 def _q_default() -> tuple[float, float, float, float]:
     # Acceleration and jerk weights chosen on a tuning set (seed 99, 200 random cases, see
@@ -104,6 +107,48 @@ class VehicleLimits:
 
 
 @dataclass(frozen=True, slots=True)
+class PeakSettings:
+    """Constants of the peak objective (:mod:`mission.traj.peak`), chosen on a validation set.
+
+    How they were chosen is in docs/trajectory.md (seeds 5 and 6, never the bench's).
+
+    Attributes
+    ----------
+    alpha : first thrust level ``tau = F_0 - alpha X_0`` (fraction of the snap objective's
+        excess over hover to remove).
+    deepen : when a level settles with energy to spare (``E < spare E_0``), the next level
+        removes this fraction of the remaining excess ``peak - m g``.
+    spare : see ``deepen``.
+    t_c_s : time scale of the penalty, ``c = R / t_c^4`` on active samples.
+    max_iterations : solves after the snap objective's (each one Riccati sweep).
+    tol : the peak has "stopped falling" when it changes by less than ``tol X_0``.
+    energy_budget : snap energy allowed, as a multiple of the snap objective's ``E_0``.
+    """
+
+    alpha: float = 0.4
+    deepen: float = 0.3
+    spare: float = 0.7
+    t_c_s: float = 0.05
+    max_iterations: int = 6
+    tol: float = 2e-3
+    energy_budget: float = 1.0
+
+    def validate(self) -> None:
+        """Raise :class:`InputError` on an out-of-range constant."""
+        for name in ("alpha", "deepen", "spare", "tol"):
+            val = getattr(self, name)
+            if not np.isfinite(val) or not 0.0 < val < 1.0:
+                raise InputError(f"peak.{name} must be in (0, 1), got {val!r}")
+        if not np.isfinite(self.t_c_s) or self.t_c_s <= 0.0:
+            raise InputError(f"peak.t_c_s must be > 0 s, got {self.t_c_s!r}")
+        if not np.isfinite(self.energy_budget) or self.energy_budget <= 0.0:
+            raise InputError(f"peak.energy_budget must be > 0, got {self.energy_budget!r}")
+        if int(self.max_iterations) < 0:
+            raise InputError(f"peak.max_iterations must be >= 0, got {self.max_iterations!r}")
+
+
+
+@dataclass(frozen=True, slots=True)
 class TrajConfig:
     """Everything the optimal trajectory generator needs besides the waypoints.
 
@@ -133,6 +178,11 @@ class TrajConfig:
         S/R <= ``max_penalty_over_r``). Short segments need a far larger S than long ones (the
         miss scales like 1/(S T^7) for pure snap), so one fixed S cannot serve both.
     max_penalty_over_r : cap of the adapted S/R.
+    objective : ``"peak"`` (default): the peak-thrust objective of :mod:`mission.traj.peak`,
+        which starts from Problem 2 with these weights and re-weights it per problem (time-
+        varying acceleration weights) to lower the peak thrust without more snap energy;
+        ``"snap"``: the paper's Problem 2 exactly as stated, with the constant ``Q`` above.
+    peak : constants of the peak objective.
     """
 
     h_s: float = 0.01
@@ -153,6 +203,8 @@ class TrajConfig:
     rest_tolerance_m_s: float = 1e-3
     adapt_penalties: bool = True
     max_penalty_over_r: float = 1e12
+    objective: Objective = "peak"
+    peak: PeakSettings = field(default_factory=PeakSettings)
 
     def validate(self) -> None:
         """Raise :class:`InputError` on any out-of-range field (one line, says how to fix)."""
@@ -164,6 +216,9 @@ class TrajConfig:
             raise InputError(f"accel_m_s2 must be > 0 (inf allowed), got {self.accel_m_s2!r}")
         if self.h_s > 1.0:
             raise InputError(f"h_s = {self.h_s} s is too coarse; use a step <= 1 s (e.g. 0.01)")
+        if self.objective not in ("peak", "snap"):
+            raise InputError(f"objective must be peak or snap, got {self.objective!r}")
+        self.peak.validate()
         if self.solver not in ("auto", "riccati", "banded"):
             raise InputError(f"solver must be auto, riccati or banded, got {self.solver!r}")
         for name in ("miss_tolerance_m", "rest_tolerance_m_s", "max_penalty_over_r"):

@@ -10,7 +10,8 @@ from numpy.typing import NDArray
 
 from mission.errors import InputError, PlanningError
 from mission.traj import kkt
-from mission.traj.config import TrajConfig
+from mission.traj.config import Objective, TrajConfig
+from mission.traj.peak import PeakTrace, reweight
 from mission.traj.result import TrajectoryResult, build_result
 from mission.traj.riccati import LqProblem, cost, solve_riccati
 from mission.traj.timing import allocate_times
@@ -155,7 +156,9 @@ def _solve(problem: LqProblem, config: TrajConfig) -> tuple[FloatArray, FloatArr
 
 
 def solve_adapted(
-    problem: LqProblem, config: TrajConfig
+    problem: LqProblem,
+    config: TrajConfig,
+    first: tuple[FloatArray, FloatArray, str] | None = None,
 ) -> tuple[LqProblem, FloatArray, FloatArray, str]:
     """Solve Problem 2; with ``config.adapt_penalties`` raise S_j / S_T where misses are large.
 
@@ -163,8 +166,9 @@ def solve_adapted(
     ``S_j *= clip(2 miss / tol, 2, 1e4)``; the terminal-rest weight likewise from the final
     speed. At most 4 extra solves; S/R never exceeds ``config.max_penalty_over_r``.
     Returns the problem actually solved (its weights), states, snap and the solver name.
+    ``first`` is the already known solution of ``problem`` (skips the first solve).
     """
-    states, snap, solver = _solve(problem, config)
+    states, snap, solver = _solve(problem, config) if first is None else first
     if not config.adapt_penalties:
         return problem, states, snap, solver
     cap = config.max_penalty_over_r * problem.r
@@ -195,10 +199,42 @@ def solve_adapted(
     return problem, states, snap, solver
 
 
-def _solve_once(waypoints: Waypoints, config: TrajConfig, scale: float) -> TrajectoryResult:
+def solve_objective(
+    problem: LqProblem, config: TrajConfig
+) -> tuple[LqProblem, FloatArray, FloatArray, str, PeakTrace | None]:
+    """Problem 2 (``objective="snap"``) or its peak re-weighting (``"peak"``, the default).
+
+    The peak objective starts from the adapted Problem-2 solution, re-weights it
+    (:func:`mission.traj.peak.reweight`) and, if the chosen iterate misses a waypoint or the
+    rest by more than the tolerances, raises its penalties as :func:`solve_adapted` does.
+    Returns the problem whose exact solution the states are, states, snap, solver and trace.
+    """
+    problem, states, snap, solver = solve_adapted(problem, config)
+    if config.objective == "snap":
+        return problem, states, snap, solver, None
+    used = [solver]
+
+    def solve(p: LqProblem) -> tuple[FloatArray, FloatArray]:
+        x, u, name = _solve(p, config)
+        used.append(name)
+        return x, u
+
+    problem, states, snap, trace = reweight(
+        problem, states, snap, solve, config.mass_kg, config.gravity_m_s2, config.peak
+    )
+    if trace.iterations > 0 and problem.accel_weights is not None:
+        max_pen = max(float(problem.waypoint_weights.max()), float(problem.terminal_weight.max()))
+        first = (states, snap, config.resolved_solver(max_pen))
+        problem, states, snap, solver = solve_adapted(problem, config, first)
+    return problem, states, snap, solver, trace
+
+
+def _solve_once(
+    waypoints: Waypoints, config: TrajConfig, scale: float
+) -> TrajectoryResult:
     t_start = time.perf_counter()
     sched = make_schedule(waypoints, config, scale)
-    problem, states, snap, solver = solve_adapted(lq_problem(sched, config), config)
+    problem, states, snap, solver, trace = solve_objective(lq_problem(sched, config), config)
     elapsed = time.perf_counter() - t_start
     n = states.shape[0]
     return build_result(
@@ -218,11 +254,20 @@ def _solve_once(waypoints: Waypoints, config: TrajConfig, scale: float) -> Traje
         cost=cost(problem, states, snap),
         waypoint_penalties=problem.waypoint_weights,
         terminal_penalty=float(problem.terminal_weight.max()),
+        objective=config.objective,
+        problem=problem,
+        peak_trace=trace,
     )
 
 
-def generate(waypoints: Waypoints, config: TrajConfig | None = None) -> TrajectoryResult:
+def generate(
+    waypoints: Waypoints, config: TrajConfig | None = None, objective: Objective | None = None
+) -> TrajectoryResult:
     """The discrete-time optimal trajectory through ``waypoints`` (Problem 2, eqs. 8-22).
+
+    By default (``objective="peak"``) Problem 2 is re-weighted per problem to lower the peak
+    thrust (eq. 22) at no more snap energy (:mod:`mission.traj.peak`); ``objective="snap"`` is
+    the paper's Problem 2 exactly, with the constant weights of ``config``.
 
     Parameters
     ----------
@@ -230,6 +275,8 @@ def generate(waypoints: Waypoints, config: TrajConfig | None = None) -> Trajecto
         times they are allocated from segment lengths (trapezoidal speed profile, see
         :mod:`mission.traj.timing`).
     config : weights, step, mass, limits; defaults to :class:`TrajConfig()`.
+    objective : ``"peak"`` or ``"snap"``; overrides ``config.objective`` when given (the
+        returned ``result.config`` then carries it).
 
     Returns
     -------
@@ -243,6 +290,10 @@ def generate(waypoints: Waypoints, config: TrajConfig | None = None) -> Trajecto
     PlanningError : the stretch cannot make it feasible within ``config.max_stretch``.
     """
     config = TrajConfig() if config is None else config
+    if objective is not None:
+        if objective not in ("peak", "snap"):
+            raise InputError(f"objective must be peak or snap, got {objective!r}")
+        config = replace(config, objective=objective)
     result = _solve_once(waypoints, config, 1.0)
     if not config.stretch_to_feasible or result.feasible:
         return result

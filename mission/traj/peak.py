@@ -43,38 +43,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from mission.traj.config import PeakSettings
 from mission.traj.riccati import LqProblem
 
 FloatArray = NDArray[np.float64]
 
 #: An LQ solver: ``problem -> (states (N+1, 4, 3), snap (N+1, 3))``.
 SolveFn = Callable[[LqProblem], tuple[FloatArray, FloatArray]]
-
-
-@dataclass(frozen=True, slots=True)
-class PeakSettings:
-    """Constants of the peak objective (chosen on a validation set; see docs/trajectory.md).
-
-    Attributes
-    ----------
-    alpha : first thrust level ``tau = F_0 - alpha X_0`` (fraction of the snap objective's
-        excess over hover to remove).
-    deepen : when a level settles with energy to spare (``E < spare E_0``), the next level
-        removes this fraction of the remaining excess ``peak - m g``.
-    spare : see ``deepen``.
-    t_c_s : time scale of the penalty, ``c = R / t_c^4`` on active samples.
-    max_iterations : solves after the snap objective's (each one Riccati sweep).
-    tol : the peak has "stopped falling" when it changes by less than ``tol X_0``.
-    energy_budget : snap energy allowed, as a multiple of the snap objective's ``E_0``.
-    """
-
-    alpha: float = 0.4
-    deepen: float = 0.3
-    spare: float = 0.7
-    t_c_s: float = 0.05
-    max_iterations: int = 10
-    tol: float = 2e-3
-    energy_budget: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)

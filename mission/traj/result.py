@@ -10,6 +10,8 @@ from numpy.typing import NDArray
 from mission.traj.config import TrajConfig
 from mission.traj.feasibility import Finding, check
 from mission.traj.model import thrust_from_acceleration
+from mission.traj.peak import PeakTrace
+from mission.traj.riccati import LqProblem
 from mission.types import Trajectory
 
 FloatArray = NDArray[np.float64]
@@ -38,6 +40,11 @@ class TrajectoryResult:
     solver : which formulation produced it (``riccati``, ``banded``, ``scipy``, ``kkt``).
     waypoint_penalties : (k,) the S_j actually used (after adaptation); empty for baselines.
     terminal_penalty : the terminal-rest weight actually used (0: free end or baseline).
+    objective : ``"peak"`` or ``"snap"`` for the optimal trajectory (see ``TrajConfig``);
+        empty for baselines.
+    problem : the LQ problem (Problem 2, with the peak objective's time-varying acceleration
+        weights if any) whose exact solution the samples are; None for baselines.
+    peak_trace : what the peak objective's iterations did (None otherwise).
     """
 
     method: str
@@ -56,6 +63,9 @@ class TrajectoryResult:
     solver: str = ""
     waypoint_penalties: FloatArray = field(default_factory=lambda: np.zeros(0))
     terminal_penalty: float = 0.0
+    objective: str = ""
+    problem: LqProblem | None = None
+    peak_trace: PeakTrace | None = None
 
     @property
     def max_miss_m(self) -> float:
@@ -69,7 +79,7 @@ class TrajectoryResult:
 
     def metrics(self) -> dict[str, float | int | bool | str]:
         """The scalar figures as a JSON-ready dict (what plan.json stores under ``metrics``)."""
-        return {
+        out: dict[str, float | int | bool | str] = {
             "method": self.method,
             "solver": self.solver,
             "peak_thrust_newton": self.peak_thrust_newton,
@@ -83,6 +93,15 @@ class TrajectoryResult:
             "feasible": self.feasible,
             "cost": self.cost if np.isfinite(self.cost) else None,  # type: ignore[dict-item]
         }
+        if self.objective:
+            out["objective"] = self.objective
+        if self.peak_trace is not None:
+            tr = self.peak_trace
+            out["peak_iterations"] = tr.iterations
+            out["snap_objective_peak_thrust_newton"] = tr.peak_snap_newton
+            out["snap_energy_m2_s7"] = tr.energy
+            out["snap_objective_snap_energy_m2_s7"] = tr.energy_snap
+        return out
 
 
 def build_result(
@@ -103,6 +122,9 @@ def build_result(
     cost: float = float("nan"),
     waypoint_penalties: FloatArray | None = None,
     terminal_penalty: float = 0.0,
+    objective: str = "",
+    problem: LqProblem | None = None,
+    peak_trace: PeakTrace | None = None,
 ) -> TrajectoryResult:
     """Sample-level figures (thrust, energy, misses, feasibility) shared by all methods."""
     n_samples = position_ned_m.shape[0]
@@ -149,4 +171,7 @@ def build_result(
         solver=solver,
         waypoint_penalties=np.zeros(0) if waypoint_penalties is None else waypoint_penalties,
         terminal_penalty=terminal_penalty,
+        objective=objective,
+        problem=problem,
+        peak_trace=peak_trace,
     )

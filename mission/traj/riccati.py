@@ -327,7 +327,7 @@ class LqProblem:
     accel_target: FloatArray | None = None
 
     def accel_terms(self) -> tuple[FloatArray, FloatArray]:
-        """``(c (N+1,), a_ref (N+1, 3))`` of the time-varying acceleration term (zeros if absent)."""
+        """``(c (N+1,), a_ref (N+1, 3))`` of the time-varying acceleration term (zeros: none)."""
         n1 = self.n_steps + 1
         c = np.zeros(n1) if self.accel_weights is None else self.accel_weights
         a_ref = np.zeros(3) if self.accel_target is None else self.accel_target

@@ -70,7 +70,9 @@ def test_defaults_meet_indoor_waypoints_and_rest() -> None:
 
 def test_generate_solution_is_the_kkt_optimum_of_its_problem() -> None:
     """End to end: generate()'s states equal the sparse KKT solve of the same Problem 2."""
-    cfg = TrajConfig(weights=TrajWeights(s=1e4, s_terminal=1e4), adapt_penalties=False)
+    cfg = TrajConfig(
+        weights=TrajWeights(s=1e4, s_terminal=1e4), adapt_penalties=False, objective="snap"
+    )
     wps = Waypoints(INDOOR[:3], np.array([0.0, 1.0, 2.5]))
     res = generate(wps, cfg)
     prob = lq_problem(make_schedule(wps, cfg), cfg)
@@ -224,7 +226,7 @@ def test_property_generate_equals_oracle_for_any_psd_weights(
     q: tuple[float, float, float, float], r: float, s_over_r: float
 ) -> None:
     weights = TrajWeights(q_diag=q, r=r, s=s_over_r * r, s_terminal=s_over_r * r)
-    cfg = TrajConfig(weights=weights, adapt_penalties=False)
+    cfg = TrajConfig(weights=weights, adapt_penalties=False, objective="snap")
     wps = Waypoints(INDOOR[:3], np.array([0.0, 0.7, 1.5]))
     res = generate(wps, cfg)
     prob = lq_problem(make_schedule(wps, cfg), cfg)
@@ -248,14 +250,14 @@ def test_config_is_frozen() -> None:
 def test_penalty_adaptation_meets_tolerance_on_short_segments() -> None:
     """A 2 m hop in 0.6 s: fixed S = 1e8 misses by centimetres; adapted S_j meets 1 mm."""
     wps = Waypoints(np.array([[0.0, 0.0, -1.0], [0.0, 0.0, -3.0], [4.0, 0.0, -3.0]]), [0, 0.6, 4])
-    fixed = generate(wps, TrajConfig(adapt_penalties=False))
-    adapted = generate(wps, TrajConfig())
+    fixed = generate(wps, TrajConfig(adapt_penalties=False, objective="snap"))
+    adapted = generate(wps, TrajConfig(objective="snap"))
     assert fixed.max_miss_m > 0.02
     assert adapted.max_miss_m <= 1e-3 and adapted.end_speed_m_s <= 1e-3
     assert adapted.waypoint_penalties[1] > 1e9  # only the hard waypoint's S was raised
     assert adapted.waypoint_penalties[1] > adapted.waypoint_penalties[0]
     # the adapted solution is the exact optimum of the adapted problem (regularised KKT oracle)
-    cfg = TrajConfig()
+    cfg = TrajConfig(objective="snap")
     prob = lq_problem(make_schedule(wps, cfg), cfg)
     s_t = np.diag([0.0, 1.0, 1.0, 1.0]) * adapted.terminal_penalty
     prob = replace(prob, waypoint_weights=adapted.waypoint_penalties, terminal_weight=s_t)
@@ -263,20 +265,25 @@ def test_penalty_adaptation_meets_tolerance_on_short_segments() -> None:
     np.testing.assert_allclose(adapted.trajectory.position_ned_m, xo[:, 0, :], rtol=0, atol=1e-7)
 
 
-def test_hard_constraints_are_the_large_s_limit() -> None:
+@pytest.mark.parametrize("objective", ["snap", "peak"])
+def test_hard_constraints_are_the_large_s_limit(objective: str) -> None:
     """S = S_T = inf: eq. 10's hard constraints at every waypoint, by the banded KKT."""
     wps = Waypoints(INDOOR)
-    hard = generate(wps, TrajConfig(weights=TrajWeights(s=np.inf, s_terminal=np.inf)))
+    inf_w = TrajWeights(s=np.inf, s_terminal=np.inf)
+    hard = generate(wps, TrajConfig(weights=inf_w, objective=objective))  # type: ignore[arg-type]
     assert hard.solver == "banded"
     assert hard.max_miss_m < 1e-9
     end = hard.trajectory
     for arr in (end.velocity_ned_m_s, end.acceleration_ned_m_s2, end.jerk_ned_m_s3):
         assert np.abs(arr[-1]).max() < 1e-9
-    big = generate(wps, TrajConfig(weights=TrajWeights(s=1e12, s_terminal=1e12)))
+    big_w = TrajWeights(s=1e12, s_terminal=1e12)
+    big = generate(wps, TrajConfig(weights=big_w, objective=objective))  # type: ignore[arg-type]
     np.testing.assert_allclose(
         hard.trajectory.position_ned_m, big.trajectory.position_ned_m, rtol=0, atol=1e-5
     )
-    assert np.isfinite(hard.cost) and hard.cost >= big.cost * (1 - 1e-9)
+    assert np.isfinite(hard.cost)
+    if objective == "snap":  # the same Problem 2: its hard limit costs at least the soft one
+        assert hard.cost >= big.cost * (1 - 1e-9)
     # the Riccati sweep cannot take S = inf: a typed error, not NaN samples
     with pytest.raises(PlanningError):
         generate(wps, TrajConfig(weights=TrajWeights(s=np.inf), solver="riccati"))
