@@ -305,6 +305,14 @@ def register(app: typer.Typer) -> None:
         ] = None,
         r: Annotated[float | None, typer.Option("--r", help="Snap weight R.")] = None,
         s: Annotated[float | None, typer.Option("--s", help="Waypoint weight S.")] = None,
+        objective: Annotated[
+            str,
+            typer.Option(
+                "--objective",
+                help="peak: lower the peak thrust at no more snap energy (default); snap: the "
+                "paper's Problem 2 with constant Q.",
+            ),
+        ] = "peak",
         free_end: Annotated[
             bool, typer.Option("--free-end", help="Paper's free end instead of terminal rest.")
         ] = False,
@@ -347,7 +355,9 @@ def register(app: typer.Typer) -> None:
             weights=weights,
             terminal_rest=not free_end,
             stretch_to_feasible=stretch,
+            objective=objective,  # type: ignore[arg-type]  # validated by TrajConfig
         )
+        config.validate()
         console = Console()
         if not console.is_terminal:
             console = Console(width=120)

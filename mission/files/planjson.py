@@ -400,6 +400,7 @@ def document_from_result(
     gen: dict[str, Any] = {
         "uavmission_version": __version__,
         "solver": result.solver,
+        "objective": result.objective or config.objective,
         "speed_m_s": config.speed_m_s,
         "accel_m_s2": config.accel_m_s2 if np.isfinite(config.accel_m_s2) else None,
         "min_segment_time_s": config.min_segment_time_s,
