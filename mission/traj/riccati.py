@@ -171,9 +171,9 @@ def _backward_gains_tv(
     """Gains of the sweep with a time-varying acceleration weight ``c_acc[i]`` added to Q.
 
     The update is written in Joseph form ``P_i = Q_i + (A - b G)' P (A - b G) + r G' G`` (a sum
-    of PSD terms) instead of ``A'PA - s G'G``: algebraically equal, but an error in ``G`` enters
-    ``P`` only to second order, which keeps about three more digits near large waypoint
-    penalties (the subtraction of the plain form cancels numbers of size S/h).
+    of PSD terms, so ``P`` stays PSD whatever the rounding) instead of ``A'PA - s G'G``; the two
+    are algebraically equal and, measured against the KKT oracle, equally accurate (the error
+    at large S comes from the eta sweep and rollout as much as from ``P``), at the same speed.
     """
     n = w_diag.shape[0] - 1
     gains = np.empty((n, 4))

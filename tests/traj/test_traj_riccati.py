@@ -110,7 +110,7 @@ def test_large_s_riccati_degrades_gracefully_banded_stays_exact(rng: np.random.G
         # waypoints are met to about 1/S however the sweep rounds
         assert np.max(np.abs(x[prob.waypoint_indices, 0] - prob.waypoint_positions)) < 1e3 / s
     assert errs[0] <= 1e-8
-    assert errs[1] <= 1e-4  # still sub-micrometre-class positions at the default S = 1e8
+    assert errs[1] <= 2e-9  # at the default S = 1e8 (measured 5.7e-10 on this draw)
 
 
 def test_zero_penalty_and_free_end_is_rest(rng: np.random.Generator) -> None:
@@ -119,3 +119,25 @@ def test_zero_penalty_and_free_end_is_rest(rng: np.random.Generator) -> None:
     x, u = solve_riccati(prob)
     assert np.max(np.abs(u)) == 0.0
     assert np.max(np.abs(x)) == 0.0
+
+
+@pytest.mark.parametrize("s", [1e4, 1e8])
+def test_time_varying_acceleration_weights_match_oracle(rng: np.random.Generator, s: float) -> None:
+    """The sweep with per-sample acceleration weights/targets (the peak objective's problems)."""
+    from dataclasses import replace
+
+    for _ in range(2):
+        prob = _problem(rng, s=s, n=1500, k=5, q_diag=(0.0, 0.0, 0.0, 0.0), random_x0=True)
+        n = prob.n_steps
+        prob = replace(
+            prob,
+            accel_weights=rng.uniform(0.0, 2e5, n + 1) * (rng.uniform(size=n + 1) < 0.2),
+            accel_target=rng.normal(size=(n + 1, 3)) * 5.0,
+        )
+        x, u = solve_riccati(prob)
+        xo, uo = solve_sparse_oracle(prob, regularised=True)
+        xb, _ = solve_banded(prob)
+        assert _rel_err(x, xo) <= 1e-9
+        assert _rel_err(u[:-1], uo[:-1]) <= 1e-9
+        assert _rel_err(xb, xo) <= 1e-9
+        assert abs(cost(prob, x, u) - cost(prob, xo, uo)) <= 1e-9 * cost(prob, xo, uo)
