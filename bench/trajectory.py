@@ -1,19 +1,30 @@
-"""Benchmark of the optimal trajectory generator: thrust quality vs baselines, and speed.
+"""Benchmark of the trajectory generator: peak thrust vs baselines and vs the convex limit, speed.
 
-Run: ``.venv/bin/python bench/trajectory.py`` (about a minute on a loaded 2-core machine).
-Options: ``--cases 200 --seed 2026`` (quality set), ``--q 0,0,Qa,Qj`` (override Q diagonal),
-``--skip-speed``, ``--skip-quality``, ``--skip-accuracy``.
+Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/trajectory.py`` (about 10 minutes on the loaded
+2-core machine: the SOCPs dominate); ``--smoke`` runs in seconds (CI). Options: ``--cases 200``
+(per distribution), ``--seed 2027`` (A uses it, B ``seed + 1``; the peak objective's constants
+were chosen on seeds 5 and 6, never on these), ``--cvx-cases 30``, ``--q 0,0,Qa,Qj`` (the snap
+objective's Q), ``--skip-speed``, ``--skip-quality``, ``--skip-accuracy``.
+
+Quality, on two held-out distributions (h = 0.01 s, 1.5 kg, terminal rest):
+A: 4-12 waypoints uniform in a 20 m cube, times from distance at 2 m/s, segments >= 0.5 s;
+B: indoor scale, 4-12 waypoints, segments 0.5-3 m in random directions at 1 m/s (>= 0.5 s).
+For the default (``objective="peak"``): the fraction of cases whose peak thrust is <= the
+clamped cubic spline's and <= the min-snap polynomial's (ties within 0.1 % count), and <= the
+paper's snap objective's; its snap energy ``E = h sum ||u||^2`` and its F = int f dt relative
+to the snap objective; waypoint miss and end speed. Then, on the first ``--cvx-cases`` of each
+set, the peak excess over hover ``f_peak - m g`` divided by the convex minimum's: the lowest
+peak of any trajectory of the chain through the same waypoints at the same samples (same start,
+rest) with snap energy <= the default's, a second-order cone program the bench builds itself
+(its own ZOH by ``expm``; cvxpy + Clarabel) -- for the default and, for reference, the snap
+objective at its own energy.
 
 Accuracy: the Riccati sweep and the banded KKT against the regularised sparse KKT oracle for
 S/R = 1e4, 1e8, 1e12 (default Q and Q = 0), 6,000 steps.
 
-Quality: >= 200 seeded random waypoint sets (4-12 waypoints uniform in a 20 m cube, times from
-distance at 2 m/s, mass 1.5 kg, h = 0.01 s). For each baseline, the fraction of cases in which
-the optimal peak thrust is below the baseline's, and the median margin (baseline - optimal) /
-baseline; the waypoint misses and end speeds; with the default weights and with pure snap (Q=0).
-
-Speed: microseconds per step of ``generate()`` (whole API, warm) and of its Riccati core, against
-the plain-numpy Riccati of the paper's 12-state form, the banded KKT and scipy ``CubicSpline``
+Speed: microseconds per step of ``generate()`` with the peak objective (default; all its
+solves) and with the snap objective, measured in the same run, of the Riccati core, against the
+plain-numpy Riccati of the paper's 12-state form, the banded KKT and scipy ``CubicSpline``
 (build + sample 4 derivatives), for 600, 6,000 and 60,000 steps, with ratios.
 """
 
@@ -34,6 +45,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 import numpy as np  # noqa: E402
 import scipy.interpolate  # noqa: E402
+import scipy.linalg  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.progress import track  # noqa: E402
 from rich.table import Table  # noqa: E402
@@ -49,72 +61,182 @@ console = Console(width=150)
 
 
 def random_cases(n_cases: int, seed: int) -> list[Waypoints]:
-    """4-12 waypoints uniform in a 20 m cube, times from distance at 2 m/s."""
+    """Distribution A: 4-12 waypoints uniform in a 20 m cube, times at 2 m/s, segments >= 0.5 s."""
     rng = np.random.default_rng(seed)
     cases = []
     for _ in range(n_cases):
         k = int(rng.integers(4, 13))
         p = rng.uniform(0.0, 20.0, (k, 3))
         p[:, 2] -= 20.0  # NED: D in [-20, 0] (above ground)
-        t = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1) / 2.0)))
-        cases.append(Waypoints(p, t))
+        seg = np.maximum(np.linalg.norm(np.diff(p, axis=0), axis=1) / 2.0, 0.5)
+        cases.append(Waypoints(p, np.concatenate(([0.0], np.cumsum(seg)))))
     return cases
 
 
-def quality(n_cases: int, seed: int, weights: TrajWeights) -> None:
-    cases = random_cases(n_cases, seed)
-    cfg = TrajConfig(h_s=0.01, mass_kg=1.5, weights=weights)
-    cfg_snap = replace(cfg, weights=replace(weights, q_diag=(0.0, 0.0, 0.0, 0.0), q_axis=None))
-    names = ["cubic_spline_not_a_knot", "cubic_spline_clamped", "min_snap"]
-    peaks = {n: [] for n in [*names, "optimal", "optimal_q0"]}
-    miss, miss_q0, end_speed, base_end = [], [], [], {n: [] for n in names}
-    for w in track(cases, description="quality cases", console=console):
-        r = generate(w, cfg)
-        r0 = generate(w, cfg_snap)
-        peaks["optimal"].append(r.peak_thrust_newton)
-        peaks["optimal_q0"].append(r0.peak_thrust_newton)
-        miss.append(r.miss_m)
-        miss_q0.append(r0.miss_m)
-        end_speed.append(r.end_speed_m_s)
-        for b in bl.all_baselines(w, cfg):
-            peaks[b.method].append(b.peak_thrust_newton)
-            base_end[b.method].append(b.end_speed_m_s)
-    pk = {k: np.asarray(v) for k, v in peaks.items()}
-    q = weights.q_matrix()
-    table = Table(
-        title=f"Peak thrust, {n_cases} random cases (seed {seed}); default Q diag "
-        f"{tuple(float(x) for x in np.diag(q))}, R {weights.r:g}, S {weights.s:g}"
+def indoor_cases(n_cases: int, seed: int) -> list[Waypoints]:
+    """Distribution B: indoor scale, 4-12 waypoints, segments 0.5-3 m in random directions at
+    1 m/s (times = length / 1 m/s, at least 0.5 s), starting 1.5 m up."""
+    rng = np.random.default_rng(seed)
+    cases = []
+    for _ in range(n_cases):
+        k = int(rng.integers(4, 13))
+        d = rng.normal(size=(k - 1, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        length = rng.uniform(0.5, 3.0, k - 1)
+        p = np.vstack((np.zeros(3), np.cumsum(d * length[:, None], axis=0)))
+        p[:, 2] -= 1.5
+        seg = np.maximum(length / 1.0, 0.5)
+        cases.append(Waypoints(p, np.concatenate(([0.0], np.cumsum(seg)))))
+    return cases
+
+
+DISTRIBUTIONS = {
+    "A (20 m cube, 2 m/s)": random_cases,
+    "B (indoor, 0.5-3 m at 1 m/s)": indoor_cases,
+}
+
+
+def _zoh(h: float) -> tuple[np.ndarray, np.ndarray]:
+    """The bench's own exact discretisation of the 4-integrator chain (expm of the augmented
+    matrix; nothing of mission.traj.model)."""
+    m = np.zeros((5, 5))
+    m[:3, 1:4] = np.eye(3)
+    m[3, 4] = 1.0
+    e = scipy.linalg.expm(m * h)
+    return e[:4, :4], e[:4, 4:]
+
+
+def convex_min_peak(
+    h: float,
+    idx: np.ndarray,
+    pos: np.ndarray,
+    x0: np.ndarray,
+    mass: float,
+    g: float,
+    energy: float,
+    rest: bool,
+) -> tuple[float, str]:
+    """Lowest peak thrust ``max_i m ||a_i - g e3||`` of any trajectory of the chain through the
+    waypoints (hard) at the same samples, same start (and rest), with ``h sum ||u||^2 <=
+    energy``: a second-order cone program, cvxpy + Clarabel."""
+    import cvxpy as cp
+
+    n = int(idx[-1])
+    ad, bd = _zoh(h)
+    xs = [cp.Variable((4, n + 1)) for _ in range(3)]
+    us = [cp.Variable((1, n)) for _ in range(3)]
+    t = cp.Variable()
+    cons = []
+    for c in range(3):
+        # rows divided by h keep the equality entries O(1) for Clarabel's equilibration
+        cons += [(xs[c][:, 1:] - ad @ xs[c][:, :-1] - bd @ us[c]) / h == 0]
+        cons += [xs[c][:, 0] == x0[:, c], xs[c][0, idx] == pos[:, c]]
+        if rest:
+            cons += [xs[c][1:, n] == 0]
+    acc = cp.vstack([xs[0][2], xs[1][2], xs[2][2] - g])
+    cons += [cp.norm(acc, 2, axis=0) <= t]
+    cons += [cp.norm(cp.hstack(us), 2) <= np.sqrt(energy / h)]
+    prob = cp.Problem(cp.Minimize(t), cons)
+    prob.solve(solver=cp.CLARABEL, tol_gap_rel=1e-7, tol_gap_abs=1e-7, tol_feas=1e-7)
+    return mass * float(t.value), str(prob.status)
+
+
+def _energy(res) -> float:
+    return float(res.config.h_s * np.sum(res.trajectory.snap_ned_m_s4[:-1] ** 2))
+
+
+def quality(n_cases: int, seed: int, n_cvx: int, weights: TrajWeights) -> None:
+    """Peak objective vs the snap objective, clamped spline and min-snap polynomial, and vs the
+    convex minimum at its own snap energy, on both distributions (seeds seed, seed + 1)."""
+    summary = Table(
+        title=f"Peak thrust on held-out sets ({n_cases} cases each; seeds {seed} / {seed + 1}; "
+        "ties within 0.1 % count)"
     )
-    table.add_column("baseline")
-    table.add_column("optimal lower in", justify="right")
-    table.add_column("median margin", justify="right")
-    table.add_column("pure snap (Q=0) lower in", justify="right")
-    table.add_column("median margin (Q=0)", justify="right")
-    table.add_column("baseline end speed max", justify="right")
-    for n in names:
-        frac = float(np.mean(pk["optimal"] < pk[n]))
-        marg = float(np.median((pk[n] - pk["optimal"]) / pk[n]))
-        frac0 = float(np.mean(pk["optimal_q0"] < pk[n]))
-        marg0 = float(np.median((pk[n] - pk["optimal_q0"]) / pk[n]))
-        table.add_row(
-            n,
-            f"{100 * frac:.1f} %",
-            f"{100 * marg:+.2f} %",
-            f"{100 * frac0:.1f} %",
-            f"{100 * marg0:+.2f} %",
-            f"{max(base_end[n]):.3g} m/s",
+    for col in (
+        "distribution",
+        "<= clamped spline",
+        "<= min-snap",
+        "<= snap objective",
+        "snap obj. <= clamped",
+        "snap obj. <= min-snap",
+        "median peak cut vs snap obj.",
+        "E / E_snap obj. (median, max)",
+        "F change vs snap obj. (median)",
+        "max miss",
+        "max end speed",
+    ):
+        summary.add_column(col, justify="right")
+    ratio_table = Table(
+        title=f"Peak excess over hover (f_peak - m g) / convex minimum at the same snap energy "
+        f"(cvxpy + Clarabel SOCP, first {n_cvx} cases of each set)"
+    )
+    for col in ("distribution", "cases", "median", "p90", "max", "snap obj. median", "status"):
+        ratio_table.add_column(col, justify="right")
+    for d_i, (name, draw) in enumerate(DISTRIBUTIONS.items()):
+        speed = 2.0 if d_i == 0 else 1.0
+        cfg = TrajConfig(h_s=0.01, mass_kg=1.5, speed_m_s=speed, weights=weights)
+        cases = draw(n_cases, seed + d_i)
+        rows = []
+        ratios, ratios_snap, statuses = [], [], []
+        for c_i, w in enumerate(track(cases, description=f"quality {name}", console=console)):
+            r = generate(w, cfg)
+            s = generate(w, cfg, objective="snap")
+            cl = bl.cubic_spline(w, cfg, "clamped")
+            ms = bl.min_snap(w, cfg)
+            rows.append(
+                (
+                    r.peak_thrust_newton,
+                    s.peak_thrust_newton,
+                    cl.peak_thrust_newton,
+                    ms.peak_thrust_newton,
+                    _energy(r) / _energy(s),
+                    r.energy_thrust_integral_ns / s.energy_thrust_integral_ns - 1.0,
+                    r.max_miss_m,
+                    r.end_speed_m_s,
+                )
+            )
+            if c_i < n_cvx:
+                sched = make_schedule(w, cfg)
+                hover = cfg.mass_kg * cfg.gravity_m_s2
+                args = (cfg.h_s, sched.indices, sched.positions_ned_m, sched.x0)
+                f_min, status = convex_min_peak(
+                    *args, cfg.mass_kg, cfg.gravity_m_s2, _energy(r), cfg.terminal_rest
+                )
+                statuses.append(status)
+                ratios.append((r.peak_thrust_newton - hover) / (f_min - hover))
+                f_min_s, _ = convex_min_peak(
+                    *args, cfg.mass_kg, cfg.gravity_m_s2, _energy(s), cfg.terminal_rest
+                )
+                ratios_snap.append((s.peak_thrust_newton - hover) / (f_min_s - hover))
+        a = np.asarray(rows)
+        tie = 1.001
+        summary.add_row(
+            name,
+            f"{100 * np.mean(a[:, 0] <= tie * a[:, 2]):.1f} %",
+            f"{100 * np.mean(a[:, 0] <= tie * a[:, 3]):.1f} %",
+            f"{100 * np.mean(a[:, 0] <= a[:, 1] * (1 + 1e-9)):.1f} %",
+            f"{100 * np.mean(a[:, 1] <= tie * a[:, 2]):.1f} %",
+            f"{100 * np.mean(a[:, 1] <= tie * a[:, 3]):.1f} %",
+            f"{100 * np.median((a[:, 1] - a[:, 0]) / a[:, 1]):.2f} %",
+            f"{np.median(a[:, 4]):.2f}, {a[:, 4].max():.3f}",
+            f"{100 * np.median(a[:, 5]):+.2f} %",
+            f"{1e3 * a[:, 6].max():.3f} mm",
+            f"{a[:, 7].max():.1e} m/s",
         )
-    console.print(table)
-    allm = np.concatenate(miss)
-    allm0 = np.concatenate(miss_q0)
-    console.print(
-        f"optimal (default): waypoint miss max {1e3 * allm.max():.3f} mm, p95 "
-        f"{1e3 * np.percentile(allm, 95):.4f} mm; end speed max {max(end_speed):.2e} m/s"
-    )
-    console.print(
-        f"optimal (Q=0): waypoint miss max {1e3 * allm0.max():.3f} mm, p95 "
-        f"{1e3 * np.percentile(allm0, 95):.4f} mm"
-    )
+        if ratios:
+            rr = np.asarray(ratios)
+            ok = sum(st == "optimal" for st in statuses)
+            ratio_table.add_row(
+                name,
+                str(rr.size),
+                f"{np.median(rr):.3f} (target <= 1.3)",
+                f"{np.percentile(rr, 90):.3f} (target <= 1.6)",
+                f"{rr.max():.3f}",
+                f"{np.median(ratios_snap):.3f}",
+                f"{ok}/{len(statuses)} optimal",
+            )
+    console.print(summary)
+    console.print(ratio_table)
 
 
 def _best_time(fn, repeats: int) -> float:
@@ -144,22 +266,24 @@ def _compile_time() -> tuple[float, float]:
     return out[0], out[1]
 
 
-def speed() -> None:
+def speed(sizes: tuple[int, ...] = (600, 6_000, 60_000), smoke: bool = False) -> None:
     rng = np.random.default_rng(7)
     table = Table(title="Speed, microseconds per step (best of repeats; 3 axes; same run)")
     for col in (
         "steps",
-        "generate()",
+        "generate() peak (default)",
+        "generate() snap",
+        "peak/snap",
+        "peak solves",
         "Riccati core",
         "numpy 12-state Riccati",
         "banded KKT",
         "CubicSpline",
-        "numpy/generate",
-        "spline/generate",
+        "numpy/snap",
         "solver",
     ):
         table.add_column(col, justify="right")
-    for n_steps in (600, 6_000, 60_000):
+    for n_steps in sizes:
         # 8 waypoints, a random walk flown at 2 m/s: equal segment times filling the horizon
         k = 8
         seg_t = n_steps * 0.01 / (k - 1)
@@ -169,13 +293,20 @@ def speed() -> None:
         t = np.linspace(0.0, n_steps * 0.01, k)
         w = Waypoints(p, t)
         cfg = TrajConfig(h_s=0.01, mass_kg=1.5)
-        generate(w, cfg)
-        sched = make_schedule(w, cfg)
-        prob = lq_problem(sched, cfg)
-        reps = 20 if n_steps < 60_000 else 5
-        t_gen = _best_time(lambda w=w, cfg=cfg: generate(w, cfg), reps)
+        cfg_s = replace(cfg, objective="snap")
+        res = generate(w, cfg)
+        generate(w, cfg_s)
+        sched = make_schedule(w, cfg_s)
+        prob = lq_problem(sched, cfg_s)
+        reps = 3 if smoke else (20 if n_steps < 60_000 else 5)
+        t_peak = _best_time(lambda w=w, cfg=cfg: generate(w, cfg), reps)
+        t_snap = _best_time(lambda w=w, cfg=cfg_s: generate(w, cfg), reps)
         t_core = _best_time(lambda prob=prob: solve_riccati(prob), reps)
-        t_np = _best_time(lambda prob=prob: solve_riccati_numpy_12(prob), 1 if n_steps > 600 else 3)
+        if smoke and n_steps > 600:
+            t_np = float("nan")
+        else:
+            n_np = 1 if n_steps > 600 else 3
+            t_np = _best_time(lambda prob=prob: solve_riccati_numpy_12(prob), n_np)
         t_band = _best_time(lambda prob=prob: solve_banded(prob), max(2, reps // 4))
         tt = np.arange(n_steps + 1) * 0.01
 
@@ -185,15 +316,22 @@ def speed() -> None:
                 s(tt, nu)
 
         t_spl = _best_time(spline, reps)
-        us = [x / n_steps * 1e6 for x in (t_gen, t_core, t_np, t_band, t_spl)]
+        us = [x / n_steps * 1e6 for x in (t_peak, t_snap)]
+        us2 = [x / n_steps * 1e6 for x in (t_core, t_np, t_band, t_spl)]
+        iters = res.peak_trace.iterations if res.peak_trace is not None else 0
         table.add_row(
             f"{n_steps:,}",
-            *(f"{u:.3f}" for u in us),
-            f"{t_np / t_gen:.0f}x",
-            f"{t_spl / t_gen:.2f}x",
-            generate(w, cfg).solver,
+            f"{us[0]:.3f} ({1e3 * t_peak:.1f} ms)",
+            f"{us[1]:.3f} ({1e3 * t_snap:.1f} ms)",
+            f"{t_peak / t_snap:.1f}x",
+            str(iters),
+            *(f"{u:.3f}" for u in us2),
+            f"{t_np / t_snap:.0f}x",
+            res.solver,
         )
     console.print(table)
+    if smoke:
+        return
     cold, warm = _compile_time()
     console.print(
         f"first generate() in a fresh process: {cold:.2f} s with an empty numba cache "
@@ -237,19 +375,25 @@ def accuracy() -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", type=int, default=200)
-    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--cases", type=int, default=200, help="cases per distribution")
+    ap.add_argument("--seed", type=int, default=2027, help="A uses seed, B seed + 1")
+    ap.add_argument("--cvx-cases", type=int, default=30, help="cases per set with the SOCP")
     ap.add_argument("--q", type=str, default=None, help="Q diagonal p,v,a,j (default: TrajWeights)")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-quality", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
+    ap.add_argument("--smoke", action="store_true", help="a few seconds: tiny sets, 600 steps")
     args = ap.parse_args()
     weights = TrajWeights()
     if args.q:
         qd = tuple(float(x) for x in args.q.split(","))
         weights = replace(weights, q_diag=qd)  # type: ignore[arg-type]
+    if args.smoke:
+        quality(4, args.seed, 1, weights)
+        speed((600, 6_000), smoke=True)
+        return
     if not args.skip_quality:
-        quality(args.cases, args.seed, weights)
+        quality(args.cases, args.seed, args.cvx_cases, weights)
     if not args.skip_accuracy:
         accuracy()
     if not args.skip_speed:

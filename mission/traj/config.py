@@ -119,6 +119,8 @@ class PeakSettings:
     deepen : when a level settles with energy to spare (``E < spare E_0``), the next level
         removes this fraction of the remaining excess ``peak - m g``.
     spare : see ``deepen``.
+    overshoot : an unsettled level whose energy exceeds ``overshoot E_0`` is judged at once
+        (backed off) instead of waiting for it to settle.
     t_c_s : time scale of the penalty, ``c = R / t_c^4`` on active samples.
     max_iterations : solves after the snap objective's (each one Riccati sweep).
     tol : the peak has "stopped falling" when it changes by less than ``tol X_0``.
@@ -128,6 +130,7 @@ class PeakSettings:
     alpha: float = 0.4
     deepen: float = 0.3
     spare: float = 0.7
+    overshoot: float = 3.0
     t_c_s: float = 0.05
     max_iterations: int = 6
     tol: float = 2e-3
@@ -139,6 +142,8 @@ class PeakSettings:
             val = getattr(self, name)
             if not np.isfinite(val) or not 0.0 < val < 1.0:
                 raise InputError(f"peak.{name} must be in (0, 1), got {val!r}")
+        if not np.isfinite(self.overshoot) or self.overshoot < 1.0:
+            raise InputError(f"peak.overshoot must be >= 1, got {self.overshoot!r}")
         if not np.isfinite(self.t_c_s) or self.t_c_s <= 0.0:
             raise InputError(f"peak.t_c_s must be > 0 s, got {self.t_c_s!r}")
         if not np.isfinite(self.energy_budget) or self.energy_budget <= 0.0:

@@ -124,6 +124,8 @@ def reweight(
             best = (peak, prob, x, u, e)
         settled = abs(prev_peak - peak) < st.tol * x0_exc
         prev_peak = peak
+        if not settled and e > st.overshoot * budget:
+            settled = True  # far too rough to come back under the budget: judge it now
         if not settled:
             continue
         # judge the energy only once the level has settled: the first solves after a new

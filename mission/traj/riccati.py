@@ -168,21 +168,15 @@ def _backward_gains_tv(
     w_diag: FloatArray,
     c_acc: FloatArray,
 ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
-    """Gains of the sweep with a time-varying acceleration weight ``c_acc[i]`` added to Q.
-
-    The update is written in Joseph form ``P_i = Q_i + (A - b G)' P (A - b G) + r G' G`` (a sum
-    of PSD terms, so ``P`` stays PSD whatever the rounding) instead of ``A'PA - s G'G``; the two
-    are algebraically equal and, measured against the KKT oracle, equally accurate (the error
-    at large S comes from the eta sweep and rollout as much as from ``P``), at the same speed.
-    """
+    """:func:`_backward_gains` with a time-varying acceleration weight ``c_acc[i]`` added to Q."""
     n = w_diag.shape[0] - 1
     gains = np.empty((n, 4))
     s_out = np.empty(n)
     p = p_n.copy()
+    pa = np.empty((4, 4))
+    apa = np.empty((4, 4))
     pb = np.empty(4)
-    acl = np.empty((4, 4))
-    pacl = np.empty((4, 4))
-    g = np.empty(4)
+    bpa = np.empty(4)
     for i in range(n - 1, -1, -1):
         s = r
         for row in range(4):
@@ -191,35 +185,35 @@ def _backward_gains_tv(
                 acc += p[row, col] * b[col]
             pb[row] = acc
             s += b[row] * acc
-        for col in range(4):
-            acc = 0.0
-            for m in range(4):
-                acc += pb[m] * a[m, col]
-            g[col] = acc / s
-            gains[i, col] = g[col]
-        s_out[i] = s
-        for row in range(4):
-            for col in range(4):
-                acl[row, col] = a[row, col] - b[row] * g[col]
         for row in range(4):
             for col in range(4):
                 acc = 0.0
                 for m in range(4):
-                    acc += p[row, m] * acl[m, col]
-                pacl[row, col] = acc
+                    acc += p[row, m] * a[m, col]
+                pa[row, col] = acc
+        for col in range(4):
+            acc = 0.0
+            for m in range(4):
+                acc += pb[m] * a[m, col]
+            bpa[col] = acc
+        for row in range(4):
+            for col in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += a[m, row] * pa[m, col]
+                apa[row, col] = acc
+        for col in range(4):
+            gains[i, col] = bpa[col] / s
+        s_out[i] = s
         for row in range(4):
             for col in range(row, 4):
-                acc = q[row, col] + r * g[row] * g[col]
-                for m in range(4):
-                    acc += acl[m, row] * pacl[m, col]
+                val = q[row, col] + apa[row, col] - bpa[row] * bpa[col] / s
                 if row == 0 and col == 0:
-                    acc += w_diag[i]
+                    val += w_diag[i]
                 if row == 2 and col == 2:
-                    acc += c_acc[i]
-                p[row, col] = acc
-        for row in range(4):
-            for col in range(row):
-                p[row, col] = p[col, row]
+                    val += c_acc[i]
+                p[row, col] = val
+                p[col, row] = val
     return gains, s_out
 
 
@@ -235,45 +229,56 @@ def _eta_and_rollout_tv(
     x0: FloatArray,
 ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
     """:func:`_eta_and_rollout` plus ``lin_acc[i] = c_i a_ref_i``, the linear part of the term
-    ``c_i/2 ||a_i - a_ref_i||^2`` (per axis column)."""
+    ``c_i/2 ||a_i - a_ref_i||^2`` (per axis column).
+
+    Same recursion, arranged for speed (the peak objective runs it several times per problem):
+    ``(A - b G)' eta = A' eta - G' (b' eta)`` with ``A`` upper triangular (eq. 8's ``A_d``), and
+    only ``b' eta_{i+1}`` -- all the rollout needs -- is stored.
+    """
     n = gains.shape[0]
     ncol = x0.shape[1]
-    eta = np.empty((n + 1, 4, ncol))
-    for row in range(4):
-        for c in range(ncol):
-            eta[n, row, c] = eta_n[row, c]
-    acl = np.empty((4, 4))
-    for i in range(n - 1, -1, -1):
+    beta = np.empty((n, ncol))
+    eta = np.empty(4)
+    nxt = np.empty(4)
+    for c in range(ncol):
         for row in range(4):
-            for col in range(4):
-                acl[row, col] = a[row, col] - b[row] * gains[i, col]
-        for c in range(ncol):
+            eta[row] = eta_n[row, c]
+        for i in range(n - 1, -1, -1):
+            bt = b[0] * eta[0] + b[1] * eta[1] + b[2] * eta[2] + b[3] * eta[3]
+            beta[i, c] = bt
             for row in range(4):
-                acc = 0.0
-                for m in range(4):
-                    acc += acl[m, row] * eta[i + 1, m, c]
-                eta[i, row, c] = acc
-            eta[i, 0, c] -= w_lin[i, c]
-            eta[i, 2, c] -= lin_acc[i, c]
+                acc = -gains[i, row] * bt
+                for m in range(row + 1):
+                    acc += a[m, row] * eta[m]
+                nxt[row] = acc
+            nxt[0] -= w_lin[i, c]
+            nxt[2] -= lin_acc[i, c]
+            for row in range(4):
+                eta[row] = nxt[row]
     xs = np.empty((n + 1, 4, ncol))
     us = np.zeros((n + 1, ncol))
-    for row in range(4):
-        for c in range(ncol):
-            xs[0, row, c] = x0[row, c]
-    for i in range(n):
-        for c in range(ncol):
-            beta = 0.0
-            gx = 0.0
-            for m in range(4):
-                beta += b[m] * eta[i + 1, m, c]
-                gx += gains[i, m] * xs[i, m, c]
-            u = -gx - beta / s_arr[i]
+    for c in range(ncol):
+        x_0 = x0[0, c]
+        x_1 = x0[1, c]
+        x_2 = x0[2, c]
+        x_3 = x0[3, c]
+        xs[0, 0, c] = x_0
+        xs[0, 1, c] = x_1
+        xs[0, 2, c] = x_2
+        xs[0, 3, c] = x_3
+        for i in range(n):
+            g = gains[i]
+            u = -(g[0] * x_0 + g[1] * x_1 + g[2] * x_2 + g[3] * x_3) - beta[i, c] / s_arr[i]
             us[i, c] = u
-            for row in range(4):
-                acc = b[row] * u
-                for m in range(4):
-                    acc += a[row, m] * xs[i, m, c]
-                xs[i + 1, row, c] = acc
+            y_0 = a[0, 0] * x_0 + a[0, 1] * x_1 + a[0, 2] * x_2 + a[0, 3] * x_3 + b[0] * u
+            y_1 = a[1, 1] * x_1 + a[1, 2] * x_2 + a[1, 3] * x_3 + b[1] * u
+            y_2 = a[2, 2] * x_2 + a[2, 3] * x_3 + b[2] * u
+            y_3 = a[3, 3] * x_3 + b[3] * u
+            x_0, x_1, x_2, x_3 = y_0, y_1, y_2, y_3
+            xs[i + 1, 0, c] = x_0
+            xs[i + 1, 1, c] = x_1
+            xs[i + 1, 2, c] = x_2
+            xs[i + 1, 3, c] = x_3
     return xs, us
 
 
@@ -382,6 +387,12 @@ def warm_up() -> None:
     )
 
 
+#: The last time-varying sweep's gains and their exact inputs: the peak objective re-solves
+#: with new targets but the same weights once its active set stops growing, and the gains do
+#: not depend on the targets (one entry; equality of the input bytes, never a tolerance).
+_GAINS_MEMO: list = []  # [key, (gains, s)]
+
+
 def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
     """Solve Problem 2 by the Riccati sweep (compiled); returns states (N+1, 4, 3), snap (N+1, 3).
 
@@ -405,9 +416,13 @@ def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
         p_n[2, 2] += c_acc[-1]
         eta_n = eta_n.copy()
         eta_n[2, :] -= c_acc[-1] * a_ref[-1]
-        gains, s_arr = _backward_gains_tv(
-            a, b1, np.ascontiguousarray(problem.q_axis), float(problem.r), p_n, w_diag, c_acc
-        )
+        q = np.ascontiguousarray(problem.q_axis)
+        key = (h, float(problem.r), q.tobytes(), w_diag.tobytes(), c_acc.tobytes(), p_n.tobytes())
+        if _GAINS_MEMO and _GAINS_MEMO[0] == key:
+            gains, s_arr = _GAINS_MEMO[1]
+        else:
+            gains, s_arr = _backward_gains_tv(a, b1, q, float(problem.r), p_n, w_diag, c_acc)
+            _GAINS_MEMO[:] = [key, (gains, s_arr)]
         return _eta_and_rollout_tv(
             a,
             b1,
