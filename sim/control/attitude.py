@@ -16,6 +16,19 @@ which gives ``J Psidot = -k_p s - L Psi/(Psi^T L Psi)^(1-1/p)`` and, with
 ``V = k_p Phi + Psi^T J Psi / 2``, ``Vdot = -k_p kappa (s^T s)^(1/p) - (Psi^T L Psi)^(1/p)``:
 finite-time stable for ``1 < p < 2`` (the group's active script has p = 0.75: not finite time).
 The regulariser ``eps`` keeps ``zdot`` bounded when ``s -> 0`` with ``omega != 0``.
+
+What is finite-time here (docs/attitude.md has the derivation): with the two regularisers
+``eps_s`` (on ``s^T s``) and ``eps_psi`` (on ``Psi^T L Psi``), and ``zdot`` the exact derivative of
+the regularised ``z``, the same ``V`` gives ``Vdot = -k_p kappa s^T s/(s^T s + eps_s)^a -
+Psi^T L Psi/(Psi^T L Psi + eps_psi)^a`` (``a = 1 - 1/p``): finite-time *outside* the band
+``|s| > sqrt(eps_s)``, ``Psi^T L Psi > eps_psi`` (down to about 0.5 mrad of attitude error on the
+x500, 0.05 mrad on the other presets), exponential inside it. The statement is for the
+continuous-time law with the exact ``Omega_d``, ``Omegadot_d`` of the ``R_d`` in ``Q`` and torque
+applied as commanded; sampling, motor lag, mixer saturation and the safety clips are outside it.
+In offboard flight the vehicle passes a second-order-filtered ``Omega_d`` (``Vehicle.
+reference_period_s``); then ``omega`` and the feed-forward no longer match ``R_d``, the mismatch
+enters ``Vdot`` linearly, and what remains is ultimate boundedness (a finite-time approach to a
+neighbourhood sized by the filter's error), not convergence to zero.
 """
 
 from __future__ import annotations

@@ -27,7 +27,8 @@ class ControllerGains:
     k_p : Morse-function gain [N m].
     L_nm : (3, 3) Hoelder damping matrix L (``20^p Jbar^(p-1) J``).
     morse_weights : (3,) distinct a_i of K = diag(a_i) (the code's 1.2, 1.1, 1.0).
-    eps_s : regulariser added to s^T s (required: kappa J zdot ~ |omega|/|s|^(2-2/p)).
+    eps_s : regulariser added to s^T s (required: kappa J zdot ~ |omega|/|s|^(2-2/p)). Below
+        |s| ~ sqrt(eps_s) the law is exponential, not finite-time (docs/attitude.md).
     eps_psi : regulariser added to Psi^T L Psi [N m rad/s]. The Hoelder damping
         L Psi/(Psi^T L Psi)^(1-1/p) has unbounded gain as Psi -> 0; sampled, and behind motor
         lag, that gain chatters (x500 hover drifted 2.4 cm from the asymmetric motor lag
