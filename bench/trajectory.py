@@ -137,7 +137,15 @@ def convex_min_peak(
     cons += [cp.norm(acc, 2, axis=0) <= t]
     cons += [cp.norm(cp.hstack(us), 2) <= np.sqrt(energy / h)]
     prob = cp.Problem(cp.Minimize(t), cons)
-    prob.solve(solver=cp.CLARABEL, tol_gap_rel=1e-7, tol_gap_abs=1e-7, tol_feas=1e-7)
+    try:
+        prob.solve(solver=cp.CLARABEL, tol_gap_rel=1e-7, tol_gap_abs=1e-7, tol_feas=1e-7)
+    except cp.error.SolverError:
+        try:  # Clarabel stalls near the optimum on a few long, flat-peak cases: looser stop
+            prob.solve(solver=cp.CLARABEL, tol_gap_rel=1e-5, tol_gap_abs=1e-5, tol_feas=1e-6)
+        except cp.error.SolverError:
+            return float("nan"), "failed"
+    if t.value is None:
+        return float("nan"), str(prob.status)
     return mass * float(t.value), str(prob.status)
 
 
@@ -145,7 +153,9 @@ def _energy(res) -> float:
     return float(res.config.h_s * np.sum(res.trajectory.snap_ned_m_s4[:-1] ** 2))
 
 
-def quality(n_cases: int, seed: int, n_cvx: int, weights: TrajWeights) -> None:
+def quality(
+    n_cases: int, seed: int, n_cvx: int, weights: TrajWeights, only: str | None = None
+) -> None:
     """Peak objective vs the snap objective, clamped spline and min-snap polynomial, and vs the
     convex minimum at its own snap energy, on both distributions (seeds seed, seed + 1)."""
     summary = Table(
@@ -173,6 +183,8 @@ def quality(n_cases: int, seed: int, n_cvx: int, weights: TrajWeights) -> None:
     for col in ("distribution", "cases", "median", "p90", "max", "snap obj. median", "status"):
         ratio_table.add_column(col, justify="right")
     for d_i, (name, draw) in enumerate(DISTRIBUTIONS.items()):
+        if only is not None and name[0] != only:
+            continue
         speed = 2.0 if d_i == 0 else 1.0
         cfg = TrajConfig(h_s=0.01, mass_kg=1.5, speed_m_s=speed, weights=weights)
         cases = draw(n_cases, seed + d_i)
@@ -203,11 +215,13 @@ def quality(n_cases: int, seed: int, n_cvx: int, weights: TrajWeights) -> None:
                     *args, cfg.mass_kg, cfg.gravity_m_s2, _energy(r), cfg.terminal_rest
                 )
                 statuses.append(status)
-                ratios.append((r.peak_thrust_newton - hover) / (f_min - hover))
+                if np.isfinite(f_min):
+                    ratios.append((r.peak_thrust_newton - hover) / (f_min - hover))
                 f_min_s, _ = convex_min_peak(
                     *args, cfg.mass_kg, cfg.gravity_m_s2, _energy(s), cfg.terminal_rest
                 )
-                ratios_snap.append((s.peak_thrust_newton - hover) / (f_min_s - hover))
+                if np.isfinite(f_min_s):
+                    ratios_snap.append((s.peak_thrust_newton - hover) / (f_min_s - hover))
         a = np.asarray(rows)
         tie = 1.001
         summary.add_row(
@@ -233,7 +247,7 @@ def quality(n_cases: int, seed: int, n_cvx: int, weights: TrajWeights) -> None:
                 f"{np.percentile(rr, 90):.3f} (target <= 1.6)",
                 f"{rr.max():.3f}",
                 f"{np.median(ratios_snap):.3f}",
-                f"{ok}/{len(statuses)} optimal",
+                f"{ok}/{len(statuses)} optimal, {len(statuses) - rr.size} failed",
             )
     console.print(summary)
     console.print(ratio_table)
@@ -383,17 +397,19 @@ def main() -> None:
     ap.add_argument("--skip-quality", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
     ap.add_argument("--smoke", action="store_true", help="a few seconds: tiny sets, 600 steps")
+    ap.add_argument("--dist", choices=("A", "B"), default=None, help="quality on one set only")
     args = ap.parse_args()
     weights = TrajWeights()
     if args.q:
         qd = tuple(float(x) for x in args.q.split(","))
         weights = replace(weights, q_diag=qd)  # type: ignore[arg-type]
     if args.smoke:
-        quality(4, args.seed, 1, weights)
+        quality(3, args.seed, 0, weights, "A")
+        quality(3, args.seed, 1, weights, "B")
         speed((600, 6_000), smoke=True)
         return
     if not args.skip_quality:
-        quality(args.cases, args.seed, args.cvx_cases, weights)
+        quality(args.cases, args.seed, args.cvx_cases, weights, args.dist)
     if not args.skip_accuracy:
         accuracy()
     if not args.skip_speed:

@@ -145,3 +145,26 @@ def test_plan_hard_waypoints_round_trip(tmp_path: Path) -> None:
     doc = read_plan(tmp_path / "h.json")
     assert doc.weights["S"] is None and doc.weights["S_hard"] is True
     assert doc.metrics["max_miss_m"] < 1e-9 and doc.metrics["solver"] == "banded"
+
+
+def test_plan_objective_is_recorded_and_snap_is_the_paper_problem(tmp_path: Path) -> None:
+    wp = tmp_path / "w.json"
+    wp.write_text(
+        json.dumps({"waypoints": [[0, 0, -1], [2, 0, -1], [2, 2, -2]], "times": [0, 2, 4]})
+    )
+    peaks = {}
+    for objective in ("peak", "snap"):
+        out = tmp_path / f"{objective}.json"
+        args = ["--waypoints", str(wp), "--out", str(out), "--objective", objective]
+        res = _run(args)
+        assert res.exit_code == 0, res.output
+        doc = read_plan(out)
+        assert doc.generator["objective"] == objective
+        assert doc.metrics["objective"] == objective
+        assert doc.metrics["max_miss_m"] < 1e-3
+        peaks[objective] = doc.metrics["peak_thrust_newton"]
+    assert peaks["peak"] < peaks["snap"]
+    res = _run(["--waypoints", str(wp), "--out", str(tmp_path / "x.json"), "--objective", "min"])
+    assert res.exit_code == 2
+    assert "objective must be peak or snap" in res.output
+    assert "Traceback" not in res.output
