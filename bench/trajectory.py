@@ -340,7 +340,7 @@ def speed(sizes: tuple[int, ...] = (600, 6_000, 60_000), smoke: bool = False) ->
             f"{t_peak / t_snap:.1f}x",
             str(iters),
             *(f"{u:.3f}" for u in us2),
-            f"{t_np / t_snap:.0f}x",
+            f"{t_np / t_snap:.0f}x" if np.isfinite(t_np) else "-",
             res.solver,
         )
     console.print(table)
