@@ -31,6 +31,7 @@ from typing import Annotated, Any
 import typer
 
 from links.url import looks_like_url
+from mission.commands import options
 from mission.errors import FlightError, InputError
 
 __all__ = ["default_plan", "register"]
@@ -46,12 +47,12 @@ def default_plan(out_path: Path) -> tuple[Path, str]:
     This is ``uavmission plan --scenario indoor`` through the plan pipeline's reusable
     functions: the shipped DQN plans verified waypoints on the indoor map
     (``mission.plan.mapplan.plan_map_waypoints``, which falls back to exact search if the DQN
-    fails), ``mission.commands.plan.build_plan_document`` generates the optimal trajectory, and
+    fails), ``mission.offline.plandoc.build_plan_document`` generates the optimal trajectory, and
     the map goes into plan.json (so the log shows the room). The thrust is planned for the mass
     of the built-in vehicle's default airframe (x500), the vehicle this default plan flies.
     """
-    from mission.commands.plan import build_plan_document
     from mission.files.planjson import write_plan
+    from mission.offline.plandoc import build_plan_document
     from mission.plan import mapplan
     from mission.traj import TrajConfig
     from sim.airframes import load_airframe
@@ -219,7 +220,7 @@ def register(app: typer.Typer) -> None:
         speed: Annotated[
             float,
             typer.Option(
-                "--speed", help="built-in vehicle: run K times faster than real time (0.1..20)"
+                "--speed", help="built-in vehicle: run K times faster than real time (0.1..100)"
             ),
         ] = 1.0,
         timeout: Annotated[
@@ -258,8 +259,7 @@ def register(app: typer.Typer) -> None:
 
         if mode not in ("offboard", "mission"):
             raise InputError(f"--mode must be offboard or mission, got {mode!r}")
-        if not (0.1 <= speed <= 20.0 and math.isfinite(speed)):
-            raise InputError(f"--speed must be within 0.1..20, got {speed}")
+        options.time_scale(speed)
         if live is not None and not 0 <= live <= 65535:
             raise InputError(f"--live must be a port within 0..65535, got {live}")
         if not (timeout > 0 and math.isfinite(timeout)):
@@ -372,24 +372,22 @@ def _split_targets(targets: list[str]) -> tuple[Path | None, str | None]:
 
 def _ground_truth_line(path: Path) -> str | None:
     """Peak thrust and rotor energy from the built-in vehicle's own log (what the ground cannot
-    measure), read back with the official reader; None if the log is not there."""
+    measure), read back through ``links.logread``; None if the log is not there."""
     import json
 
     import numpy as np
 
-    try:
-        from mcap.reader import make_reader
+    from links.errors import LogFormatError
+    from links.logread import open_log
 
+    try:
         t, f = [], []
-        with open(path, "rb") as fh:
-            for _s, _c, m in make_reader(fh, validate_crcs=True).iter_messages(
-                topics=["/uav/state"]
-            ):
-                st = json.loads(m.data)
-                if st["armed"] and st["thrust_newton"] is not None:
-                    t.append(st["t_s"])
-                    f.append(st["thrust_newton"])
-    except (OSError, ValueError, KeyError, ImportError):
+        for m in open_log(path).iter_messages(topics=["/uav/state"]):
+            st = json.loads(m.data)
+            if st["armed"] and st["thrust_newton"] is not None:
+                t.append(st["t_s"])
+                f.append(st["thrust_newton"])
+    except (OSError, ValueError, KeyError, LogFormatError):
         return None
     if len(f) < 2:
         return None

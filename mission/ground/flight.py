@@ -27,6 +27,7 @@ from mission.ground.mission import fly_mission
 from mission.ground.offboard import fly_offboard
 from mission.ground.session import Session
 from mission.ground.types import FlightInterrupted, FlightOptions, FlightPlan, FlightSummary
+from mission.review.scene import scene_from_plan_json
 
 __all__ = ["fly"]
 
@@ -67,6 +68,7 @@ def fly(
         vehicle=vehicle_description or url,
         metadata={"mode": opts.mode, "url": url},
         live_port=opts.live_port,
+        scene=scene_from_plan_json(plan.plan_json_bytes) if plan.plan_json_bytes else None,
     )
     if logger.live_url is not None:
         print(
