@@ -238,8 +238,8 @@ def test_property_round_trip_random_plans(tmp_path: Path, points, rest: bool) ->
     )
 
 
-def test_replay_and_log_read_the_encoded_series(document) -> None:
-    from links.replay import planned_trajectory_from_plan_json
+def test_review_reads_the_encoded_series(document) -> None:
+    from mission.review import planned_trajectory_from_plan_json
 
     doc, _ = document
     lists = json.dumps(plan_to_dict(doc)).encode()
