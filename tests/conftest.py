@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import os
+
+# pymavlink's mavutil chooses its dialect module (MAVLink 1 or 2) from MAVLINK20 when it is first
+# imported, and mavwp/mavutil build messages by that same flag later: set it once, before any test
+# module imports pymavlink, so the suite never mixes a v1.0 module with v2 message arguments.
+os.environ["MAVLINK20"] = "1"
+
 import socket
 from pathlib import Path
 
