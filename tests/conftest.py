@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import os
 
-# pymavlink's mavutil chooses its dialect module (MAVLink 1 or 2) from MAVLINK20 when it is first
-# imported, and mavwp/mavutil build messages by that same flag later: set it once, before any test
-# module imports pymavlink, so the suite never mixes a v1.0 module with v2 message arguments.
-os.environ["MAVLINK20"] = "1"
+# pymavlink's mavutil picks its dialect (MAVLink 1 or 2) once, at import, from MAVLINK20; mavwp
+# reads the variable again at every load. Test helpers set it at import (vehicle_rig,
+# gcs_clients), so a module that imported mavutil before them (tests/fly/test_fly_dialect.py)
+# left a MAVLink 1 mavutil under MAVLINK20=1 and mavwp's loader failed in a full run. Set it
+# here, before any test module is imported, so the whole suite sees one dialect.
+os.environ.setdefault("MAVLINK20", "1")
 
 import socket
 from pathlib import Path
