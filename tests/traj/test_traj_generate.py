@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from mission.errors import InputError, PlanningError
@@ -222,6 +222,7 @@ def test_property_random_waypoints_meet_targets(
     r=st.floats(1e-3, 1e3),
     s_over_r=st.floats(1.0, 1e4),
 )
+@example(q=(0.0, 0.0, 248.0, 0.0), r=1e-3, s_over_r=1.0)  # v, a, j ~1e-5: the scale floor
 def test_property_generate_equals_oracle_for_any_psd_weights(
     q: tuple[float, float, float, float], r: float, s_over_r: float
 ) -> None:
@@ -232,7 +233,13 @@ def test_property_generate_equals_oracle_for_any_psd_weights(
     prob = lq_problem(make_schedule(wps, cfg), cfg)
     xo, uo = solve_sparse_oracle(prob)
     assert res.cost == pytest.approx(cost(prob, xo, uo), rel=1e-9)
-    scale = np.abs(xo).max(axis=0)  # per state component (p, v, a, j) and axis
+    # Per state component (p, v, a, j) and axis, floored at 1e-3 of the problem's own scale
+    # (waypoint extent / duration**k): with S/R ~ 1 the waypoints barely pull and v, a, j are
+    # ~1e-5 of it, so a pure "relative to itself" error would divide round-off by ~zero.
+    extent = float(np.ptp(wps.position_ned_m, axis=0).max())
+    duration = float(wps.times_s[-1] - wps.times_s[0])
+    floor = 1e-3 * extent / duration ** np.arange(4)
+    scale = np.maximum(np.abs(xo).max(axis=0), floor[:, None])
     for d, attr in enumerate(
         ("position_ned_m", "velocity_ned_m_s", "acceleration_ned_m_s2", "jerk_ned_m_s3")
     ):
