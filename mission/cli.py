@@ -23,7 +23,9 @@ USER_ERRORS = (MissionError, SimError, LinkError)
 
 #: Command modules, in the order ``--help`` lists them. A module missing here is simply skipped
 #: at import time only if it does not exist yet (so the CLI works while rooms are being built).
-COMMAND_MODULES = ("plan", "train", "evaluate", "simulate", "sim", "fly", "files", "replay")
+COMMAND_MODULES = (
+    "plan", "train", "evaluate", "simulate", "sim", "fly", "files", "replay", "campaign"
+)
 
 
 class _UserErrorGroup(TyperGroup):

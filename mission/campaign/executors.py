@@ -1,0 +1,174 @@
+"""Where missions run: this process, a local process pool (default), or Ray tasks.
+
+Every executor takes the campaign and a list of mission indices and yields finished rows in
+completion order; the rows themselves depend only on (campaign, index) (``runner``), so which
+executor ran them, on how many workers, in what order, changes nothing but the timing columns.
+
+* ``serial``: this process (debugging, and the reference in tests).
+* ``pool``: ``concurrent.futures.ProcessPoolExecutor`` on the ``forkserver`` start method (never
+  ``fork``: torch and numba threads do not survive a fork), one worker per core by default.
+  Workers exit on their own when the campaign process dies (a parent watchdog), so a killed
+  campaign leaves no orphans behind.
+* ``ray``: one Ray task per chunk of missions, on a local Ray started for the run
+  (``--ray``) or an existing cluster (``--ray ADDRESS``); each row records the node it ran on.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any
+
+from mission.campaign.config import Campaign, CampaignError
+from mission.campaign.runner import run_mission, warm_worker
+
+_WORKER_CAMPAIGN: Campaign | None = None
+
+
+def _chunks(indices: Sequence[int], size: int) -> list[list[int]]:
+    return [list(indices[i : i + size]) for i in range(0, len(indices), size)]
+
+
+def run_serial(campaign: Campaign, indices: Sequence[int], chunk: int = 1) -> Iterator[list[dict]]:
+    """Run missions here, one chunk at a time."""
+    warm_worker()
+    for part in _chunks(indices, max(1, chunk)):
+        yield [run_mission(campaign, i) for i in part]
+
+
+# ---- local process pool ------------------------------------------------------------------------
+
+
+def _watch_parent(ppid: int) -> None:
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != ppid:  # re-parented: the campaign (and its forkserver) is gone
+            os._exit(0)
+
+
+def _pool_init(campaign: Campaign) -> None:
+    global _WORKER_CAMPAIGN
+    _WORKER_CAMPAIGN = campaign
+    threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
+    warm_worker()
+
+
+def _pool_task(indices: list[int]) -> list[dict[str, Any]]:
+    assert _WORKER_CAMPAIGN is not None
+    return [run_mission(_WORKER_CAMPAIGN, i) for i in indices]
+
+
+def run_pool(
+    campaign: Campaign, indices: Sequence[int], workers: int | None = None, chunk: int = 1
+) -> Iterator[list[dict[str, Any]]]:
+    """Run missions on a local process pool of ``workers`` processes (default: all cores)."""
+    n = workers or os.cpu_count() or 1
+    ctx = multiprocessing.get_context("forkserver")
+    # The forkserver imports this module once; every worker forks from it warm.
+    ctx.set_forkserver_preload(["mission.campaign.runner"])
+    parts = _chunks(indices, max(1, chunk))
+    window = 2 * n
+    with ProcessPoolExecutor(n, mp_context=ctx, initializer=_pool_init, initargs=(campaign,)) as ex:
+        queue = iter(parts)
+        running: set[Future[list[dict[str, Any]]]] = set()
+        for part in queue:
+            running.add(ex.submit(_pool_task, part))
+            if len(running) >= window:
+                break
+        while running:
+            finished, running = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                yield fut.result()
+                nxt = next(queue, None)
+                if nxt is not None:
+                    running.add(ex.submit(_pool_task, nxt))
+
+
+# ---- Ray ---------------------------------------------------------------------------------------
+
+
+def _ray_task_body(campaign: Campaign, indices: list[int]) -> list[dict[str, Any]]:
+    import ray
+
+    global _WORKER_CAMPAIGN
+    if _WORKER_CAMPAIGN is None:  # first task in this Ray worker process
+        warm_worker()
+        _WORKER_CAMPAIGN = campaign
+    node = ray.get_runtime_context().get_node_id()
+    return [run_mission(campaign, i, node_id=node) for i in indices]
+
+
+def ray_available() -> bool:
+    """Whether the optional ``ray`` extra is installed."""
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def run_ray(
+    campaign: Campaign,
+    indices: Sequence[int],
+    address: str | None = None,
+    workers: int | None = None,
+    chunk: int = 1,
+) -> Iterator[list[dict[str, Any]]]:
+    """Run missions as Ray tasks on a local Ray (``address`` None) or an existing cluster.
+
+    A Ray this function started is shut down at the end; a connection made by the caller
+    (``ray.is_initialized()``) is used as is and left open.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise CampaignError(
+            "--ray needs the optional Ray extra: pip install -e \".[ray]\""
+        ) from None
+    started = False
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {
+            "include_dashboard": False,
+            "log_to_driver": False,
+            "configure_logging": False,
+        }
+        if address:
+            kwargs["address"] = address
+        else:
+            kwargs["num_cpus"] = workers or os.cpu_count() or 1
+            kwargs["object_store_memory"] = 100 * 1024 * 1024
+        try:
+            ray.init(**kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as err:
+            where = f"the Ray cluster at {address}" if address else "a local Ray"
+            msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise CampaignError(f"could not start/connect {where}: {msg}") from None
+        started = True
+    try:
+        task = ray.remote(num_cpus=1, max_retries=3)(_ray_task_body).options(
+            scheduling_strategy="SPREAD"
+        )
+        ref = ray.put(campaign)
+        parts = _chunks(indices, max(1, chunk))
+        total_cpus = int(ray.cluster_resources().get("CPU", 1))
+        window = 2 * max(1, total_cpus)
+        queue = iter(parts)
+        running = []
+        for part in queue:
+            running.append(task.remote(ref, part))
+            if len(running) >= window:
+                break
+        while running:
+            done, running = ray.wait(running, num_returns=1)
+            for obj in done:
+                yield ray.get(obj)
+                nxt = next(queue, None)
+                if nxt is not None:
+                    running.append(task.remote(ref, nxt))
+    finally:
+        if started:
+            ray.shutdown()
