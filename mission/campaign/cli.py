@@ -14,8 +14,6 @@ campaign_app = typer.Typer(
     no_args_is_help=True,
 )
 
-LOCAL_RAY = "local"
-
 
 @campaign_app.command("run")
 def run_cmd(
@@ -24,12 +22,14 @@ def run_cmd(
         int | None, typer.Option("--workers", "-j", help="Worker processes (default: all cores).")
     ] = None,
     ray: Annotated[
+        bool, typer.Option("--ray", help="Run as Ray tasks on a local Ray started for the run.")
+    ] = False,
+    ray_address: Annotated[
         str | None,
         typer.Option(
-            "--ray",
-            is_flag=False,
-            flag_value=LOCAL_RAY,
-            help="Run on Ray: `--ray` starts a local Ray, `--ray=ADDRESS` joins a cluster.",
+            "--ray-address",
+            metavar="ADDRESS",
+            help="Run as Ray tasks on an existing cluster (host:port or ray://...); implies --ray.",
         ),
     ] = None,
     serial: Annotated[
@@ -43,27 +43,31 @@ def run_cmd(
     limit: Annotated[
         int | None, typer.Option("--limit", help="Run at most this many missions now.")
     ] = None,
+    flush_every: Annotated[
+        int, typer.Option("--flush-every", help="Rows per Parquet part-file (a batch).")
+    ] = 200,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Run a campaign, or resume it: missions already in OUT are not run again."""
     from mission.campaign.config import load_campaign
     from mission.campaign.run import run_campaign
 
-    if ray is not None and serial:
+    use_ray = ray or ray_address is not None
+    if use_ray and serial:
         raise CampaignError("--ray and --serial exclude each other; pick one")
     campaign = load_campaign(campaign_file)
     out_dir = out if out is not None else Path("campaigns") / campaign.name
-    executor = "ray" if ray is not None else ("serial" if serial else "pool")
-    address = None if ray in (None, LOCAL_RAY) else ray
+    executor = "ray" if use_ray else ("serial" if serial else "pool")
     summary = run_campaign(
         campaign,
         out_dir,
         executor=executor,
         workers=workers,
-        ray_address=address,
+        ray_address=ray_address,
         chunk=chunk,
         progress=not quiet,
         limit=limit,
+        batch_rows=flush_every,
     )
     state = "complete" if summary.complete else "incomplete (run again to resume)"
     rate = summary.ran / summary.elapsed_s if summary.elapsed_s > 0 else 0.0

@@ -54,6 +54,8 @@ def run_campaign(
         raise CampaignError(f"executor must be one of {list(EXECUTORS)}, got {executor!r}")
     if workers is not None and workers < 1:
         raise CampaignError(f"--workers must be >= 1, got {workers}")
+    if batch_rows < 1:
+        raise CampaignError(f"--flush-every must be >= 1, got {batch_rows}")
     if chunk < 1:
         raise CampaignError(f"--chunk must be >= 1, got {chunk}")
     store = ResultStore(Path(out_dir), campaign, batch_rows, batch_seconds)
