@@ -43,17 +43,33 @@ def run_serial(campaign: Campaign, indices: Sequence[int], chunk: int = 1) -> It
 # ---- local process pool ------------------------------------------------------------------------
 
 
-def _watch_parent(ppid: int) -> None:
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a killed campaign stays a zombie until its shell reaps it: that is dead too
+        with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+            return fh.read().rsplit(")", 1)[-1].split()[0] != "Z"
+    except OSError:
+        return True
+
+
+def _watch_campaign(pid: int) -> None:
+    # Workers are children of the forkserver, not of the campaign, and hold its liveness pipe
+    # open themselves: without this they (and so the forkserver) would outlive a killed campaign.
     while True:
         time.sleep(0.5)
-        if os.getppid() != ppid:  # re-parented: the campaign (and its forkserver) is gone
+        if not _process_alive(pid):
             os._exit(0)
 
 
-def _pool_init(campaign: Campaign) -> None:
+def _pool_init(campaign: Campaign, campaign_pid: int) -> None:
     global _WORKER_CAMPAIGN
     _WORKER_CAMPAIGN = campaign
-    threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
+    threading.Thread(target=_watch_campaign, args=(campaign_pid,), daemon=True).start()
     warm_worker()
 
 
@@ -72,7 +88,8 @@ def run_pool(
     ctx.set_forkserver_preload(["mission.campaign.runner"])
     parts = _chunks(indices, max(1, chunk))
     window = 2 * n
-    with ProcessPoolExecutor(n, mp_context=ctx, initializer=_pool_init, initargs=(campaign,)) as ex:
+    init = (campaign, os.getpid())
+    with ProcessPoolExecutor(n, mp_context=ctx, initializer=_pool_init, initargs=init) as ex:
         queue = iter(parts)
         running: set[Future[list[dict[str, Any]]]] = set()
         for part in queue:
