@@ -35,7 +35,7 @@ def _chunks(indices: Sequence[int], size: int) -> list[list[int]]:
 
 def run_serial(campaign: Campaign, indices: Sequence[int], chunk: int = 1) -> Iterator[list[dict]]:
     """Run missions here, one chunk at a time."""
-    warm_worker()
+    warm_worker(campaign)
     for part in _chunks(indices, max(1, chunk)):
         yield [run_mission(campaign, i) for i in part]
 
@@ -70,7 +70,7 @@ def _pool_init(campaign: Campaign, campaign_pid: int) -> None:
     global _WORKER_CAMPAIGN
     _WORKER_CAMPAIGN = campaign
     threading.Thread(target=_watch_campaign, args=(campaign_pid,), daemon=True).start()
-    warm_worker()
+    warm_worker(campaign)
 
 
 def _pool_task(indices: list[int]) -> list[dict[str, Any]]:
@@ -85,7 +85,10 @@ def run_pool(
     n = workers or os.cpu_count() or 1
     ctx = multiprocessing.get_context("forkserver")
     # The forkserver imports this module once; every worker forks from it warm.
-    ctx.set_forkserver_preload(["mission.campaign.runner"])
+    preload = ["mission.campaign.runner", "mission.plan.pipeline", "sim.vehicle"]
+    if "dqn" in campaign.planners:
+        preload.append("torch")  # imported once in the forkserver, not once per worker
+    ctx.set_forkserver_preload(preload)
     parts = _chunks(indices, max(1, chunk))
     window = 2 * n
     init = (campaign, os.getpid())
@@ -113,7 +116,7 @@ def _ray_task_body(campaign: Campaign, indices: list[int]) -> list[dict[str, Any
 
     global _WORKER_CAMPAIGN
     if _WORKER_CAMPAIGN is None:  # first task in this Ray worker process
-        warm_worker()
+        warm_worker(campaign)
         _WORKER_CAMPAIGN = campaign
     node = ray.get_runtime_context().get_node_id()
     return [run_mission(campaign, i, node_id=node) for i in indices]

@@ -146,6 +146,9 @@ def write_plots(table: Any, out_dir: str | Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     labels = np.array(_group_labels(table), dtype=object)
     groups = list(dict.fromkeys(labels.tolist()))
+    common, short = _short_labels(groups)
+    suffix = f"\n{common}" if common else ""
+    colours = plt.get_cmap("tab10" if len(groups) <= 10 else "tab20")
     written: list[Path] = []
     for col, title, scale, unit, fname in (
         ("tracking_rms_m", "Tracking error (RMS per mission)", 1e3, "mm", "cdf_tracking_rms.png"),
@@ -154,16 +157,17 @@ def write_plots(table: Any, out_dir: str | Path) -> list[Path]:
     ):
         vals = _floats(table, col)
         fig, ax = plt.subplots(figsize=(8, 4.8))
-        for g in groups:
+        for k, g in enumerate(groups):
             v = np.sort(vals[(labels == g) & np.isfinite(vals)]) * scale
             if v.size == 0:
                 continue
-            ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=f"{g} (n={v.size})")
+            ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", color=colours(k % 20),
+                    ls=("-", "--", ":")[(k // 20) % 3], label=f"{short[g]} (n={v.size})")
         if col == "min_clearance_m":
             ax.axvline(0.0, color="k", lw=0.8, ls="--")
         ax.set_xlabel(f"{col} [{unit}]")
         ax.set_ylabel("fraction of missions ≤ x")
-        ax.set_title(title)
+        ax.set_title(title + suffix, fontsize=10)
         ax.grid(True, alpha=0.4)
         ax.legend(fontsize=7, loc="lower right")
         fig.tight_layout()
@@ -179,7 +183,11 @@ def write_plots(table: Any, out_dir: str | Path) -> list[Path]:
         [_without_wind(g) for g in labels.tolist()], dtype=object
     )
     fig, ax = plt.subplots(figsize=(8, 4.8))
-    for g in dict.fromkeys(rest.tolist()):
+    lines = list(dict.fromkeys(rest.tolist()))
+    rest_common, rest_short = _short_labels(lines)
+    colours = plt.get_cmap("tab10" if len(lines) <= 10 else "tab20")
+    span = float(np.nanmax(wind) - np.nanmin(wind)) or 1.0
+    for k, g in enumerate(lines):
         sel = rest == g
         ws = np.unique(wind[sel])
         rates, lo, hi = [], [], []
@@ -189,12 +197,15 @@ def write_plots(table: Any, out_dir: str | Path) -> list[Path]:
             rates.append(p)
             lo.append(p - a)
             hi.append(b - p)
-        ax.errorbar(ws, np.array(rates) * 100, yerr=np.array([lo, hi]) * 100, marker="o",
-                    capsize=3, label=g)
+        # A small sideways offset per line keeps equal rates (often 100 %) apart.
+        dx = (k - (len(lines) - 1) / 2) * 0.012 * span
+        ax.errorbar(ws + dx, np.array(rates) * 100, yerr=np.array([lo, hi]) * 100, marker="o",
+                    capsize=3, color=colours(k % 20), label=rest_short[g])
     ax.set_xlabel("mean wind speed [m/s]")
     ax.set_ylabel("success [%] (95 % Wilson interval)")
     ax.set_ylim(-2, 102)
-    ax.set_title("Success rate vs wind")
+    ax.set_title("Success rate vs wind" + (f"\n{rest_common}" if rest_common else ""),
+                 fontsize=10)
     ax.grid(True, alpha=0.4)
     ax.legend(fontsize=7)
     fig.tight_layout()

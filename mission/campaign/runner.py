@@ -44,6 +44,7 @@ NONDETERMINISTIC_COLUMNS = (
     "generate_time_s",
     "simulate_time_s",
     "mission_time_s",
+    "mission_cpu_s",
     "worker",
     "node_id",
 )
@@ -195,6 +196,7 @@ def _base_row(campaign: Campaign, index: int, cond: Condition, rep: int) -> dict
         "generate_time_s": None,
         "simulate_time_s": None,
         "mission_time_s": None,
+        "mission_cpu_s": None,
         "worker": f"{socket.gethostname()}:{os.getpid()}",
         "node_id": None,
     }
@@ -205,7 +207,7 @@ def run_mission(campaign: Campaign, index: int, node_id: str | None = None) -> d
 
     A mission that cannot be planned or flown is a row with ``success = False`` and the reason.
     """
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     cond, rep = condition_of(campaign, index)
     row = _base_row(campaign, index, cond, rep)
     row["node_id"] = node_id if node_id is not None else f"local:{socket.gethostname()}"
@@ -220,6 +222,7 @@ def run_mission(campaign: Campaign, index: int, node_id: str | None = None) -> d
         row["success"] = False
         row["failure_reason"] = row["failure_reason"] or f"{type(err).__name__}: {err}"
     row["mission_time_s"] = time.perf_counter() - t_start
+    row["mission_cpu_s"] = time.process_time() - cpu_start
     return row
 
 
@@ -389,9 +392,14 @@ def smooth_noise(
     return np.asarray(out)
 
 
-def warm_worker() -> None:
-    """Per-process one-offs (numba cache load, one thread per worker) before the first mission."""
+def warm_worker(campaign: Campaign | None = None) -> None:
+    """Per-process one-offs before the first mission: numba caches, and torch + the DQN model
+    if the campaign plans with it (seconds, once per worker, never inside a mission's timing)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from mission.traj.riccati import warm_up
 
     warm_up()
+    if campaign is not None and "dqn" in campaign.planners:
+        from mission.plan.pipeline import load_planner_model
+
+        load_planner_model(campaign.model)

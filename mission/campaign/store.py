@@ -88,6 +88,7 @@ COLUMNS: dict[str, str] = {
     "generate_time_s": "float64",
     "simulate_time_s": "float64",
     "mission_time_s": "float64",
+    "mission_cpu_s": "float64",
     "worker": "string",
     "node_id": "string",
 }
