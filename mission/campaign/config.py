@@ -182,10 +182,17 @@ class Campaign:
         return len(self.conditions) * self.repetitions
 
     def fingerprint(self) -> str:
-        """SHA-256 of everything that determines the rows (not the name or source path)."""
+        """SHA-256 of everything that determines the rows (not the name or source path),
+        including the contents of the map, airframe and model files it names."""
         doc = asdict(self)
         doc.pop("source")
         doc.pop("name")
+        files = [m.path for m in self.maps if m.kind == "file"]
+        files += [a for a in self.airframes if a.endswith(".toml")]
+        files += [self.model] if self.model else []
+        doc["file_sha256"] = {
+            f: hashlib.sha256(Path(f).read_bytes()).hexdigest() for f in files if Path(f).is_file()
+        }
         text = json.dumps(doc, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 

@@ -221,6 +221,10 @@ def run_mission(campaign: Campaign, index: int, node_id: str | None = None) -> d
     except (MissionError, SimError) as err:  # one failed row, not a dead campaign
         row["success"] = False
         row["failure_reason"] = row["failure_reason"] or f"{type(err).__name__}: {err}"
+    except Exception as err:  # a bug met by one draw in thousands: keep it, keep going
+        row["success"] = False
+        first = str(err).splitlines()[0] if str(err) else ""
+        row["failure_reason"] = f"internal error: {type(err).__name__}: {first}"
     row["mission_time_s"] = time.perf_counter() - t_start
     row["mission_cpu_s"] = time.process_time() - cpu_start
     return row

@@ -102,3 +102,31 @@ def test_cli_missing_file_and_report_of_nothing(tmp_path: Path) -> None:
     assert r.exit_code == 2 and "does not exist" in r.output
     r = CliRunner().invoke(app, ["campaign", "report", str(tmp_path)])
     assert r.exit_code == 2 and "not a campaign results directory" in r.output
+
+
+def test_objective_passes_through_only_if_the_generator_has_one() -> None:
+    import dataclasses
+    import inspect
+
+    from mission.traj import TrajConfig, generate
+
+    supported = "objective" in inspect.signature(generate).parameters or "objective" in {
+        f.name for f in dataclasses.fields(TrajConfig)
+    }
+    doc = {"seed": 1, "trajectory": {"objective": ["a", "b"]}}
+    if supported:
+        assert [c.objective for c in parse_campaign(doc).conditions] == ["a", "b"]
+    else:
+        with pytest.raises(CampaignError, match=r"'trajectory\.objective'"):
+            parse_campaign(doc)
+
+
+def test_fingerprint_follows_map_file_contents(tmp_path: Path) -> None:
+    from mission.maps import indoor_map, save_map
+
+    save_map(tmp_path / "room.json", indoor_map())
+    doc = {"seed": 1, "maps": [{"file": "room.json"}]}
+    before = parse_campaign(doc, base=tmp_path).fingerprint()
+    text = (tmp_path / "room.json").read_text().replace('"margin_m": 0.05', '"margin_m": 0.1')
+    (tmp_path / "room.json").write_text(text)
+    assert parse_campaign(doc, base=tmp_path).fingerprint() != before

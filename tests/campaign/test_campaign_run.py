@@ -194,3 +194,28 @@ def test_smooth_noise_is_stationary_unit_variance() -> None:
     lag = int(tau / h)
     assert np.corrcoef(x[:-lag // 10], x[lag // 10:])[0, 1] > 0.8
     assert abs(np.corrcoef(x[:-20 * lag], x[20 * lag:])[0, 1]) < 0.1
+
+
+def test_dqn_and_given_waypoints_missions() -> None:
+    from mission.campaign import parse_campaign, run_mission
+    from mission.maps import indoor_map
+
+    m = indoor_map()
+    c = parse_campaign(
+        {
+            "seed": 3,
+            "planner": {
+                "kind": ["dqn", "waypoints"],
+                "waypoints": [list(m.start_ned_m), [3.0, 1.0, -1.5], list(m.goal_ned_m)],
+            },
+            "wind": {"speed_m_s": 2.0, "direction_deg": 90.0},
+        }
+    )
+    dqn, wps = run_mission(c, 0), run_mission(c, 1)
+    assert dqn["planner"] == "dqn" and dqn["planner_used"] in ("dqn", "astar")
+    assert dqn["success"], dqn["failure_reason"]
+    # Wind from the east (90 deg) blows towards the west: -E.
+    assert (dqn["wind_n_m_s"], dqn["wind_e_m_s"]) == pytest.approx((0.0, -2.0), abs=1e-12)
+    assert wps["planner_used"] == "waypoints" and wps["n_waypoints"] == 3
+    assert (wps["start_n_m"], wps["goal_n_m"]) == (m.start_ned_m[0], m.goal_ned_m[0])
+    assert wps["min_clearance_m"] is not None and wps["tracking_rms_m"] > 0
