@@ -130,10 +130,11 @@ def main() -> None:
             f"pool's {1e3 * per_pool:.0f} ms per task (target <= 10 %)"
         )
     cpu = res[1]["cpu_ms"] / 1e3
-    console.print(
-        f"CPU per mission {1e3 * cpu:.0f} ms: an idle 2-core machine would run 1,000 missions in "
-        f"~{1000 * cpu / 2:.0f} s plus start-up (projection from CPU time, not a measurement)"
-    )
+    if n >= 50:  # a handful of missions says nothing about the steady CPU time
+        console.print(
+            f"CPU per mission {1e3 * cpu:.0f} ms: an idle 2-core machine would run 1,000 missions "
+            f"in ~{1000 * cpu / 2:.0f} s plus start-up (projection from CPU time, not measured)"
+        )
     if target is not None:
         verdict = "met" if target["wall_s"] <= 90 else "missed"
         console.print(

@@ -85,7 +85,7 @@ def run_pool(
     n = workers or os.cpu_count() or 1
     ctx = multiprocessing.get_context("forkserver")
     # The forkserver imports this module once; every worker forks from it warm.
-    preload = ["mission.campaign.runner", "mission.plan.pipeline", "sim.vehicle"]
+    preload = ["mission.campaign.runner", "mission.plan.pipeline", "sim.vehicle", "scipy.signal"]
     if "dqn" in campaign.planners:
         preload.append("torch")  # imported once in the forkserver, not once per worker
     ctx.set_forkserver_preload(preload)

@@ -331,10 +331,10 @@ def _offline(
     row["simulate_time_s"] = time.perf_counter() - t1
 
     flown = np.vstack([ref_p[:1], res.position_ned_m])
-    err = np.linalg.norm(res.position_ned_m - ref_p[1:], axis=1)
+    pos_err = np.linalg.norm(res.position_ned_m - ref_p[1:], axis=1)
     dt = np.diff(res.t_s, prepend=tk[0])
-    row["tracking_rms_m"] = float(np.sqrt(np.mean(err**2)))
-    row["tracking_max_m"] = float(np.max(err))
+    row["tracking_rms_m"] = float(np.sqrt(np.mean(pos_err**2)))
+    row["tracking_max_m"] = float(np.max(pos_err))
     row["final_error_m"] = float(np.linalg.norm(res.position_ned_m[-1] - goal))
     row["peak_thrust_n"] = float(np.max(res.thrust_newton))
     row["energy_n2_s"] = float(np.sum(res.thrust_newton**2 * dt))
@@ -403,6 +403,12 @@ def warm_worker(campaign: Campaign | None = None) -> None:
     from mission.traj.riccati import warm_up
 
     warm_up()
+    import scipy.signal  # noqa: F401  (smooth_noise; ~1 s of imports, once per process)
+
+    from sim.vehicle import Vehicle
+
+    # The compiled closed loop loads from numba's cache on its first call (a few hundred ms).
+    Vehicle("x500").track([0.0, 0.01], np.zeros((2, 3)) - [0.0, 0.0, 1.0])
     if campaign is not None and "dqn" in campaign.planners:
         from mission.plan.pipeline import load_planner_model
 
