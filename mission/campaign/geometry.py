@@ -4,7 +4,7 @@ The planner only ever sees the occupancy grid; a campaign judges the *flown* pat
 primitives themselves. For each obstacle the signed distance (negative inside) of a convex set is
 a convex, 1-Lipschitz function of the point, so along one straight segment of the flown polyline
 it is convex in the segment parameter and its minimum is found by golden-section search. Only
-segments whose Lipschitz lower bound ``min(d_a, d_b) - |b - a| / 2`` can beat the best sample are
+segments whose Lipschitz lower bound ``(d_a + d_b - |b - a|) / 2`` can beat the best sample are
 refined, so the result is the minimum over the whole polyline (to ``1e-9`` m), not over samples.
 Walls: inside the room the distance to the nearest wall is the minimum of six affine functions,
 concave along a segment, so its minimum over a segment is at an endpoint (the samples are exact).
@@ -72,7 +72,8 @@ def polyline_min_distance(fn, path: FloatArray, tol_m: float = 1e-9) -> tuple[fl
         return best, k
     a, b = path[:-1], path[1:]
     seg_len = np.linalg.norm(b - a, axis=1)
-    bound = np.minimum(d[:-1], d[1:]) - 0.5 * seg_len
+    # f >= d_a - t L and f >= d_b - (1 - t) L on the segment: both lines meet at this value.
+    bound = 0.5 * (d[:-1] + d[1:] - seg_len)
     cand = np.flatnonzero(bound < best - tol_m)
     if cand.size == 0:
         return best, k
