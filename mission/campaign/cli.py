@@ -58,17 +58,25 @@ def run_cmd(
     campaign = load_campaign(campaign_file)
     out_dir = out if out is not None else Path("campaigns") / campaign.name
     executor = "ray" if use_ray else ("serial" if serial else "pool")
-    summary = run_campaign(
-        campaign,
-        out_dir,
-        executor=executor,
-        workers=workers,
-        ray_address=ray_address,
-        chunk=chunk,
-        progress=not quiet,
-        limit=limit,
-        batch_rows=flush_every,
-    )
+    try:
+        summary = run_campaign(
+            campaign,
+            out_dir,
+            executor=executor,
+            workers=workers,
+            ray_address=ray_address,
+            chunk=chunk,
+            progress=not quiet,
+            limit=limit,
+            batch_rows=flush_every,
+        )
+    except KeyboardInterrupt:
+        typer.echo(
+            f"interrupted: every finished mission is kept in {out_dir}; run the same command "
+            "again to resume",
+            err=True,
+        )
+        raise typer.Exit(130) from None
     state = "complete" if summary.complete else "incomplete (run again to resume)"
     rate = summary.ran / summary.elapsed_s if summary.elapsed_s > 0 else 0.0
     typer.echo(

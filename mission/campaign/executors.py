@@ -89,10 +89,12 @@ def run_pool(
     if "dqn" in campaign.planners:
         preload.append("torch")  # imported once in the forkserver, not once per worker
     ctx.set_forkserver_preload(preload)
+    _start_forkserver_ignoring_sigint()
     parts = _chunks(indices, max(1, chunk))
     window = 2 * n
     init = (campaign, os.getpid())
-    with ProcessPoolExecutor(n, mp_context=ctx, initializer=_pool_init, initargs=init) as ex:
+    ex = ProcessPoolExecutor(n, mp_context=ctx, initializer=_pool_init, initargs=init)
+    try:
         queue = iter(parts)
         running: set[Future[list[dict[str, Any]]]] = set()
         for part in queue:
@@ -106,6 +108,27 @@ def run_pool(
                 nxt = next(queue, None)
                 if nxt is not None:
                     running.add(ex.submit(_pool_task, nxt))
+    finally:
+        # On Ctrl-C (or any error) drop what is queued; the running missions are at most a
+        # window of short tasks, and their rows are simply not recorded.
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _start_forkserver_ignoring_sigint() -> None:
+    """Start the forkserver with SIGINT ignored: Ctrl-C is the campaign process's to handle (it
+    stops the pool and keeps every finished row), and the forkserver and the workers it forks
+    inherit the ignore instead of printing tracebacks from the middle of an import."""
+    import signal
+    from multiprocessing import forkserver
+
+    if threading.current_thread() is not threading.main_thread():
+        forkserver.ensure_running()
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 # ---- Ray ---------------------------------------------------------------------------------------
