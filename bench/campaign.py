@@ -13,7 +13,9 @@ per-mission CPU time the rows report. Ratios, all against the 1-worker pool of t
 * Ray overhead per task = 2 / rate(Ray) - 2 / rate(pool 2), per task on a worker, and as a
   fraction of the pool's per-task time (target <= 10 %);
 * ``--target N``: N missions through the default 2-worker pool, wall time incl. start-up
-  (target: 1,000 missions <= 90 s).
+  (target: 1,000 missions <= 90 s);
+* CPU efficiency = CPU per mission on 1 worker / on 2 workers: the part of the scaling that a
+  loaded machine cannot hide (wall-clock scaling also needs two free cores).
 
 The machine is shared: the load average (``os.getloadavg``) before and after each measurement
 is printed, and the scaling numbers mean little when the load exceeds the core count.
@@ -122,6 +124,13 @@ def main() -> None:
     console.print(table)
     eff = res[1]["rate"] / (2 * base) if base else float("nan")
     console.print(f"scaling efficiency 1 -> 2 workers: {100 * eff:.0f} % (target >= 85 %)")
+    # Load-independent part of the scaling: does a mission cost more CPU with two workers (cache,
+    # memory bandwidth, lock contention)? 100 % = parallelism limited only by free cores.
+    console.print(
+        f"CPU per mission, 1 worker / 2 workers: {res[0]['cpu_ms']:.0f} / "
+        f"{res[1]['cpu_ms']:.0f} ms = {100 * res[0]['cpu_ms'] / res[1]['cpu_ms']:.0f} % "
+        "CPU efficiency"
+    )
     if len(res) > 2 and res[2]["rate"] > 0:
         per_pool = 2.0 / res[1]["rate"]
         over = 2.0 / res[2]["rate"] - per_pool

@@ -219,3 +219,31 @@ def test_dqn_and_given_waypoints_missions() -> None:
     assert wps["planner_used"] == "waypoints" and wps["n_waypoints"] == 3
     assert (wps["start_n_m"], wps["goal_n_m"]) == (m.start_ned_m[0], m.goal_ned_m[0])
     assert wps["min_clearance_m"] is not None and wps["tracking_rms_m"] > 0
+
+
+@pytest.mark.system
+def test_ctrl_c_keeps_rows_and_says_how_to_resume(
+    small_campaign_file: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    cmd = [str(UAVMISSION), "campaign", "run", str(small_campaign_file), "--out", str(out),
+           "--workers", "1", "--chunk", "1", "--quiet"]
+    proc = subprocess.Popen(cmd, env=dict(os.environ, OMP_NUM_THREADS="1"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while _rows_written(out) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert proc.poll() is None
+        os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130
+    assert err.strip().splitlines() == [
+        f"interrupted: every finished mission is kept in {out}; run the same command again to "
+        "resume"
+    ]
+    assert 2 <= load_results(out).num_rows < 24
