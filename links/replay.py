@@ -40,9 +40,11 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 from numpy.typing import NDArray
 
+from links import dense
 from links.errors import AddressError, LogFormatError
 from links.messages import FlightMode
 from links.tlog import read_tlog
+from links.url import parse_destination
 
 __all__ = [
     "LogMessage",
@@ -51,7 +53,6 @@ __all__ = [
     "Summary",
     "align_to_plan",
     "open_log",
-    "parse_udp_target",
     "planned_path_from_plan_json",
     "planned_trajectory_from_plan_json",
     "restream",
@@ -517,9 +518,9 @@ def planned_trajectory_from_plan_json(
     t = traj.get("t") if isinstance(traj, dict) else None
     if not pts:
         pts, t = doc.get("waypoints"), None
-    try:
-        a = np.asarray(pts, dtype=np.float64)
-        ta = None if t is None else np.asarray(t, dtype=np.float64)
+    try:  # JSON lists (plan.json v1) or encoded arrays (v2, links.dense)
+        a = dense.as_array(pts)
+        ta = None if t is None else dense.as_array(t)
     except (TypeError, ValueError):
         return None
     if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] == 0:
@@ -884,22 +885,6 @@ def write_plots(
 # --- re-streaming ------------------------------------------------------------------------------
 
 
-def parse_udp_target(address: str) -> tuple[str, int]:
-    """``HOST:PORT``, ``udp:HOST:PORT``, ``udp://HOST:PORT`` or ``udpout://HOST:PORT``."""
-    a = address.strip()
-    for prefix in ("udpout://", "udp://", "udpout:", "udp:"):
-        if a.startswith(prefix):
-            a = a[len(prefix) :]
-            break
-    host, sep, port_s = a.rpartition(":")
-    if not sep or not port_s.isdigit() or not (0 < int(port_s) < 65536):
-        raise AddressError(
-            f"bad UDP address {address!r}: use HOST:PORT, e.g. 127.0.0.1:14550 "
-            "(QGroundControl listens there)"
-        )
-    return host or "127.0.0.1", int(port_s)
-
-
 @dataclass(frozen=True, slots=True)
 class RestreamStats:
     """What a re-stream sent: frames, bytes, the log time span covered and the wall time."""
@@ -938,7 +923,7 @@ def restream(
     """
     if speed is not None and not (speed > 0 and math.isfinite(speed)):
         raise AddressError(f"--speed must be a positive number or 'max', got {speed}")
-    host, port = parse_udp_target(address)
+    host, port = parse_destination(address)
     frames = mavlink_frames(log, start_s, end_s)
     if not frames:
         raise LogFormatError(

@@ -11,7 +11,8 @@
   vehicle K times faster than real time (the setpoints follow its clock).
 * ``--udp ADDR`` flies an existing vehicle: ``127.0.0.1:14540`` / ``udpin://HOST:PORT`` (listen
   there, PX4 SITL convention: the vehicle speaks first) or ``udpout://HOST:PORT`` (send first).
-* ``--serial DEV --baud N`` is the same session over a serial radio (pymavlink's serial port).
+* ``--serial DEV --baud N`` (or ``--serial serial:///dev/ttyUSB0:57600``) is the same session over
+  a serial radio (pyserial, framed by pymavlink).
 
 The log defaults to ``runs/flight-<UTC timestamp>.mcap``; the built-in vehicle writes its own
 ground-truth log beside it (``...-vehicle.mcap``) when it supports ``--log``.
@@ -21,7 +22,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-import re
 import signal
 import subprocess
 import sys
@@ -30,6 +30,7 @@ from typing import Annotated, Any
 
 import typer
 
+from links.url import looks_like_url
 from mission.errors import FlightError, InputError
 
 __all__ = ["default_plan", "register"]
@@ -75,7 +76,7 @@ def default_plan(out_path: Path) -> tuple[Path, str]:
 
 def _load_plan(path: Path) -> Any:
     from mission.files.planjson import read_plan
-    from mission.fly import FlightPlan
+    from mission.ground import FlightPlan
 
     doc = read_plan(path)
     return FlightPlan(
@@ -251,8 +252,9 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fly a plan over MAVLink (offboard setpoints or a mission), logging to MCAP."""
         from links.codec import load_signing_key
-        from links.transport import UdpEndpoint
-        from mission.fly import FlightOptions, fly
+        from links.transport import UdpEndpoint, open_endpoint
+        from links.url import parse_url
+        from mission.ground import FlightOptions, fly
 
         if mode not in ("offboard", "mission"):
             raise InputError(f"--mode must be offboard or mission, got {mode!r}")
@@ -319,8 +321,11 @@ def register(app: typer.Typer) -> None:
             _note(f"started the built-in vehicle (pid {vehicle.proc.pid}, speed {speed:g})")
         else:
             assert addr is not None
-            url = addr if "://" in addr else f"udpin://{addr}"
-            endpoint = UdpEndpoint.open(url)
+            parsed = parse_url(addr, bare="udpin")
+            if parsed.is_serial:
+                raise InputError(f"{addr} is a serial port: fly over it with --serial DEVICE")
+            url = str(parsed)
+            endpoint = open_endpoint(url)
             desc = url
         _note(f"flying {plan} ({mode}) via {url}; log {log_path}")
         try:
@@ -349,15 +354,12 @@ def register(app: typer.Typer) -> None:
         del summary
 
 
-_ADDRESS = re.compile(r"^(udpin://|udpout://|udp://)?[\w.\-]+:\w+$")
-
-
 def _split_targets(targets: list[str]) -> tuple[Path | None, str | None]:
     """The positional words: at most one plan file and one vehicle address, in any order."""
     plan: Path | None = None
     addr: str | None = None
     for word in targets:
-        if "://" in word or (_ADDRESS.match(word) and not word.endswith(".json")):
+        if looks_like_url(word):
             if addr is not None:
                 raise InputError(f"two vehicle addresses given ({addr}, {word}); give one")
             addr = word
@@ -422,9 +424,15 @@ def _fly_serial(
     dev: str, baud: int, plan: Any, log_path: Path, opts: Any, summary_json: Path | None = None
 ) -> None:
     """The same session over a serial port (a telemetry radio or a USB link)."""
-    from mission.fly import SerialEndpoint, fly
+    from links.transport import open_endpoint
+    from links.url import parse_url
+    from mission.ground import fly
 
-    endpoint = SerialEndpoint(dev, baud)
+    url = parse_url(dev if dev.startswith("serial://") else f"serial://{dev}:{baud}")
+    if not url.is_serial:
+        raise InputError(f"--serial {dev}: expected a device such as /dev/ttyUSB0")
+    dev, baud = url.device, url.baud
+    endpoint = open_endpoint(str(url))
     _note(f"flying over serial {dev} at {baud} baud; log {log_path}")
     fly(
         f"serial:{dev}",
