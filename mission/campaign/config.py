@@ -36,8 +36,6 @@ from mission.errors import InputError
 MODES = ("offline", "sitl")
 PLANNERS = ("dqn", "astar", "waypoints")
 START_GOAL_DRAWS = ("map", "random")
-#: The sitl mode (fleets of MAVLink vehicles flown by ``fly``) is specified but not built yet.
-SITL_AVAILABLE = False
 
 
 class CampaignError(InputError):
@@ -328,8 +326,6 @@ def parse_campaign(doc: dict[str, Any], base: Path = Path("."), source: str = ""
     seed = int(_number(doc["seed"], "seed", 0, 2**63 - 1, integer=True))
     reps = int(_number(doc.get("repetitions", 1), "repetitions", 1, 10_000_000, integer=True))
     modes = _strings(doc.get("mode", "offline"), "mode", MODES)
-    if "sitl" in modes and not SITL_AVAILABLE:
-        raise _fail("mode", '"sitl" is not implemented yet; use "offline" (see docs/campaigns.md)')
     rate = _number(doc.get("rate_hz", 500.0), "rate_hz", 50.0, 5000.0)
 
     maps_doc = doc.get("maps", [{"scenario": "indoor"}])

@@ -215,8 +215,6 @@ def run_mission(campaign: Campaign, index: int, node_id: str | None = None) -> d
         campaign.seed, index
     ).spawn(5)
     try:
-        if cond.mode != "offline":
-            raise MissionError(f"mode {cond.mode!r} is not available in this build (offline only)")
         _offline(campaign, cond, row, ss_map, ss_sg, ss_wind, ss_vehicle, ss_noise)
     except (MissionError, SimError) as err:  # one failed row, not a dead campaign
         row["success"] = False
@@ -299,6 +297,13 @@ def _offline(
     row["generate_time_s"] = float(result.compute_time_s)
     traj = result.trajectory
     row["planned_peak_thrust_n"] = float(np.max(traj.thrust_newton))
+    if cond.mode == "sitl":
+        from mission.campaign.sitl import fly_sitl
+
+        t1 = time.perf_counter()
+        fly_sitl(campaign, cond, row, spec, traj, goal, wind, vehicle_seed)
+        row["simulate_time_s"] = time.perf_counter() - t1
+        return
 
     t1 = time.perf_counter()
     dist = Disturbances(
@@ -341,13 +346,24 @@ def _offline(
     row["impulse_n_s"] = float(np.sum(res.thrust_newton * dt))
     row["flight_time_s"] = float(res.t_s[-1] - tk[0])
 
+    judge(campaign, row, spec, flown)
+
+
+def judge(
+    campaign: Campaign,
+    row: dict[str, Any],
+    spec: Any,
+    flown: np.ndarray,
+    extra_events: tuple[str, ...] = (),
+) -> None:
+    """Clearance of the flown path, the monitors (failsafe events) and the outcome of a row."""
     clr = path_clearance(spec, flown)
     row["min_clearance_m"] = clr.body_m
     row["min_obstacle_distance_m"] = clr.obstacle_m if math.isfinite(clr.obstacle_m) else None
     row["min_wall_distance_m"] = clr.wall_m
     row["nearest_geometry"] = clr.nearest
 
-    events = []
+    events = list(extra_events)
     if clr.wall_m < 0.0:
         events.append("geofence")
     if clr.body_m < 0.0:

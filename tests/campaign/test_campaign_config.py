@@ -48,7 +48,7 @@ BAD = [
     ({"seed": -1}, "seed"),
     ({"seed": 1, "repetitions": 0}, "repetitions"),
     ({"seed": 1, "mode": "hardware"}, "mode"),
-    ({"seed": 1, "mode": ["offline", "sitl"]}, "mode"),  # not built yet: refused, not faked
+    ({"seed": 1, "sitl": {"loss": 0.9}}, "sitl.loss"),
     ({"seed": 1, "maps": [{"scenario": "mars"}]}, "maps[0].scenario"),
     ({"seed": 1, "maps": [{"scenario": "indoor", "file": "x.json"}]}, "maps[0]"),
     ({"seed": 1, "maps": [{"file": "no/such/map.json"}]}, "maps[0].file"),

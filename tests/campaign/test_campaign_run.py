@@ -247,3 +247,30 @@ def test_ctrl_c_keeps_rows_and_says_how_to_resume(
         "resume"
     ]
     assert 2 <= load_results(out).num_rows < 24
+
+
+@pytest.mark.system
+def test_sitl_missions_fly_concurrently_through_a_lossy_link(tmp_path: Path) -> None:
+    from mission.campaign import parse_campaign
+
+    c = parse_campaign(
+        {
+            "seed": 5,
+            "repetitions": 2,
+            "mode": "sitl",
+            "planner": {"kind": "astar"},
+            "wind": {"speed_m_s": 1.0},
+            "sitl": {"speed_factor": 4.0, "loss": 0.05},
+        }
+    )
+    # Two workers: two built-in vehicles on their own loopback ports at the same time.
+    run_campaign(c, tmp_path, executor="pool", workers=2, progress=False)
+    rows = load_results(tmp_path).to_pylist()
+    assert [r["index"] for r in rows] == [0, 1]
+    assert len({r["worker"] for r in rows}) == 2
+    for r in rows:
+        assert r["mode"] == "sitl"
+        assert r["success"], r["failure_reason"]
+        assert 0.0 < r["tracking_rms_m"] <= r["tracking_max_m"] < 0.5
+        assert r["min_clearance_m"] >= 0.0 and r["final_error_m"] < 0.25
+        assert r["flight_time_s"] > 5.0 and r["peak_thrust_n"] > 9.81 * 2.0
