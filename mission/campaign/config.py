@@ -405,6 +405,16 @@ def parse_campaign(doc: dict[str, Any], base: Path = Path("."), source: str = ""
     vel_noise = _numbers(se.get("velocity_noise_std_m_s", 0.0), "sensors.velocity_noise_std_m_s",
                          0.0, 5.0)
 
+    if "sitl" in modes:
+        noise = (("position_noise_std_m", pos_noise), ("velocity_noise_std_m_s", vel_noise))
+        for key, vals in noise:
+            if any(v > 0 for v in vals):
+                raise _fail(
+                    f"sensors.{key}",
+                    "estimator noise is offline-only (the sitl vehicle reports its own state); "
+                    "set it to 0 or run the noisy conditions in an offline campaign",
+                )
+
     su = _table(doc, "success", {"max_tracking_error_m", "min_clearance_m", "max_final_error_m"})
     success = Success(
         _number(su.get("max_tracking_error_m", 0.5), "success.max_tracking_error_m", 0.0, 100.0),

@@ -49,6 +49,10 @@ BAD = [
     ({"seed": 1, "repetitions": 0}, "repetitions"),
     ({"seed": 1, "mode": "hardware"}, "mode"),
     ({"seed": 1, "sitl": {"loss": 0.9}}, "sitl.loss"),
+    (
+        {"seed": 1, "mode": "sitl", "sensors": {"position_noise_std_m": 0.01}},
+        "sensors.position_noise_std_m",
+    ),
     ({"seed": 1, "maps": [{"scenario": "mars"}]}, "maps[0].scenario"),
     ({"seed": 1, "maps": [{"scenario": "indoor", "file": "x.json"}]}, "maps[0]"),
     ({"seed": 1, "maps": [{"file": "no/such/map.json"}]}, "maps[0].file"),
