@@ -260,7 +260,9 @@ def test_sitl_missions_fly_concurrently_through_a_lossy_link(tmp_path: Path) -> 
             "mode": "sitl",
             "planner": {"kind": "astar"},
             "wind": {"speed_m_s": 1.0},
-            "sitl": {"speed_factor": 4.0, "loss": 0.05},
+            # Speed 2, not 4: the vehicle's offboard-loss failsafe counts vehicle time, and on a
+            # loaded machine a 4x vehicle met a stalled ground station inside it.
+            "sitl": {"speed_factor": 2.0, "loss": 0.05},
         }
     )
     # Two workers: two built-in vehicles on their own loopback ports at the same time.
