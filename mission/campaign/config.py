@@ -369,7 +369,14 @@ def parse_campaign(doc: dict[str, Any], base: Path = Path("."), source: str = ""
     objectives: tuple[str | None, ...] = (None,)
     if "objective" in tr:
         objectives = _strings(tr["objective"], "trajectory.objective")
-        _check_objective_supported()
+        allowed = _check_objective_supported()
+        for j, o in enumerate(objectives):
+            if allowed and o not in allowed:
+                raise _fail(
+                    f"trajectory.objective[{j}]" if isinstance(tr["objective"], list)
+                    else "trajectory.objective",
+                    f"{o!r} is not one of {list(allowed)}",
+                )
 
     ve = _table(doc, "vehicle", {"airframe"})
     airframes = _strings(ve.get("airframe", "x500"), "vehicle.airframe")
@@ -454,17 +461,21 @@ def parse_campaign(doc: dict[str, Any], base: Path = Path("."), source: str = ""
     )
 
 
-def _check_objective_supported() -> None:
-    """``trajectory.objective`` passes through to the generator only if it takes one."""
+def _check_objective_supported() -> tuple[str, ...]:
+    """``trajectory.objective`` passes through to the generator only if it takes one; returns
+    the values it accepts (empty: not declared as a ``Literal``, anything goes)."""
     import dataclasses
     import inspect
+    import typing
 
     from mission.traj import TrajConfig, generate
 
-    if "objective" in inspect.signature(generate).parameters:
-        return
-    if "objective" in {f.name for f in dataclasses.fields(TrajConfig)}:
-        return
+    fields = {f.name for f in dataclasses.fields(TrajConfig)}
+    if "objective" in inspect.signature(generate).parameters or "objective" in fields:
+        import mission.traj.config as traj_config
+
+        literal = getattr(traj_config, "Objective", None)
+        return tuple(str(v) for v in typing.get_args(literal)) if literal is not None else ()
     raise _fail(
         "trajectory.objective",
         "this version of mission.traj.generate has no 'objective' (remove the key)",

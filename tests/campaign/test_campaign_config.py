@@ -118,9 +118,11 @@ def test_objective_passes_through_only_if_the_generator_has_one() -> None:
     supported = "objective" in inspect.signature(generate).parameters or "objective" in {
         f.name for f in dataclasses.fields(TrajConfig)
     }
-    doc = {"seed": 1, "trajectory": {"objective": ["a", "b"]}}
+    doc = {"seed": 1, "trajectory": {"objective": ["peak", "snap"]}}
     if supported:
-        assert [c.objective for c in parse_campaign(doc).conditions] == ["a", "b"]
+        assert [c.objective for c in parse_campaign(doc).conditions] == ["peak", "snap"]
+        with pytest.raises(CampaignError, match=r"'trajectory\.objective\[1\]'"):
+            parse_campaign({"seed": 1, "trajectory": {"objective": ["peak", "fastest"]}})
     else:
         with pytest.raises(CampaignError, match=r"'trajectory\.objective'"):
             parse_campaign(doc)
