@@ -15,6 +15,7 @@ executor ran them, on how many workers, in what order, changes nothing but the t
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import threading
@@ -66,9 +67,20 @@ def _watch_campaign(pid: int) -> None:
             os._exit(0)
 
 
+def _own_session() -> None:
+    with contextlib.suppress(OSError):  # already a session/group leader: keep the session
+        os.setsid()
+
+
 def _pool_init(campaign: Campaign, campaign_pid: int) -> None:
     global _WORKER_CAMPAIGN
     _WORKER_CAMPAIGN = campaign
+    # A session of its own per worker. With the kernel's autogroup scheduler (on by default,
+    # /proc/sys/kernel/sched_autogroup_enabled) CPU is shared fairly between *sessions*: workers
+    # left in the campaign's session split that one session's share, so on a loaded machine 2
+    # workers got no more CPU than 1 (measured: 1 -> 2 workers 44-53 % efficient; 68-96 % with
+    # this). Leaving the session loses nothing: SIGINT is ignored here anyway and the watchdog ends the worker with the campaign.
+    _own_session()
     threading.Thread(target=_watch_campaign, args=(campaign_pid,), daemon=True).start()
     warm_worker(campaign)
 
@@ -139,6 +151,9 @@ def _ray_task_body(campaign: Campaign, indices: list[int]) -> list[dict[str, Any
 
     global _WORKER_CAMPAIGN
     if _WORKER_CAMPAIGN is None:  # first task in this Ray worker process
+        # A local Ray's workers live in the driver's session too (checked: same autogroup), so
+        # they would share one CPU share like the pool's did; see ``_pool_init``.
+        _own_session()
         warm_worker(campaign)
         _WORKER_CAMPAIGN = campaign
     node = ray.get_runtime_context().get_node_id()
