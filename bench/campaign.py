@@ -1,31 +1,36 @@
 """Benchmark: offline campaign throughput on 1 and 2 local workers and on local Ray (same run).
 
-Run: ``.venv/bin/python bench/campaign.py [--missions 300] [--target 1000] [--smoke]``
+Run: ``.venv/bin/python bench/campaign.py [--missions 100] [--rounds 3] [--target 1000] [--smoke]``
 
 The missions are the shipped example campaign's (``mission/data/campaigns/indoor_wind.toml``:
 the indoor room, random start/goal, A* and DQN, wind 0-6 m/s, gusts, estimator noise), the
-"default mission size". Each executor runs the same mission indices, one mission per task
-(``chunk = 1``), into no store (the executors alone). Reported per executor: wall time including
-start-up, start-up (to the first row), steady throughput (first to last row), and the
-per-mission CPU time the rows report. Ratios, all against the 1-worker pool of the same run:
+"default mission size", one mission per task (``chunk = 1``), into no store (the executors
+alone). The machine is shared, so the three executors are measured **interleaved**, ``--rounds``
+times (the order rotates each round), and every figure is given as the median and the spread
+(min-max) over the rounds. Per measurement: start-up (to the first row) and the steady rate
+(first to last row, start-up excluded). Figures, each computed within one round:
 
-* scaling efficiency 1 -> 2 workers = rate(2) / (2 rate(1)), steady rates (target >= 85 %);
-* Ray overhead per task = 2 / rate(Ray) - 2 / rate(pool 2), per task on a worker, and as a
-  fraction of the pool's per-task time (target <= 10 %);
-* ``--target N``: N missions through the default 2-worker pool, wall time incl. start-up
-  (target: 1,000 missions <= 90 s);
-* CPU efficiency = CPU per mission on 1 worker / on 2 workers: the part of the scaling that a
-  loaded machine cannot hide (wall-clock scaling also needs two free cores).
+* scaling efficiency 1 -> 2 workers = rate(pool 2) / (2 rate(pool 1)) (target >= 85 %);
+* Ray overhead per task = (steady wall of Ray - steady wall of pool) / missions at 2 workers
+  each, and as a fraction of the pool's wall per mission (target <= 10 %). Ray is started once
+  (``ray.init``, shown separately) and kept for every round; its first round also pays the
+  workers' warm-up, which falls in that round's start-up, not in the steady rate;
+* ``--target N``: a real ``run_campaign`` of N missions (journal + Parquet store) on the default
+  2-worker pool, wall time incl. start-up (target: 1,000 missions <= 90 s), with the campaign
+  process's own CPU time (its per-row work: journal, Parquet, dispatch).
 
-The machine is shared: the load average (``os.getloadavg``) before and after each measurement
-is printed, and the scaling numbers mean little when the load exceeds the core count.
+The load average (``os.getloadavg``, 1 min) is printed with each measurement: on 2 cores shared
+with other work, two workers can only scale when the machine gives them two cores.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
+import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -38,42 +43,46 @@ from rich.console import Console
 from rich.table import Table
 
 from mission.campaign import executors as ex
-from mission.campaign import load_campaign
+from mission.campaign import load_campaign, run_campaign
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "mission/data/campaigns/indoor_wind.toml"
 
 
-def _measure(name: str, batches: Any) -> dict[str, Any]:
+def _measure(batches: Any) -> dict[str, Any]:
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     arrivals: list[float] = []
-    wall: list[float] = []
-    cpu: list[float] = []
+    cpu = 0.0
     for rows in batches:
         now = time.perf_counter()
         for r in rows:
             arrivals.append(now)
-            wall.append(r["mission_time_s"])
-            cpu.append(r["mission_cpu_s"])
-    t1 = time.perf_counter()
+            cpu += r["mission_cpu_s"]
     n = len(arrivals)
-    steady = (n - 1) / (arrivals[-1] - arrivals[0]) if n > 1 and arrivals[-1] > arrivals[0] else 0
+    steady_s = arrivals[-1] - arrivals[0] if n > 1 else float("nan")
     return {
-        "name": name,
         "n": n,
-        "wall_s": t1 - t0,
+        "wall_s": time.perf_counter() - t0,
         "startup_s": arrivals[0] - t0 if arrivals else float("nan"),
-        "rate": steady,
-        "mission_ms": 1e3 * sum(wall) / max(n, 1),
-        "cpu_ms": 1e3 * sum(cpu) / max(n, 1),
+        "steady_s": steady_s,
+        "rate": (n - 1) / steady_s if n > 1 and steady_s > 0 else float("nan"),
+        "cpu_ms": 1e3 * cpu / max(n, 1),
         "load": (load0, os.getloadavg()[0]),
     }
+
+
+def _spread(values: list[float], fmt: str) -> str:
+    if len(values) == 1:
+        return format(values[0], fmt)
+    med = statistics.median(values)
+    return f"{format(med, fmt)} ({format(min(values), fmt)}-{format(max(values), fmt)})"
 
 
 def main() -> None:
     """Run the benchmark and print its table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--missions", type=int, default=300, help="missions per executor")
+    ap.add_argument("--missions", type=int, default=100, help="missions per measurement")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved repetitions")
     ap.add_argument("--target", type=int, default=1000, help="missions of the 90 s target run")
     ap.add_argument("--no-ray", action="store_true", help="skip the local Ray executor")
     ap.add_argument(
@@ -82,74 +91,100 @@ def main() -> None:
     args = ap.parse_args()
     campaign = load_campaign(EXAMPLE)
     if args.smoke:
-        import dataclasses
-
-        args.missions, args.target, args.no_ray = 4, 0, True
+        args.missions, args.target, args.no_ray, args.rounds = 4, 0, True, 1
         campaign = dataclasses.replace(campaign, planners=("astar",))  # no torch start-up
-    n = min(args.missions, campaign.n_missions)
-    if n < args.missions or args.target > campaign.n_missions:
-        import dataclasses
-
-        reps = -(-max(args.missions, args.target) // len(campaign.conditions))
+    need = max(args.missions, args.target)
+    if need > campaign.n_missions:
+        reps = -(-need // len(campaign.conditions))
         campaign = dataclasses.replace(campaign, repetitions=reps)
-        n = args.missions
+    n = args.missions
     indices = list(range(n))
-    console = Console(width=130)
+    console = Console(width=140)
     console.print(
-        f"{n} missions of {EXAMPLE.name} per executor, {os.cpu_count()} cores, "
-        f"load average {os.getloadavg()[0]:.2f} at start"
+        f"{n} missions of {EXAMPLE.name} per measurement, {args.rounds} interleaved rounds, "
+        f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start"
     )
-    res = [
-        _measure("pool, 1 worker", ex.run_pool(campaign, indices, workers=1, chunk=1)),
-        _measure("pool, 2 workers", ex.run_pool(campaign, indices, workers=2, chunk=1)),
-    ]
-    if not args.no_ray and ex.ray_available():
-        res.append(_measure("local Ray, 2 CPUs", ex.run_ray(campaign, indices, workers=2, chunk=1)))
-    target = None
-    if args.target:
-        idx = list(range(args.target))
-        target = _measure(f"target: pool, 2 workers, {args.target}", ex.run_pool(campaign, idx, 2))
+    use_ray = not args.no_ray and ex.ray_available()
+    ray_init_s = float("nan")
+    if use_ray:
+        import ray
 
-    table = Table(title="offline campaign throughput (steady = first to last row)")
-    for col in ("executor", "missions", "wall [s]", "start-up [s]", "steady [missions/s]",
-                "per mission: wall / CPU [ms]", "load avg before/after", "vs pool 1"):
+        t0 = time.perf_counter()
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+                 configure_logging=False, object_store_memory=100 * 1024 * 1024)
+        ray_init_s = time.perf_counter() - t0
+    runs: dict[str, Any] = {
+        "pool, 1 worker": lambda: ex.run_pool(campaign, indices, workers=1, chunk=1),
+        "pool, 2 workers": lambda: ex.run_pool(campaign, indices, workers=2, chunk=1),
+    }
+    if use_ray:
+        runs["local Ray, 2 CPUs"] = lambda: ex.run_ray(campaign, indices, workers=2, chunk=1)
+    names = list(runs)
+    res: dict[str, list[dict[str, Any]]] = {k: [] for k in names}
+    try:
+        for rnd in range(args.rounds):
+            order = names[rnd % len(names):] + names[: rnd % len(names)]
+            for name in order:
+                m = _measure(runs[name]())
+                res[name].append(m)
+                console.print(
+                    f"  round {rnd + 1} {name}: {m['rate']:.2f} missions/s steady, start-up "
+                    f"{m['startup_s']:.1f} s, CPU {m['cpu_ms']:.0f} ms/mission, load "
+                    f"{m['load'][0]:.1f} -> {m['load'][1]:.1f}"
+                )
+    finally:
+        if use_ray:
+            ray.shutdown()
+
+    table = Table(title=f"offline campaign throughput, median (min-max) over {args.rounds} rounds")
+    for col in ("executor", "missions", "start-up [s]", "steady [missions/s]",
+                "wall per mission [ms]", "CPU per mission [ms]", "load avg"):
         table.add_column(col, justify="left" if col == "executor" else "right")
-    base = res[0]["rate"]
-    for r in [*res, *([target] if target else [])]:
+    for name in names:
+        ms = res[name]
         table.add_row(
-            r["name"], str(r["n"]), f"{r['wall_s']:.1f}", f"{r['startup_s']:.1f}",
-            f"{r['rate']:.2f}", f"{r['mission_ms']:.0f} / {r['cpu_ms']:.0f}",
-            f"{r['load'][0]:.1f} / {r['load'][1]:.1f}", f"x{r['rate'] / base:.2f}" if base else "-",
+            name, str(n), _spread([m["startup_s"] for m in ms], ".1f"),
+            _spread([m["rate"] for m in ms], ".2f"),
+            _spread([1e3 / m["rate"] for m in ms], ".0f"),
+            _spread([m["cpu_ms"] for m in ms], ".0f"),
+            _spread([x for m in ms for x in m["load"]], ".1f"),
         )
     console.print(table)
-    eff = res[1]["rate"] / (2 * base) if base else float("nan")
-    console.print(f"scaling efficiency 1 -> 2 workers: {100 * eff:.0f} % (target >= 85 %)")
-    # Load-independent part of the scaling: does a mission cost more CPU with two workers (cache,
-    # memory bandwidth, lock contention)? 100 % = parallelism limited only by free cores.
+    p1, p2 = res["pool, 1 worker"], res["pool, 2 workers"]
+    eff = [b["rate"] / (2 * a["rate"]) for a, b in zip(p1, p2, strict=True)]
+    ok = "met" if statistics.median(eff) >= 0.85 else "not met"
+    if n < 20:  # rows arrive in pairs from two workers: a handful of missions judges nothing
+        ok = "too few missions to judge"
     console.print(
-        f"CPU per mission, 1 worker / 2 workers: {res[0]['cpu_ms']:.0f} / "
-        f"{res[1]['cpu_ms']:.0f} ms = {100 * res[0]['cpu_ms'] / res[1]['cpu_ms']:.0f} % "
-        "CPU efficiency"
+        f"scaling efficiency 1 -> 2 workers: {_spread([100 * e for e in eff], '.0f')} % "
+        f"(target >= 85 %: {ok} on the median)"
     )
-    if len(res) > 2 and res[2]["rate"] > 0:
-        per_pool = 2.0 / res[1]["rate"]
-        over = 2.0 / res[2]["rate"] - per_pool
+    if use_ray:
+        rr = res["local Ray, 2 CPUs"]
+        over = [(r["steady_s"] - p["steady_s"]) / (n - 1) for r, p in zip(rr, p2, strict=True)]
+        frac = [o * p["rate"] for o, p in zip(over, p2, strict=True)]
+        ok = "met" if statistics.median(frac) <= 0.10 else "not met"
         console.print(
-            f"Ray overhead per task: {1e3 * over:+.1f} ms = {100 * over / per_pool:+.1f} % of the "
-            f"pool's {1e3 * per_pool:.0f} ms per task (target <= 10 %)"
+            f"Ray overhead per task vs pool, 2 workers, start-up excluded: "
+            f"{_spread([1e3 * o for o in over], '+.1f')} ms = "
+            f"{_spread([100 * f for f in frac], '+.1f')} % of the pool's wall per mission "
+            f"(target <= 10 %: {ok} on the median); ray.init {ray_init_s:.1f} s and Ray start-up "
+            f"to first row {_spread([r['startup_s'] for r in rr], '.1f')} s, shown apart"
         )
-    cpu = res[1]["cpu_ms"] / 1e3
-    if n >= 50:  # a handful of missions says nothing about the steady CPU time
+    if args.target:
+        load0 = os.getloadavg()[0]
+        big = dataclasses.replace(campaign, repetitions=-(-args.target // len(campaign.conditions)))
+        with tempfile.TemporaryDirectory() as tmp:
+            c0 = time.process_time()
+            s = run_campaign(big, Path(tmp) / "out", executor="pool", workers=2,
+                             progress=False, limit=args.target)
+            parent_cpu = time.process_time() - c0
+        verdict = "met" if s.elapsed_s <= 90 else "missed"
         console.print(
-            f"CPU per mission {1e3 * cpu:.0f} ms: an idle 2-core machine would run 1,000 missions "
-            f"in ~{1000 * cpu / 2:.0f} s plus start-up (projection from CPU time, not measured)"
-        )
-    if target is not None:
-        verdict = "met" if target["wall_s"] <= 90 else "missed"
-        console.print(
-            f"{args.target} missions on the 2-worker pool: {target['wall_s']:.1f} s incl. start-up "
-            f"(target <= 90 s: {verdict}; load average {target['load'][0]:.1f} -> "
-            f"{target['load'][1]:.1f} on {os.cpu_count()} cores)"
+            f"{s.ran} missions, run_campaign on the 2-worker pool into a store: "
+            f"{s.elapsed_s:.1f} s incl. start-up (target <= 90 s: {verdict}); campaign process "
+            f"CPU {parent_cpu:.1f} s; load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on "
+            f"{os.cpu_count()} cores"
         )
 
 

@@ -79,7 +79,8 @@ def _pool_init(campaign: Campaign, campaign_pid: int) -> None:
     # /proc/sys/kernel/sched_autogroup_enabled) CPU is shared fairly between *sessions*: workers
     # left in the campaign's session split that one session's share, so on a loaded machine 2
     # workers got no more CPU than 1 (measured: 1 -> 2 workers 44-53 % efficient; 68-96 % with
-    # this). Leaving the session loses nothing: SIGINT is ignored here anyway and the watchdog ends the worker with the campaign.
+    # this). Leaving the session loses nothing: SIGINT is ignored here anyway, and the watchdog
+    # still ends the worker with the campaign.
     _own_session()
     threading.Thread(target=_watch_campaign, args=(campaign_pid,), daemon=True).start()
     warm_worker(campaign)

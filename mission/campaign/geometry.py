@@ -63,8 +63,15 @@ def _obstacle_fn(ob: Box | Cylinder):  # type: ignore[no-untyped-def]
     return lambda pts: cylinder_signed_distance(pts, c, ob.radius_m, ob.d_min_m, ob.d_max_m)
 
 
-def polyline_min_distance(fn, path: FloatArray, tol_m: float = 1e-9) -> tuple[float, int]:  # type: ignore[no-untyped-def]
-    """Minimum of a convex 1-Lipschitz ``fn`` over a polyline (K, 3) -> (value, nearest vertex)."""
+def polyline_min_distance(  # type: ignore[no-untyped-def]
+    fn, path: FloatArray, tol_m: float = 1e-9, cutoff: float = math.inf
+) -> tuple[float, int]:
+    """Minimum of a convex 1-Lipschitz ``fn`` over a polyline (K, 3) -> (value, nearest vertex).
+
+    Only a minimum below ``cutoff`` is searched for exactly: segments that cannot go below
+    ``min(cutoff, best vertex)`` are skipped, so a value >= ``cutoff`` comes back as the best
+    vertex (an upper bound). ``path_clearance`` passes the nearest obstacle found so far.
+    """
     d = fn(path)
     k = int(np.argmin(d))
     best = float(d[k])
@@ -74,7 +81,7 @@ def polyline_min_distance(fn, path: FloatArray, tol_m: float = 1e-9) -> tuple[fl
     seg_len = np.linalg.norm(b - a, axis=1)
     # f >= d_a - t L and f >= d_b - (1 - t) L on the segment: both lines meet at this value.
     bound = 0.5 * (d[:-1] + d[1:] - seg_len)
-    cand = np.flatnonzero(bound < best - tol_m)
+    cand = np.flatnonzero(bound < min(best, cutoff) - tol_m)
     if cand.size == 0:
         return best, k
     a, b = a[cand], b[cand]
@@ -133,7 +140,8 @@ def path_clearance(spec: MapSpec, path_ned_m: FloatArray) -> Clearance:
     wall = float(wd[kw])
     obst, name, ko = math.inf, "", 0
     for i, ob in enumerate(spec.obstacles):
-        val, k = polyline_min_distance(_obstacle_fn(ob), path)
+        # Only the nearest obstacle is reported: one that cannot beat it needs no exact search.
+        val, k = polyline_min_distance(_obstacle_fn(ob), path, cutoff=obst)
         if val < obst:
             obst, name, ko = val, ob.name or f"obstacle #{i}", k
     if wall <= obst:

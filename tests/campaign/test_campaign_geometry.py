@@ -145,3 +145,40 @@ def test_path_clearance_names_the_nearest_geometry() -> None:
     assert clr.nearest == "desk"
     assert clr.obstacle_m == pytest.approx(-0.2, abs=1e-9)
     assert clr.body_m < 0
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_path_clearance_over_many_obstacles_matches_dense_sampling(seed: int) -> None:
+    """Several obstacles: later ones are searched only below the nearest so far (a cutoff), and
+    the reported minimum must still be the dense-sampled minimum over all of them."""
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for k in range(int(rng.integers(2, 7))):
+        if rng.uniform() < 0.5:
+            lo = rng.uniform([0.5, 0.5, -2.5], [6.0, 4.0, -1.0])
+            obstacles.append(Box(tuple(lo), tuple(lo + rng.uniform(0.2, 1.5, 3)), name=f"b{k}"))
+        else:
+            c = rng.uniform([1.0, 1.0], [7.0, 5.0])
+            obstacles.append(Cylinder(tuple(c), float(rng.uniform(0.1, 0.6)), -3.0, 0.0,
+                                      name=f"c{k}"))
+    spec = MapSpec((0.0, 0.0, -3.0), (8.0, 6.0, 0.0), 0.5, tuple(obstacles),
+                   vehicle_radius_m=0.25)
+    path = rng.uniform([0.2, 0.2, -2.8], [7.8, 5.8, -0.2], size=(int(rng.integers(2, 8)), 3))
+    clr = path_clearance(spec, path)
+    dense = {}
+    for ob in obstacles:
+        if isinstance(ob, Box):
+            lo, hi = np.asarray(ob.min_ned_m), np.asarray(ob.max_ned_m)
+            dense[ob.name] = _dense_min(lambda q, lo=lo, hi=hi: box_signed_distance(q, lo, hi),
+                                        path)
+        else:
+            c = np.asarray(ob.center_ne_m)
+            dense[ob.name] = _dense_min(
+                lambda q, c=c, ob=ob: cylinder_signed_distance(q, c, ob.radius_m, ob.d_min_m,
+                                                               ob.d_max_m), path)
+    best = min(dense.values())
+    seg = float(np.max(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+    assert best - seg / 20000 - 1e-9 <= clr.obstacle_m <= best + 1e-9
+    # The named obstacle (unless a wall is nearer) has (within sampling) the overall minimum.
+    assert clr.nearest == "wall" or dense[clr.nearest] <= best + seg / 20000 + 1e-9
