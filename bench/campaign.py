@@ -13,8 +13,8 @@ times (the order rotates each round), and every figure is given as the median an
 * scaling efficiency 1 -> 2 workers = rate(pool 2) / (2 rate(pool 1)) (target >= 85 %);
 * Ray overhead per task = (steady wall of Ray - steady wall of pool) / missions at 2 workers
   each, and as a fraction of the pool's wall per mission (target <= 10 %). Ray is started once
-  (``ray.init``, shown separately) and kept for every round; its first round also pays the
-  workers' warm-up, which falls in that round's start-up, not in the steady rate;
+  (``ray.init``, shown separately) and kept for every round; both workers are warmed (torch,
+  the model) by untimed missions first, shown apart too (else a warm-up falls in a steady window);
 * ``--target N``: a real ``run_campaign`` of N missions (journal + Parquet store) on the default
   2-worker pool, wall time incl. start-up (target: 1,000 missions <= 90 s), with the campaign
   process's own CPU time (its per-row work: journal, Parquet, dispatch).
@@ -105,7 +105,7 @@ def main() -> None:
         f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start"
     )
     use_ray = not args.no_ray and ex.ray_available()
-    ray_init_s = float("nan")
+    ray_init_s = ray_warm_s = float("nan")
     if use_ray:
         import ray
 
@@ -113,6 +113,16 @@ def main() -> None:
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
                  configure_logging=False, object_store_memory=100 * 1024 * 1024)
         ray_init_s = time.perf_counter() - t0
+        # Untimed warm-up until both Ray workers have run a mission (imports torch, loads the
+        # model): otherwise the second worker's warm-up lands inside round 1's steady window.
+        t0 = time.perf_counter()
+        seen: set[str] = set()
+        for _ in range(5):
+            for rows in ex.run_ray(campaign, list(range(4)), workers=2, chunk=1):
+                seen.update(r["worker"] for r in rows)
+            if len(seen) >= 2:
+                break
+        ray_warm_s = time.perf_counter() - t0
     runs: dict[str, Any] = {
         "pool, 1 worker": lambda: ex.run_pool(campaign, indices, workers=1, chunk=1),
         "pool, 2 workers": lambda: ex.run_pool(campaign, indices, workers=2, chunk=1),
@@ -168,8 +178,10 @@ def main() -> None:
             f"Ray overhead per task vs pool, 2 workers, start-up excluded: "
             f"{_spread([1e3 * o for o in over], '+.1f')} ms = "
             f"{_spread([100 * f for f in frac], '+.1f')} % of the pool's wall per mission "
-            f"(target <= 10 %: {ok} on the median); ray.init {ray_init_s:.1f} s and Ray start-up "
-            f"to first row {_spread([r['startup_s'] for r in rr], '.1f')} s, shown apart"
+            f"(target <= 10 %: {ok} on the median); Ray start-up, apart: ray.init "
+            f"{ray_init_s:.1f} s, "
+            f"warming both workers {ray_warm_s:.1f} s, then to the first row of a round "
+            f"{_spread([r['startup_s'] for r in rr], '.1f')} s"
         )
     if args.target:
         load0 = os.getloadavg()[0]
