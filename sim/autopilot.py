@@ -197,6 +197,7 @@ class Autopilot:
             "PING": self._on_ping,
             "COMMAND_LONG": self.commands.on_command_long,
             "COMMAND_INT": self.commands.on_command_int,
+            "SET_MODE": self.commands.on_set_mode,
             "PARAM_REQUEST_LIST": param_service.on_request_list,
             "PARAM_REQUEST_READ": param_service.on_request_read,
             "PARAM_SET": param_service.on_set,

@@ -46,6 +46,7 @@ class Command:
     p7: float
     frame: int
     is_int: bool
+    confirmation: int = 0
 
     @classmethod
     def from_long(cls, msg: Any) -> Command:
@@ -61,6 +62,7 @@ class Command:
             msg.param7,
             int(MavFrame.GLOBAL),
             False,
+            int(msg.confirmation),
         )
 
     @classmethod
@@ -82,6 +84,53 @@ class Command:
 
 def _finite(x: float, default: float) -> float:
     return float(x) if isinstance(x, (int, float)) and math.isfinite(x) else default
+
+
+#: PX4 custom main modes (px4_custom_mode.h) this vehicle has no flight mode for.
+_UNSUPPORTED_MAIN = {5: "ACRO", 7: "STABILIZED", 8: "RATTITUDE"}
+
+
+def px4_mode_request(base_mode: int, main: int, sub: int) -> tuple[FlightMode | None, str]:
+    """The flight mode a DO_SET_MODE(base_mode, main, sub) / SET_MODE asks for, PX4's way.
+
+    PX4 commander ``handle_command(VEHICLE_CMD_DO_SET_MODE)``: with the base mode's
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED the custom main mode decides (AUTO with sub mode 0 is
+    AUTO_MISSION, an unknown AUTO sub mode is refused); without it the base mode does:
+    AUTO_ENABLED → AUTO_MISSION, MANUAL_INPUT with GUIDED → POSCTL, with STABILIZE → STABILIZED,
+    else MANUAL. Returns ``(None, reason)`` for a
+    request this vehicle refuses (PX4 acknowledges a request it cannot map as "not changed";
+    here it is DENIED with the reason, so a ground station learns why nothing happened).
+    """
+    flags = mavlink
+    if base_mode & flags.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if main == 4 and sub == 0:
+            return FlightMode.MISSION, ""
+        if main in _UNSUPPORTED_MAIN:
+            return None, f"Mode {_UNSUPPORTED_MAIN[main]} not supported"
+        mode = FlightMode.from_main_sub(main, sub)
+        if mode is FlightMode.UNKNOWN or mode is FlightMode.READY:
+            if main == 4:
+                return None, f"Unsupported auto mode {sub}"
+            return None, f"Unsupported custom mode {main}.{sub}"
+        return mode, ""
+    if base_mode & flags.MAV_MODE_FLAG_AUTO_ENABLED:
+        return FlightMode.MISSION, ""
+    if base_mode & flags.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED:
+        if base_mode & flags.MAV_MODE_FLAG_GUIDED_ENABLED:
+            return FlightMode.POSCTL, ""
+        if base_mode & flags.MAV_MODE_FLAG_STABILIZE_ENABLED:
+            return None, "Mode STABILIZED not supported"
+        return FlightMode.MANUAL, ""
+    return None, f"Mode change denied: base mode {base_mode:#x} selects no mode"
+
+
+#: How long after a command a retransmission of it (higher confirmation) is recognised [s].
+RETRY_WINDOW_S = 5.0
+
+
+def _same(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    # NaN parameters ("use default") compare equal to NaN.
+    return all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b, strict=True))
 
 
 CommandHandler = Callable[[Command, Context, list[Any]], Result]
@@ -107,6 +156,8 @@ class CommandHandlers:
         self.streams = streams
         self.urgent = urgent
         self.counters = counters
+        #: The last command per sender: (key, confirmation, result, vehicle time), for retries.
+        self._last: dict[tuple[int, int], tuple[tuple[float, ...], int, Result, float]] = {}
         self.table: dict[int, CommandHandler] = {
             MavCmd.COMPONENT_ARM_DISARM: self.arm_disarm,
             MavCmd.DO_FLIGHTTERMINATION: self.flight_termination,
@@ -134,17 +185,36 @@ class CommandHandlers:
         self.dispatch(Command.from_int(msg), ctx)
 
     def dispatch(self, cmd: Command, ctx: Context) -> None:
-        """Run the handler of ``cmd`` and queue exactly one ACK, from compid 1, to the sender."""
+        """Run the handler of ``cmd`` and queue exactly one ACK, from compid 1, to the sender.
+
+        A retransmission (MAVLink command protocol: the same command and parameters re-sent
+        with a higher ``confirmation`` because the ACK was lost) is answered again with the
+        first answer's result and not acted on a second time; a repeat with confirmation 0 is
+        a new request (the protocol has no other way to ask twice).
+        """
         self.counters.inc("commands")
-        handler = self.table.get(cmd.command)
+        key = (float(cmd.command), cmd.p1, cmd.p2, cmd.p3, cmd.p4, cmd.p5, cmd.p6, cmd.p7)
+        prev = self._last.get(ctx.peer)
         after: list[Any] = []
-        if handler is None:
-            result = Result.UNSUPPORTED
+        if (
+            prev is not None
+            and cmd.confirmation > prev[1]
+            and _same(prev[0], key)
+            and ctx.now_s - prev[3] <= RETRY_WINDOW_S
+        ):
+            result = prev[2]
+            self.counters.inc("command_retries")
+            self._last[ctx.peer] = (prev[0], cmd.confirmation, result, prev[3])
         else:
-            try:
-                result = handler(cmd, ctx, after)
-            except (ValueError, OverflowError, ArithmeticError):
-                result = Result.DENIED
+            handler = self.table.get(cmd.command)
+            if handler is None:
+                result = Result.UNSUPPORTED
+            else:
+                try:
+                    result = handler(cmd, ctx, after)
+                except (ValueError, OverflowError, ArithmeticError):
+                    result = Result.DENIED
+            self._last[ctx.peer] = (key, cmd.confirmation, result, ctx.now_s)
         sysid, compid = ctx.peer
         ctx.reply(ctx.mav.command_ack_encode(cmd.command, int(result), 0, 0, sysid, compid))
         self.counters.inc("acks")
@@ -181,10 +251,16 @@ class CommandHandlers:
             if not 0.5 <= alt - home_amsl <= 1000.0:
                 self.core.statustext.append((Severity.WARNING, "Takeoff denied: bad altitude"))
                 return Result.DENIED
-        self.core.navigator.takeoff_target_amsl_m = float(alt) if math.isfinite(alt) else None
+        nav = self.core.navigator
+        target = float(alt) if math.isfinite(alt) else None
+        same = (
+            self.core.commander.mode is FlightMode.TAKEOFF and nav.takeoff_target_amsl_m == target
+        )
+        nav.takeoff_target_amsl_m = target
         res = self.core.commander.request_mode(FlightMode.TAKEOFF, self._cond(ctx), ctx.now_s)
-        if res is Result.ACCEPTED:
-            self.core.navigator.reset_mode_task()
+        if res is Result.ACCEPTED and not same:
+            # A repeated takeoff to the same altitude (PX4: ACCEPTED) must not restart the climb.
+            nav.reset_mode_task()
         return res
 
     def land(self, cmd: Command, ctx: Context, after: list[Any]) -> Result:
@@ -194,17 +270,31 @@ class CommandHandlers:
         return self.core.commander.request_mode(FlightMode.RTL, self._cond(ctx), ctx.now_s)
 
     def set_mode(self, cmd: Command, ctx: Context, after: list[Any]) -> Result:
-        base = int(_finite(cmd.p1, 0.0))
-        if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return Result.DENIED
-        main = int(_finite(cmd.p2, 0.0))
-        sub = int(_finite(cmd.p3, 0.0))
-        if main == 4 and sub == 0:
-            sub = 3  # PX4 maps plain AUTO to AUTO.LOITER
-        mode = FlightMode.from_main_sub(main, sub)
-        if mode is FlightMode.UNKNOWN:
+        mode, reason = px4_mode_request(
+            int(_finite(cmd.p1, 0.0)), int(_finite(cmd.p2, 0.0)), int(_finite(cmd.p3, 0.0))
+        )
+        if mode is None:
+            self.core.statustext.append((Severity.WARNING, reason))
             return Result.DENIED
         return self.core.commander.request_mode(mode, self._cond(ctx), ctx.now_s)
+
+    def on_set_mode(self, msg: Any, ctx: Context) -> None:
+        """SET_MODE (MAVProxy, older ground stations): PX4's mavlink receiver turns it into
+        DO_SET_MODE(base_mode, main, sub) and the commander answers it with a COMMAND_ACK."""
+        custom = int(msg.custom_mode)
+        cmd = Command(
+            int(MavCmd.DO_SET_MODE),
+            float(msg.base_mode),
+            float((custom >> 16) & 0xFF),
+            float((custom >> 24) & 0xFF),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            int(MavFrame.GLOBAL),
+            False,
+        )
+        self.dispatch(cmd, ctx)
 
     def reposition(self, cmd: Command, ctx: Context, after: list[Any]) -> Result:
         if self.runner.state.landed:

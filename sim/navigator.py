@@ -432,6 +432,11 @@ class Navigator:
         )
         self._mode_epoch = -1  # rebuild the HOLD task at the next update
 
+    @property
+    def task(self) -> FlightTask:
+        """The flight task the current mode runs (rebuilt on every mode entry)."""
+        return self._task
+
     def reset_mode_task(self) -> None:
         """Rebuild the current mode's task at the next update (a new takeoff target, ...)."""
         self._mode_epoch = -1
