@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from links.messages import Setpoint
 from sim.commander import LandedState
 from sim.params import ParamTable
-from sim.pathgen import PathGenerator, SampledPath, straight_line_path
+from sim.pathgen import PathGenerator, PathLimits, SampledPath, limit_path, straight_line_path
 
 FloatArray = NDArray[np.float64]
 _NAN3 = np.full(3, math.nan)
@@ -118,29 +118,27 @@ def make_path(
     speed_m_s: float,
     ctx: NavContext,
 ) -> SampledPath:
-    """A path from the injected generator, falling back to the built-in straight-line one.
+    """A path from the injected generator, falling back to the built-in straight-line one,
+    within the limits the parameters set (:class:`sim.pathgen.PathLimits`, horizontal speed
+    ``speed_m_s`` capped at MPC_XY_VEL_MAX) at every sample: an injected path that exceeds them
+    is slowed uniformly in time (:func:`sim.pathgen.limit_path`).
 
-    Vertical-only legs (takeoff climbs) always use the built-in profile, at MPC_TKO_SPEED-like
-    rates given by the caller.
+    Vertical-only legs (takeoff climbs) always use the built-in profile.
     """
     w = np.asarray(waypoints_ned_m, dtype=np.float64).reshape(-1, 3)
-    p = ctx.params
-    accel = p.real("MPC_ACC_HOR")
-    vmax_z = max(p.real("MPC_Z_VEL_MAX_UP"), 0.5)
+    limits = PathLimits.from_params(ctx.params, speed_m_s)
     horizontal = (
         float(np.max(np.linalg.norm(np.diff(w[:, :2], axis=0), axis=1))) if len(w) > 1 else 0.0
     )
     if generator is not None and horizontal > 1.0:
         try:
-            path = generator(w, speed_m_s, ctx.velocity_ned_m_s.copy())
+            path = generator(w, limits.xy_speed_m_s, ctx.velocity_ned_m_s.copy())
             if np.linalg.norm(path.position_ned_m[-1] - w[-1]) < 0.05:
-                return path
+                return limit_path(path, limits)
         except (ValueError, ArithmeticError):
             pass
     try:
-        return straight_line_path(
-            w, speed_m_s, ctx.velocity_ned_m_s, accel_max_m_s2=accel, vertical_speed_max_m_s=vmax_z
-        )
+        return straight_line_path(w, limits.xy_speed_m_s, ctx.velocity_ned_m_s, limits=limits)
     except ValueError:
         # Unflyable request (absurd target or speed): hold where we are instead.
         here = ctx.position_ned_m.reshape(1, 3).copy()

@@ -71,7 +71,7 @@ from sim.flight_tasks import (
     make_path,
 )
 from sim.mission_exec import MissionEvents, MissionExecutor
-from sim.pathgen import PathGenerator, straight_line_path
+from sim.pathgen import PathGenerator, PathLimits, straight_line_path
 
 FloatArray = NDArray[np.float64]
 HOLD_LIKE = frozenset({FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.MANUAL})
@@ -265,8 +265,7 @@ class _RtlTask(FlightTask):
                 np.vstack([here, target]),
                 p.real("MPC_Z_VEL_MAX_UP"),
                 None,
-                accel_max_m_s2=2.0,
-                vertical_speed_max_m_s=p.real("MPC_Z_VEL_MAX_UP"),
+                limits=PathLimits.from_params(p),
             )
             self.sub = PathTask(path, ctx.t_s, self.yaw)
         elif self.phase == "return":

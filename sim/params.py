@@ -63,6 +63,7 @@ DEFAULT_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("MPC_ACC_HOR", REAL32, 3.0, 2.0, 15.0, "m/s^2", "horizontal acceleration"),
     ParamSpec("MPC_ACC_UP_MAX", REAL32, 4.0, 2.0, 15.0, "m/s^2", "max upward acceleration"),
     ParamSpec("MPC_ACC_DOWN_MAX", REAL32, 3.0, 2.0, 15.0, "m/s^2", "max downward accel."),
+    ParamSpec("MPC_JERK_AUTO", REAL32, 4.0, 1.0, 80.0, "m/s^3", "jerk limit of auto modes"),
     ParamSpec("MPC_YAWRAUTO_MAX", REAL32, 45.0, 0.0, 360.0, "deg/s", "auto yaw rate limit"),
     # --- position-controller gains of the simulated vehicle (eq. 25: P b~ + L_v v~), scaled
     # by the airframe mass like Lee et al. 2010 (P = 16 m, L_v = 5.6 m).
