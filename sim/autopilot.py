@@ -46,6 +46,7 @@ from sim.counters import Counters
 from sim.emitters import build
 from sim.errors import SimError
 from sim.flight_core import FlightCore
+from sim.ftp_service import FtpService
 from sim.link import Address, VehicleLink
 from sim.mailbox import Mailbox
 from sim.mission_exec import MissionState
@@ -186,6 +187,7 @@ class Autopilot:
         )
         self.missions = MissionService(self.core, self.runner, self._urgent)
         param_service = ParamService(self.core)
+        self.ftp = FtpService(self.params)
         offboard = OffboardHandlers(self.core, self.runner)
         self._last_mode = self.core.commander.mode
         self._last_armed = False
@@ -198,6 +200,7 @@ class Autopilot:
             "COMMAND_LONG": self.commands.on_command_long,
             "COMMAND_INT": self.commands.on_command_int,
             "SET_MODE": self.commands.on_set_mode,
+            "FILE_TRANSFER_PROTOCOL": self.ftp.on_message,
             "PARAM_REQUEST_LIST": param_service.on_request_list,
             "PARAM_REQUEST_READ": param_service.on_request_read,
             "PARAM_SET": param_service.on_set,

@@ -124,3 +124,31 @@ def test_optimal_leg_at_cruise_3_peaks_at_most_3(optimal_generator) -> None:
     assert raw_peak > 3.05  # the unlimited generator does overshoot: the check has teeth
     path = make_path(optimal_generator, w, 3.0, _ctx(params, w[0]))
     check_within(path, params, 3.0)
+
+
+@pytest.mark.system
+def test_flown_mission_legs_stay_within_cruise(rig_factory, optimal_generator) -> None:
+    # The reported fault: MPC_XY_CRUISE 3 m/s, legs flown on the injected optimal path at up
+    # to 3.76 m/s. Now the flown horizontal ground speed stays within cruise + tracking slack.
+    from test_vehicle_missions import _fly_until_disarmed
+    from test_vehicle_pymavlink import MISSION, LossyMissionClient, _wp
+    from vehicle_rig import M
+
+    rig = rig_factory(speed=4.0)
+    gcs = rig.gcs
+    gcs.mav.param_set_send(1, 1, b"MPC_XY_CRUISE", 3.0, M.MAV_PARAM_TYPE_REAL32)
+    gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == "MPC_XY_CRUISE")
+    rig.ap.navigator.path_generator = optimal_generator
+    rig.ap.navigator.executor.path_generator = optimal_generator
+    pts = [(0.0, 0.0), (25.0, 0.0), (25.0, 15.0), (0.0, 15.0)]
+    items = [_wp(i, n, e, 5.0) for i, (n, e) in enumerate(pts)]
+    items.append(_wp(4, 0.0, 15.0, 0.0, cmd=21))  # land at the last waypoint
+    assert LossyMissionClient(gcs, 0.0, 0.0).upload(items) == M.MAV_MISSION_ACCEPTED
+    assert gcs.command(400, 1).result == 0
+    assert gcs.set_mode(*MISSION, armed=True) == 0
+    log = _fly_until_disarmed(rig, 150.0)
+    track = np.array(log["track"])
+    speed = np.hypot(track[:, 4], track[:, 5])
+    assert [s for s, _ in log["reached"]][:4] == [0, 1, 2, 3]
+    assert speed.max() <= 3.0 + 0.25, f"flown {speed.max():.2f} m/s at MPC_XY_CRUISE 3"
+    assert speed.max() > 2.0  # it did cruise, not crawl
