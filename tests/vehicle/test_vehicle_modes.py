@@ -32,7 +32,7 @@ PX4_TABLE = [
     ((F_MANUAL | F_GUIDED, 0, 0), FlightMode.POSCTL),
     ((F_MANUAL | F_STAB | F_GUIDED, 0, 0), FlightMode.POSCTL),  # GUIDED wins over STABILIZE
     ((F_MANUAL | F_STAB, 0, 0), None),  # STABILIZED: not a mode of this vehicle
-    ((F_MANUAL | ARMED, 0, 0), FlightMode.MANUAL),  # mavutil set_mode_manual (MAV_MODE_MANUAL_ARMED)
+    ((F_MANUAL | ARMED, 0, 0), FlightMode.MANUAL),  # mavutil set_mode_manual
     ((F_AUTO | F_MANUAL, 0, 0), FlightMode.MISSION),  # AUTO is checked first
     ((0, 0, 0), None),
     ((F_CUSTOM, 4, 0), FlightMode.MISSION),  # custom AUTO, no sub mode
