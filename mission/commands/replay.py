@@ -1,35 +1,24 @@
 """``uavmission replay LOG``: summary, plots, CSV and UDP re-streaming of an MCAP or tlog.
 
-The work is done in ``links.replay``; this command only validates the stored plan (with
-``mission.files.planjson``) and wires the options. With no action option it prints the summary.
+Reading, CSV and re-streaming are ``links`` (``links.logread``, ``links.replay``); the summary, the
+plan comparison and the plots are ``mission.review``. This command validates the stored plan
+(``mission.review.planned_trajectory``) and wires the options. With no action option it prints
+the summary. Every pass over the log is streamed (``docs/logs.md``).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
+from mission.commands import options
 from mission.errors import InputError
 
-__all__ = ["parse_speed", "register"]
-
-
-def parse_speed(text: str) -> float | None:
-    """``--speed``: a positive factor (4 = four times real time) or ``max`` (None)."""
-    if text.strip().lower() == "max":
-        return None
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not (math.isfinite(v) and v > 0):
-        raise InputError(f"--speed {text!r}: use a positive factor (e.g. 4) or max")
-    return v
+__all__ = ["register"]
 
 
 def _planned(log: Any) -> tuple[Any, Any]:
@@ -37,21 +26,20 @@ def _planned(log: Any) -> tuple[Any, Any]:
 
     An attachment ``mission.files.planjson`` rejects is dropped (no plan comparison, a note).
     """
-    from mission.files.planjson import plan_from_dict
+    from mission.review import planned_trajectory
 
     data = log.attachments.get("plan.json")
     if data is None:
         return None, None
     try:
-        doc = plan_from_dict(json.loads(data))
-    except (InputError, ValueError) as err:
+        return planned_trajectory(data)
+    except InputError as err:
         print(
             f"note: the attached plan.json is not usable ({err}); no plan comparison",
             file=sys.stderr,
         )
         del log.attachments["plan.json"]
         return None, None
-    return doc.trajectory.t_s, doc.trajectory.position_ned_m
 
 
 def register(app: typer.Typer) -> None:
@@ -68,7 +56,7 @@ def register(app: typer.Typer) -> None:
             typer.Option(help="Re-stream the logged MAVLink to HOST:PORT (e.g. 127.0.0.1:14550)."),
         ] = None,
         speed: Annotated[
-            str, typer.Option(help="Re-stream speed factor, or max (no pacing).")
+            str, typer.Option(help="Re-stream speed factor 0.1..100, or max (no pacing).")
         ] = "1",
         start: Annotated[
             float | None, typer.Option(help="Window start, s after the first message.")
@@ -82,8 +70,9 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Summarise, plot, export or re-stream a flight log (MCAP or MAVLink .tlog)."""
         from links import replay
+        from mission import review
 
-        rate = parse_speed(speed)
+        rate = options.playback_speed(speed)
         if start is not None and end is not None and end < start:
             raise InputError(f"--end {end} is before --start {start}")
         log = replay.open_log(log_file)
@@ -92,19 +81,25 @@ def register(app: typer.Typer) -> None:
         plan_t, plan_p = _planned(log)
         do_summary = summary or as_json or (plot is None and csv is None and udp is None)
         if do_summary:
-            s = replay.summarize(log, start, end, plan_p, plan_t)
+            s = review.summarize(log, start, end, plan_p, plan_t)
             if as_json:
                 print(json.dumps(s.as_dict(), indent=2, default=list))
             else:
-                print(replay.summary_text(s), end="")
+                print(review.summary_text(s), end="")
         if plot is not None:
-            files = replay.write_plots(log, plot, start, end, plan_p, plan_t)
+            from mission.review.plots import write_plots
+
+            files = write_plots(log, plot, start, end, plan_p, plan_t)
             print(f"plots: {', '.join(str(f) for f in files)}")
         if csv is not None:
             files = replay.write_csv(log, csv, start, end)
             print(f"csv: {len(files)} files in {csv}")
         if udp is not None:
             _restream(replay, log, udp, rate, start, end)
+        if not do_summary:
+            for reason, n in sorted(log.dropped.items()):
+                if n:
+                    print(f"note: dropped {n} {reason}", file=sys.stderr)
 
 
 def _restream(

@@ -97,7 +97,7 @@ def test_builtin_path_within_px4_limits_at_every_sample(pts, values, change_spee
 
 @pytest.fixture(scope="module")
 def optimal_generator():
-    from mission.commands.sim import optimal_path_generator
+    from mission.sitl import optimal_path_generator
 
     return optimal_path_generator(2.0)
 
