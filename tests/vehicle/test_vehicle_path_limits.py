@@ -127,10 +127,12 @@ def test_optimal_leg_at_cruise_3_peaks_at_most_3(optimal_generator) -> None:
 
 
 @pytest.mark.system
-def test_flown_mission_legs_stay_within_cruise(rig_factory, optimal_generator) -> None:
+def test_flown_mission_legs_stay_within_cruise_and_change_speed(rig_factory, optimal_generator):
     # The reported fault: MPC_XY_CRUISE 3 m/s, legs flown on the injected optimal path at up
-    # to 3.76 m/s. Now the flown horizontal ground speed stays within cruise + tracking slack.
-    from test_vehicle_missions import _fly_until_disarmed
+    # to 3.76 m/s. Now the flown horizontal ground speed stays within cruise + tracking slack,
+    # and after a DO_CHANGE_SPEED item (2 m/s) within that speed once the vehicle has slowed.
+    import time
+
     from test_vehicle_pymavlink import MISSION, LossyMissionClient, _wp
     from vehicle_rig import M
 
@@ -140,15 +142,33 @@ def test_flown_mission_legs_stay_within_cruise(rig_factory, optimal_generator) -
     gcs.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == "MPC_XY_CRUISE")
     rig.ap.navigator.path_generator = optimal_generator
     rig.ap.navigator.executor.path_generator = optimal_generator
-    pts = [(0.0, 0.0), (25.0, 0.0), (25.0, 15.0), (0.0, 15.0)]
-    items = [_wp(i, n, e, 5.0) for i, (n, e) in enumerate(pts)]
-    items.append(_wp(4, 0.0, 15.0, 0.0, cmd=21))  # land at the last waypoint
+    items = [_wp(0, 0.0, 0.0, 5.0), _wp(1, 25.0, 0.0, 5.0)]
+    items.append((2, 2, 178, 0, 1, 1.0, 2.0, -1.0, 0.0, 0, 0, 0.0))  # DO_CHANGE_SPEED 2 m/s
+    items += [_wp(3, 25.0, 15.0, 5.0), _wp(4, 0.0, 15.0, 5.0), _wp(5, 0.0, 15.0, 0.0, cmd=21)]
     assert LossyMissionClient(gcs, 0.0, 0.0).upload(items) == M.MAV_MISSION_ACCEPTED
     assert gcs.command(400, 1).result == 0
     assert gcs.set_mode(*MISSION, armed=True) == 0
-    log = _fly_until_disarmed(rig, 150.0)
-    track = np.array(log["track"])
-    speed = np.hypot(track[:, 4], track[:, 5])
-    assert [s for s, _ in log["reached"]][:4] == [0, 1, 2, 3]
-    assert speed.max() <= 3.0 + 0.25, f"flown {speed.max():.2f} m/s at MPC_XY_CRUISE 3"
-    assert speed.max() > 2.0  # it did cruise, not crawl
+    samples = []  # (sim time, active item, horizontal speed)
+    seen_armed = False
+    wall_end = time.monotonic() + 120.0
+    while time.monotonic() < wall_end:
+        m = gcs.recv(0.05)
+        if m is None:
+            continue
+        if m.get_type() == "LOCAL_POSITION_NED":
+            seq = rig.ap.navigator.executor.current_seq
+            samples.append((m.time_boot_ms * 1e-3, seq, math.hypot(m.vx, m.vy)))
+        elif m.get_type() == "HEARTBEAT":
+            armed = bool(m.base_mode & 128)
+            seen_armed |= armed
+            if seen_armed and not armed:
+                break
+    else:
+        raise AssertionError("mission not flown to the end")
+    first = [v for _, seq, v in samples if seq <= 1]
+    assert max(first) <= 3.0 + 0.25, f"flown {max(first):.2f} m/s at MPC_XY_CRUISE 3"
+    assert max(first) > 2.0  # it did cruise, not crawl
+    t_change = min(t for t, seq, _ in samples if seq >= 3)
+    later = [v for t, seq, v in samples if seq >= 3 and t > t_change + 2.0]
+    assert later and max(later) <= 2.0 + 0.25, f"flown {max(later):.2f} m/s after change 2"
+    assert max(later) > 1.5
