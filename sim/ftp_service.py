@@ -109,7 +109,7 @@ class FtpServer:
         self.files = files
         self._session: tuple[int, bytes] | None = None  # (id, snapshot)
         self._next_session = 0
-        self._last: tuple[tuple[int, int, int], list[bytes]] | None = None
+        self._last: tuple[tuple[int, bytes], list[bytes]] | None = None
         self.requests = 0
         self.repeats = 0
 
@@ -119,7 +119,9 @@ class FtpServer:
             return []
         seq, session, opcode, size, _req, _burst, _pad, offset = HEADER.unpack_from(payload)
         data = bytes(payload[HEADER.size : HEADER.size + min(size, MAX_DATA)])
-        key = (sender, seq, opcode)
+        # A retransmission is byte-identical; a client may re-use a seq with a new offset
+        # (pymavlink's burst-read resume), which is a new request.
+        key = (sender, bytes(payload[: HEADER.size + min(size, MAX_DATA)]))
         if self._last is not None and self._last[0] == key:
             self.repeats += 1
             return list(self._last[1])
