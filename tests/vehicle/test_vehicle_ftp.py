@@ -81,6 +81,9 @@ def test_naks_carry_seq_session_req_opcode_and_one_error_byte() -> None:
     burst = server.handle(_request(202, sid, 15, size=100))
     offsets = [(_parse(r)[6], _parse(r)[3], _parse(r)[5]) for r in burst]
     assert offsets == [(0, 100, 0), (100, 100, 0), (200, 100, 1)]
+    # pymavlink resumes a stalled burst with the same seq and a new offset: a new request.
+    resumed = server.handle(_request(202, sid, 15, offset=200, size=100))
+    assert [(_parse(r)[6], _parse(r)[5]) for r in resumed] == [(200, 1)]
     (eof,) = server.handle(_request(203, sid, 5, b"", 300))
     assert _parse(eof)[2] == 129 and _parse(eof)[7] == bytes([FtpError.EndOfFile])
     (term,) = server.handle(_request(204, sid, 1))
