@@ -45,6 +45,9 @@ def register(app: typer.Typer) -> None:
         room_jitter: Annotated[
             bool, typer.Option(help="vary room proportions (N, E in 5/8..1 of size, height 5..)")
         ] = False,
+        floating: Annotated[
+            bool, typer.Option(help="a third of the obstacles float in the air")
+        ] = False,
     ) -> None:
         """Train the DQN planner on seeded random maps, with held-out evaluation and checkpoints."""
         from dataclasses import replace
@@ -58,13 +61,10 @@ def register(app: typer.Typer) -> None:
             TimeRemainingColumn,
         )
 
-        from mission.maps.io import indoor_map
-        from mission.plan.costs import load_move_costs
         from mission.plan.dqn import DqnConfig, TrainProgress
         from mission.plan.dqn import train as train_dqn
-        from mission.plan.evaluation import held_out_problems, run_grid_planners
-        from mission.plan.gridworld import make_problem
-        from mission.plan.policy import dqn_grid_planner
+        from mission.plan.evaluation import validation_problems, validation_summary
+        from mission.plan.flown import load_segment_costs
 
         if steps < 1 or size < 6 or size > 64:
             raise InputError("--steps must be >= 1 and --size within 6..64")
@@ -80,25 +80,22 @@ def register(app: typer.Typer) -> None:
             eval_every=eval_every,
             eval_maps=eval_maps,
             world=replace(
-                base.world, size=size, density_min=lo, density_max=hi, room_jitter=room_jitter
+                base.world,
+                size=size,
+                density_min=lo,
+                density_max=hi,
+                room_jitter=room_jitter,
+                floating=floating,
             ),
         )
-        costs = load_move_costs(0.5)
-        # Periodic evaluation: held-out seeds 500000.. (never drawn in training, disjoint from
-        # the benchmark's default seeds 0..).
-        problems = held_out_problems(eval_maps, 500_000, size, (lo, hi))
+        costs = load_segment_costs()
+        # Validation (chooses the checkpoint `out` keeps): map seeds 500000.. (never drawn in
+        # training, disjoint from the benchmark's seeds 0.. and from the indoor room).
+        problems = validation_problems(eval_maps, size, (lo, hi), floating)
         console = Console()
 
-        room = indoor_map()
-        indoor = make_problem(room, room.cell_of(room.start_ned_m), room.cell_of(room.goal_ned_m))
-
         def evaluate(net: object) -> dict[str, float]:
-            planner = {"dqn": dqn_grid_planner(net, cfg, costs)}
-            out = run_grid_planners(problems, costs, planner)["dqn"].summary()
-            # The indoor room is reported, never trained on.
-            ind = run_grid_planners([indoor], costs, planner)["dqn"]
-            out["indoor_ratio"] = ind.ratios[0] if ind.ratios else float("nan")
-            return out
+            return validation_summary(net, cfg, costs, problems)
 
         columns = (
             TextColumn("[bold]train"),
@@ -130,10 +127,10 @@ def register(app: typer.Typer) -> None:
                 if p.eval is not None:
                     e = p.eval
                     bar.console.print(
-                        f"step {p.global_step}: held-out success {e['success_rate']:.3f}, "
-                        f"cost ratio median {e['ratio_median']:.3f} p90 {e['ratio_p90']:.3f}, "
-                        f"collisions {e['collisions']:.0f}, indoor ratio {e['indoor_ratio']:.3f}"
-                        f" -> checkpoint {out}"
+                        f"step {p.global_step}: validation success {e['success_rate']:.3f}, "
+                        f"F / straight-line F median {e['ratio_median']:.3f} "
+                        f"p90 {e['ratio_p90']:.3f}, score {e['score']:.4f} "
+                        f"(best so far is kept in {out})"
                     )
 
             train_dqn(cfg, costs, out, evaluate=evaluate, progress=show, resume=resume)

@@ -43,6 +43,7 @@ def random_map(
     margin_m: float = 0.05,
     max_attempts: int = 50,
     shape: tuple[int, int, int] | None = None,
+    floating: bool = False,
 ) -> MapSpec:
     """Build a random map with a reachable start and goal.
 
@@ -56,6 +57,8 @@ def random_map(
     resolution_m, vehicle_radius_m, margin_m : as in ``MapSpec``.
     max_attempts : maps redrawn when start and goal cannot be connected.
     shape : explicit grid shape (Nx, Ny, Nz), overriding ``size`` (rooms of other proportions).
+    floating : a third of the obstacles float in the air (touching neither floor nor ceiling);
+        off by default, which leaves the maps of every seed as they were.
 
     Returns
     -------
@@ -85,7 +88,7 @@ def random_map(
         for _ in range(400):
             if (blocked & interior).sum() >= target * n_interior:
                 break
-            ob = _random_obstacle(rng, shapes, lo, hi, res)
+            ob = _random_obstacle(rng, shapes, lo, hi, res, floating)
             obstacles.append(ob)
             # Same rule as MapSpec.blocked(), one obstacle at a time.
             blocked = blocked | (ob.distance_m(centers) < base.inflation_m - 1e-9)
@@ -107,7 +110,7 @@ def random_map(
             goal_ned_m=tuple(float(x) for x in spec.cell_center(g)),  # type: ignore[arg-type]
             name=f"random-{seed}",
             notes=f"random_map(seed={seed}, size={size}, density={target:.3f}, "
-            f"shapes={list(shapes)})",
+            f"shapes={list(shapes)}, shape={(nx, ny, nz)}, floating={floating})",
         )
     raise InputError(f"could not draw a connected random map for seed {seed}; lower the density")
 
@@ -118,6 +121,7 @@ def _random_obstacle(
     lo: tuple[float, float, float],
     hi: tuple[float, float, float],
     res: float,
+    floating: bool = False,
 ) -> Obstacle:
     kind = shapes[int(rng.integers(len(shapes)))]
     height = hi[2] - lo[2]
@@ -126,6 +130,11 @@ def _random_obstacle(
     reach = rng.uniform(0.25, 1.0) * height if rng.random() > 0.33 else height
     from_floor = rng.random() > 0.2
     d_min, d_max = (-reach, 0.0) if from_floor else (lo[2], lo[2] + reach)
+    if floating and rng.random() < 1.0 / 3.0:
+        # In the air (a duct, a shelf on a wall, a hanging sign): gaps above and below.
+        thick = rng.uniform(0.15, 0.5) * height
+        top = rng.uniform(lo[2] + 0.15 * height, -0.15 * height - thick)
+        d_min, d_max = top, top + thick
     if kind == "cylinder":
         r = float(rng.uniform(0.15, 0.6))
         c = (float(rng.uniform(lo[0], hi[0])), float(rng.uniform(lo[1], hi[1])))

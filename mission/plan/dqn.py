@@ -25,11 +25,11 @@ from torch import nn
 
 from mission.errors import ModelError
 from mission.maps.grid import MOVES, N_MOVES
-from mission.plan.costs import MoveCosts
+from mission.plan.flown import SegmentCosts
 from mission.plan.gridworld import VECTOR_SIZE, GridWorld, Problem, WorldConfig
 
 MODEL_FORMAT = "uavmission.dqn"
-MODEL_VERSION = 1
+MODEL_VERSION = 2  # 2: flown-cost rewards, anchor in the observation (38-vector)
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,7 +182,7 @@ def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> floa
 
 # -- greedy rollout (used by evaluation and by the planner) ------------------------------------
 def greedy_rollout(
-    q_network: QNetwork, world: WorldConfig, costs: MoveCosts, problem: Problem
+    q_network: QNetwork, world: WorldConfig, costs: SegmentCosts, problem: Problem
 ) -> tuple[list[int], bool]:
     """Play the greedy masked policy on a problem; returns (moves, reached_goal)."""
     env = GridWorld(world, costs)
@@ -208,7 +208,7 @@ def save_model(
     path: Path,
     q_network: QNetwork,
     cfg: DqnConfig,
-    costs: MoveCosts,
+    costs: SegmentCosts,
     extra: dict[str, Any] | None = None,
 ) -> None:
     """Write a model file: weights, configs, move set and cost table identity."""
@@ -217,7 +217,6 @@ def save_model(
         "version": MODEL_VERSION,
         "moves": MOVES.tolist(),
         "config": _plain(asdict(cfg)),
-        "cost_resolution_m": costs.resolution_m,
         "cost_source": costs.source,
         "state_dict": {k: v.detach().clone() for k, v in q_network.state_dict().items()},
     }
@@ -294,7 +293,7 @@ class TrainProgress:
 
 def train(
     cfg: DqnConfig,
-    costs: MoveCosts,
+    costs: SegmentCosts,
     out: Path,
     evaluate: Callable[[QNetwork], dict[str, float]] | None = None,
     progress: Callable[[TrainProgress], None] | None = None,
@@ -306,8 +305,10 @@ def train(
     ----------
     cfg : the learner's settings.
     costs : move cost table (rewards).
-    out : model file written at each evaluation and at the end.
-    evaluate : held-out evaluation called every ``cfg.eval_every`` steps.
+    out : the model file: at each evaluation, the checkpoint with the lowest validation
+        ``score`` so far (when ``evaluate`` returns one; otherwise the latest).
+    evaluate : validation called every ``cfg.eval_every`` steps and at the end; a ``"score"``
+        entry (lower is better) selects the checkpoint that ``out`` keeps.
     progress : called about every 1000 steps.
     resume : continue from ``out.ckpt`` (weights, optimiser, counters; the replay memory is
         refilled, as it is not checkpointed).
@@ -342,6 +343,7 @@ def train(
     loss_value = float("nan")
     t0 = time.perf_counter()
     last_eval: dict[str, float] | None = None
+    best_score = float("inf")
     for global_step in range(start_step, cfg.total_timesteps):
         # ALGO LOGIC: epsilon-greedy among the allowed moves
         epsilon = linear_schedule(
@@ -391,7 +393,12 @@ def train(
             q_network.eval()
             last_eval = evaluate(q_network) if evaluate else None
             q_network.train()
-            save_model(out, q_network, cfg, costs, {"global_step": done_steps, "eval": last_eval})
+            score = float((last_eval or {}).get("score", -np.inf))
+            if score <= best_score or not np.isfinite(score):
+                best_score = score
+                save_model(
+                    out, q_network, cfg, costs, {"global_step": done_steps, "eval": last_eval}
+                )
             torch.save(
                 {
                     "config": _plain(asdict(cfg)),

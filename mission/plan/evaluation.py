@@ -18,6 +18,7 @@ from mission.errors import InputError
 from mission.maps.generator import random_map
 from mission.plan.astar import astar
 from mission.plan.costs import MoveCosts
+from mission.plan.flown import SegmentCosts
 from mission.plan.gridworld import (
     HELD_OUT_SEEDS,
     Problem,
@@ -55,6 +56,64 @@ class PlannerStats:
             "latency_median_ms": float(np.median(lat) * 1e3),
             "latency_p90_ms": float(np.percentile(lat, 90) * 1e3),
         }
+
+
+def validation_problems(
+    n: int, size: int, density: float | tuple[float, float], floating: bool
+) -> list[Problem]:
+    """Validation maps for checkpoint choice: seeds 500000.. (not benchmark, not training).
+
+    Every third map is a room of another shape (1.5x the size along N and E, capped at 24, and
+    a random height), so the choice also rewards rooms the training sizes do not cover.
+    """
+    rng = np.random.default_rng(500_000)
+    out = []
+    for k in range(n):
+        seed = 500_000 + k
+        shape = None
+        if k % 3 == 2:
+            big = min(24, (3 * size) // 2)
+            shape = (big, big, int(rng.integers(max(4, size // 2), max(5, big // 2) + 1)))
+        spec = random_map(seed, size, density, shape=shape, floating=floating and k % 2 == 1)
+        assert spec.start_ned_m is not None and spec.goal_ned_m is not None
+        out.append(
+            make_problem(spec, spec.cell_of(spec.start_ned_m), spec.cell_of(spec.goal_ned_m))
+        )
+    return out
+
+
+def validation_summary(
+    net: object, cfg: object, costs: SegmentCosts, problems: list[Problem]
+) -> dict[str, float]:
+    """Success and predicted flown F of the DQN's best waypoints over the straight-line F.
+
+    ``score`` (lower is better; chooses the shipped checkpoint) is the mean of that ratio, with
+    3.0 for a failed map; the straight-line F of a map is fixed, so this ranks checkpoints as
+    their F does. No exact search is needed, which keeps validation cheap during training.
+    """
+    from mission.plan.dqn import greedy_rollout
+    from mission.plan.policy import cells_from_moves, check_grid_path, predicted_cost_of_cells
+
+    ratios, ok = [], []
+    res = cfg.world.resolution_m  # type: ignore[attr-defined]
+    for p in problems:
+        moves, _ = greedy_rollout(net, cfg.world, costs, p)  # type: ignore[arg-type, attr-defined]
+        good = check_grid_path(p, moves) is None
+        ok.append(good)
+        if good:
+            f = predicted_cost_of_cells(p, cells_from_moves(p.start, moves), costs, res)
+            straight = float(
+                costs.segment(np.asarray(p.start) * res, np.asarray(p.goal) * res)
+            )
+            ratios.append(f / straight)
+    r = np.asarray(ratios) if ratios else np.array([np.nan])
+    score = (float(np.sum(ratios)) + 3.0 * (len(problems) - len(ratios))) / max(len(problems), 1)
+    return {
+        "success_rate": float(np.mean(ok)),
+        "ratio_median": float(np.median(r)),
+        "ratio_p90": float(np.percentile(r, 90)),
+        "score": score,
+    }
 
 
 def held_out_problems(

@@ -10,14 +10,21 @@ Observation (egocentric, so one model serves maps of any size; it holds no searc
 
 * ``grid`` (3, 2r+1, 2r+1, 2r_d+1) float32 crop centred on the agent: inflated obstacles (the
   outside of the map counts as obstacle), the goal cell if it is in view, cells visited so far;
-* ``vector`` (34,) float32: goal offset in cells divided by the map size (3), its Euclidean
+* ``vector`` (38,) float32: goal offset in cells divided by the map size (3), its Euclidean
   length in cells / size (1), the unit direction to the goal (3), the previous move one-hot
-  (26 moves + "none", 27).
+  (26 moves + "none", 27), the offset from the agent to the current segment's anchor (below)
+  in cells / size (3) and its length (1).
 
-Reward: minus the move's cost from the cost table (so the return is -F of eq. 1), in units of
-one straight horizontal move, plus potential-based shaping ``gamma * Phi(s') - Phi(s)`` with
-``Phi = -(Euclidean distance to goal) * (least cost per cell)``; shaping of this form leaves the
-optimal policy unchanged (Ng, Harada & Russell 1999) and only speeds learning.
+Reward: minus the change of the *predicted flown F* (``mission.plan.flown``) of the waypoints
+the path so far would be flown through, in units of one 0.5 m horizontal segment, plus
+potential-based shaping ``gamma * Phi(s') - Phi(s)`` with ``Phi = -(flown-cost lower bound to
+the goal)``; shaping of this form leaves the optimal policy unchanged (Ng, Harada & Russell
+1999) and only speeds learning. The waypoints are built as the agent moves: the current segment
+runs from its *anchor* (a kept waypoint) to the agent; a move that keeps the new cell in sight
+of the anchor (``mission.plan.sight``) only lengthens that segment, one that does not keeps the
+previous cell as a waypoint and starts a new segment there. The return is therefore minus the
+predicted F of those waypoints (telescoped shaping aside); the planner later picks the best
+waypoints along the path (``sight.best_waypoints``), which costs at most that.
 """
 
 from __future__ import annotations
@@ -31,12 +38,14 @@ from numpy.typing import NDArray
 from mission.maps.generator import random_map
 from mission.maps.grid import MOVES, N_MOVES, allowed_moves, connected_components
 from mission.maps.model import MapSpec
-from mission.plan.costs import NO_MOVE, MoveCosts
+from mission.plan.costs import NO_MOVE
+from mission.plan.flown import SegmentCosts, segment_cost_kernel
+from mission.plan.sight import clear_in_cells
 
 Cell = tuple[int, int, int]
 #: Map seeds below this are reserved for evaluation and benchmarks; training draws above it.
 HELD_OUT_SEEDS = 1_000_000
-VECTOR_SIZE = 3 + 1 + 3 + N_MOVES + 1
+VECTOR_SIZE = 3 + 1 + 3 + N_MOVES + 1 + 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +74,10 @@ class WorldConfig:
     """reward on reaching a cell with no unvisited free neighbour, in straight-move units"""
     gamma: float = 0.99
     """discount used by the shaping term (must equal the learner's gamma)"""
+    resolution_m: float = 0.5
+    """cell size (m) of the random maps; segment costs are evaluated in metres"""
+    floating: bool = False
+    """random maps: some obstacles float in the air (neither on the floor nor the ceiling)"""
     room_jitter: bool = False
     """training: draw each room's N and E sizes in [5/8 size, size] and its height in
     [5, max(4, size // 2)] cells, so rooms of other proportions (the indoor room is 16x12x6)
@@ -99,10 +112,12 @@ def make_problem(spec: MapSpec, start: Cell, goal: Cell) -> Problem:
 class GridWorld:
     """Gymnasium-like environment over random (or given) maps; see the module docstring."""
 
-    def __init__(self, config: WorldConfig, costs: MoveCosts) -> None:
+    def __init__(self, config: WorldConfig, costs: SegmentCosts) -> None:
         self.config = config
         self.costs = costs
-        self.unit_cost = float(np.min(costs.straight[np.abs(MOVES).sum(axis=1) == 1]))
+        self._params = costs.params
+        res = config.resolution_m
+        self.unit_cost = self._f(np.zeros(3), np.array([res, 0.0, 0.0]))
         self.np_random = np.random.default_rng()
         self._episodes_on_map = 0
         self._map: tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int32]] | None = None
@@ -135,6 +150,9 @@ class GridWorld:
         self.prev = NO_MOVE
         self.steps = 0
         self.cost = 0.0
+        self.anchor = p.start
+        self._frozen = 0.0
+        self._tail = 0.0
         self.moves: list[int] = []
         self._visit(self.cell)
         cheb = int(np.max(np.abs(np.subtract(p.goal, p.start))))
@@ -151,16 +169,26 @@ class GridWorld:
         if not mask[a]:
             raise ValueError(f"move {a} is masked at cell {self.cell}")
         assert self.problem is not None
-        move_cost = float(self.costs.table[self.prev, a])
         phi_before = self._potential(self.cell)
+        old = self.cell
         self.cell = (
             self.cell[0] + int(MOVES[a, 0]),
             self.cell[1] + int(MOVES[a, 1]),
             self.cell[2] + int(MOVES[a, 2]),
         )
+        anchor = np.asarray(self.anchor, dtype=np.float64) + 0.5
+        new = np.asarray(self.cell, dtype=np.float64) + 0.5
+        if clear_in_cells(self.problem.blocked, anchor, new):
+            tail = self._f(anchor, new)
+        else:  # the previous cell becomes a waypoint; a new segment starts there
+            self._frozen += self._tail
+            self.anchor = old
+            tail = self._f(np.asarray(old, dtype=np.float64) + 0.5, new)
+        self._tail = tail
+        move_cost = self._frozen + tail - self.cost
         self.prev = a
         self.steps += 1
-        self.cost += move_cost
+        self.cost = self._frozen + tail
         self.moves.append(a)
         self._visit(self.cell)
         at_goal = self.cell == self.problem.goal
@@ -191,10 +219,15 @@ class GridWorld:
         r, rd = self.config.crop_radius, self.config.crop_radius_d
         self._visited_pad[cell[0] + r, cell[1] + r, cell[2] + rd] = 1.0
 
+    def _f(self, a_cells: NDArray[np.float64], b_cells: NDArray[np.float64]) -> float:
+        res = self.config.resolution_m
+        return float(segment_cost_kernel(a_cells * res, b_cells * res, *self._params))
+
     def _potential(self, cell: Cell) -> float:
         assert self.problem is not None
-        dist = float(np.linalg.norm(np.subtract(self.problem.goal, cell)))
-        return -dist * self.costs.min_cost_per_cell / self.unit_cost
+        res = self.config.resolution_m
+        lb = self.costs.lower_bound(np.asarray(cell) * res, np.asarray(self.problem.goal) * res)
+        return -float(lb) / self.unit_cost
 
     def _obs(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         assert self.problem is not None
@@ -209,6 +242,9 @@ class GridWorld:
         vec[3] = dist / self._norm
         vec[4:7] = offset / dist if dist > 0 else 0.0
         vec[7 + self.prev] = 1.0
+        to_anchor = np.subtract(self.anchor, self.cell).astype(np.float32)
+        vec[34:37] = to_anchor / self._norm
+        vec[37] = float(np.linalg.norm(to_anchor)) / self._norm
         return grid, vec
 
     def _info(self) -> dict[str, Any]:
@@ -228,7 +264,9 @@ class GridWorld:
                     int(rng.integers(min(5, hi_d), hi_d + 1)),
                 )
             density = (cfg.density_min, cfg.density_max)
-            spec = random_map(seed, cfg.size, density, cfg.shapes, shape=shape)
+            spec = random_map(
+                seed, cfg.size, density, cfg.shapes, shape=shape, floating=cfg.floating
+            )
             blocked = spec.blocked()
             self._map = (blocked, allowed_moves(blocked), connected_components(blocked))
             self._episodes_on_map = 0
@@ -249,17 +287,17 @@ class GridWorld:
         return self._random_problem()
 
 
-def greedy_heuristic_moves(problem: Problem, costs: MoveCosts, max_steps: int) -> list[int] | None:
-    """The simple baseline: take the unvisited allowed move minimising move cost + distance-to-go.
+def greedy_heuristic_moves(problem: Problem, max_steps: int) -> list[int] | None:
+    """The simple baseline: take the unvisited allowed move minimising its length + distance-to-go.
 
     Returns the move list if it reaches the goal, ``None`` if it gets stuck or runs out of steps.
     """
+    from mission.maps.grid import MOVE_LENGTH_CELLS
+
     cell = np.asarray(problem.start)
     goal = np.asarray(problem.goal)
     visited = {tuple(cell)}
-    prev = NO_MOVE
     moves: list[int] = []
-    per_cell = costs.min_cost_per_cell
     for _ in range(max_steps):
         if tuple(cell) == problem.goal:
             return moves
@@ -269,10 +307,9 @@ def greedy_heuristic_moves(problem: Problem, costs: MoveCosts, max_steps: int) -
         cand, nxt = cand[fresh], nxt[fresh]
         if cand.size == 0:
             return None
-        score = costs.table[prev, cand] + per_cell * np.linalg.norm(nxt - goal, axis=1)
+        score = MOVE_LENGTH_CELLS[cand] + np.linalg.norm(nxt - goal, axis=1)
         best = int(np.argmin(score))
-        prev = int(cand[best])
         cell = nxt[best]
         visited.add(tuple(cell))
-        moves.append(prev)
+        moves.append(int(cand[best]))
     return moves if tuple(cell) == problem.goal else None
