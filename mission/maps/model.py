@@ -163,10 +163,31 @@ class MapSpec:
         )
 
     def blocked(self) -> NDArray[np.bool_]:
-        """Occupancy of the inflated map, shape (Nx, Ny, Nz): True where ``M = -10``."""
+        """Occupancy of the inflated map, shape (Nx, Ny, Nz): True where ``M = -10``.
+
+        Each obstacle's distance is evaluated only on the cells of its bounding box grown by
+        the inflation radius (plus a cell): outside it the distance is at least the radius, so
+        the result equals ``clearance_m(cell centres) < inflation`` at a fraction of the work.
+        """
         centers = self.cell_centers_ned_m()
-        # Strictly closer than the inflation radius is blocked; 1e-9 keeps exact ties free.
-        return np.asarray(self.clearance_m(centers) < self.inflation_m - 1e-9)
+        infl = self.inflation_m - 1e-9  # strictly closer is blocked; 1e-9 keeps exact ties free
+        out = self.wall_distance_m(centers) < infl
+        lo = np.asarray(self.bounds_min_ned_m)
+        shape = np.asarray(self.shape)
+        for ob in self.obstacles:
+            if isinstance(ob, Box):
+                a, b = np.asarray(ob.min_ned_m), np.asarray(ob.max_ned_m)
+            else:
+                r = ob.radius_m
+                a = np.array([ob.center_ne_m[0] - r, ob.center_ne_m[1] - r, ob.d_min_m])
+                b = np.array([ob.center_ne_m[0] + r, ob.center_ne_m[1] + r, ob.d_max_m])
+            i0 = np.clip(np.floor((a - infl - lo) / self.resolution_m).astype(int) - 1, 0, shape)
+            i1 = np.clip(np.ceil((b + infl - lo) / self.resolution_m).astype(int) + 1, 0, shape)
+            if np.any(i1 <= i0):
+                continue
+            sl = tuple(slice(int(p), int(q)) for p, q in zip(i0, i1, strict=True))
+            out[sl] |= ob.distance_m(centers[sl]) < infl
+        return np.asarray(out)
 
     def point_is_free(self, point_ned_m: FloatArray | tuple[float, float, float]) -> bool:
         """Whether the vehicle centre may be at a point (clear by the vehicle radius)."""
@@ -253,7 +274,8 @@ def check_point(
             "vehicle radius of one); move it to free space"
         )
     cell = spec.cell_of(p)
-    if spec.blocked()[cell]:
+    centre = spec.cell_center(cell).reshape(1, 3)
+    if spec.clearance_m(centre)[0] < spec.inflation_m - 1e-9:  # the cell is blocked (M = -10)
         raise InputError(
             f"{label} {p.tolist()} lies in grid cell {list(cell)}, which the "
             f"{spec.inflation_m:.2f} m inflation blocks; move it further from obstacles and walls"

@@ -1,9 +1,23 @@
-"""Held-out evaluation of grid planners against the exact optimum (used by train, evaluate, bench).
+"""Held-out evaluation of the planners on the flown F (used by train, evaluate, bench).
 
 Maps are ``random_map(seed)`` for seeds ``seed0 .. seed0 + n - 1``, all below
 ``HELD_OUT_SEEDS`` (training only ever draws map seeds above it), so no evaluated map was seen
-in training. For each map the exact A* optimum, the DQN's greedy masked rollout (no fallback)
-and the greedy heuristic are compared on the same cost table.
+in training. On each map every planner's waypoints are flown (``mission.traj.generate``,
+verified and repaired as ``plan`` does) and compared on F of the final trajectory with the
+exact planner's flown plan:
+
+* ``exact``: ``plan_on_map(..., "astar")`` (``mission.plan.anyangle``);
+* ``dqn``: the DQN alone, no fallback (a failed rollout or an unverifiable trajectory is a
+  failure);
+* ``greedy``: the greedy heuristic's grid path, flown through its best waypoints (baseline);
+* ``old``: the previous planner, A* over the per-move table with greedy line-of-sight pruning
+  (``mission.plan.astar`` + ``simplify``), flown the same way (baseline);
+* ``pipeline``: ``plan_on_map(..., "dqn")``, the DQN with fallback, as ``plan`` runs it.
+
+Collisions are counted on the flown trajectories by ``mission.plan.audit`` (independent exact
+geometry, 1 cm sampling): ``collisions`` on the final (verified) trajectories, and for the DQN
+also ``raw_collisions``, the trajectory through its waypoints before any repair.
+Prediction error is |predicted F of the final waypoints - flown F| / flown F.
 """
 
 from __future__ import annotations
@@ -11,24 +25,15 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from mission.errors import InputError
+from mission.errors import InputError, PlanningError
 from mission.maps.generator import random_map
-from mission.plan.astar import astar
-from mission.plan.costs import MoveCosts
+from mission.maps.model import MapSpec
 from mission.plan.flown import SegmentCosts
-from mission.plan.gridworld import (
-    HELD_OUT_SEEDS,
-    Problem,
-    WorldConfig,
-    greedy_heuristic_moves,
-    make_problem,
-)
-
-#: A planner under test: problem -> (moves, reached_goal).
-GridPlanner = Callable[[Problem], tuple[list[int], bool]]
+from mission.plan.gridworld import HELD_OUT_SEEDS, Problem, greedy_heuristic_moves, make_problem
 
 
 @dataclass(slots=True)
@@ -38,23 +43,31 @@ class PlannerStats:
     name: str
     success: list[bool] = field(default_factory=list)
     collisions: int = 0
+    raw_collisions: int = 0
     ratios: list[float] = field(default_factory=list)
     latency_s: list[float] = field(default_factory=list)
+    pred_err: list[float] = field(default_factory=list)
+    fallbacks: int = 0
 
     def summary(self) -> dict[str, float]:
-        """Success rate, collisions, median / p90 cost ratio over successes, latency."""
+        """Success rate, collisions, median / p90 F ratio over successes, latency, errors."""
         r = np.asarray(self.ratios) if self.ratios else np.array([np.nan])
         lat = np.asarray(self.latency_s) if self.latency_s else np.array([np.nan])
+        e = np.asarray(self.pred_err) if self.pred_err else np.array([np.nan])
         return {
             "maps": float(len(self.success)),
             "success_rate": float(np.mean(self.success)) if self.success else float("nan"),
             "collisions": float(self.collisions),
+            "raw_collisions": float(self.raw_collisions),
             "ratio_median": float(np.median(r)),
             "ratio_p90": float(np.percentile(r, 90)),
             "ratio_max": float(np.max(r)),
             "within_1_05": float(np.mean(r <= 1.05 + 1e-9)) if self.ratios else float("nan"),
             "latency_median_ms": float(np.median(lat) * 1e3),
             "latency_p90_ms": float(np.percentile(lat, 90) * 1e3),
+            "pred_err_median": float(np.median(e)),
+            "pred_err_p90": float(np.percentile(e, 90)),
+            "fallbacks": float(self.fallbacks),
         }
 
 
@@ -102,9 +115,7 @@ def validation_summary(
         ok.append(good)
         if good:
             f = predicted_cost_of_cells(p, cells_from_moves(p.start, moves), costs, res)
-            straight = float(
-                costs.segment(np.asarray(p.start) * res, np.asarray(p.goal) * res)
-            )
+            straight = float(costs.segment(np.asarray(p.start) * res, np.asarray(p.goal) * res))
             ratios.append(f / straight)
     r = np.asarray(ratios) if ratios else np.array([np.nan])
     score = (float(np.sum(ratios)) + 3.0 * (len(problems) - len(ratios))) / max(len(problems), 1)
@@ -134,47 +145,176 @@ def held_out_problems(
     return out
 
 
-def run_grid_planners(
-    problems: list[Problem], costs: MoveCosts, planners: dict[str, GridPlanner]
-) -> dict[str, PlannerStats]:
-    """Run each planner on each problem; cost ratios are to the exact A* optimum."""
-    stats = {name: PlannerStats(name) for name in planners}
-    for p in problems:
-        optimum = astar(p.allowed, costs, p.start, p.goal).cost
-        for name, planner in planners.items():
-            t0 = time.perf_counter()
-            moves, ok = planner(p)
-            stats[name].latency_s.append(time.perf_counter() - t0)
-            st = stats[name]
-            st.collisions += _collisions(p, moves)
-            st.success.append(ok)
-            if ok:
-                st.ratios.append(costs.path_cost(moves) / optimum if optimum > 0 else 1.0)
-    return stats
+def held_out_maps(
+    n: int,
+    seed: int,
+    size: int,
+    density: float | tuple[float, float],
+    shape: tuple[int, int, int] | None = None,
+    floating: bool = False,
+) -> list[MapSpec]:
+    """Held-out maps (seeds ``seed .. seed + n - 1``, all below ``HELD_OUT_SEEDS``)."""
+    if seed < 0 or seed + n > HELD_OUT_SEEDS:
+        raise InputError(
+            f"evaluation seeds must lie in 0..{HELD_OUT_SEEDS - 1} (held out from training)"
+        )
+    return [
+        random_map(s, size, density, shape=shape, floating=floating) for s in range(seed, seed + n)
+    ]
 
 
-def _collisions(p: Problem, moves: list[int]) -> int:
-    """Moves of a path that are not allowed on the inflated grid (0 for any masked policy)."""
-    from mission.maps.grid import MOVES
+@dataclass(frozen=True, slots=True)
+class Flown:
+    """One planner's flown plan on one map."""
 
-    cell = np.asarray(p.start)
-    bad = 0
-    for a in moves:
-        if not p.allowed[tuple(cell)][a]:
-            bad += 1
-        cell = cell + MOVES[a]
-    return bad
+    ok: bool
+    F_ns: float = float("nan")
+    predicted_F_ns: float = float("nan")
+    latency_s: float = float("nan")
+    collides: bool = False
+    raw_collides: bool = False
+    fallback: bool = False
+    result: Any = None
+    waypoints: Any = None
 
 
-def greedy_planner(costs: MoveCosts, world: WorldConfig) -> GridPlanner:
-    """The greedy heuristic baseline as a ``GridPlanner``."""
+def fly_waypoints(
+    spec: MapSpec, blocked: Any, dense: Any, keep: Any, costs: SegmentCosts, traj_config: Any
+) -> tuple[Any, Any, bool]:
+    """Fly chosen waypoints of a dense path as the pipeline does; (points, result, raw hit)."""
+    from mission.plan.audit import audit_trajectory
+    from mission.plan.pipeline import _trajectory, waypoints_from_dense
 
-    def plan(p: Problem) -> tuple[list[int], bool]:
-        cheb = int(np.max(np.abs(np.subtract(p.goal, p.start))))
-        moves = greedy_heuristic_moves(p, costs, int(world.max_steps_factor * cheb) + 10)
-        return (moves or []), moves is not None
+    raw = _trajectory(np.asarray(dense)[np.asarray(keep)], traj_config, 1.0)
+    raw_hit = audit_trajectory(spec, raw.trajectory.position_ned_m).collides
+    pts, res, _, _ = waypoints_from_dense(
+        spec, blocked, np.asarray(dense), [float(k) for k in keep], traj_config
+    )
+    return pts, res, raw_hit
 
-    return plan
+
+def _flown_from_result(
+    spec: MapSpec, r: Any, t: float, costs: SegmentCosts, waypoints: Any
+) -> Flown:
+    from mission.plan.audit import audit_trajectory
+    from mission.plan.costs import trajectory_cost
+
+    return Flown(
+        ok=True,
+        F_ns=trajectory_cost(r.trajectory),
+        predicted_F_ns=costs.path(np.asarray(waypoints)),
+        latency_s=t,
+        collides=audit_trajectory(spec, r.trajectory.position_ned_m).collides,
+    )
+
+
+def evaluate_map(
+    spec: MapSpec,
+    net: Any,
+    cfg: Any,
+    costs: SegmentCosts,
+    model_path: str | None,
+    pipeline: bool = True,
+) -> dict[str, Flown]:
+    """Every planner of the module doc on one map."""
+    from mission.plan.astar import astar
+    from mission.plan.costs import load_move_costs
+    from mission.plan.dqn import greedy_rollout
+    from mission.plan.pipeline import plan_on_map
+    from mission.plan.policy import cells_from_moves, check_grid_path
+    from mission.plan.sight import best_waypoints
+    from mission.plan.simplify import prune_line_of_sight
+    from mission.traj import TrajConfig
+
+    tc = TrajConfig()
+    assert spec.start_ned_m is not None and spec.goal_ned_m is not None
+    start, goal = np.asarray(spec.start_ned_m), np.asarray(spec.goal_ned_m)
+    problem = make_problem(spec, spec.cell_of(start), spec.cell_of(goal))
+    out: dict[str, Flown] = {}
+    try:
+        ex = plan_on_map(spec, start, goal, "astar", costs=costs)
+        out["exact"] = _flown_from_result(
+            spec, ex.result, ex.latency_s, costs, ex.waypoints.position_ned_m
+        )
+    except PlanningError:
+        out["exact"] = Flown(ok=False)
+
+    def grid_planner(name: str, moves_fn: Callable[[], list[int] | None]) -> None:
+        t0 = time.perf_counter()
+        moves = moves_fn()
+        if moves is None or check_grid_path(problem, moves) is not None:
+            out[name] = Flown(ok=False)
+            return
+        dense = np.vstack([start, spec.cell_center(cells_from_moves(problem.start, moves)), goal])
+        try:
+            keep = best_waypoints(spec, problem.blocked, dense, costs)
+            pts, res, raw_hit = fly_waypoints(spec, problem.blocked, dense, keep, costs, tc)
+        except PlanningError:
+            out[name] = Flown(ok=False)
+            return
+        f = _flown_from_result(spec, res, time.perf_counter() - t0, costs, pts)
+        out[name] = Flown(**{**_asdict(f), "raw_collides": raw_hit, "waypoints": pts})
+
+    def dqn_moves() -> list[int] | None:
+        moves, ok = greedy_rollout(net, cfg.world, costs, problem)
+        return moves if ok else None
+
+    grid_planner("dqn", dqn_moves)
+    cheb = int(np.max(np.abs(np.subtract(problem.goal, problem.start))))
+    grid_planner("greedy", lambda: greedy_heuristic_moves(problem, 3 * cheb + 10))
+
+    # The previous planner: per-move table, A*, greedy farthest-visible pruning.
+    t0 = time.perf_counter()
+    try:
+        old = astar(
+            problem.allowed, load_move_costs(spec.resolution_m), problem.start, problem.goal
+        )
+        dense = np.vstack([start, spec.cell_center(old.cells), goal])
+        keep = prune_line_of_sight(spec, problem.blocked, dense)
+        pts, res, raw_hit = fly_waypoints(spec, problem.blocked, dense, keep, costs, tc)
+        f = _flown_from_result(spec, res, time.perf_counter() - t0, costs, pts)
+        out["old"] = Flown(**{**_asdict(f), "raw_collides": raw_hit})
+    except PlanningError:
+        out["old"] = Flown(ok=False)
+
+    if pipeline:
+        try:
+            r = plan_on_map(spec, start, goal, "dqn", model_path, costs=costs)
+            f = _flown_from_result(spec, r.result, r.latency_s, costs, r.waypoints.position_ned_m)
+            out["pipeline"] = Flown(**{**_asdict(f), "fallback": r.fallback_reason is not None})
+        except PlanningError:
+            out["pipeline"] = Flown(ok=False)
+    return out
+
+
+def _asdict(f: Flown) -> dict[str, Any]:
+    return {k: getattr(f, k) for k in Flown.__dataclass_fields__}
+
+
+def summarise(records: list[dict[str, Flown]]) -> dict[str, dict[str, float]]:
+    """Per-planner summaries; ratios are flown F over the exact plan's flown F, same map."""
+    names = [
+        n for n in ("exact", "dqn", "greedy", "old", "pipeline") if any(n in r for r in records)
+    ]
+    stats = {n: PlannerStats(n) for n in names}
+    for rec in records:
+        ref = rec["exact"]
+        for n in names:
+            f = rec.get(n)
+            if f is None:
+                continue
+            st = stats[n]
+            st.success.append(f.ok)
+            if not f.ok:
+                continue
+            st.collisions += int(f.collides)
+            st.raw_collisions += int(f.raw_collides)
+            st.fallbacks += int(f.fallback)
+            st.latency_s.append(f.latency_s)
+            st.pred_err.append(abs(f.predicted_F_ns - f.F_ns) / f.F_ns)
+            if ref.ok:
+                st.ratios.append(f.F_ns / ref.F_ns)
+    return {n: st.summary() for n, st in stats.items()}
 
 
 def evaluate_planners(
@@ -185,57 +325,20 @@ def evaluate_planners(
     model_path: str | None = None,
     pipeline: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    shape: tuple[int, int, int] | None = None,
+    floating: bool = False,
+    records: list[dict[str, Flown]] | None = None,
 ) -> dict[str, dict[str, float]]:
-    """The benchmark behind ``uavmission evaluate`` and ``bench/planner.py``.
+    """The benchmark behind ``uavmission evaluate`` and ``bench/planner.py`` (module doc)."""
+    from mission.plan.flown import load_segment_costs
+    from mission.plan.pipeline import load_planner_model
 
-    Returns a dict of summaries: ``dqn`` (greedy DQN alone, no fallback), ``greedy`` (the
-    heuristic baseline), and with ``pipeline`` also ``pipeline`` (DQN + fallback + waypoints +
-    trajectory + verification, as ``plan`` runs it; its cost ratio is F of the final trajectory
-    over F of the exact path's final trajectory).
-    """
-    from mission.plan.costs import load_move_costs
-    from mission.plan.pipeline import load_planner_model, plan_on_map
-    from mission.plan.policy import dqn_grid_planner
-    from mission.plan.verify import verify_trajectory
-
-    costs = load_move_costs(0.5)
+    costs = load_segment_costs()
     net, cfg = load_planner_model(model_path)
-    problems = held_out_problems(n_maps, seed, size, density)
-    planners: dict[str, GridPlanner] = {
-        "dqn": dqn_grid_planner(net, cfg, costs),
-        "greedy": greedy_planner(costs, cfg.world),
-    }
-    stats: dict[str, PlannerStats] = {name: PlannerStats(name) for name in planners}
-    pipe = PlannerStats("pipeline")
-    fallbacks = 0
-    for i, p in enumerate(problems):
-        for name, st in run_grid_planners([p], costs, planners).items():
-            stats[name].success += st.success
-            stats[name].collisions += st.collisions
-            stats[name].ratios += st.ratios
-            stats[name].latency_s += st.latency_s
-        if pipeline:
-            spec = p.spec
-            assert spec is not None and spec.start_ned_m is not None and spec.goal_ned_m is not None
-            try:
-                r = plan_on_map(
-                    spec, spec.start_ned_m, spec.goal_ned_m, "dqn", model_path, costs=costs
-                )
-                exact = plan_on_map(spec, spec.start_ned_m, spec.goal_ned_m, "astar", costs=costs)
-            except Exception:  # a failure here is exactly what the benchmark must count
-                pipe.success.append(False)
-            else:
-                pipe.success.append(True)
-                pipe.latency_s.append(r.latency_s)
-                pipe.ratios.append(r.F_ns / exact.F_ns)
-                fallbacks += r.fallback_reason is not None
-                # Independent re-check of the returned trajectory, sampled 4x finer.
-                again = verify_trajectory(spec, p.blocked, r.result.trajectory)
-                pipe.collisions += 0 if again.ok else 1
+    maps = held_out_maps(n_maps, seed, size, density, shape, floating)
+    recs = records if records is not None else []
+    for i, spec in enumerate(maps):
+        recs.append(evaluate_map(spec, net, cfg, costs, model_path, pipeline))
         if progress:
-            progress(i + 1, len(problems))
-    out = {name: st.summary() for name, st in stats.items()}
-    if pipeline:
-        out["pipeline"] = pipe.summary()
-        out["pipeline"]["fallbacks"] = float(fallbacks)
-    return out
+            progress(i + 1, len(maps))
+    return summarise(recs)

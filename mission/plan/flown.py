@@ -130,9 +130,9 @@ class SegmentCosts:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
         doc = {k: v for k, v in asdict(self).items() if not isinstance(v, np.ndarray)}
-        doc.update(
-            lengths_m=self.lengths_m.tolist(), slopes=self.slopes.tolist(), ratio=self.ratio.tolist()
-        )
+        doc["lengths_m"] = self.lengths_m.tolist()
+        doc["slopes"] = self.slopes.tolist()
+        doc["ratio"] = self.ratio.tolist()
         return doc
 
     @staticmethod

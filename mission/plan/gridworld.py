@@ -4,7 +4,8 @@ An episode is one planning problem: a map, a start cell and a goal cell. The age
 the 26 unit moves per step; moves into inflated obstacles, out of the map and into cells already
 visited in this episode are masked (``info["action_mask"]``), so an episode never collides and
 never loops. It ends when the goal is reached (``terminated``), when no move is left (a dead end,
-``terminated`` with a penalty) or after ``max_steps`` (``truncated``).
+``terminated`` with a penalty) or after ``max_steps`` (also ``terminated``, with the same
+penalty: see ``step``).
 
 Observation (egocentric, so one model serves maps of any size; it holds no search result):
 
@@ -199,7 +200,13 @@ class GridWorld:
         if not at_goal and not self.action_mask().any():
             terminated = dead_end = True
             reward -= self.config.dead_end_penalty
-        truncated = not terminated and self.steps >= self.max_steps
+        truncated = False
+        if not terminated and self.steps >= self.max_steps:
+            # Running out of steps ends the episode as a failure, penalised like a dead end:
+            # with a cost that charges segments (not moves), wandering in long straight lines
+            # is nearly free, so an unpenalised time-out would be worth more than the goal.
+            terminated = True
+            reward -= self.config.dead_end_penalty
         info = self._info()
         info["dead_end"] = dead_end
         info["success"] = at_goal

@@ -3,15 +3,21 @@
 Steps (``plan_on_map``):
 
 1. check start and goal (inside the room, clear of obstacles, in a free cell, connected);
-2. grid path: the DQN's greedy masked rollout, or exact A*; a DQN rollout that dead-ends or
-   runs out of steps falls back to A* and says why (``PlanResult.fallback_reason``);
-3. waypoints: start point, the path's cell centres, goal point; pruned by line of sight;
-4. trajectory: ``mission.traj.generate`` through the waypoints;
-5. verification of the *smooth* trajectory (``mission.plan.verify``); a failing segment is
-   repaired by putting back the grid points pruning removed there, and, once a segment is back
-   to single grid moves, by slowing the whole trajectory down (re-timing, x1.25 per round);
-6. if the DQN path still cannot be made clear, fall back to A* and repeat 3-5; a plan that
-   cannot be verified is never returned (``PlanningError``).
+2. waypoints: the exact planner's (``mission.plan.anyangle``: least predicted flown F over
+   in-sight segments between corner cells), or for the DQN its greedy masked rollout's cell
+   path (start point, cell centres, goal point) reduced to its least-F in-sight waypoints
+   (``sight.best_waypoints``); a DQN rollout that dead-ends or runs out of steps falls back to
+   the exact planner and says why (``PlanResult.fallback_reason``);
+3. trajectory: ``mission.traj.generate`` through the waypoints;
+4. verification of the *smooth* trajectory (``mission.plan.verify``); a failing segment is
+   repaired by putting back the path point farthest from its chord (or its midpoint), and,
+   once nothing is left to put back, by slowing the whole trajectory down (x1.25 per round);
+5. if the DQN path still cannot be made clear, fall back to the exact planner and repeat 3-4;
+   a plan that cannot be verified is never returned (``PlanningError``).
+
+Both planners minimise the same cost, the predicted F of the waypoints that are flown
+(``mission.plan.flown``); ``PlanResult`` carries that prediction for the final waypoints next
+to the F measured on the final trajectory.
 """
 
 from __future__ import annotations
@@ -27,10 +33,12 @@ from numpy.typing import NDArray
 from mission.errors import PlanningError
 from mission.maps.grid import connected_components
 from mission.maps.model import MapSpec, check_point
-from mission.plan.astar import GridPath, astar
-from mission.plan.costs import MoveCosts, load_move_costs, segment_costs
+from mission.plan.anyangle import plan_any_angle
+from mission.plan.astar import GridPath
+from mission.plan.costs import segment_costs
+from mission.plan.flown import SegmentCosts, load_segment_costs
 from mission.plan.gridworld import Problem, make_problem
-from mission.plan.simplify import prune_line_of_sight
+from mission.plan.sight import best_waypoints
 from mission.plan.verify import Verification, verify_trajectory
 from mission.types import Waypoints
 
@@ -49,12 +57,14 @@ class PlanResult:
     ----------
     waypoints : the sparse waypoints the trajectory passes through.
     result : the trajectory generator's result (``mission.traj.TrajectoryResult``).
-    grid_path : the grid path the waypoints come from.
-    planner : ``"dqn"`` or ``"astar"`` (what produced ``grid_path``).
+    grid_path : the DQN's grid path the waypoints come from (for the exact planner: the
+        cells of its waypoints).
+    planner : ``"dqn"`` or ``"astar"`` (the exact planner; the name is kept for the CLI).
     requested_planner : what the caller asked for.
     fallback_reason : why the DQN was not used, or None.
     F_ns : F of eq. (1) on the final trajectory: sum of segment thrust impulses (N s).
-    grid_cost_ns : F of the grid path from the move cost table (N s).
+    grid_cost_ns : predicted F (N s) of the planner's waypoints before any repair.
+    predicted_F_ns : predicted F (N s) of the final waypoints (``flown.SegmentCosts.path``).
     verification : the final collision check (always ok).
     repairs : repair rounds applied to the trajectory.
     latency_s : wall time of the whole pipeline.
@@ -71,6 +81,7 @@ class PlanResult:
     verification: Verification
     repairs: int
     latency_s: float
+    predicted_F_ns: float = float("nan")
     notes: list[str] = field(default_factory=list)
 
 
@@ -103,25 +114,22 @@ def _trajectory(points: FloatArray, traj_config: Any, time_scale: float) -> Any:
     return generate(wp, traj_config)
 
 
-def waypoints_from_path(
+def waypoints_from_dense(
     spec: MapSpec,
     blocked: NDArray[np.bool_],
-    path: GridPath,
-    start_ned_m: FloatArray,
-    goal_ned_m: FloatArray,
+    dense: FloatArray,
+    params0: list[float],
     traj_config: Any,
 ) -> tuple[FloatArray, Any, Verification, int]:
-    """Steps 3-5 of the module docstring for one path; ``PlanningError`` if unrepairable.
+    """Steps 3-4 of the module docstring for one path; ``PlanningError`` if unrepairable.
 
-    Waypoints are points of the dense polyline (start, cell centres, goal) named by a
+    Waypoints are points of the dense polyline (e.g. start, cell centres, goal) named by a
     parameter: an integer is a polyline vertex, a fraction a point on a polyline edge (every
-    point of an edge between free cell centres is in free cells). A failing segment gets the
-    skipped vertex farthest from its chord or, if it skips none, its midpoint: both pin the
-    smooth curve closer to the polyline.
+    edge of the polyline is in sight). ``params0`` are the waypoints chosen first. A failing
+    segment gets the skipped vertex farthest from its chord or, if it skips none, its midpoint:
+    both pin the smooth curve closer to the polyline.
     """
-    centres = spec.cell_center(path.cells)
-    dense = np.vstack([start_ned_m, centres, goal_ned_m])
-    params = [float(k) for k in prune_line_of_sight(spec, blocked, dense)]
+    params = [float(k) for k in params0]
     scale = 1.0
     for repairs in range(MAX_REPAIRS + 1):
         params = _dedupe(dense, params)
@@ -147,6 +155,22 @@ def waypoints_from_path(
         f"the smooth trajectory still clips an obstacle after {MAX_REPAIRS} repairs "
         f"(min clearance {check.min_clearance_m:.3f} m); increase the map margin_m"
     )
+
+
+def waypoints_from_path(
+    spec: MapSpec,
+    blocked: NDArray[np.bool_],
+    path: GridPath,
+    start_ned_m: FloatArray,
+    goal_ned_m: FloatArray,
+    traj_config: Any,
+    costs: SegmentCosts,
+) -> tuple[FloatArray, Any, Verification, int]:
+    """A grid path's least-F in-sight waypoints (``sight.best_waypoints``), flown and verified."""
+    centres = spec.cell_center(path.cells)
+    dense = np.vstack([start_ned_m, centres, goal_ned_m])
+    keep = best_waypoints(spec, blocked, dense, costs)
+    return waypoints_from_dense(spec, blocked, dense, [float(k) for k in keep], traj_config)
 
 
 def _at(dense: FloatArray, t: float) -> FloatArray:
@@ -205,7 +229,7 @@ def plan_on_map(
     planner: str = "dqn",
     model_path: Path | str | None = None,
     traj_config: Any = None,
-    costs: MoveCosts | None = None,
+    costs: SegmentCosts | None = None,
 ) -> PlanResult:
     """Plan verified waypoints and trajectory on a map (see the module docstring).
 
@@ -225,13 +249,14 @@ def plan_on_map(
     if planner not in ("dqn", "astar"):
         raise PlanningError(f"planner must be 'dqn' or 'astar', got {planner!r}")
     traj_config = traj_config if traj_config is not None else TrajConfig()
-    costs = costs or load_move_costs(spec.resolution_m)
+    costs = costs or load_segment_costs(traj_config)
     start = np.asarray(start_ned_m, dtype=np.float64)
     goal = np.asarray(goal_ned_m, dtype=np.float64)
     problem = check_problem(spec, start, goal)
     fallback: str | None = None
     path: GridPath | None = None
     used = planner
+    planned_cost = float("nan")
     if planner == "dqn":
         from mission.plan.policy import dqn_grid_path
 
@@ -241,17 +266,28 @@ def plan_on_map(
             fallback = f"{why}; fell back to exact search"
     if path is not None:
         try:
-            pts, res, check, repairs = waypoints_from_path(
-                spec, problem.blocked, path, start, goal, traj_config
+            centres = spec.cell_center(path.cells)
+            dense = np.vstack([start, centres, goal])
+            keep = best_waypoints(spec, problem.blocked, dense, costs)
+            planned_cost = costs.path(dense[keep])
+            pts, res, check, repairs = waypoints_from_dense(
+                spec, problem.blocked, dense, [float(k) for k in keep], traj_config
             )
         except PlanningError as err:
             fallback = f"the DQN plan could not be verified ({err}); fell back to exact search"
             path = None
     if path is None:
         used = "astar"
-        pts, res, check, repairs, path = _exact_fallback(
+        pts, res, check, repairs, planned_cost = _exact(
             spec, problem, costs, start, goal, traj_config
         )
+        path = GridPath(
+            cells=np.array([spec.cell_of(p) for p in pts], dtype=np.int64),
+            moves=np.zeros(0, dtype=np.int64),
+            cost=planned_cost,
+        )
+    else:
+        path = replace(path, cost=planned_cost)
     impulse, _ = segment_costs(res.trajectory)
     return PlanResult(
         waypoints=Waypoints(position_ned_m=pts),
@@ -261,22 +297,23 @@ def plan_on_map(
         requested_planner=planner,
         fallback_reason=fallback,
         F_ns=float(impulse.sum()),
-        grid_cost_ns=path.cost,
+        grid_cost_ns=planned_cost,
         verification=check,
         repairs=repairs,
         latency_s=time.perf_counter() - t0,
+        predicted_F_ns=costs.path(pts),
     )
 
 
-def _exact_fallback(
+def _exact(
     spec: MapSpec,
     problem: Problem,
-    costs: MoveCosts,
+    costs: SegmentCosts,
     start: FloatArray,
     goal: FloatArray,
     traj_config: Any,
-) -> tuple[FloatArray, Any, Verification, int, GridPath]:
-    """A* path, verified; if no repair clears it, re-plan on a grid inflated by a larger margin.
+) -> tuple[FloatArray, Any, Verification, int, float]:
+    """Exact plan, verified; if no repair clears it, re-plan on a grid inflated by a larger margin.
 
     The grid only guarantees that cell *centres* keep radius + margin; a straight or smooth
     segment between two free centres can pass up to half a cell closer to an obstacle. A larger
@@ -292,9 +329,10 @@ def _exact_fallback(
             if p.blocked[problem.start] or p.blocked[problem.goal]:
                 continue
         try:
-            path = astar(p.allowed, costs, p.start, p.goal)
-            pts, res, _, repairs = waypoints_from_path(
-                sp, p.blocked, path, start, goal, traj_config
+            plan = plan_any_angle(sp, p.blocked, start, goal, costs)
+            dense = plan.points_ned_m
+            pts, res, _, repairs = waypoints_from_dense(
+                sp, p.blocked, dense, [float(k) for k in range(len(dense))], traj_config
             )
         except PlanningError as err:
             last = err
@@ -302,5 +340,5 @@ def _exact_fallback(
         # The final check is always against the map as given (radius + its own margin).
         final = verify_trajectory(spec, problem.blocked, res.trajectory)
         if final.ok:
-            return pts, res, final, repairs, path
+            return pts, res, final, repairs, plan.cost
     raise PlanningError(f"no verifiable trajectory found, even by exact search: {last}")

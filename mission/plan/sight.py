@@ -1,11 +1,12 @@
 """Line of sight on the inflated grid, and the best waypoints along a given path.
 
-``segment_clear`` decides whether the straight segment a-b may be flown as one segment: every
-cell the segment touches is free (a supercover walk, Amanatides & Woo 1987, that also checks the
-side cells where the segment passes exactly through a cell edge or corner, so diagonal segments
-never cut a blocked corner; for a unit move this is the grid's own no-corner-cutting rule).
-Points outside the grid count as blocked. Constraint (3) of the paper applied to the straight
-segment; the smooth trajectory is verified separately (``mission.plan.verify``).
+``segment_clear`` decides whether the straight segment a-b may be flown as one segment: its
+points, sampled every eighth of a cell, all lie in free cells of the inflated grid and inside
+the room (constraint (3) of the paper applied to the straight segment). A sample-based test can
+graze a blocked cell's corner between samples; that is deliberate slack (a blocked cell's
+centre is within radius + margin of an obstacle, its corner usually is not), and it is safe
+because the smooth trajectory is verified against the exact obstacles afterwards
+(``mission.plan.verify``) and repaired where it is not clear.
 
 ``best_waypoints`` chooses, among the points of a path (e.g. the cell centres of the DQN's grid
 path), the subsequence whose consecutive points are in sight of each other and whose predicted
@@ -24,67 +25,32 @@ from mission.maps.model import MapSpec
 from mission.plan.flown import SegmentCosts, segment_cost_kernel
 
 FloatArray = NDArray[np.float64]
-_TIE = 1e-9
-
-
-@numba.njit(cache=True)
-def _is_free(blocked: NDArray[np.bool_], i: int, j: int, k: int) -> bool:
-    nx, ny, nz = blocked.shape
-    if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
-        return False
-    return not blocked[i, j, k]
+#: Samples per cell length of the sight test (the previous pruning's 1/8 cell).
+SAMPLES_PER_CELL = 8
 
 
 @numba.njit(cache=True)
 def clear_in_cells(blocked: NDArray[np.bool_], a: FloatArray, b: FloatArray) -> bool:
-    """Supercover walk from a to b, both in cell coordinates (cell i spans [i, i + 1))."""
-    cur = np.empty(3, dtype=np.int64)
-    step = np.zeros(3, dtype=np.int64)
-    t_next = np.full(3, np.inf)
-    t_delta = np.full(3, np.inf)
-    for ax in range(3):
-        cur[ax] = int(np.floor(a[ax]))
-        d = b[ax] - a[ax]
-        if d > 0:
-            step[ax] = 1
-            t_delta[ax] = 1.0 / d
-            t_next[ax] = (cur[ax] + 1 - a[ax]) / d
-        elif d < 0:
-            step[ax] = -1
-            t_delta[ax] = -1.0 / d
-            t_next[ax] = (a[ax] - cur[ax]) / -d
-    if not _is_free(blocked, cur[0], cur[1], cur[2]):
-        return False
-    while True:
-        t = min(t_next[0], min(t_next[1], t_next[2]))
-        if t > 1.0 - _TIE:
-            return True
-        tied = np.zeros(3, dtype=np.bool_)
-        n_tied = 0
-        for ax in range(3):
-            if t_next[ax] <= t + _TIE:
-                tied[ax] = True
-                n_tied += 1
-        if n_tied > 1:
-            # The segment passes through an edge or a corner: every cell around it counts.
-            for mask in range(1, 7):
-                ok_subset = True
-                di = np.zeros(3, dtype=np.int64)
-                for ax in range(3):
-                    if mask >> ax & 1:
-                        if not tied[ax]:
-                            ok_subset = False
-                        di[ax] = step[ax]
-                if ok_subset and not _is_free(
-                    blocked, cur[0] + di[0], cur[1] + di[1], cur[2] + di[2]
-                ):
-                    return False
-        for ax in range(3):
-            if tied[ax]:
-                cur[ax] += step[ax]
-                t_next[ax] += t_delta[ax]
-        if not _is_free(blocked, cur[0], cur[1], cur[2]):
+    """Whether the samples of a-b (cell coordinates; cell i spans [i, i + 1)) are all free.
+
+    Samples every ``1 / SAMPLES_PER_CELL`` of a cell including both ends; each lies in the cell
+    ``floor(x)``, which must exist and be free.
+    """
+    nx, ny, nz = blocked.shape
+    d0, d1, d2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    length = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    n = max(2, int(np.ceil(length * SAMPLES_PER_CELL)) + 1)
+    for k in range(n):
+        t = k / (n - 1)
+        x, y, z = a[0] + t * d0, a[1] + t * d1, a[2] + t * d2
+        if x < 0.0 or y < 0.0 or z < 0.0 or x > nx or y > ny or z > nz:
             return False
+        i = min(int(np.floor(x)), nx - 1)
+        j = min(int(np.floor(y)), ny - 1)
+        q = min(int(np.floor(z)), nz - 1)
+        if blocked[i, j, q]:
+            return False
+    return True
 
 
 def to_cells(spec: MapSpec, points_ned_m: FloatArray) -> FloatArray:

@@ -1,0 +1,157 @@
+"""Line of sight and the exact any-angle planner against independent oracles.
+
+Oracles reuse nothing of the code under test: sight is the sampling rule written again in
+numpy; the optimum is scipy's Dijkstra on an explicitly built visibility graph whose candidate
+cells are found by loops here.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from mission.errors import PlanningError
+from mission.maps.model import MapSpec
+from mission.plan.anyangle import plan_any_angle
+from mission.plan.flown import load_segment_costs
+from mission.plan.sight import best_waypoints, clear_in_cells
+
+
+def oracle_clear(blocked: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+    """The sight rule written directly: samples every 1/8 cell, each in a free cell."""
+    n = max(2, int(np.ceil(np.linalg.norm(b - a) * 8)) + 1)
+    pts = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+    shape = np.asarray(blocked.shape)
+    if np.any(pts < 0) or np.any(pts > shape):
+        return False
+    idx = np.minimum(np.floor(pts).astype(int), shape - 1)
+    return not bool(blocked[idx[:, 0], idx[:, 1], idx[:, 2]].any())
+
+
+def random_grid(seed: int, shape: tuple[int, int, int], density: float) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.random(shape) < density
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10**6), st.floats(0.0, 0.35), st.booleans())
+def test_sight_equals_the_sampling_rule(seed: int, density: float, centres: bool) -> None:
+    blocked = random_grid(seed, (6, 5, 4), density)
+    rng = np.random.default_rng(seed + 1)
+    free = np.argwhere(~blocked)
+    if len(free) < 2:
+        return
+    for _ in range(8):
+        i, j = rng.integers(len(free), size=2)
+        a, b = free[i] + 0.5, free[j] + 0.5
+        if not centres:  # anywhere inside the two cells
+            a, b = free[i] + rng.uniform(0.05, 0.95, 3), free[j] + rng.uniform(0.05, 0.95, 3)
+        assert clear_in_cells(blocked, a, b) == oracle_clear(blocked, a, b)
+
+
+def oracle_corners(blocked: np.ndarray) -> list[tuple[int, int, int]]:
+    def blk(c: tuple[int, ...]) -> bool:
+        if any(x < 0 or x >= n for x, n in zip(c, blocked.shape, strict=True)):
+            return True
+        return bool(blocked[c])
+
+    out = []
+    for c in itertools.product(*[range(n) for n in blocked.shape]):
+        if blk(c):
+            continue
+        hit = False
+        for s in itertools.product((-1, 0, 1), repeat=3):
+            nz = [k for k in range(3) if s[k]]
+            if len(nz) < 2:
+                continue
+            diag = tuple(c[k] + s[k] for k in range(3))
+            if not blk(diag):
+                continue
+            # every proper sub-step of the diagonal must be free
+            subs = [
+                tuple(c[k] + (s[k] if k in keep else 0) for k in range(3))
+                for r in range(1, len(nz))
+                for keep in itertools.combinations(nz, r)
+            ]
+            if len(nz) == 3 and any(blk(q) for q in subs):
+                continue
+            if len(nz) == 2 and any(blk(q) for q in subs):
+                continue
+            hit = True
+        if hit:
+            out.append(c)
+    return out
+
+
+def dijkstra_any_angle(blocked: np.ndarray, s: np.ndarray, g: np.ndarray, res: float) -> float:
+    costs = load_segment_costs()
+    nodes = [s, g] + [np.asarray(c, float) + 0.5 for c in oracle_corners(blocked)]
+    rows, cols, vals = [], [], []
+    for i, j in itertools.permutations(range(len(nodes)), 2):
+        if oracle_clear(blocked, nodes[i], nodes[j]):
+            rows.append(i)
+            cols.append(j)
+            vals.append(float(costs.segment(nodes[i] * res, nodes[j] * res)))
+    graph = coo_matrix((vals, (rows, cols)), shape=(len(nodes), len(nodes))).tocsr()
+    return float(dijkstra(graph, indices=0)[1])
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 10**6), st.floats(0.05, 0.3))
+def test_any_angle_equals_dijkstra_on_the_explicit_graph(seed: int, density: float) -> None:
+    blocked = random_grid(seed, (6, 5, 4), density)
+    free = np.argwhere(~blocked)
+    if len(free) < 2:
+        return
+    rng = np.random.default_rng(seed)
+    i, j = rng.choice(len(free), size=2, replace=False)
+    res = 0.5
+    spec = MapSpec((0.0, 0.0, 0.0), (6 * res, 5 * res, 4 * res), res)
+    s_cells, g_cells = free[i] + 0.5, free[j] + 0.5
+    expect = dijkstra_any_angle(blocked, s_cells, g_cells, res)
+    if not np.isfinite(expect):
+        with pytest.raises(PlanningError):
+            plan_any_angle(spec, blocked, s_cells * res, g_cells * res, load_segment_costs())
+        return
+    got = plan_any_angle(spec, blocked, s_cells * res, g_cells * res, load_segment_costs())
+    assert got.cost == pytest.approx(expect, rel=1e-9)
+    assert got.cost == pytest.approx(load_segment_costs().path(got.points_ned_m), rel=1e-9)
+
+
+def test_segment_cost_obeys_the_triangle_inequality() -> None:
+    # What makes f(v, goal) a consistent A* heuristic; random triples over room scales.
+    costs = load_segment_costs()
+    rng = np.random.default_rng(4)
+    a = rng.uniform(-15, 15, (4000, 3)) * [1, 1, 0.3]
+    b = rng.uniform(-15, 15, (4000, 3)) * [1, 1, 0.3]
+    m = a + rng.uniform(0, 1, (4000, 1)) * (b - a) + rng.normal(0, 0.3, (4000, 3))
+    assert np.all(costs.segment(a, b) <= costs.segment(a, m) + costs.segment(m, b) + 1e-9)
+
+
+def test_best_waypoints_beat_every_kept_subset_on_a_bent_path() -> None:
+    # Oracle: brute force over all subsets of a short L-shaped path's interior points.
+    res = 0.5
+    blocked = np.zeros((6, 6, 3), dtype=bool)
+    blocked[0:4, 2:6, :] = True  # free: an L of two-cell-wide corridors
+    spec = MapSpec((0.0, 0.0, 0.0), (3.0, 3.0, 1.5), res)
+    cells = [(k, 0, 1) for k in range(5)] + [(4, k, 1) for k in range(1, 6)]
+    pts = (np.asarray(cells, float) + 0.5) * res
+    costs = load_segment_costs()
+    keep = best_waypoints(spec, blocked, pts, costs)
+    best = np.inf
+    inner = range(1, len(pts) - 1)
+    for r in range(len(pts) - 1):
+        for sub in itertools.combinations(inner, r):
+            seq = [0, *sub, len(pts) - 1]
+            if all(
+                oracle_clear(blocked, pts[u] / res, pts[v] / res)
+                for u, v in itertools.pairwise(seq)
+            ):
+                best = min(best, costs.path(pts[seq]))
+    assert costs.path(pts[keep]) == pytest.approx(best, rel=1e-12)
