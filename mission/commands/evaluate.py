@@ -83,8 +83,10 @@ def render_table(result: dict[str, dict[str, float]], title: str) -> object:
     ):
         t.add_column(col, justify="right")
     labels = {
-        "dqn": "DQN alone (grid)",
-        "greedy": "greedy heuristic (grid)",
+        "exact": "exact (flown)",
+        "dqn": "DQN alone (flown, no fallback)",
+        "greedy": "greedy heuristic (flown)",
+        "old": "previous A* + pruning (flown)",
         "pipeline": "DQN+fallback+trajectory",
     }
     for name, s in result.items():

@@ -52,12 +52,15 @@ class AnyAnglePath:
     cost : predicted flown F (N s), ``SegmentCosts.path(points_ned_m)``.
     n_candidates : candidate waypoints searched (corner cells + start + goal).
     expanded : nodes A* expanded.
+    seed_points_ned_m : the seed plan that bounded the search (the shortest grid path's best
+        in-sight waypoints); the pipeline falls back to it when the optimum needs repairs.
     """
 
     points_ned_m: FloatArray
     cost: float
     n_candidates: int
     expanded: int
+    seed_points_ned_m: FloatArray | None = None
 
 
 def corner_cells(blocked: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -305,10 +308,10 @@ def plan_any_angle(
     )
     if idx.size == 0 and seed_pts is not None:
         # No candidate chain beats the seed path: it is the optimum (its own cost, exactly).
-        return AnyAnglePath(seed_pts, costs.path(seed_pts), len(pts), int(expanded))
+        return AnyAnglePath(seed_pts, costs.path(seed_pts), len(pts), int(expanded), seed_pts)
     if idx.size == 0:
         raise PlanningError(
             "no chain of straight in-sight segments joins the start and the goal: obstacles "
             f"(inflated by {spec.inflation_m:.2f} m) separate them"
         )
-    return AnyAnglePath(pts[idx], float(cost), len(pts), int(expanded))
+    return AnyAnglePath(pts[idx], float(cost), len(pts), int(expanded), seed_pts)

@@ -203,6 +203,7 @@ def _flown_from_result(
         ok=True,
         F_ns=trajectory_cost(r.trajectory),
         predicted_F_ns=costs.path(np.asarray(waypoints)),
+        waypoints=np.asarray(waypoints),
         latency_s=t,
         collides=audit_trajectory(spec, r.trajectory.position_ned_m).collides,
     )

@@ -43,10 +43,10 @@ from mission.plan.verify import Verification, verify_trajectory
 from mission.types import Waypoints
 
 FloatArray = NDArray[np.float64]
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "data" / "dqn_16.pt"
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "data" / "dqn.pt"
 MAX_REPAIRS = 12
 #: Extra grid margins (m) tried by the exact-search fallback when a path cannot be verified.
-FALLBACK_MARGINS_M = (0.0, 0.1, 0.2)
+FALLBACK_MARGINS_M = (0.0, 0.05, 0.1, 0.2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -313,13 +313,19 @@ def _exact(
     goal: FloatArray,
     traj_config: Any,
 ) -> tuple[FloatArray, Any, Verification, int, float]:
-    """Exact plan, verified; if no repair clears it, re-plan on a grid inflated by a larger margin.
+    """Exact plan, verified; if it needed repairs, also plans with larger grid margins.
 
-    The grid only guarantees that cell *centres* keep radius + margin; a straight or smooth
-    segment between two free centres can pass up to half a cell closer to an obstacle. A larger
-    grid margin moves the whole path away from it.
+    The grid only guarantees that cell *centres* keep radius + margin; the smooth trajectory
+    through waypoints at corner cells cuts the corners and may need a repair (an extra
+    waypoint, about one segment's time overhead of F) that the plan's cost did not include.
+    A larger grid margin keeps the waypoints further from the obstacles. At each margin the
+    optimum and then the search's seed plan (``AnyAnglePath.seed_points_ned_m``) are tried,
+    until one needs no repair; the verified one with the least flown F is returned.
     """
+    from mission.plan.costs import trajectory_cost
+
     last: PlanningError | None = None
+    found: list[tuple[float, FloatArray, Any, Verification, int, float]] = []
     for extra in FALLBACK_MARGINS_M:
         if extra == 0.0:
             p, sp = problem, spec
@@ -330,15 +336,30 @@ def _exact(
                 continue
         try:
             plan = plan_any_angle(sp, p.blocked, start, goal, costs)
-            dense = plan.points_ned_m
-            pts, res, _, repairs = waypoints_from_dense(
-                sp, p.blocked, dense, [float(k) for k in range(len(dense))], traj_config
-            )
         except PlanningError as err:
             last = err
             continue
-        # The final check is always against the map as given (radius + its own margin).
-        final = verify_trajectory(spec, problem.blocked, res.trajectory)
-        if final.ok:
-            return pts, res, final, repairs, plan.cost
+        tries = [plan.points_ned_m]
+        if plan.seed_points_ned_m is not None:
+            tries.append(plan.seed_points_ned_m)
+        for k, dense in enumerate(tries):
+            try:
+                pts, res, _, repairs = waypoints_from_dense(
+                    sp, p.blocked, dense, [float(i) for i in range(len(dense))], traj_config
+                )
+            except PlanningError as err:
+                last = err
+                continue
+            # The final check is always against the map as given (radius + its own margin).
+            final = verify_trajectory(spec, problem.blocked, res.trajectory)
+            if final.ok:
+                f = trajectory_cost(res.trajectory)
+                found.append((f, pts, res, final, repairs, costs.path(dense)))
+                if repairs == 0:
+                    break
+        if found and min(x[4] for x in found) == 0:
+            break
+    if found:
+        _, pts, res, final, repairs, cost = min(found, key=lambda x: x[0])
+        return pts, res, final, repairs, cost
     raise PlanningError(f"no verifiable trajectory found, even by exact search: {last}")

@@ -33,8 +33,8 @@ SAMPLES_PER_CELL = 8
 def clear_in_cells(blocked: NDArray[np.bool_], a: FloatArray, b: FloatArray) -> bool:
     """Whether the samples of a-b (cell coordinates; cell i spans [i, i + 1)) are all free.
 
-    Samples every ``1 / SAMPLES_PER_CELL`` of a cell including both ends; each lies in the cell
-    ``floor(x)``, which must exist and be free.
+    Samples every ``1 / SAMPLES_PER_CELL`` of a cell including both ends; each lies in a cell
+    (a point on a face in the lower one, as ``MapSpec.cell_of``), which must be free.
     """
     nx, ny, nz = blocked.shape
     d0, d1, d2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
@@ -45,9 +45,10 @@ def clear_in_cells(blocked: NDArray[np.bool_], a: FloatArray, b: FloatArray) -> 
         x, y, z = a[0] + t * d0, a[1] + t * d1, a[2] + t * d2
         if x < 0.0 or y < 0.0 or z < 0.0 or x > nx or y > ny or z > nz:
             return False
-        i = min(int(np.floor(x)), nx - 1)
-        j = min(int(np.floor(y)), ny - 1)
-        q = min(int(np.floor(z)), nz - 1)
+        # A point on a cell face belongs to the lower cell (``MapSpec.cell_of``), within 1e-9.
+        i = min(max(int(np.ceil(x - 1e-9)) - 1, 0), nx - 1)
+        j = min(max(int(np.ceil(y - 1e-9)) - 1, 0), ny - 1)
+        q = min(max(int(np.ceil(z - 1e-9)) - 1, 0), nz - 1)
         if blocked[i, j, q]:
             return False
     return True

@@ -30,7 +30,7 @@ def oracle_clear(blocked: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
     shape = np.asarray(blocked.shape)
     if np.any(pts < 0) or np.any(pts > shape):
         return False
-    idx = np.minimum(np.floor(pts).astype(int), shape - 1)
+    idx = np.clip(np.ceil(pts - 1e-9).astype(int) - 1, 0, shape - 1)  # faces: lower cell
     return not bool(blocked[idx[:, 0], idx[:, 1], idx[:, 2]].any())
 
 

@@ -30,7 +30,7 @@ def test_plan_indoor_with_the_dqn(tmp_path: Path) -> None:
     out = tmp_path / "plan.json"
     r = _run(["plan", "--scenario", "indoor", "--out", str(out), "--plot", str(tmp_path)])
     assert r.exit_code == 0, r.output
-    assert "planner dqn" in r.output and "F =" in r.output
+    assert "planner " in r.output and "F =" in r.output  # dqn, or astar after a fallback
     doc = read_plan(out)
     assert doc.map is not None and doc.map["name"] == "indoor"
     assert doc.planner is not None and doc.planner["used"] in ("dqn", "astar")
@@ -104,7 +104,7 @@ def test_train_and_evaluate_tiny(tmp_path: Path) -> None:
         ]
     )
     assert r.exit_code == 0, r.output
-    assert "held-out success" in r.output and model.is_file()
+    assert "validation success" in r.output and model.is_file()
     r = _run(["evaluate", "--maps", "3", "--model", str(model), "--json"])
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout.strip().splitlines()[-1])

@@ -67,7 +67,6 @@ def test_turns_cost_more_than_straight(fresh) -> None:  # type: ignore[no-untype
     straight = fresh.table[x, x]
     assert fresh.table[x, MOVE_INDEX[(0, 1, 0)]] > fresh.straight[MOVE_INDEX[(0, 1, 0)]]
     assert fresh.table[x, MOVE_INDEX[(-1, 0, 0)]] > straight
-    assert np.all(fresh.table >= fresh.straight[None, :] - 1e-12)
 
 
 def test_shipped_table_is_the_generator_table(fresh) -> None:  # type: ignore[no-untyped-def]

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mission.errors import ModelError
-from mission.plan.costs import load_move_costs
+from mission.plan.flown import load_segment_costs
 from mission.plan.dqn import DqnConfig, linear_schedule, load_model, save_model, train
 
 
@@ -32,7 +32,7 @@ def test_training_smoke_just_past_learning_starts(tmp_path: Path) -> None:
     seen = []
     out = tmp_path / "m.pt"
     net = train(
-        _tiny(), load_move_costs(0.5), out, evaluate=lambda n: {"x": 1.0}, progress=seen.append
+        _tiny(), load_segment_costs(), out, evaluate=lambda n: {"x": 1.0}, progress=seen.append
     )
     assert out.is_file() and out.with_suffix(".pt.ckpt").is_file()
     assert seen and seen[-1].global_step == 260 and seen[-1].eval == {"x": 1.0}
@@ -44,7 +44,7 @@ def test_training_smoke_just_past_learning_starts(tmp_path: Path) -> None:
 
 
 def test_same_seed_same_model(tmp_path: Path) -> None:
-    costs = load_move_costs(0.5)
+    costs = load_segment_costs()
     a = train(_tiny(5), costs, tmp_path / "a.pt")
     b = train(_tiny(5), costs, tmp_path / "b.pt")
     c = train(_tiny(6), costs, tmp_path / "c.pt")
@@ -54,7 +54,7 @@ def test_same_seed_same_model(tmp_path: Path) -> None:
 
 
 def test_resume_continues_the_run(tmp_path: Path) -> None:
-    costs = load_move_costs(0.5)
+    costs = load_segment_costs()
     out = tmp_path / "r.pt"
     cfg = replace(_tiny(), eval_every=130)
     train(cfg, costs, out)
@@ -86,7 +86,7 @@ def test_bad_model_files(tmp_path: Path) -> None:
 
     cfg = _tiny()
     good = tmp_path / "good.pt"
-    save_model(good, QNetwork(cfg.world, cfg.conv_channels, cfg.hidden), cfg, load_move_costs(0.5))
+    save_model(good, QNetwork(cfg.world, cfg.conv_channels, cfg.hidden), cfg, load_segment_costs())
     doc = torch.load(good, weights_only=True)
     doc["moves"] = doc["moves"][:6]
     torch.save(doc, tmp_path / "moves.pt")

@@ -6,7 +6,7 @@ import numpy as np
 
 from mission.maps import random_map
 from mission.maps.grid import MOVES
-from mission.plan.costs import load_move_costs
+from mission.plan.flown import load_segment_costs
 from mission.plan.gridworld import GridWorld, WorldConfig, greedy_heuristic_moves, make_problem
 
 
@@ -24,7 +24,7 @@ def _rollout(env: GridWorld, seed: int, n: int) -> list[tuple]:
 
 
 def test_two_env_copies_with_one_seed_are_identical() -> None:
-    costs = load_move_costs(0.5)
+    costs = load_segment_costs()
     a = _rollout(GridWorld(WorldConfig(), costs), 7, 300)
     b = _rollout(GridWorld(WorldConfig(), costs), 7, 300)
     for x, y in zip(a, b, strict=True):
@@ -35,7 +35,7 @@ def test_two_env_copies_with_one_seed_are_identical() -> None:
 
 
 def test_masked_moves_never_enter_obstacles_or_revisit() -> None:
-    costs = load_move_costs(0.5)
+    costs = load_segment_costs()
     env = GridWorld(WorldConfig(), costs)
     rng = np.random.default_rng(0)
     _, info = env.reset(seed=3)
@@ -51,28 +51,34 @@ def test_masked_moves_never_enter_obstacles_or_revisit() -> None:
             seen = {info["cell"]}
 
 
-def test_return_is_minus_cost_plus_telescoped_shaping() -> None:
-    # With gamma = 1 the shaping telescopes: sum r = -F / unit + Phi(goal) - Phi(start).
-    costs = load_move_costs(0.5)
-    spec = random_map(5)
-    p = make_problem(spec, spec.cell_of(spec.start_ned_m), spec.cell_of(spec.goal_ned_m))
-    moves = greedy_heuristic_moves(p, costs, 200)
-    assert moves is not None
-    env = GridWorld(WorldConfig(gamma=1.0), costs)
-    env.reset(options={"problem": p})
-    total = sum(env.step(a)[1] for a in moves)
-    dist = np.linalg.norm(np.subtract(p.goal, p.start))
-    expect = (
-        -costs.path_cost(moves) / env.unit_cost + dist * costs.min_cost_per_cell / env.unit_cost
-    )
-    assert np.isclose(total, expect)
+def test_return_is_minus_predicted_flown_cost_plus_telescoped_shaping() -> None:
+    # With gamma = 1 the shaping telescopes: sum r = -F / unit + Phi(goal) - Phi(start), where
+    # F is the predicted flown F of the waypoints the environment kept, which lies between the
+    # best in-sight waypoints of the path and flying every cell as its own segment.
+    from mission.plan.policy import best_waypoints_cells, cells_from_moves
+
+    costs = load_segment_costs()
+    for seed in (5, 6, 7):
+        spec = random_map(seed)
+        p = make_problem(spec, spec.cell_of(spec.start_ned_m), spec.cell_of(spec.goal_ned_m))
+        moves = greedy_heuristic_moves(p, 200)
+        assert moves is not None
+        env = GridWorld(WorldConfig(gamma=1.0), costs)
+        env.reset(options={"problem": p})
+        total = sum(env.step(a)[1] for a in moves)
+        start, goal = np.asarray(p.start) * 0.5, np.asarray(p.goal) * 0.5
+        expect = -env.cost / env.unit_cost + float(costs.lower_bound(start, goal)) / env.unit_cost
+        assert np.isclose(total, expect)
+        pts = (cells_from_moves(p.start, moves) + 0.5) * 0.5
+        best = costs.path(pts[best_waypoints_cells(p, pts, costs, 0.5)])
+        assert best - 1e-9 <= env.cost <= costs.path(pts) + 1e-9
 
 
 def test_observation_holds_no_search_result() -> None:
-    costs = load_move_costs(0.5)
+    costs = load_segment_costs()
     env = GridWorld(WorldConfig(), costs)
     (grid, vec), _ = env.reset(seed=1)
-    assert grid.shape == (3, 9, 9, 7) and vec.shape == (34,)
+    assert grid.shape == (3, 9, 9, 7) and vec.shape == (38,)
     # The channels are 0/1 occupancy, goal marker and visited marker; nothing else.
     assert set(np.unique(grid)) <= {0.0, 1.0}
     assert grid[2].sum() == 1.0  # only the start is visited
