@@ -54,7 +54,7 @@ LABELS = {
 def table(summary: dict[str, dict[str, float]], title: str) -> Table:
     t = Table(title=title)
     cols = ("planner", "success", "coll.", "raw coll.", "F ratio med", "p90", "<=1.05",
-            "pred err med", "p90", "latency med ms")  # fmt: skip
+            "pred err med", "p90", "latency med ms")
     for c in cols:
         t.add_column(c, justify="right")
     for name, s in summary.items():
@@ -237,8 +237,9 @@ def main() -> None:
     console.print(
         f"  |pred - flown| / flown over {pr['plans']} flown plans: median "
         f"{100 * pr['err_median']:.2f} %, p90 {100 * pr['err_p90']:.2f} %, max "
-        f"{100 * pr['err_max']:.2f} %\n  Spearman over 7-8 candidates per map ({pr['spearman_maps']}"
-        f" maps): median {pr['spearman_median']:.3f}, p10 {pr['spearman_p10']:.3f}, min "
+        f"{100 * pr['err_max']:.2f} %\n  Spearman over 7-8 candidates per map "
+        f"({pr['spearman_maps']} maps): median {pr['spearman_median']:.3f}, "
+        f"p10 {pr['spearman_p10']:.3f}, min "
         f"{pr['spearman_min']:.3f}, share >= 0.95: {pr['spearman_share_ge_095']:.2f}"
     )
 
@@ -268,8 +269,9 @@ def main() -> None:
         rows = large_rooms(args.large, net, cfg, costs, True, args.model)
         out["large"] = rows
         t = Table(title="64 x 64 x 16 cells (32 x 32 x 8 m), boxes standing/hanging/floating")
-        for c in ("seed", "boxes", "grid s", "exact s", "DQN s", "plan exact s", "plan DQN s",
-                  "F DQN / F exact", "fallback", "previous A* s", "previous / exact time"):  # fmt: skip
+        cols = ("seed", "boxes", "grid s", "exact s", "DQN s", "plan exact s", "plan DQN s",
+                "F DQN / F exact", "fallback", "previous A* s", "previous / exact time")
+        for c in cols:
             t.add_column(c, justify="right")
         for row in rows:
             t.add_row(
@@ -313,15 +315,15 @@ def main() -> None:
         ("prediction error median <= 3 %", pr["err_median"] <= 0.03, f"{pr['err_median']:.4f}"),
         ("prediction error p90 <= 8 %", pr["err_p90"] <= 0.08, f"{pr['err_p90']:.4f}"),
         ("Spearman per map >= 0.95 (median)", pr["spearman_median"] >= 0.95,
-         f"{pr['spearman_median']:.3f}"),  # fmt: skip
+         f"{pr['spearman_median']:.3f}"),
         ("DQN alone success >= 0.99", d["success_rate"] >= 0.99, f"{d['success_rate']:.3f}"),
         ("DQN median F ratio <= 1.02", d["ratio_median"] <= 1.02, f"{d['ratio_median']:.3f}"),
         ("DQN p90 F ratio <= 1.10", d["ratio_p90"] <= 1.10, f"{d['ratio_p90']:.3f}"),
         ("final trajectories collide: 0 (audit)",
          sum(al[k]["collisions"] for k in al) == 0,
-         f"{sum(al[k]['collisions'] for k in al):.0f}"),  # fmt: skip
+         f"{sum(al[k]['collisions'] for k in al):.0f}"),
         ("pipeline success = 1", al["pipeline"]["success_rate"] == 1.0,
-         f"{al['pipeline']['success_rate']:.3f}"),  # fmt: skip
+         f"{al['pipeline']['success_rate']:.3f}"),
     ]
     if args.large:
         worst = max(max(r["exact_s"], r["dqn_s"]) for r in out["large"])

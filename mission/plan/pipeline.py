@@ -342,7 +342,7 @@ def _exact(
         tries = [plan.points_ned_m]
         if plan.seed_points_ned_m is not None:
             tries.append(plan.seed_points_ned_m)
-        for k, dense in enumerate(tries):
+        for dense in tries:
             try:
                 pts, res, _, repairs = waypoints_from_dense(
                     sp, p.blocked, dense, [float(i) for i in range(len(dense))], traj_config

@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from mission.errors import ModelError
-from mission.plan.flown import load_segment_costs
 from mission.plan.dqn import DqnConfig, linear_schedule, load_model, save_model, train
+from mission.plan.flown import load_segment_costs
 
 
 def _tiny(seed: int = 3) -> DqnConfig:
