@@ -2,13 +2,15 @@
 
 What a cost is
 --------------
-The paper's f(w_i, w_j) is the average thrust of the trajectory segment between two waypoints.
-We charge the segment's thrust *impulse* ``f = integral of |thrust| dt`` (N s), i.e. the average
-thrust times the segment duration. The reason is additivity: a straight run of three grid moves
-then costs the same whether it is described by four waypoints or by two, so a grid path, its
-simplified waypoints and the exact optimum are measured in one currency (with a pure average,
-F would count waypoints rather than measure the flight). ``segment_costs`` also returns the
-paper's average thrust per segment.
+This per-move table is the *previous* planner's cost, kept as the baseline of
+``bench/planner.py`` (and for ``astar.astar``); the planners now use ``mission.plan.flown``.
+Each 0.5 m grid move is charged as if flown on its own, rest to rest, so it does **not**
+predict the F of the pruned waypoints that are actually flown: the generator allocates time
+per segment, and a straight 1.5 m run costs 44.35 N s as three segments and 26.06 N s as one.
+The paper's f(w_i, w_j) is the average thrust of a segment; we charge the segment's thrust
+*impulse* ``f = integral of |thrust| dt`` (N s), the average thrust times the segment duration.
+``segment_costs`` and ``trajectory_cost`` (F of a generated trajectory) are what every
+measurement of F in the project uses.
 
 The thrust is what the rotors must produce along the generated trajectory, including linear rotor
 drag: ``T = m (a - g e3) + c_d v`` (NED, eq. 4 with a drag term). Without drag, a climb and the

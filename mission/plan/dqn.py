@@ -30,6 +30,9 @@ from mission.plan.gridworld import VECTOR_SIZE, GridWorld, Problem, WorldConfig
 
 MODEL_FORMAT = "uavmission.dqn"
 MODEL_VERSION = 2  # 2: flown-cost rewards, anchor in the observation (38-vector)
+#: Model versions this code reads, and the observation vector each expects (version 1 models
+#: predate the anchor entries and read the first 34 entries, which mean what they meant).
+VECTOR_SIZES = {1: 34, 2: VECTOR_SIZE}
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,8 +87,15 @@ class QNetwork(nn.Module):
     which is what lets training fit in minutes on two cores.
     """
 
-    def __init__(self, world: WorldConfig, conv_channels: tuple[int, int], hidden: int) -> None:
+    def __init__(
+        self,
+        world: WorldConfig,
+        conv_channels: tuple[int, int],
+        hidden: int,
+        vector_size: int = VECTOR_SIZE,
+    ) -> None:
         super().__init__()
+        self.vector_size = vector_size
         c1, c2 = conv_channels
         _, _, nz = world.crop_shape
         self.conv = nn.Sequential(
@@ -98,16 +108,16 @@ class QNetwork(nn.Module):
         with torch.no_grad():
             n_flat = self.conv(torch.zeros(1, 3 * nz, *world.crop_shape[:2])).shape[1]
         self.head = nn.Sequential(
-            nn.Linear(n_flat + VECTOR_SIZE, hidden),
+            nn.Linear(n_flat + vector_size, hidden),
             nn.ReLU(),
             nn.Linear(hidden, N_MOVES),
         )
 
     def forward(self, grid: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
-        """(B, 3, X, Y, Z), (B, 34) -> (B, 26)."""
+        """(B, 3, X, Y, Z), (B, 38) -> (B, 26) (a version-1 model reads the first 34)."""
         b, c, x, y, z = grid.shape
         planes = grid.permute(0, 1, 4, 2, 3).reshape(b, c * z, x, y)
-        return self.head(torch.cat([self.conv(planes), vec], dim=1))
+        return self.head(torch.cat([self.conv(planes), vec[:, : self.vector_size]], dim=1))
 
 
 def masked_argmax(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -257,9 +267,10 @@ def load_model(path: Path | str) -> tuple[QNetwork, DqnConfig, dict[str, Any]]:
         ) from None
     if not isinstance(doc, dict) or doc.get("format") != MODEL_FORMAT:
         raise ModelError(f"model file {p} is not a uavmission DQN model")
-    if doc.get("version") != MODEL_VERSION:
+    if doc.get("version") not in VECTOR_SIZES:
         raise ModelError(
-            f"model file {p} has version {doc.get('version')}, expected {MODEL_VERSION}"
+            f"model file {p} has version {doc.get('version')}, expected one of "
+            f"{sorted(VECTOR_SIZES)}"
         )
     if doc.get("moves") != MOVES.tolist():
         raise ModelError(
@@ -267,7 +278,7 @@ def load_model(path: Path | str) -> tuple[QNetwork, DqnConfig, dict[str, Any]]:
         )
     try:
         cfg = config_from_dict(doc["config"])
-        net = QNetwork(cfg.world, cfg.conv_channels, cfg.hidden)
+        net = QNetwork(cfg.world, cfg.conv_channels, cfg.hidden, VECTOR_SIZES[doc["version"]])
         net.load_state_dict(doc["state_dict"])
     except (KeyError, TypeError, RuntimeError, ValueError) as err:
         raise ModelError(
