@@ -168,7 +168,7 @@ def test_fuzz_100k_frames_into_the_handlers_no_exception_escapes() -> None:
         if i % 2000 == 0:
             for _ in range(10):  # let the vehicle live meanwhile (physics, timers, emitters)
                 ap.step_physics()
-            ap._io_housekeeping()
+            ap.housekeeping()
             while sink.recv(0.0) is not None:
                 pass
     elapsed = time.perf_counter() - t0
@@ -181,7 +181,7 @@ def test_fuzz_100k_frames_into_the_handlers_no_exception_escapes() -> None:
     assert codec_stats["bad_crc"] > 1000 and codec_stats["truncated"] > 1000
     assert s["handled"] > 10_000 and s["other_target"] > 1000
     assert s["physics_errors"] == 0 and s["nav_errors"] == 0, ap.last_handler_error
-    assert np.all(np.isfinite(ap._state.position_ned_m))
+    assert np.all(np.isfinite(ap.state.position_ned_m))
     print(f"fuzz: 100k frames in {elapsed:.1f} s, {codec_stats}")
     # Still a working vehicle afterwards: it streams and answers a real client.
     ap.start()
@@ -215,7 +215,7 @@ def test_hostile_traffic_over_the_socket_while_hovering(rig_factory) -> None:
         "takeoff",
     )
     gcs.collect(0.5)
-    hover = rig.ap._state.position_ned_m.copy()
+    hover = rig.ap.state.position_ned_m.copy()
     # A second sender (another "system") blasts garbage at the vehicle's socket.
     rng = random.Random(5)
     evil = UdpEndpoint.open(f"udpout://127.0.0.1:{rig.link.endpoint.local_address[1]}")
@@ -241,8 +241,8 @@ def test_hostile_traffic_over_the_socket_while_hovering(rig_factory) -> None:
     # a flying, answering vehicle: our command is ACKed and it is finite and airborne or landed.
     ack = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert ack.result == M.MAV_RESULT_ACCEPTED
-    assert np.all(np.isfinite(rig.ap._state.position_ned_m))
-    assert np.linalg.norm(rig.ap._state.position_ned_m[:2] - hover[:2]) < 200.0
+    assert np.all(np.isfinite(rig.ap.state.position_ned_m))
+    assert np.linalg.norm(rig.ap.state.position_ned_m[:2] - hover[:2]) < 200.0
 
 
 @pytest.mark.system
@@ -253,7 +253,7 @@ def test_other_systems_are_ignored_and_hover_is_kept(rig_factory) -> None:
     assert gcs.command(22, *[math.nan] * 7).result == 0
     rig.sim_wait(lambda: rig.ap.commander.mode is HOLD_MODE, 15.0, "takeoff")
     gcs.collect(1.0)
-    before = rig.ap._state.position_ned_m.copy()
+    before = rig.ap.state.position_ned_m.copy()
     for target in ((2, 1), (1, 50), (255, 0)):
         gcs.mav.command_long_send(*target, 400, 0, 0, 21196, 0, 0, 0, 0, 0)  # kill, not for us
         gcs.mav.command_long_send(*target, 21, 0, 0, 0, 0, 0, 0, 0, 0)
@@ -263,7 +263,7 @@ def test_other_systems_are_ignored_and_hover_is_kept(rig_factory) -> None:
     msgs = gcs.collect(1.5)
     assert not [m for m in msgs if m.get_type() == "COMMAND_ACK"]
     assert rig.ap.commander.armed and rig.ap.commander.mode is HOLD_MODE
-    assert np.linalg.norm(rig.ap._state.position_ned_m - before) < 0.5
+    assert np.linalg.norm(rig.ap.state.position_ned_m - before) < 0.5
 
 
 @pytest.mark.system
@@ -286,15 +286,27 @@ def test_client_vanishing_mid_upload_keeps_old_mission_and_flight(rig_factory) -
     for i in range(2):
         gcs.mav.mission_item_int_send(1, 1, i, *_wp(i, 1, 1, 5)[1:], 0)
     gcs.wait("MISSION_REQUEST_INT", 2.0, lambda m: m.seq == 2)
-    # ... the client vanishes: the vehicle re-requests item 2 a few times, then gives up.
-    quiet = gcs.collect(3.5)
-    rereq = [m for m in quiet if m.get_type() == "MISSION_REQUEST_INT"]
-    assert 3 <= len(rereq) <= 6 and all(m.seq == 2 for m in rereq)
-    acks = [m for m in quiet if m.get_type() == "MISSION_ACK"]
-    assert [a.type for a in acks] == [M.MAV_MISSION_OPERATION_CANCELLED]
+    # ... the client vanishes: the vehicle re-requests item 2 (PX4: every retry_s at most, here
+    # the adaptive RTO within [min_retry_s, retry_s]) until timeout_s of silence, then gives up.
+    proto = rig.ap.mission
+    t_quiet = time.monotonic()
+    quiet = []
+    while time.monotonic() - t_quiet < proto.timeout_s + 1.5:
+        m = gcs.recv(0.05)
+        if m is not None:
+            quiet.append((time.monotonic(), m))
+    rereq = [(t, m) for t, m in quiet if m.get_type() == "MISSION_REQUEST_INT"]
+    acks = [(t, m) for t, m in quiet if m.get_type() == "MISSION_ACK"]
+    assert [m.type for _, m in acks] == [M.MAV_MISSION_OPERATION_CANCELLED]
+    t_cancel = acks[0][0]
+    assert len(rereq) >= 3 and all(m.seq == 2 for _, m in rereq)
+    assert all(t <= t_cancel for t, _ in rereq)  # nothing asked for after giving up
+    assert len(rereq) <= proto.timeout_s / proto.min_retry_s + 2
+    # Gave up after the silence timeout, not before (the wall clock of this test, generous).
+    assert t_cancel - t_quiet >= proto.timeout_s - 0.5
     assert rig.ap.mission.upload is None and rig.ap.mission.dropped == 1
     assert len(rig.ap.mission.stored[0]) == 3  # the old mission is kept
-    assert rig.ap.commander.mode is HOLD_MODE and not rig.ap._state.landed
+    assert rig.ap.commander.mode is HOLD_MODE and not rig.ap.state.landed
     assert gcs.command(M.MAV_CMD_REQUEST_MESSAGE, 242).result == 0
 
 
