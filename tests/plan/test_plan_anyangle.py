@@ -89,9 +89,12 @@ def oracle_corners(blocked: np.ndarray) -> list[tuple[int, int, int]]:
     return out
 
 
-def dijkstra_any_angle(blocked: np.ndarray, s: np.ndarray, g: np.ndarray, res: float) -> float:
+def dijkstra_any_angle(
+    blocked: np.ndarray, s: np.ndarray, g: np.ndarray, res: float, extra: list[np.ndarray]
+) -> float:
+    """scipy Dijkstra over start, goal and the given cell-centre nodes (cell coordinates)."""
     costs = load_segment_costs()
-    nodes = [s, g] + [np.asarray(c, float) + 0.5 for c in oracle_corners(blocked)]
+    nodes = [s, g, *extra]
     rows, cols, vals = [], [], []
     for i, j in itertools.permutations(range(len(nodes)), 2):
         if oracle_clear(blocked, nodes[i], nodes[j]):
@@ -105,6 +108,11 @@ def dijkstra_any_angle(blocked: np.ndarray, s: np.ndarray, g: np.ndarray, res: f
 @settings(max_examples=12, deadline=None)
 @given(st.integers(0, 10**6), st.floats(0.05, 0.3))
 def test_any_angle_equals_dijkstra_on_the_explicit_graph(seed: int, density: float) -> None:
+    # The planner's candidates are the corner cells plus the cells of its seed path (the
+    # shortest 26-move grid path, taken from the planner: it defines the claimed space); the
+    # optimum over every free cell bounds it from below.
+    from mission.plan.anyangle import _seed_path
+
     blocked = random_grid(seed, (6, 5, 4), density)
     free = np.argwhere(~blocked)
     if len(free) < 2:
@@ -114,14 +122,23 @@ def test_any_angle_equals_dijkstra_on_the_explicit_graph(seed: int, density: flo
     res = 0.5
     spec = MapSpec((0.0, 0.0, 0.0), (6 * res, 5 * res, 4 * res), res)
     s_cells, g_cells = free[i] + 0.5, free[j] + 0.5
-    expect = dijkstra_any_angle(blocked, s_cells, g_cells, res)
-    if not np.isfinite(expect):
+    costs = load_segment_costs()
+    seed_plan = _seed_path(spec, blocked, s_cells * res, g_cells * res, costs)
+    if seed_plan is None:
         with pytest.raises(PlanningError):
-            plan_any_angle(spec, blocked, s_cells * res, g_cells * res, load_segment_costs())
+            plan_any_angle(spec, blocked, s_cells * res, g_cells * res, costs)
         return
-    got = plan_any_angle(spec, blocked, s_cells * res, g_cells * res, load_segment_costs())
+    nodes = {tuple(c) for c in oracle_corners(blocked)}
+    nodes |= {tuple(np.floor(p / res).astype(int)) for p in seed_plan[1][1:-1]}
+    extra = [np.asarray(c, float) + 0.5 for c in sorted(nodes)]
+    expect = dijkstra_any_angle(blocked, s_cells, g_cells, res, extra)
+    every = dijkstra_any_angle(
+        blocked, s_cells, g_cells, res, [c.astype(float) + 0.5 for c in free]
+    )
+    got = plan_any_angle(spec, blocked, s_cells * res, g_cells * res, costs)
     assert got.cost == pytest.approx(expect, rel=1e-9)
-    assert got.cost == pytest.approx(load_segment_costs().path(got.points_ned_m), rel=1e-9)
+    assert got.cost == pytest.approx(costs.path(got.points_ned_m), rel=1e-9)
+    assert every <= got.cost * (1 + 1e-9)
 
 
 def test_segment_cost_obeys_the_triangle_inequality() -> None:
