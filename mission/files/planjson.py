@@ -326,12 +326,12 @@ def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
     base_obj = (obj.get("baselines") or {}) if baselines else {}
     if not isinstance(base_obj, dict):
         raise InputError("plan.json: 'baselines' must be an object")
-    baselines: dict[str, PlanBaseline] = {}
+    parsed_baselines: dict[str, PlanBaseline] = {}
     for name, b in base_obj.items():
         if not isinstance(b, dict):
             raise InputError(f"plan.json: baselines.{name} must be an object")
         bt = trajectory_from_dict(b.get("trajectory"), f"baselines.{name}.trajectory", mass, g, idx)
-        baselines[name] = PlanBaseline(bt, dict(b.get("metrics") or {}))
+        parsed_baselines[name] = PlanBaseline(bt, dict(b.get("metrics") or {}))
     origin = None
     if obj.get("origin") is not None:
         o = obj["origin"]
@@ -354,7 +354,7 @@ def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
         terminal_rest=obj["terminal_rest"],
         trajectory=traj,
         metrics=dict(obj.get("metrics") or {}),
-        baselines=baselines,
+        baselines=parsed_baselines,
         origin=origin,
         generator=dict(obj.get("generator") or {}),
         map=obj.get("map"),
