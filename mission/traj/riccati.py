@@ -158,6 +158,130 @@ def _eta_and_rollout(
     return xs, us
 
 
+@numba.njit(cache=True, fastmath=False)
+def _backward_gains_tv(
+    a: FloatArray,
+    b: FloatArray,
+    q: FloatArray,
+    r: float,
+    p_n: FloatArray,
+    w_diag: FloatArray,
+    c_acc: FloatArray,
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+    """:func:`_backward_gains` with a time-varying acceleration weight ``c_acc[i]`` added to Q."""
+    n = w_diag.shape[0] - 1
+    gains = np.empty((n, 4))
+    s_out = np.empty(n)
+    p = p_n.copy()
+    pa = np.empty((4, 4))
+    apa = np.empty((4, 4))
+    pb = np.empty(4)
+    bpa = np.empty(4)
+    for i in range(n - 1, -1, -1):
+        s = r
+        for row in range(4):
+            acc = 0.0
+            for col in range(4):
+                acc += p[row, col] * b[col]
+            pb[row] = acc
+            s += b[row] * acc
+        for row in range(4):
+            for col in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += p[row, m] * a[m, col]
+                pa[row, col] = acc
+        for col in range(4):
+            acc = 0.0
+            for m in range(4):
+                acc += pb[m] * a[m, col]
+            bpa[col] = acc
+        for row in range(4):
+            for col in range(4):
+                acc = 0.0
+                for m in range(4):
+                    acc += a[m, row] * pa[m, col]
+                apa[row, col] = acc
+        for col in range(4):
+            gains[i, col] = bpa[col] / s
+        s_out[i] = s
+        for row in range(4):
+            for col in range(row, 4):
+                val = q[row, col] + apa[row, col] - bpa[row] * bpa[col] / s
+                if row == 0 and col == 0:
+                    val += w_diag[i]
+                if row == 2 and col == 2:
+                    val += c_acc[i]
+                p[row, col] = val
+                p[col, row] = val
+    return gains, s_out
+
+
+@numba.njit(cache=True, fastmath=False)
+def _eta_and_rollout_tv(
+    a: FloatArray,
+    b: FloatArray,
+    gains: FloatArray,
+    s_arr: FloatArray,
+    eta_n: FloatArray,
+    w_lin: FloatArray,
+    lin_acc: FloatArray,
+    x0: FloatArray,
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+    """:func:`_eta_and_rollout` plus ``lin_acc[i] = c_i a_ref_i``, the linear part of the term
+    ``c_i/2 ||a_i - a_ref_i||^2`` (per axis column).
+
+    Same recursion, arranged for speed (the peak objective runs it several times per problem):
+    ``(A - b G)' eta = A' eta - G' (b' eta)`` with ``A`` upper triangular (eq. 8's ``A_d``), and
+    only ``b' eta_{i+1}`` -- all the rollout needs -- is stored.
+    """
+    n = gains.shape[0]
+    ncol = x0.shape[1]
+    beta = np.empty((n, ncol))
+    eta = np.empty(4)
+    nxt = np.empty(4)
+    for c in range(ncol):
+        for row in range(4):
+            eta[row] = eta_n[row, c]
+        for i in range(n - 1, -1, -1):
+            bt = b[0] * eta[0] + b[1] * eta[1] + b[2] * eta[2] + b[3] * eta[3]
+            beta[i, c] = bt
+            for row in range(4):
+                acc = -gains[i, row] * bt
+                for m in range(row + 1):
+                    acc += a[m, row] * eta[m]
+                nxt[row] = acc
+            nxt[0] -= w_lin[i, c]
+            nxt[2] -= lin_acc[i, c]
+            for row in range(4):
+                eta[row] = nxt[row]
+    xs = np.empty((n + 1, 4, ncol))
+    us = np.zeros((n + 1, ncol))
+    for c in range(ncol):
+        x_0 = x0[0, c]
+        x_1 = x0[1, c]
+        x_2 = x0[2, c]
+        x_3 = x0[3, c]
+        xs[0, 0, c] = x_0
+        xs[0, 1, c] = x_1
+        xs[0, 2, c] = x_2
+        xs[0, 3, c] = x_3
+        for i in range(n):
+            g = gains[i]
+            u = -(g[0] * x_0 + g[1] * x_1 + g[2] * x_2 + g[3] * x_3) - beta[i, c] / s_arr[i]
+            us[i, c] = u
+            y_0 = a[0, 0] * x_0 + a[0, 1] * x_1 + a[0, 2] * x_2 + a[0, 3] * x_3 + b[0] * u
+            y_1 = a[1, 1] * x_1 + a[1, 2] * x_2 + a[1, 3] * x_3 + b[1] * u
+            y_2 = a[2, 2] * x_2 + a[2, 3] * x_3 + b[2] * u
+            y_3 = a[3, 3] * x_3 + b[3] * u
+            x_0, x_1, x_2, x_3 = y_0, y_1, y_2, y_3
+            xs[i + 1, 0, c] = x_0
+            xs[i + 1, 1, c] = x_1
+            xs[i + 1, 2, c] = x_2
+            xs[i + 1, 3, c] = x_3
+    return xs, us
+
+
 @numba.njit(cache=True)
 def _quadratic_sum(states: FloatArray, q: FloatArray) -> float:  # pragma: no cover - compiled
     """``sum_i sum_axis x' Q x`` over (N+1, 4, 3) states (a loop: no BLAS threads to contend)."""
@@ -188,6 +312,10 @@ class LqProblem:
     terminal_weight : (4, 4) S_T on x_N (zero matrix = the paper's free end).
     terminal_target : (4, 3) x_T per axis (only the entries S_T weights matter).
     x0 : (4, 3) initial state per axis.
+    accel_weights : optional (N+1,) time-varying weights ``c_i >= 0`` of an extra stage term
+        ``h/2 c_i ||a_i - a_ref||^2`` (the peak-thrust objective's weights; with
+        ``a_ref = g e3`` it is ``c_i f_i^2 / m^2``, eq. 22). None: the paper's constant Q only.
+    accel_target : ``a_ref`` of that term, (3,) or per sample (N+1, 3) (NED); None: zero.
     """
 
     h_s: float
@@ -200,6 +328,16 @@ class LqProblem:
     terminal_weight: FloatArray
     terminal_target: FloatArray
     x0: FloatArray
+    accel_weights: FloatArray | None = None
+    accel_target: FloatArray | None = None
+
+    def accel_terms(self) -> tuple[FloatArray, FloatArray]:
+        """``(c (N+1,), a_ref (N+1, 3))`` of the time-varying acceleration term (zeros: none)."""
+        n1 = self.n_steps + 1
+        c = np.zeros(n1) if self.accel_weights is None else self.accel_weights
+        a_ref = np.zeros(3) if self.accel_target is None else self.accel_target
+        a_ref = np.broadcast_to(np.asarray(a_ref, dtype=np.float64), (n1, 3))
+        return np.ascontiguousarray(c, dtype=np.float64), np.ascontiguousarray(a_ref)
 
     def scaled_penalties(self) -> tuple[FloatArray, FloatArray]:
         """``(w_diag (N+1,), w_lin (N+1, 3))``: ``sum S_j/h`` and ``sum S_j y_j / h`` per index."""
@@ -225,6 +363,10 @@ def cost(problem: LqProblem, states: FloatArray, snap: FloatArray) -> float:
     dx = states[-1] - problem.terminal_target
     s_t = np.where(np.isfinite(problem.terminal_weight), problem.terminal_weight, 0.0)
     term = 0.5 * float(np.einsum("ac,ab,bc->", dx, s_t, dx))
+    if problem.accel_weights is not None:
+        c_acc, a_ref = problem.accel_terms()
+        da = states[:, 2, :] - a_ref
+        stage += 0.5 * h * float(np.sum(c_acc * np.einsum("ic,ic->i", da, da)))
     return float(stage + wp + term)
 
 
@@ -238,6 +380,17 @@ def warm_up() -> None:
         a, b1, gains, s_arr, np.zeros((4, 3)), np.zeros((3, 3)), np.zeros((4, 3))
     )
     _quadratic_sum(xs, q)
+    c3 = np.zeros(3)
+    gains, s_arr = _backward_gains_tv(a, b1, q, 1.0, q, np.zeros(3), c3)
+    _eta_and_rollout_tv(
+        a, b1, gains, s_arr, np.zeros((4, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((4, 3))
+    )
+
+
+#: The last time-varying sweep's gains and their exact inputs: the peak objective re-solves
+#: with new targets but the same weights once its active set stops growing, and the gains do
+#: not depend on the targets (one entry; equality of the input bytes, never a tolerance).
+_GAINS_MEMO: list = []  # [key, (gains, s)]
 
 
 def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
@@ -257,6 +410,29 @@ def solve_riccati(problem: LqProblem) -> tuple[FloatArray, FloatArray]:
     if problem.n_steps == 0:
         x = problem.x0[None, :, :].copy()
         return x, np.zeros((1, 3))
+    if problem.accel_weights is not None:
+        c_acc, a_ref = problem.accel_terms()
+        p_n = p_n.copy()
+        p_n[2, 2] += c_acc[-1]
+        eta_n = eta_n.copy()
+        eta_n[2, :] -= c_acc[-1] * a_ref[-1]
+        q = np.ascontiguousarray(problem.q_axis)
+        key = (h, float(problem.r), q.tobytes(), w_diag.tobytes(), c_acc.tobytes(), p_n.tobytes())
+        if _GAINS_MEMO and _GAINS_MEMO[0] == key:
+            gains, s_arr = _GAINS_MEMO[1]
+        else:
+            gains, s_arr = _backward_gains_tv(a, b1, q, float(problem.r), p_n, w_diag, c_acc)
+            _GAINS_MEMO[:] = [key, (gains, s_arr)]
+        return _eta_and_rollout_tv(
+            a,
+            b1,
+            gains,
+            s_arr,
+            np.ascontiguousarray(eta_n),
+            w_lin,
+            c_acc[:, None] * a_ref,
+            np.ascontiguousarray(problem.x0),
+        )
     gains, s_arr = _backward_gains(a, b1, problem.q_axis, float(problem.r), p_n, w_diag)
     return _eta_and_rollout(
         a, b1, gains, s_arr, np.ascontiguousarray(eta_n), w_lin, np.ascontiguousarray(problem.x0)
