@@ -25,11 +25,14 @@ from torch import nn
 
 from mission.errors import ModelError
 from mission.maps.grid import MOVES, N_MOVES
-from mission.plan.costs import MoveCosts
+from mission.plan.flown import SegmentCosts
 from mission.plan.gridworld import VECTOR_SIZE, GridWorld, Problem, WorldConfig
 
 MODEL_FORMAT = "uavmission.dqn"
-MODEL_VERSION = 1
+MODEL_VERSION = 2  # 2: flown-cost rewards, anchor in the observation (38-vector)
+#: Model versions this code reads, and the observation vector each expects (version 1 models
+#: predate the anchor entries and read the first 34 entries, which mean what they meant).
+VECTOR_SIZES = {1: 34, 2: VECTOR_SIZE}
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,8 +87,15 @@ class QNetwork(nn.Module):
     which is what lets training fit in minutes on two cores.
     """
 
-    def __init__(self, world: WorldConfig, conv_channels: tuple[int, int], hidden: int) -> None:
+    def __init__(
+        self,
+        world: WorldConfig,
+        conv_channels: tuple[int, int],
+        hidden: int,
+        vector_size: int = VECTOR_SIZE,
+    ) -> None:
         super().__init__()
+        self.vector_size = vector_size
         c1, c2 = conv_channels
         _, _, nz = world.crop_shape
         self.conv = nn.Sequential(
@@ -98,16 +108,16 @@ class QNetwork(nn.Module):
         with torch.no_grad():
             n_flat = self.conv(torch.zeros(1, 3 * nz, *world.crop_shape[:2])).shape[1]
         self.head = nn.Sequential(
-            nn.Linear(n_flat + VECTOR_SIZE, hidden),
+            nn.Linear(n_flat + vector_size, hidden),
             nn.ReLU(),
             nn.Linear(hidden, N_MOVES),
         )
 
     def forward(self, grid: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
-        """(B, 3, X, Y, Z), (B, 34) -> (B, 26)."""
+        """(B, 3, X, Y, Z), (B, 38) -> (B, 26) (a version-1 model reads the first 34)."""
         b, c, x, y, z = grid.shape
         planes = grid.permute(0, 1, 4, 2, 3).reshape(b, c * z, x, y)
-        return self.head(torch.cat([self.conv(planes), vec], dim=1))
+        return self.head(torch.cat([self.conv(planes), vec[:, : self.vector_size]], dim=1))
 
 
 def masked_argmax(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -182,7 +192,7 @@ def linear_schedule(start_e: float, end_e: float, duration: int, t: int) -> floa
 
 # -- greedy rollout (used by evaluation and by the planner) ------------------------------------
 def greedy_rollout(
-    q_network: QNetwork, world: WorldConfig, costs: MoveCosts, problem: Problem
+    q_network: QNetwork, world: WorldConfig, costs: SegmentCosts, problem: Problem
 ) -> tuple[list[int], bool]:
     """Play the greedy masked policy on a problem; returns (moves, reached_goal)."""
     env = GridWorld(world, costs)
@@ -208,7 +218,7 @@ def save_model(
     path: Path,
     q_network: QNetwork,
     cfg: DqnConfig,
-    costs: MoveCosts,
+    costs: SegmentCosts,
     extra: dict[str, Any] | None = None,
 ) -> None:
     """Write a model file: weights, configs, move set and cost table identity."""
@@ -217,7 +227,6 @@ def save_model(
         "version": MODEL_VERSION,
         "moves": MOVES.tolist(),
         "config": _plain(asdict(cfg)),
-        "cost_resolution_m": costs.resolution_m,
         "cost_source": costs.source,
         "state_dict": {k: v.detach().clone() for k, v in q_network.state_dict().items()},
     }
@@ -258,9 +267,10 @@ def load_model(path: Path | str) -> tuple[QNetwork, DqnConfig, dict[str, Any]]:
         ) from None
     if not isinstance(doc, dict) or doc.get("format") != MODEL_FORMAT:
         raise ModelError(f"model file {p} is not a uavmission DQN model")
-    if doc.get("version") != MODEL_VERSION:
+    if doc.get("version") not in VECTOR_SIZES:
         raise ModelError(
-            f"model file {p} has version {doc.get('version')}, expected {MODEL_VERSION}"
+            f"model file {p} has version {doc.get('version')}, expected one of "
+            f"{sorted(VECTOR_SIZES)}"
         )
     if doc.get("moves") != MOVES.tolist():
         raise ModelError(
@@ -268,7 +278,7 @@ def load_model(path: Path | str) -> tuple[QNetwork, DqnConfig, dict[str, Any]]:
         )
     try:
         cfg = config_from_dict(doc["config"])
-        net = QNetwork(cfg.world, cfg.conv_channels, cfg.hidden)
+        net = QNetwork(cfg.world, cfg.conv_channels, cfg.hidden, VECTOR_SIZES[doc["version"]])
         net.load_state_dict(doc["state_dict"])
     except (KeyError, TypeError, RuntimeError, ValueError) as err:
         raise ModelError(
@@ -294,7 +304,7 @@ class TrainProgress:
 
 def train(
     cfg: DqnConfig,
-    costs: MoveCosts,
+    costs: SegmentCosts,
     out: Path,
     evaluate: Callable[[QNetwork], dict[str, float]] | None = None,
     progress: Callable[[TrainProgress], None] | None = None,
@@ -306,8 +316,10 @@ def train(
     ----------
     cfg : the learner's settings.
     costs : move cost table (rewards).
-    out : model file written at each evaluation and at the end.
-    evaluate : held-out evaluation called every ``cfg.eval_every`` steps.
+    out : the model file: at each evaluation, the checkpoint with the lowest validation
+        ``score`` so far (when ``evaluate`` returns one; otherwise the latest).
+    evaluate : validation called every ``cfg.eval_every`` steps and at the end; a ``"score"``
+        entry (lower is better) selects the checkpoint that ``out`` keeps.
     progress : called about every 1000 steps.
     resume : continue from ``out.ckpt`` (weights, optimiser, counters; the replay memory is
         refilled, as it is not checkpointed).
@@ -342,6 +354,7 @@ def train(
     loss_value = float("nan")
     t0 = time.perf_counter()
     last_eval: dict[str, float] | None = None
+    best_score = float("inf")
     for global_step in range(start_step, cfg.total_timesteps):
         # ALGO LOGIC: epsilon-greedy among the allowed moves
         epsilon = linear_schedule(
@@ -391,7 +404,12 @@ def train(
             q_network.eval()
             last_eval = evaluate(q_network) if evaluate else None
             q_network.train()
-            save_model(out, q_network, cfg, costs, {"global_step": done_steps, "eval": last_eval})
+            score = float((last_eval or {}).get("score", -np.inf))
+            if score <= best_score or not np.isfinite(score):
+                best_score = score
+                save_model(
+                    out, q_network, cfg, costs, {"global_step": done_steps, "eval": last_eval}
+                )
             torch.save(
                 {
                     "config": _plain(asdict(cfg)),
