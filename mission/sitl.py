@@ -8,9 +8,18 @@ ground-truth samples go to an MCAP log through a sink.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["optimal_path_generator", "truth_log_sink"]
+from links.geo import GeoOrigin
+
+__all__ = [
+    "MAX_INSTANCES",
+    "SPAWN_SPACING_M",
+    "Px4Instance",
+    "optimal_path_generator",
+    "truth_log_sink",
+]
 
 
 def optimal_path_generator(mass_kg: float, accel_m_s2: float = 2.5) -> Any:
@@ -81,3 +90,65 @@ def truth_log_sink(logger: Any) -> Any:
         )
 
     return sink
+
+
+# ---------------------------------------------------------------------------------------------
+# Fleets: PX4's multi-instance conventions (ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink,
+# Tools/simulation/sitl_multiple_run.sh, gazebo-classic/sitl_multiple_run.sh).
+
+#: Most instances ``sim --count`` starts (PX4 allows 255 system ids; ports stay far apart).
+MAX_INSTANCES = 64
+#: Spawn spacing [m]: PX4's gazebo-classic multi-vehicle script puts instance N at y = 3 N in
+#: Gazebo's ENU world, i.e. 3 m apart towards north.
+SPAWN_SPACING_M = 3.0
+
+
+@dataclass(frozen=True, slots=True)
+class Px4Instance:
+    """The ports and identity PX4 SITL gives instance ``index`` (``px4 -i index``).
+
+    * ``system_id`` = 1 + index (``MAV_SYS_ID``, set by PX4's rcS from ``px4_instance``);
+    * API/offboard link (MAVSDK, ``uavmission fly``): local port 14580 + i, sends to
+      14540 + i (every instance above 9 shares 14549, as PX4 does "to avoid port overlaps");
+    * GCS link: local port 18570 + i, sends to QGroundControl's 14550 (shared: one ground
+      station sees every system on one port);
+    * spawn: 3 m apart towards north; each vehicle's home (and local NED origin, as PX4's EKF
+      puts it where the vehicle starts) is its own spawn point.
+    """
+
+    index: int
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.index < MAX_INSTANCES:
+            raise ValueError(f"instance must be within 0..{MAX_INSTANCES - 1}, got {self.index}")
+
+    @property
+    def system_id(self) -> int:
+        return 1 + self.index
+
+    @property
+    def api_remote_port(self) -> int:
+        return 14540 + self.index if self.index <= 9 else 14549
+
+    @property
+    def api_local_port(self) -> int:
+        return 14580 + self.index
+
+    @property
+    def gcs_remote_port(self) -> int:
+        return 14550
+
+    @property
+    def gcs_local_port(self) -> int:
+        return 18570 + self.index
+
+    @property
+    def spawn_offset_ned_m(self) -> tuple[float, float, float]:
+        return (SPAWN_SPACING_M * self.index, 0.0, 0.0)
+
+    def home(self, fleet_home: GeoOrigin) -> GeoOrigin:
+        """This instance's home: ``fleet_home`` moved by the spawn offset (WGS-84, pymap3d)."""
+        from links.geo import ned_to_geodetic
+
+        lat, lon, alt = (float(v) for v in ned_to_geodetic(fleet_home, self.spawn_offset_ned_m))
+        return GeoOrigin(lat, lon, alt)

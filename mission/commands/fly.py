@@ -120,6 +120,7 @@ class BuiltinVehicle:
         stem: str,
         signing_key_file: Path | None = None,
         start_at_plan: bool = True,
+        extra_args: tuple[str, ...] = (),
     ):
         self.port = port
         cmd = [
@@ -139,6 +140,7 @@ class BuiltinVehicle:
             cmd += ["--plan", str(plan_path)]
         if signing_key_file is not None:
             cmd += ["--signing-key", str(signing_key_file)]
+        cmd += list(extra_args)
         self.output_path = log_dir / f"{stem}-vehicle.txt"
         self._out = open(self.output_path, "w")  # closed in stop()
         self.cmd = cmd
@@ -264,7 +266,28 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--live must be a port within 0..65535, got {live}")
         if not (timeout > 0 and math.isfinite(timeout)):
             raise InputError(f"--timeout must be > 0 s, got {timeout}")
-        plan, addr = _split_targets(targets or [])
+        plans, addrs = _split_targets(targets or [])
+        if len(plans) > 1 or len(addrs) > 1:
+            from mission.commands.fly_fleet import fly_fleet_command
+
+            fly_fleet_command(
+                plans,
+                addrs,
+                udp=udp,
+                serial=serial,
+                mode=mode,
+                log=log,
+                speed=speed,
+                timeout=timeout,
+                rate=rate,
+                quiet=quiet,
+                summary_json=summary_json,
+                signing_key=signing_key,
+                live=live,
+            )
+            return
+        plan = plans[0] if plans else None
+        addr = addrs[0] if addrs else None
         if addr is not None and not udp:
             raise InputError(f"the address {addr} needs --udp in front of it: --udp {addr}")
         if serial is not None and udp:
@@ -354,20 +377,18 @@ def register(app: typer.Typer) -> None:
         del summary
 
 
-def _split_targets(targets: list[str]) -> tuple[Path | None, str | None]:
-    """The positional words: at most one plan file and one vehicle address, in any order."""
-    plan: Path | None = None
-    addr: str | None = None
+def _split_targets(targets: list[str]) -> tuple[list[Path], list[str]]:
+    """The positional words: plan files and vehicle addresses, in any order (several of either
+    make a fleet flight, ``mission.commands.fly_fleet``: the i-th plan flies on the i-th
+    address)."""
+    plans: list[Path] = []
+    addrs: list[str] = []
     for word in targets:
         if looks_like_url(word):
-            if addr is not None:
-                raise InputError(f"two vehicle addresses given ({addr}, {word}); give one")
-            addr = word
+            addrs.append(word)
         else:
-            if plan is not None:
-                raise InputError(f"two plan files given ({plan}, {word}); give one")
-            plan = Path(word)
-    return plan, addr
+            plans.append(Path(word))
+    return plans, addrs
 
 
 def _ground_truth_line(path: Path) -> str | None:

@@ -26,12 +26,15 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, NamedTuple
 
 import typer
 
 from mission.commands import options
 from mission.errors import InputError
+
+#: The API link's default destination (PX4 SITL instance 0).
+DEFAULT_UDP = "127.0.0.1:14540"
 
 
 def _open_with_fallback(autopilot: Any, url: str, bind: str | None, default_bind: str) -> Any:
@@ -58,7 +61,7 @@ def register(app: typer.Typer) -> None:
                 help="API link: where the vehicle sends (PX4 SITL: 127.0.0.1:14540); "
                 "also udpin://HOST:PORT / udpout://HOST:PORT",
             ),
-        ] = "127.0.0.1:14540",
+        ] = DEFAULT_UDP,
         gcs: Annotated[
             str,
             typer.Option(
@@ -134,6 +137,22 @@ def register(app: typer.Typer) -> None:
                 "origin as home (unless --home), and attach it to the --log",
             ),
         ] = None,
+        count: Annotated[
+            int | None,
+            typer.Option(
+                "--count",
+                help="start N vehicles, PX4 SITL instances 0..N-1: sysid 1+i, API link to "
+                "14540+i (bound 14580+i), GCS link to 14550 (bound 18570+i), 3 m apart",
+            ),
+        ] = None,
+        instance: Annotated[
+            int | None,
+            typer.Option(
+                "--instance",
+                help="be PX4 SITL instance I (px4 -i I): sysid 1+I and that instance's ports "
+                "and spawn point; --udp/--bind/--gcs-bind still override the ports",
+            ),
+        ] = None,
     ) -> None:
         """Run the built-in quadrotor as a PX4-like MAVLink vehicle on UDP until Ctrl-C."""
         from links.geo import PX4_SITL_HOME
@@ -143,7 +162,8 @@ def register(app: typer.Typer) -> None:
         wind_ned = options.wind(wind) or (0.0, 0.0, 0.0)
         options.time_scale(speed)
         options.link_url(udp, "--udp")
-        if gcs.lower() not in ("none", "off", ""):
+        gcs_off = gcs.lower() in ("none", "off", "")
+        if not gcs_off:
             options.link_url(gcs, "--gcs")
         if not (math.isfinite(gust) and 0.0 <= gust <= 20.0):
             raise InputError(f"--gust must be within [0, 20] m/s, got {gust}")
@@ -151,13 +171,14 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--path must be 'optimal' or 'builtin', got {path!r}")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             raise InputError(f"--duration must be a positive number of seconds, got {duration}")
+        specs = _vehicle_specs(count, instance, origin, udp, gcs, bind, gcs_bind, log, plan)
         from links.codec import load_signing_key
         from mission.sitl import optimal_path_generator, truth_log_sink
         from sim.airframes import load_airframe
-        from sim.autopilot import Autopilot, AutopilotConfig
+        from sim.autopilot import Autopilot
 
-        start = (0.0, 0.0, 0.0)
         plan_bytes = None
+        start = (0.0, 0.0, 0.0)
         if plan is not None:
             from mission.files.planjson import read_plan
 
@@ -166,51 +187,53 @@ def register(app: typer.Typer) -> None:
             first = doc.waypoints_ned_m[0]
             start = (float(first[0]), float(first[1]), 0.0)
             if doc.origin is not None and home is None:
-                origin = doc.origin
+                specs = [s._replace(home=doc.origin) for s in specs]
         key = load_signing_key(signing_key) if signing_key is not None else None
         frame = load_airframe(airframe)
-        urls = [udp] + ([] if gcs.lower() in ("none", "off", "") else [gcs])
-        config = AutopilotConfig(
-            links=tuple(urls),
-            home=origin,
-            airframe=airframe,
-            rate_hz=rate,
-            speed=speed,
-            wind_ned_m_s=wind_ned,
-            gust_std_m_s=gust,
-            signing_key=key,
-            seed=seed,
-            start_position_ned_m=start,
-        )
         generator = optimal_path_generator(frame.mass_kg) if path == "optimal" else None
-
-        logger = None
-        sink = None
-        if log is not None:
-            from links.log import McapLogger
-            from mission.review.scene import scene_from_plan_json
-
-            logger = McapLogger(
-                log,
-                "vehicle",
-                plan_bytes,
-                vehicle=f"uavmission sim {airframe} {rate:g} Hz speed {speed:g}",
-                scene=scene_from_plan_json(plan_bytes) if plan_bytes else None,
-            )
-
-            sink = truth_log_sink(logger)
 
         # The io thread must get the interpreter quickly when a datagram or a stream slot is
         # due; the default 5 ms switch interval would add up to 5 ms of jitter to every period.
         sys.setswitchinterval(0.0005)
-        ap = Autopilot(config, path_generator=generator, truth_sink=sink)
+        vehicles: list[tuple[Any, Any, list[Any]]] = []
+        for spec in specs:
+            logger = None
+            sink = None
+            if spec.log is not None:
+                from links.log import McapLogger
+                from mission.review.scene import scene_from_plan_json
+
+                logger = McapLogger(
+                    spec.log,
+                    "vehicle",
+                    plan_bytes,
+                    vehicle=f"uavmission sim {airframe} {rate:g} Hz speed {speed:g}"
+                    f" sysid {spec.system_id}",
+                    scene=scene_from_plan_json(plan_bytes) if plan_bytes else None,
+                )
+                sink = truth_log_sink(logger)
+            config = spec.config(
+                airframe=airframe,
+                rate_hz=rate,
+                speed=speed,
+                wind_ned_m_s=wind_ned,
+                gust_std_m_s=gust,
+                signing_key=key,
+                # Each vehicle its own gusts: the same seed would blow the fleet in lockstep.
+                seed=seed + spec.index,
+                start_position_ned_m=start,
+            )
+            ap = Autopilot(config, path_generator=generator, truth_sink=sink)
+            links = [_open_with_fallback(ap, spec.urls[0], spec.bind, spec.default_bind)]
+            if len(spec.urls) > 1:
+                links.append(
+                    _open_with_fallback(ap, spec.urls[1], spec.gcs_bind, spec.default_gcs_bind)
+                )
+            vehicles.append((ap, logger, links))
         # Everything imported so far lives for the whole run: keep it out of the cyclic
         # collector, whose full passes over it stalled the physics thread by ~100 ms.
         gc.collect()
         gc.freeze()
-        links = [_open_with_fallback(ap, udp, bind, "127.0.0.1:14580")]
-        if len(urls) > 1:
-            links.append(_open_with_fallback(ap, urls[1], gcs_bind, "127.0.0.1:18570"))
 
         stop = threading.Event()
 
@@ -219,19 +242,24 @@ def register(app: typer.Typer) -> None:
 
         old_term = signal.signal(signal.SIGTERM, _on_signal)
         old_int = signal.signal(signal.SIGINT, _on_signal)
-        ap.start()
-        desc = ", ".join(
-            "{} local {}:{} -> {}".format(
-                lk.name,
-                *lk.endpoint.local_address,
-                "{}:{}".format(*lk.endpoint.remote) if lk.endpoint.remote else "first sender",
+        for ap, _logger, _links in vehicles:
+            ap.start()
+        for ap, _logger, links in vehicles:
+            desc = ", ".join(
+                "{} local {}:{} -> {}".format(
+                    lk.name,
+                    *lk.endpoint.local_address,
+                    "{}:{}".format(*lk.endpoint.remote) if lk.endpoint.remote else "first sender",
+                )
+                for lk in links
             )
-            for lk in links
-        )
-        print(
-            f"ready: sysid {config.system_id} {airframe} {rate:g} Hz speed {speed:g}; {desc}",
-            flush=True,
-        )
+            print(
+                f"{'ready' if len(vehicles) == 1 else 'vehicle'}: sysid {ap.system_id} "
+                f"{airframe} {rate:g} Hz speed {speed:g}; {desc}",
+                flush=True,
+            )
+        if len(vehicles) > 1:
+            print(f"ready: {len(vehicles)} vehicles (sysid 1..{len(vehicles)})", flush=True)
         t_end = None if duration is None else time.monotonic() + duration
         try:
             while not stop.wait(0.2):
@@ -240,16 +268,120 @@ def register(app: typer.Typer) -> None:
         except KeyboardInterrupt:
             pass
         finally:
-            ap.stop()
+            for ap, _logger, _links in vehicles:
+                ap.stop()
             signal.signal(signal.SIGTERM, old_term)
             signal.signal(signal.SIGINT, old_int)
-            if logger is not None:
-                logger.close()
-            s = ap.stats()
-            rejected = sum(v["rejected"] for v in s["links"].values())
-            print(
-                f"stopped at sim time {s['sim_time_s']:.1f} s; {s['handled']} messages handled,"
-                f" {rejected} frames rejected, {s['physics_resyncs']} physics resyncs",
-                file=sys.stderr,
-                flush=True,
+            for ap, logger, _links in vehicles:
+                if logger is not None:
+                    logger.close()
+                s = ap.stats()
+                rejected = sum(v["rejected"] for v in s["links"].values())
+                print(
+                    f"{'' if len(vehicles) == 1 else f'sysid {ap.system_id}: '}"
+                    f"stopped at sim time {s['sim_time_s']:.1f} s; {s['handled']} messages "
+                    f"handled, {rejected} frames rejected, {s['physics_resyncs']} physics resyncs",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+
+class _Spec(NamedTuple):
+    """One vehicle of the run: its PX4 instance number, identity, links and log."""
+
+    index: int
+    system_id: int
+    home: Any
+    urls: tuple[str, ...]
+    bind: str | None
+    gcs_bind: str | None
+    default_bind: str
+    default_gcs_bind: str
+    log: Path | None
+
+    def config(self, **kw: Any) -> Any:
+        from sim.autopilot import AutopilotConfig
+
+        return AutopilotConfig(links=self.urls, home=self.home, system_id=self.system_id, **kw)
+
+
+def _vehicle_specs(
+    count: int | None,
+    instance: int | None,
+    origin: Any,
+    udp: str,
+    gcs: str,
+    bind: str | None,
+    gcs_bind: str | None,
+    log: Path | None,
+    plan: Path | None,
+) -> list[_Spec]:
+    """The vehicles to start: one (the default PX4 instance 0, or ``--instance I``) or
+    ``--count N`` PX4 instances 0..N-1 (:class:`mission.sitl.Px4Instance`)."""
+    from mission.sitl import MAX_INSTANCES, Px4Instance
+
+    gcs_off = gcs.lower() in ("none", "off", "")
+    if count is not None and instance is not None:
+        raise InputError("use --count N (instances 0..N-1) or --instance I, not both")
+    if count is None:
+        inst = Px4Instance(0 if instance is None else _instance(instance))
+        if instance is not None:
+            if udp == DEFAULT_UDP:
+                udp = f"127.0.0.1:{inst.api_remote_port}"
+            origin = inst.home(origin)
+        urls = (udp,) + (() if gcs_off else (gcs,))
+        return [
+            _Spec(
+                inst.index,
+                inst.system_id,
+                origin,
+                urls,
+                bind,
+                gcs_bind,
+                f"127.0.0.1:{inst.api_local_port}",
+                f"127.0.0.1:{inst.gcs_local_port}",
+                log,
             )
+        ]
+    if not 1 <= count <= MAX_INSTANCES:
+        raise InputError(f"--count must be within 1..{MAX_INSTANCES}, got {count}")
+    if udp != DEFAULT_UDP or bind is not None or gcs_bind is not None:
+        raise InputError(
+            "--count gives every vehicle PX4's ports (API 14540+i, bound 14580+i); "
+            "drop --udp/--bind/--gcs-bind, or start single vehicles with --instance I --udp ..."
+        )
+    if plan is not None:
+        raise InputError(
+            "--plan places one vehicle; with --count fly plans with: uavmission fly A.json "
+            "B.json --udp 127.0.0.1:14540 127.0.0.1:14541"
+        )
+    if log is not None and log.suffix != ".mcap":
+        raise InputError(f"--log must end in .mcap, got {log}")
+    specs = []
+    for i in range(count):
+        inst = Px4Instance(i)
+        urls = (f"127.0.0.1:{inst.api_remote_port}",)
+        if not gcs_off:
+            urls += (gcs,)
+        specs.append(
+            _Spec(
+                i,
+                inst.system_id,
+                inst.home(origin),
+                urls,
+                None,
+                None,
+                f"127.0.0.1:{inst.api_local_port}",
+                f"127.0.0.1:{inst.gcs_local_port}",
+                None if log is None else log.with_name(f"{log.stem}-{inst.system_id}{log.suffix}"),
+            )
+        )
+    return specs
+
+
+def _instance(value: int) -> int:
+    from mission.sitl import MAX_INSTANCES
+
+    if not 0 <= value < MAX_INSTANCES:
+        raise InputError(f"--instance must be within 0..{MAX_INSTANCES - 1}, got {value}")
+    return value
