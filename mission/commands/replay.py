@@ -47,7 +47,13 @@ def register(app: typer.Typer) -> None:
 
     @app.command("replay")
     def replay_cmd(
-        log_file: Annotated[Path, typer.Argument(help="An MCAP log (fly --log) or a .tlog.")],
+        log_files: Annotated[
+            list[Path],
+            typer.Argument(
+                help="An MCAP log (fly --log) or a .tlog; several (a fleet's logs) for --summary",
+                metavar="LOG...",
+            ),
+        ],
         summary: Annotated[bool, typer.Option("--summary", help="Print the summary.")] = False,
         plot: Annotated[Path | None, typer.Option(help="Write PNG plots into this folder.")] = None,
         csv: Annotated[Path | None, typer.Option(help="Write one CSV per channel here.")] = None,
@@ -75,7 +81,14 @@ def register(app: typer.Typer) -> None:
         rate = options.playback_speed(speed)
         if start is not None and end is not None and end < start:
             raise InputError(f"--end {end} is before --start {start}")
-        log = replay.open_log(log_file)
+        if len(log_files) > 1:
+            if plot is not None or csv is not None or udp is not None:
+                raise InputError(
+                    "--plot, --csv and --udp take one log; several logs are for --summary/--json"
+                )
+            _summaries(log_files, start, end, as_json)
+            return
+        log = replay.open_log(log_files[0])
         for n in log.notes:
             print(f"note: {n}", file=sys.stderr)
         plan_t, plan_p = _planned(log)
@@ -100,6 +113,28 @@ def register(app: typer.Typer) -> None:
             for reason, n in sorted(log.dropped.items()):
                 if n:
                     print(f"note: dropped {n} {reason}", file=sys.stderr)
+
+
+def _summaries(paths: list[Path], start: float | None, end: float | None, as_json: bool) -> None:
+    """The summary of each log in turn (a fleet flight: one log per vehicle), headed by its
+    path; ``--json`` prints one list."""
+    from links import replay
+    from mission import review
+
+    docs = []
+    for path in paths:
+        log = replay.open_log(path)
+        for n in log.notes:
+            print(f"note: {path.name}: {n}", file=sys.stderr)
+        plan_t, plan_p = _planned(log)
+        s = review.summarize(log, start, end, plan_p, plan_t)
+        if as_json:
+            docs.append({"log": str(path), **s.as_dict()})
+        else:
+            print(f"== {path}")
+            print(review.summary_text(s), end="")
+    if as_json:
+        print(json.dumps(docs, indent=2, default=list))
 
 
 def _restream(
