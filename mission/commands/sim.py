@@ -3,7 +3,14 @@
 ``uavmission sim [--udp 127.0.0.1:14540] [--gcs 127.0.0.1:14550] [--home LAT,LON,ALT_AMSL]
 [--airframe x500] [--rate 500] [--speed 1.0] [--wind N,E,D] [--gust STD] [--log FILE.mcap]
 [--signing-key FILE] [--bind HOST:PORT] [--gcs-bind HOST:PORT] [--path optimal|builtin]
-[--duration S]``
+[--duration S] [--count N | --instance I]``
+
+``--count N`` starts N vehicles in this process with PX4's multi-instance conventions
+(:class:`mission.sitl.Px4Instance`, ``docs/fleets.md``): instance i has system id 1+i, its API link
+sends to 14540+i from local port 14580+i, its GCS link to the shared 14550 from 18570+i, and it
+stands 3 m north of instance i-1 (its home there). ``--udp``/``--bind``/``--gcs-bind`` then give
+instance 0's addresses (instance i adds i). ``--instance I`` is one vehicle as PX4's instance I
+(``uavmission fly`` starts each vehicle of a built-in fleet so).
 
 PX4 SITL conventions: the vehicle sends its stream to 14540 (API clients such as MAVSDK,
 ``uavmission fly``) and 14550 (a ground station such as QGroundControl), one bound socket per
@@ -345,11 +352,11 @@ def _vehicle_specs(
         ]
     if not 1 <= count <= MAX_INSTANCES:
         raise InputError(f"--count must be within 1..{MAX_INSTANCES}, got {count}")
-    if udp != DEFAULT_UDP or bind is not None or gcs_bind is not None:
-        raise InputError(
-            "--count gives every vehicle PX4's ports (API 14540+i, bound 14580+i); "
-            "drop --udp/--bind/--gcs-bind, or start single vehicles with --instance I --udp ..."
-        )
+    # Under --count the addresses are instance 0's; instance i adds i to each port (PX4's
+    # scheme, moved to another block of ports when 14540.. is taken by another fleet).
+    api = _base(udp, "--udp", 14540)
+    api_bind = _base(bind, "--bind", 14580, ephemeral=True)
+    gcs_local = _base(gcs_bind, "--gcs-bind", 18570, ephemeral=True)
     if plan is not None:
         raise InputError(
             "--plan places one vehicle; with --count fly plans with: uavmission fly A.json "
@@ -360,7 +367,11 @@ def _vehicle_specs(
     specs = []
     for i in range(count):
         inst = Px4Instance(i)
-        urls = (f"127.0.0.1:{inst.api_remote_port}",)
+        if api[2] == 14540:
+            # PX4's own block: instances above 9 share 14549 (px4-rc.mavlink).
+            urls: tuple[str, ...] = (f"{api[0]}{api[1]}:{inst.api_remote_port}",)
+        else:
+            urls = (f"{api[0]}{api[1]}:{api[2] + i}",)
         if not gcs_off:
             urls += (gcs,)
         specs.append(
@@ -369,14 +380,38 @@ def _vehicle_specs(
                 inst.system_id,
                 inst.home(origin),
                 urls,
-                None,
-                None,
-                f"127.0.0.1:{inst.api_local_port}",
-                f"127.0.0.1:{inst.gcs_local_port}",
+                None if bind is None else f"{api_bind[1]}:{_plus(api_bind[2], i)}",
+                None if gcs_bind is None else f"{gcs_local[1]}:{_plus(gcs_local[2], i)}",
+                f"127.0.0.1:{api_bind[2] + i}",
+                f"127.0.0.1:{gcs_local[2] + i}",
                 None if log is None else log.with_name(f"{log.stem}-{inst.system_id}{log.suffix}"),
             )
         )
     return specs
+
+
+def _plus(port: int, i: int) -> int:
+    return 0 if port == 0 else port + i
+
+
+def _base(
+    text: str | None, option: str, default_port: int, *, ephemeral: bool = False
+) -> tuple[str, str, int]:
+    """(scheme prefix, host, port) of instance 0's address under ``--count`` (a bind port 0:
+    every instance an ephemeral port)."""
+    if text is None:
+        return "", "127.0.0.1", default_port
+    from links.errors import AddressError
+    from links.url import parse_url
+
+    try:
+        u = parse_url(text, bare="udpin" if ephemeral else "udpout")
+    except AddressError as err:
+        raise InputError(f"{option}: {err}") from None
+    if u.is_serial or (u.port == 0 and not ephemeral):
+        raise InputError(f"{option} {text!r}: with --count give instance 0's HOST:PORT")
+    prefix = f"{u.mode}://" if "://" in text else ""
+    return prefix, u.host, u.port
 
 
 def _instance(value: int) -> int:
