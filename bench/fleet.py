@@ -1,0 +1,277 @@
+"""How many built-in vehicles keep real time at 500 Hz physics on this machine, flying at once.
+
+Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/fleet.py [--counts 1,2,5,10] [--arch both]``
+(a few minutes; ``--smoke``: one vehicle of each architecture at 4x, for CI: the figures then
+mean nothing about real time).
+
+For each fleet size N and each architecture the bench starts N vehicles at ``--rate 500
+--speed 1`` on private loopback ports and flies the same short offboard plan on all N at once
+through :func:`mission.ground.fleet.fly_fleet` (one ground process, as ``uavmission fly A B ...
+--udp`` does). Architectures:
+
+* ``threads``: one ``uavmission sim --count N`` process, N autopilots (2 threads each) sharing
+  one interpreter;
+* ``processes``: N ``uavmission sim --instance i`` processes (what ``fly`` starts for a built-in
+  fleet).
+
+Per row, over all N vehicles:
+
+* **speed**: simulated time / wall time of each vehicle (its ``stopped at sim time`` over the
+  wall time since its ``ready`` line); the physics thread drops debt it cannot catch up
+  (``physics resyncs``), so a vehicle that falls behind shows a speed < 1;
+* **missed heartbeats**: gaps > 1.5 s between HEARTBEATs in the ground logs (PX4 sends 1 Hz);
+* **setpoint p99**: the worst flight's p99 |period - 20 ms| of the ground's setpoint stream;
+* **flights**: completed flights (a vehicle that fails its offboard-loss check fails its
+  flight).
+
+A row "keeps real time" if every flight completed, no heartbeat was missed, no physics resync
+happened and the slowest vehicle ran at >= 0.99x. Baseline: N = 1 of the same architecture,
+measured in the same run (the ratio column is the setpoint p99 against it). The load average of
+the machine is printed with the table: the machine is shared, and the figures depend on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+# This file sits beside bench/sim.py: keep `import sim` resolving to the package.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+
+UAVMISSION = [sys.executable, "-m", "mission"]
+_STOPPED = re.compile(r"(?:sysid (\d+): )?stopped at sim time ([\d.]+) s; .* (\d+) physics resyncs")
+
+
+def _short_plan(path: Path) -> Path:
+    """Three waypoints 1 m above home, ~4 s of optimal trajectory (the tests' short plan)."""
+    from mission.files.planjson import document_from_result, write_plan
+    from mission.traj import TrajConfig, generate
+    from mission.types import Waypoints
+
+    wps = np.array([[0.0, 0.0, -1.0], [1.5, 0.5, -1.2], [2.5, 0.0, -1.0]])
+    config = TrajConfig(speed_m_s=1.5, accel_m_s2=1.5)
+    res = generate(Waypoints(wps), config)
+    return write_plan(path, document_from_result(Waypoints(wps), config, res))
+
+
+def _free_block(n: int) -> int:
+    for _ in range(500):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + n > 65535:
+            continue
+        socks = []
+        try:
+            for p in range(base, base + n):
+                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(t)
+                t.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for t in socks:
+                t.close()
+    raise RuntimeError("no block of free UDP ports")
+
+
+def _heartbeat_gaps(log: Path, speed: float) -> tuple[int, int]:
+    """(heartbeats, gaps > 1.5 s of wall time) in a ground log (log time: the vehicle's clock,
+    ``speed`` times the wall clock; the vehicle's streams are paced on the wall clock)."""
+    from links.logread import open_log
+
+    t = [m.log_time_ns / 1e9 for m in open_log(log).iter_messages(topics=["/mavlink/HEARTBEAT"])]
+    gaps = np.diff(np.asarray(t)) if len(t) > 1 else np.zeros(0)
+    return len(t), int(np.sum(gaps > 1.5 * speed))
+
+
+def _start(arch: str, n: int, base: int, speed: float, rate: float, out: Path) -> list:
+    common = ["--gcs", "none", "--bind", "127.0.0.1:0", "--path", "builtin"]
+    common += ["--speed", f"{speed:g}", "--rate", f"{rate:g}", "--duration", "900"]
+    if arch == "threads":
+        cmds = [[*UAVMISSION, "sim", "--count", str(n), "--udp", f"127.0.0.1:{base}", *common]]
+    else:
+        cmds = [
+            [*UAVMISSION, "sim", "--instance", str(i), "--udp", f"127.0.0.1:{base + i}", *common]
+            for i in range(n)
+        ]
+    procs = []
+    for k, cmd in enumerate(cmds):
+        err = open(out / f"sim-{arch}-{n}-{k}.err", "w+")
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
+        procs.append((p, err))
+    return procs
+
+
+def _wait_ready(procs: list, timeout_s: float) -> list[float]:
+    """Wall time of each process's final ``ready`` line."""
+    ready = []
+    deadline = time.monotonic() + timeout_s
+    for p, _err in procs:
+        while True:
+            line = p.stdout.readline()
+            if not line:
+                raise RuntimeError(f"a vehicle process exited early (code {p.poll()})")
+            if line.startswith("ready"):
+                ready.append(time.monotonic())
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError("vehicles not ready in time")
+    return ready
+
+
+def _stop(procs: list, ready: list[float]) -> tuple[list[float], int]:
+    """Stop the vehicles; (speed of each vehicle, physics resyncs in all)."""
+    t_stop = time.monotonic()
+    for p, _err in procs:
+        p.send_signal(signal.SIGINT)
+    speeds, resyncs = [], 0
+    for (p, err), t_ready in zip(procs, ready, strict=True):
+        p.wait(timeout=30)
+        err.seek(0)
+        for m in _STOPPED.finditer(err.read()):
+            speeds.append(float(m.group(2)) / (t_stop - t_ready))
+            resyncs += int(m.group(3))
+        err.close()
+    return speeds, resyncs
+
+
+def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path) -> dict:
+    from links.transport import UdpEndpoint
+    from mission.commands.fly import _load_plan
+    from mission.ground import FlightOptions
+    from mission.ground.fleet import FleetFlight, fly_fleet
+
+    base = _free_block(n)
+    endpoints = [UdpEndpoint.open(f"udpin://127.0.0.1:{base + i}") for i in range(n)]
+    procs = _start(arch, n, base, speed, rate, out)
+    ready: list[float] = []
+    try:
+        ready = _wait_ready(procs, 120.0 + 15.0 * n)
+        fp = _load_plan(plan)
+        flights = [
+            FleetFlight(
+                f"udpin://127.0.0.1:{base + i}",
+                fp,
+                out / f"{arch}-{n}-v{i + 1}.mcap",
+                f"v{i + 1}",
+                endpoint=endpoints[i],
+            )
+            for i in range(n)
+        ]
+        t0 = time.monotonic()
+        results = fly_fleet(flights, FlightOptions(clock_rate=speed, log_sent=False))
+        wall = time.monotonic() - t0
+    finally:
+        speeds, resyncs = _stop(procs, ready or [time.monotonic()] * len(procs))
+    hb = [_heartbeat_gaps(f.log_path, speed) for f in flights]
+    p99 = [r.summary.setpoint_period_p99_error_ms for r in results if r.summary is not None]
+    row = {
+        "arch": arch,
+        "n": n,
+        "completed": sum(r.ok for r in results),
+        "errors": [r.error for r in results if r.error],
+        "speed_min": min(speeds) if speeds else float("nan"),
+        "speed_mean": float(np.mean(speeds)) if speeds else float("nan"),
+        "heartbeats": sum(h[0] for h in hb),
+        "missed_heartbeats": sum(h[1] for h in hb),
+        "resyncs": resyncs,
+        "setpoint_p99_ms": max(p99) if p99 else float("nan"),
+        "fleet_wall_s": wall,
+    }
+    row["real_time"] = bool(
+        row["completed"] == n
+        and row["missed_heartbeats"] == 0
+        and row["resyncs"] == 0
+        and row["speed_min"] >= 0.99 * speed
+    )
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--counts", default="1,2,5,10", help="fleet sizes, comma-separated")
+    ap.add_argument("--arch", choices=("threads", "processes", "both"), default="both")
+    ap.add_argument("--rate", type=float, default=500.0, help="physics rate, Hz")
+    ap.add_argument("--smoke", action="store_true", help="one vehicle per architecture at 4x")
+    ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
+    args = ap.parse_args()
+    counts = [1] if args.smoke else [int(c) for c in args.counts.split(",")]
+    speed = 4.0 if args.smoke else 1.0
+    archs = ["threads", "processes"] if args.arch == "both" else [args.arch]
+    console = Console(width=150)
+    load_before = os.getloadavg()
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
+        out = Path(tmp)
+        plan = _short_plan(out / "short.json")
+        for n in counts:
+            for arch in archs:
+                console.print(f"[dim]{arch} N={n}: starting ...[/]")
+                row = run_row(arch, n, speed, args.rate, plan, out)
+                row["load_1min"] = os.getloadavg()[0]
+                rows.append(row)
+                console.print(
+                    f"[dim]{arch} N={n}: {row['completed']}/{n} flights, speed min "
+                    f"{row['speed_min']:.3f}, missed hb {row['missed_heartbeats']}, resyncs "
+                    f"{row['resyncs']}, setpoint p99 {row['setpoint_p99_ms']:.2f} ms, load "
+                    f"{row['load_1min']:.2f}[/]"
+                )
+    base = {r["arch"]: r for r in rows if r["n"] == min(counts)}
+    table = Table(
+        title=f"Fleet at {args.rate:g} Hz physics, speed {speed:g} (load average before "
+        f"{load_before[0]:.2f}/{load_before[1]:.2f}/{load_before[2]:.2f}, "
+        f"{os.cpu_count()} CPUs)"
+    )
+    for col in (
+        "arch",
+        "N",
+        "flights ok",
+        "speed min/mean",
+        "missed hb",
+        "resyncs",
+        "setpoint p99 [ms]",
+        "p99 vs N=1",
+        "load 1 min",
+        "real time",
+    ):
+        table.add_column(col, justify="right")
+    for r in rows:
+        b = base[r["arch"]]["setpoint_p99_ms"]
+        table.add_row(
+            r["arch"],
+            str(r["n"]),
+            f"{r['completed']}/{r['n']}",
+            f"{r['speed_min']:.3f}/{r['speed_mean']:.3f}",
+            str(r["missed_heartbeats"]),
+            str(r["resyncs"]),
+            f"{r['setpoint_p99_ms']:.2f}",
+            f"{r['setpoint_p99_ms'] / b:.2f}x" if b > 0 else "-",
+            f"{r['load_1min']:.2f}",
+            "yes" if r["real_time"] else "NO",
+        )
+    console.print(table)
+    for r in rows:
+        for e in r["errors"]:
+            console.print(f"[yellow]{r['arch']} N={r['n']}: {e}[/]")
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
