@@ -16,9 +16,9 @@ through :func:`mission.ground.fleet.fly_fleet` (one ground process, as ``uavmiss
 
 Per row, over all N vehicles:
 
-* **speed**: simulated time / wall time of each vehicle (its ``stopped at sim time`` over the
-  wall time since its ``ready`` line); the physics thread drops debt it cannot catch up
-  (``physics resyncs``), so a vehicle that falls behind shows a speed < 1;
+* **speed**: simulated time / wall time of each vehicle, as it reports it when stopped
+  (``achieved speed``, from its own start to the end of its physics thread); the physics thread
+  drops debt it cannot catch up (``physics resyncs``), so a vehicle that falls behind shows < 1;
 * **missed heartbeats**: gaps > 1.5 s between HEARTBEATs in the ground logs (PX4 sends 1 Hz);
 * **setpoint p99**: the worst flight's p99 |period - 20 ms| of the ground's setpoint stream;
 * **flights**: completed flights (a vehicle that fails its offboard-loss check fails its
@@ -53,7 +53,10 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 
 UAVMISSION = [sys.executable, "-m", "mission"]
-_STOPPED = re.compile(r"(?:sysid (\d+): )?stopped at sim time ([\d.]+) s; .* (\d+) physics resyncs")
+_STOPPED = re.compile(
+    r"(?:sysid (\d+): )?stopped at sim time [\d.]+ s after [\d.]+ s wall "
+    r"\(achieved speed ([\d.]+)\);.* (\d+) physics resyncs"
+)
 
 
 def _short_plan(path: Path) -> Path:
@@ -118,9 +121,8 @@ def _start(arch: str, n: int, base: int, speed: float, rate: float, out: Path) -
     return procs
 
 
-def _wait_ready(procs: list, timeout_s: float) -> list[float]:
-    """Wall time of each process's final ``ready`` line."""
-    ready = []
+def _wait_ready(procs: list, timeout_s: float) -> None:
+    """Wait for each process's final ``ready`` line."""
     deadline = time.monotonic() + timeout_s
     for p, _err in procs:
         while True:
@@ -128,24 +130,21 @@ def _wait_ready(procs: list, timeout_s: float) -> list[float]:
             if not line:
                 raise RuntimeError(f"a vehicle process exited early (code {p.poll()})")
             if line.startswith("ready"):
-                ready.append(time.monotonic())
                 break
             if time.monotonic() > deadline:
                 raise RuntimeError("vehicles not ready in time")
-    return ready
 
 
-def _stop(procs: list, ready: list[float]) -> tuple[list[float], int]:
-    """Stop the vehicles; (speed of each vehicle, physics resyncs in all)."""
-    t_stop = time.monotonic()
+def _stop(procs: list) -> tuple[list[float], int]:
+    """Stop the vehicles; (achieved speed of each vehicle, physics resyncs in all)."""
     for p, _err in procs:
         p.send_signal(signal.SIGINT)
     speeds, resyncs = [], 0
-    for (p, err), t_ready in zip(procs, ready, strict=True):
+    for p, err in procs:
         p.wait(timeout=30)
         err.seek(0)
         for m in _STOPPED.finditer(err.read()):
-            speeds.append(float(m.group(2)) / (t_stop - t_ready))
+            speeds.append(float(m.group(2)))
             resyncs += int(m.group(3))
         err.close()
     return speeds, resyncs
@@ -160,9 +159,8 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
     base = _free_block(n)
     endpoints = [UdpEndpoint.open(f"udpin://127.0.0.1:{base + i}") for i in range(n)]
     procs = _start(arch, n, base, speed, rate, out)
-    ready: list[float] = []
     try:
-        ready = _wait_ready(procs, 120.0 + 15.0 * n)
+        _wait_ready(procs, 120.0 + 15.0 * n)
         fp = _load_plan(plan)
         flights = [
             FleetFlight(
@@ -178,7 +176,7 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
         results = fly_fleet(flights, FlightOptions(clock_rate=speed, log_sent=False))
         wall = time.monotonic() - t0
     finally:
-        speeds, resyncs = _stop(procs, ready or [time.monotonic()] * len(procs))
+        speeds, resyncs = _stop(procs)
     hb = [_heartbeat_gaps(f.log_path, speed) for f in flights]
     p99 = [r.summary.setpoint_period_p99_error_ms for r in results if r.summary is not None]
     row = {

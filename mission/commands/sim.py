@@ -249,8 +249,10 @@ def register(app: typer.Typer) -> None:
 
         old_term = signal.signal(signal.SIGTERM, _on_signal)
         old_int = signal.signal(signal.SIGINT, _on_signal)
+        started: list[float] = []
         for ap, _logger, _links in vehicles:
             ap.start()
+            started.append(time.monotonic())
         for ap, _logger, links in vehicles:
             desc = ", ".join(
                 "{} local {}:{} -> {}".format(
@@ -275,18 +277,23 @@ def register(app: typer.Typer) -> None:
         except KeyboardInterrupt:
             pass
         finally:
-            for ap, _logger, _links in vehicles:
+            walls = []
+            for (ap, _logger, _links), t0 in zip(vehicles, started, strict=True):
                 ap.stop()
+                walls.append(time.monotonic() - t0)
             signal.signal(signal.SIGTERM, old_term)
             signal.signal(signal.SIGINT, old_int)
-            for ap, logger, _links in vehicles:
+            for (ap, logger, _links), wall in zip(vehicles, walls, strict=True):
                 if logger is not None:
                     logger.close()
                 s = ap.stats()
                 rejected = sum(v["rejected"] for v in s["links"].values())
+                # Sim time over the wall time it ran: < --speed when the physics fell behind.
+                achieved = s["sim_time_s"] / wall if wall > 0 else math.nan
                 print(
                     f"{'' if len(vehicles) == 1 else f'sysid {ap.system_id}: '}"
-                    f"stopped at sim time {s['sim_time_s']:.1f} s; {s['handled']} messages "
+                    f"stopped at sim time {s['sim_time_s']:.1f} s after {wall:.3f} s wall "
+                    f"(achieved speed {achieved:.4f}); {s['handled']} messages "
                     f"handled, {rejected} frames rejected, {s['physics_resyncs']} physics resyncs",
                     file=sys.stderr,
                     flush=True,
