@@ -16,6 +16,9 @@
 
 The log defaults to ``runs/flight-<UTC timestamp>.mcap``; the built-in vehicle writes its own
 ground-truth log beside it (``...-vehicle.mcap``) when it supports ``--log``.
+
+Several plans or several addresses make a fleet flight (``mission.commands.fly_fleet``:
+``fly A.json B.json --udp`` on built-in vehicles, ``fly A.json B.json --udp ADDR1 ADDR2``).
 """
 
 from __future__ import annotations
@@ -196,7 +199,8 @@ def register(app: typer.Typer) -> None:
             typer.Argument(
                 help="[PLAN.json] [ADDR]: the plan (default: plan the built-in indoor scenario) "
                 "and, after --udp, the vehicle's address (127.0.0.1:14540, udpin://HOST:PORT, "
-                "udpout://HOST:PORT; default: start the built-in vehicle on loopback)",
+                "udpout://HOST:PORT; default: start the built-in vehicle on loopback); several "
+                "plans and/or addresses fly a fleet, the i-th plan on the i-th vehicle",
                 metavar="[PLAN.json] [ADDR]",
                 show_default=False,
             ),

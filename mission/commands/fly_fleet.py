@@ -1,15 +1,16 @@
 """``uavmission fly`` with several plans or several vehicles: a fleet flight.
 
 ``uavmission fly A.json B.json C.json --udp`` starts one built-in vehicle per plan (PX4 SITL
-instances 0..N-1: system ids 1..N, each a child process on private loopback ports, each on the
-ground below its own plan's first waypoint) and flies all plans at once.
+instances 0..N-1, system ids 1..N, all in one child ``uavmission sim --count N`` process on
+private loopback ports, each on the ground below its own plan's first waypoint) and flies all
+plans at once.
 
 ``uavmission fly A.json B.json --udp 127.0.0.1:14540 127.0.0.1:14541`` flies the i-th plan on
 the i-th address (e.g. a ``uavmission sim --count 2`` fleet or two PX4 SITL instances); one plan
 with several addresses flies that plan on every vehicle, no plan the built-in indoor scenario.
 
 Each flight writes its own complete MCAP log, ``<log stem>-v<k>.mcap`` (k = 1..N in the order
-given; the built-in vehicles' ground truth beside it as ``...-v<k>-vehicle.mcap``), so every
+given; the built-in vehicles' ground truth beside them as ``<log stem>-vehicle-<k>.mcap``), so every
 log tool reads each one as a single flight; ``uavmission replay --summary`` takes them all at
 once. The command exits 0 only if every flight completed (else 1; 130 after Ctrl-C, which holds
 and lands the whole fleet).
@@ -52,7 +53,7 @@ def fly_fleet_command(
 ) -> None:
     """Validate the fleet's options, start the vehicles if built-in, fly, print each result."""
     from links.codec import load_signing_key
-    from links.transport import UdpEndpoint, open_endpoint
+    from links.transport import open_endpoint
     from links.url import parse_url
     from mission.commands import fly as fly_cmd
     from mission.commands import options
@@ -117,45 +118,60 @@ def fly_fleet_command(
     )
     opts.validate()
 
-    vehicles: list[Any] = []
+    vehicle: Any = None
     flights: list[FleetFlight] = []
+    truth_logs: list[Path] = []
     try:
+        if builtin:
+            endpoints = _port_block(n)
+            base_port = endpoints[0].local_address[1]
+            # One process with N autopilots: on this 2-core machine it kept real time for more
+            # vehicles than N processes did (bench/fleet.py, docs/fleets.md).
+            extra: list[str] = ["--count", str(n)]
+            for p in plan_paths:
+                extra += ["--plan", str(p)]
+            try:
+                vehicle = fly_cmd.BuiltinVehicle(
+                    base_port,
+                    speed,
+                    plan_paths[0],
+                    base.parent,
+                    base.stem,
+                    signing_key,
+                    start_at_plan=False,
+                    extra_args=tuple(extra),
+                )
+            except OSError as err:
+                for ep in endpoints:
+                    ep.close()
+                raise FlightError(f"cannot start the built-in vehicles: {err}") from None
+            truth = vehicle.log_path
+            truth_logs = [
+                truth.with_name(f"{truth.stem}-{k}{truth.suffix}") for k in range(1, n + 1)
+            ]
+            fly_cmd._note(
+                f"started {n} built-in vehicles in one process (pid {vehicle.proc.pid}, "
+                f"speed {speed:g}, sysid 1..{n})"
+            )
         for k in range(1, n + 1):
             log_k = fleet_log_path(base, k)
             if builtin:
                 inst = Px4Instance(k - 1)
-                endpoint = UdpEndpoint.open("udpin://127.0.0.1:0")
-                port = endpoint.local_address[1]
-                url = f"udpin://127.0.0.1:{port}"
-                try:
-                    vehicle = fly_cmd.BuiltinVehicle(
-                        port,
-                        speed,
-                        plan_paths[k - 1],
-                        log_k.parent,
-                        log_k.stem,
-                        signing_key,
-                        extra_args=("--instance", str(inst.index)),
-                    )
-                except OSError as err:
-                    endpoint.close()
-                    raise FlightError(f"cannot start built-in vehicle {k}: {err}") from None
-                vehicles.append(vehicle)
-                desc = (
-                    f"built-in uavmission sim instance {inst.index} (sysid {inst.system_id}, "
-                    f"child pid {vehicle.proc.pid}, speed {speed:g})"
-                )
+                url = f"udpin://127.0.0.1:{base_port + k - 1}"
                 flights.append(
                     FleetFlight(
                         url,
                         flight_plans[k - 1],
                         log_k,
                         f"v{k}",
-                        endpoint=endpoint,
-                        vehicle_description=desc,
+                        endpoint=endpoints[k - 1],
+                        vehicle_description=(
+                            f"built-in uavmission sim instance {inst.index} (sysid "
+                            f"{inst.system_id}, child pid {vehicle.proc.pid}, speed {speed:g})"
+                        ),
                         watchdog=vehicle.check_alive,
-                        # N children import and compile at once on a shared machine.
-                        startup_allowance_s=60.0 + 10.0 * n,
+                        # N vehicles import, compile and start in one child on a busy machine.
+                        startup_allowance_s=60.0 + 5.0 * n,
                     )
                 )
             else:
@@ -178,18 +194,18 @@ def fly_fleet_command(
 
         results = fly_fleet(flights, opts, on_phase=phase)
     finally:
-        for v in vehicles:
-            v.stop()
+        if vehicle is not None:
+            vehicle.stop()
     for res in results:
         print(f"== {res.flight.name} ({res.flight.vehicle_description})", flush=True)
         if res.summary is not None:
             fly_cmd._print_summary(res.summary)
         if res.error is not None:
             print(f"outcome: {res.error}", flush=True)
-    for res, vehicle in zip(results, vehicles, strict=False):
-        truth = fly_cmd._ground_truth_line(vehicle.log_path)
-        if truth:
-            print(f"{res.flight.name} {truth}", flush=True)
+    for res, truth_log in zip(results, truth_logs, strict=False):
+        line = fly_cmd._ground_truth_line(truth_log)
+        if line:
+            print(f"{res.flight.name} {line}", flush=True)
     if summary_json is not None:
         _write_json(summary_json, results)
     done = sum(r.ok for r in results)
@@ -200,6 +216,26 @@ def fly_fleet_command(
         err = FlightError(f"{len(failed)} of {len(results)} flights did not complete: {what}")
         err.exit_code = max(r.exit_code for r in failed)
         raise err
+
+
+def _port_block(n: int) -> list[Any]:
+    """N ground endpoints on consecutive loopback ports (``sim --count`` sends to base + i),
+    bound and held, so no other program can take them before the vehicles speak."""
+    from links.errors import AddressError
+    from links.transport import UdpEndpoint
+
+    for _ in range(200):
+        first = UdpEndpoint.open("udpin://127.0.0.1:0")
+        base = first.local_address[1]
+        eps = [first]
+        try:
+            for port in range(base + 1, base + n):
+                eps.append(UdpEndpoint.open(f"udpin://127.0.0.1:{port}"))
+            return eps
+        except AddressError:
+            for ep in eps:
+                ep.close()
+    raise FlightError(f"no {n} consecutive free UDP ports on 127.0.0.1 for the fleet")
 
 
 def _write_json(path: Path, results: list[Any]) -> None:

@@ -137,11 +137,12 @@ def register(app: typer.Typer) -> None:
         ] = None,
         seed: Annotated[int, typer.Option("--seed", help="seed of the gusts")] = 0,
         plan: Annotated[
-            Path | None,
+            list[Path] | None,
             typer.Option(
                 "--plan",
                 help="plan.json: start on the ground below its first waypoint, its "
-                "origin as home (unless --home), and attach it to the --log",
+                "origin as home (unless --home), and attach it to the --log; with --count "
+                "N, give it N times (vehicle i gets the i-th)",
             ),
         ] = None,
         count: Annotated[
@@ -178,23 +179,28 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--path must be 'optimal' or 'builtin', got {path!r}")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             raise InputError(f"--duration must be a positive number of seconds, got {duration}")
-        specs = _vehicle_specs(count, instance, origin, udp, gcs, bind, gcs_bind, log, plan)
+        specs = _vehicle_specs(
+            count, instance, origin, udp, gcs, bind, gcs_bind, log, list(plan or [])
+        )
         from links.codec import load_signing_key
         from mission.sitl import optimal_path_generator, truth_log_sink
         from sim.airframes import load_airframe
         from sim.autopilot import Autopilot
 
-        plan_bytes = None
-        start = (0.0, 0.0, 0.0)
-        if plan is not None:
-            from mission.files.planjson import read_plan
+        starts: list[tuple[float, float, float]] = []
+        plan_docs: list[bytes | None] = []
+        for i, spec in enumerate(specs):
+            starts.append((0.0, 0.0, 0.0))
+            plan_docs.append(None)
+            if spec.plan is not None:
+                from mission.files.planjson import read_plan
 
-            doc = read_plan(plan)
-            plan_bytes = plan.read_bytes()
-            first = doc.waypoints_ned_m[0]
-            start = (float(first[0]), float(first[1]), 0.0)
-            if doc.origin is not None and home is None:
-                specs = [s._replace(home=doc.origin) for s in specs]
+                doc = read_plan(spec.plan)
+                plan_docs[i] = spec.plan.read_bytes()
+                first = doc.waypoints_ned_m[0]
+                starts[i] = (float(first[0]), float(first[1]), 0.0)
+                if doc.origin is not None and home is None:
+                    specs[i] = spec._replace(home=doc.origin)
         key = load_signing_key(signing_key) if signing_key is not None else None
         frame = load_airframe(airframe)
         generator = optimal_path_generator(frame.mass_kg) if path == "optimal" else None
@@ -203,7 +209,7 @@ def register(app: typer.Typer) -> None:
         # due; the default 5 ms switch interval would add up to 5 ms of jitter to every period.
         sys.setswitchinterval(0.0005)
         vehicles: list[tuple[Any, Any, list[Any]]] = []
-        for spec in specs:
+        for spec, start, plan_bytes in zip(specs, starts, plan_docs, strict=True):
             logger = None
             sink = None
             if spec.log is not None:
@@ -312,6 +318,7 @@ class _Spec(NamedTuple):
     default_bind: str
     default_gcs_bind: str
     log: Path | None
+    plan: Path | None
 
     def config(self, **kw: Any) -> Any:
         from sim.autopilot import AutopilotConfig
@@ -328,7 +335,7 @@ def _vehicle_specs(
     bind: str | None,
     gcs_bind: str | None,
     log: Path | None,
-    plan: Path | None,
+    plans: list[Path],
 ) -> list[_Spec]:
     """The vehicles to start: one (the default PX4 instance 0, or ``--instance I``) or
     ``--count N`` PX4 instances 0..N-1 (:class:`mission.sitl.Px4Instance`)."""
@@ -338,6 +345,8 @@ def _vehicle_specs(
     if count is not None and instance is not None:
         raise InputError("use --count N (instances 0..N-1) or --instance I, not both")
     if count is None:
+        if len(plans) > 1:
+            raise InputError(f"{len(plans)} --plan files for one vehicle: add --count {len(plans)}")
         inst = Px4Instance(0 if instance is None else _instance(instance))
         if instance is not None:
             if udp == DEFAULT_UDP:
@@ -355,6 +364,7 @@ def _vehicle_specs(
                 f"127.0.0.1:{inst.api_local_port}",
                 f"127.0.0.1:{inst.gcs_local_port}",
                 log,
+                plans[0] if plans else None,
             )
         ]
     if not 1 <= count <= MAX_INSTANCES:
@@ -364,10 +374,9 @@ def _vehicle_specs(
     api = _base(udp, "--udp", 14540)
     api_bind = _base(bind, "--bind", 14580, ephemeral=True)
     gcs_local = _base(gcs_bind, "--gcs-bind", 18570, ephemeral=True)
-    if plan is not None:
+    if plans and len(plans) != count:
         raise InputError(
-            "--plan places one vehicle; with --count fly plans with: uavmission fly A.json "
-            "B.json --udp 127.0.0.1:14540 127.0.0.1:14541"
+            f"--count {count} with {len(plans)} --plan: give one --plan per vehicle, or none"
         )
     if log is not None and log.suffix != ".mcap":
         raise InputError(f"--log must end in .mcap, got {log}")
@@ -392,6 +401,7 @@ def _vehicle_specs(
                 f"127.0.0.1:{api_bind[2] + i}",
                 f"127.0.0.1:{gcs_local[2] + i}",
                 None if log is None else log.with_name(f"{log.stem}-{inst.system_id}{log.suffix}"),
+                plans[i] if plans else None,
             )
         )
     return specs

@@ -73,7 +73,7 @@ def _free_block(n: int) -> int:
     [
         (["--count", "0"], "--count must be within 1..64"),
         (["--count", "2", "--instance", "1"], "not both"),
-        (["--count", "2", "--plan", "x.json"], "--plan places one vehicle"),
+        (["--count", "2", "--plan", "x.json"], "give one --plan per vehicle"),
         (["--instance", "99"], "--instance must be within 0..63"),
         (["--count", "2", "--udp", "serial:///dev/ttyS0:57600"], "--udp"),
     ],
@@ -222,7 +222,7 @@ def test_fly_two_plans_on_two_builtin_vehicles_and_replay_each(tmp_path: Path) -
         assert f["summary"]["outcome"] == "completed"
         assert f["summary"]["rms_tracking_error_m"] < 0.3
         assert Path(f["log"]) == tmp_path / "runs" / f"f-v{k}.mcap"
-    # Each vehicle was PX4's instance k-1: its own system id on the wire (the ground log).
+    # Vehicle k was PX4's instance k-1: its own system id on the wire (the ground log).
     from mcap.reader import make_reader
 
     for k in (1, 2):
@@ -232,9 +232,12 @@ def test_fly_two_plans_on_two_builtin_vehicles_and_replay_each(tmp_path: Path) -
                 json.loads(m.data)
                 for _s, _c, m in reader.iter_messages(topics=["/mavlink/HEARTBEAT"])
             )
-        text = (tmp_path / "runs" / f"f-v{k}-vehicle.txt").read_text()
-        assert f"ready: sysid {k} " in text, text
-        assert hb, "heartbeats logged"
+        assert hb["_src_system"] == k
+        # The ground truth of each vehicle of the one child process, beside the flight logs.
+        assert (tmp_path / "runs" / f"f-vehicle-{k}.mcap").stat().st_size > 0
+    text = (tmp_path / "runs" / "f-vehicle.txt").read_text()
+    assert "vehicle: sysid 1 " in text and "vehicle: sysid 2 " in text, text
+    assert "ready: 2 vehicles" in text, text
     rep = subprocess.run(
         [
             *UAVMISSION,
