@@ -200,7 +200,8 @@ def fly_fleet_command(
         print(f"== {res.flight.name} ({res.flight.vehicle_description})", flush=True)
         if res.summary is not None:
             fly_cmd._print_summary(res.summary)
-        if res.error is not None:
+        if res.error is not None and (res.summary is None or len(res.summary.lines()) <= 2):
+            # Nothing flown (the summary is two lines): the error says what happened.
             print(f"outcome: {res.error}", flush=True)
     for res, truth_log in zip(results, truth_logs, strict=False):
         line = fly_cmd._ground_truth_line(truth_log)

@@ -254,3 +254,36 @@ def test_fly_two_plans_on_two_builtin_vehicles_and_replay_each(tmp_path: Path) -
     docs = json.loads(rep.stdout)
     assert [Path(d["log"]).name for d in docs] == ["f-v1.mcap", "f-v2.mcap"]
     assert all(d["duration_s"] > 3 for d in docs), docs[0].keys()
+
+
+@pytest.mark.system
+@pytest.mark.slow
+def test_ctrl_c_holds_and_lands_the_whole_fleet(tmp_path: Path) -> None:
+    import signal
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fly"))
+    from test_fly_parts import write_short_plan
+
+    a = write_short_plan(tmp_path / "a.json")
+    proc = subprocess.Popen(
+        [*UAVMISSION, "fly", str(a), str(a), "--udp", "--log", str(tmp_path / "c.mcap")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert proc.stderr is not None
+    seen = []
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        assert line, "fly ended before the trajectory"
+        seen.append(line.strip())
+        if line.startswith(("v1: trajectory", "v2: trajectory")):
+            break
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=180)
+    assert proc.returncode == 130, out + err
+    assert out.count("outcome: interrupted: held, landed and disarmed") == 2, out
+    assert "fleet: 0 of 2 flights completed" in out
+    assert err.strip().splitlines()[-1].startswith("error: 2 of 2 flights did not complete")
