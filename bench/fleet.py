@@ -196,7 +196,7 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
         row["completed"] == n
         and row["missed_heartbeats"] == 0
         and row["resyncs"] == 0
-        and row["speed_min"] >= 0.99 * speed
+        and min(speeds, default=0.0) >= 0.99 * speed
     )
     return row
 

@@ -214,9 +214,9 @@ def fly_fleet_command(
     failed = [r for r in results if not r.ok]
     if failed:
         what = "; ".join(f"{r.flight.name}: {r.error}" for r in failed)
-        err = FlightError(f"{len(failed)} of {len(results)} flights did not complete: {what}")
-        err.exit_code = max(r.exit_code for r in failed)
-        raise err
+        failure = FlightError(f"{len(failed)} of {len(results)} flights did not complete: {what}")
+        failure.exit_code = max(r.exit_code for r in failed)
+        raise failure
 
 
 def _port_block(n: int) -> list[Any]:

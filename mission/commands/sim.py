@@ -233,7 +233,7 @@ def register(app: typer.Typer) -> None:
                 gust_std_m_s=gust,
                 signing_key=key,
                 # Each vehicle its own gusts: the same seed would blow the fleet in lockstep.
-                seed=seed + spec.index,
+                seed=seed + spec.instance,
                 start_position_ned_m=start,
             )
             ap = Autopilot(config, path_generator=generator, truth_sink=sink)
@@ -309,7 +309,7 @@ def register(app: typer.Typer) -> None:
 class _Spec(NamedTuple):
     """One vehicle of the run: its PX4 instance number, identity, links and log."""
 
-    index: int
+    instance: int
     system_id: int
     home: Any
     urls: tuple[str, ...]
@@ -385,17 +385,17 @@ def _vehicle_specs(
         inst = Px4Instance(i)
         if api[2] == 14540:
             # PX4's own block: instances above 9 share 14549 (px4-rc.mavlink).
-            urls: tuple[str, ...] = (f"{api[0]}{api[1]}:{inst.api_remote_port}",)
+            links: tuple[str, ...] = (f"{api[0]}{api[1]}:{inst.api_remote_port}",)
         else:
-            urls = (f"{api[0]}{api[1]}:{api[2] + i}",)
+            links = (f"{api[0]}{api[1]}:{api[2] + i}",)
         if not gcs_off:
-            urls += (gcs,)
+            links += (gcs,)
         specs.append(
             _Spec(
                 i,
                 inst.system_id,
                 inst.home(origin),
-                urls,
+                links,
                 None if bind is None else f"{api_bind[1]}:{_plus(api_bind[2], i)}",
                 None if gcs_bind is None else f"{gcs_local[1]}:{_plus(gcs_local[2], i)}",
                 f"127.0.0.1:{api_bind[2] + i}",
