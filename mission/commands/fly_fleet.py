@@ -58,7 +58,7 @@ def fly_fleet_command(
     from mission.commands import fly as fly_cmd
     from mission.commands import options
     from mission.ground import FlightOptions
-    from mission.ground.fleet import FleetFlight, fly_fleet
+    from mission.ground.fleet import FleetFlight, bind_port_block, fly_fleet
     from mission.sitl import MAX_INSTANCES, Px4Instance
 
     if mode not in ("offboard", "mission"):
@@ -123,7 +123,7 @@ def fly_fleet_command(
     truth_logs: list[Path] = []
     try:
         if builtin:
-            endpoints = _port_block(n)
+            endpoints = bind_port_block(n)
             base_port = endpoints[0].local_address[1]
             # One process with N autopilots: on this 2-core machine it kept real time for more
             # vehicles than N processes did (bench/fleet.py, docs/fleets.md).
@@ -217,26 +217,6 @@ def fly_fleet_command(
         failure = FlightError(f"{len(failed)} of {len(results)} flights did not complete: {what}")
         failure.exit_code = max(r.exit_code for r in failed)
         raise failure
-
-
-def _port_block(n: int) -> list[Any]:
-    """N ground endpoints on consecutive loopback ports (``sim --count`` sends to base + i),
-    bound and held, so no other program can take them before the vehicles speak."""
-    from links.errors import AddressError
-    from links.transport import UdpEndpoint
-
-    for _ in range(200):
-        first = UdpEndpoint.open("udpin://127.0.0.1:0")
-        base = first.local_address[1]
-        eps = [first]
-        try:
-            for port in range(base + 1, base + n):
-                eps.append(UdpEndpoint.open(f"udpin://127.0.0.1:{port}"))
-            return eps
-        except AddressError:
-            for ep in eps:
-                ep.close()
-    raise FlightError(f"no {n} consecutive free UDP ports on 127.0.0.1 for the fleet")
 
 
 def _write_json(path: Path, results: list[Any]) -> None:

@@ -25,12 +25,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from links.transport import Endpoint
-from mission.errors import InputError, MissionError
+from links.errors import AddressError
+from links.transport import Endpoint, UdpEndpoint
+from mission.errors import FlightError, InputError, MissionError
 from mission.ground.flight import fly
 from mission.ground.types import FlightInterrupted, FlightOptions, FlightPlan, FlightSummary
 
-__all__ = ["FleetFlight", "FleetResult", "fly_fleet"]
+__all__ = ["FleetFlight", "FleetResult", "bind_port_block", "fly_fleet"]
 
 
 @dataclass(frozen=True)
@@ -163,3 +164,20 @@ def fly_fleet(
     out = [r for r in results if r is not None]
     assert len(out) == len(flights)
     return out
+
+
+def bind_port_block(n: int) -> list[UdpEndpoint]:
+    """N ground endpoints on consecutive loopback ports (``sim --count`` sends to base + i),
+    bound and held, so no other program can take them before the vehicles speak."""
+    for _ in range(200):
+        first = UdpEndpoint.open("udpin://127.0.0.1:0")
+        base = first.local_address[1]
+        eps = [first]
+        try:
+            for port in range(base + 1, base + n):
+                eps.append(UdpEndpoint.open(f"udpin://127.0.0.1:{port}"))
+            return eps
+        except AddressError:
+            for ep in eps:
+                ep.close()
+    raise FlightError(f"no {n} consecutive free UDP ports on 127.0.0.1 for the fleet")
