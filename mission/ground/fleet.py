@@ -139,6 +139,12 @@ def fly_fleet(
             res = FleetResult(flight, measured[-1] if measured else None, str(err), 130)
         except MissionError as err:
             res = FleetResult(flight, measured[-1] if measured else None, str(err), err.exit_code)
+        except KeyboardInterrupt:
+            # A fleet Ctrl-C that reached this flight outside fly()'s own handler (between
+            # its phases' waits): the flight stopped where it was.
+            res = FleetResult(
+                flight, measured[-1] if measured else None, "interrupted (Ctrl-C)", 130
+            )
         except Exception as err:  # one flight's bug must not take the others' landing down
             res = FleetResult(
                 flight, measured[-1] if measured else None, f"{type(err).__name__}: {err}", 1
@@ -161,9 +167,10 @@ def fly_fleet(
         except KeyboardInterrupt:
             interrupts.press()
             time.sleep(0.05)
-    out = [r for r in results if r is not None]
-    assert len(out) == len(flights)
-    return out
+    return [
+        r if r is not None else FleetResult(f, None, "its thread ended without a result", 1)
+        for r, f in zip(results, flights, strict=True)
+    ]
 
 
 def bind_port_block(n: int) -> list[UdpEndpoint]:
