@@ -118,6 +118,7 @@ def fly_fleet(
     opts.validate()
     interrupts = _Interrupts()
     results: list[FleetResult | None] = [None] * len(flights)
+    done = [threading.Event() for _ in flights]
 
     def run(i: int, flight: FleetFlight) -> None:
         measured: list[FlightSummary] = []
@@ -153,20 +154,26 @@ def fly_fleet(
         if on_result is not None:
             on_result(res)
 
+    def run_and_mark(i: int, flight: FleetFlight) -> None:
+        try:
+            run(i, flight)
+        finally:
+            done[i].set()
+
     threads = [
-        threading.Thread(target=run, args=(i, f), name=f"fleet-{f.name}", daemon=True)
+        threading.Thread(target=run_and_mark, args=(i, f), name=f"fleet-{f.name}", daemon=True)
         for i, f in enumerate(flights)
     ]
     for t in threads:
         t.start()
-    while any(t.is_alive() for t in threads):
+    # Wait on the flights' own "done" events, not Thread.join: a Ctrl-C that interrupts join()
+    # can leave is_alive() False for a thread still flying (CPython gh-90882, before 3.13).
+    while not all(d.is_set() for d in done):
         try:
-            for t in threads:
-                while t.is_alive():
-                    t.join(timeout=0.1)
+            while not all(d.is_set() for d in done):
+                time.sleep(0.05)
         except KeyboardInterrupt:
             interrupts.press()
-            time.sleep(0.05)
     return [
         r if r is not None else FleetResult(f, None, "its thread ended without a result", 1)
         for r, f in zip(results, flights, strict=True)
