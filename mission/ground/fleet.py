@@ -167,7 +167,7 @@ def fly_fleet(
     for t in threads:
         t.start()
     # Wait on the flights' own "done" events, not Thread.join: a Ctrl-C that interrupts join()
-    # can leave is_alive() False for a thread still flying (CPython gh-90882, before 3.13).
+    # can leave is_alive() False for a thread still flying (CPython gh-90882, seen on 3.11).
     while not all(d.is_set() for d in done):
         try:
             while not all(d.is_set() for d in done):
