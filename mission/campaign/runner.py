@@ -429,3 +429,13 @@ def warm_worker(campaign: Campaign | None = None) -> None:
         from mission.plan.pipeline import load_planner_model
 
         load_planner_model(campaign.model)
+    if campaign is not None:
+        # Whatever else is lazy on a first mission (numba cache loads, imports; measured ~2 s of
+        # CPU per worker after main's planner/trajectory changes) is paid here, not inside the
+        # first timed mission: one untimed offline mission per planner, its row thrown away
+        # (rows are pure functions of (campaign, index), so nothing recorded changes).
+        seen: set[str] = set()
+        for i, cond in enumerate(campaign.conditions):
+            if cond.mode == "offline" and cond.planner not in seen:
+                seen.add(cond.planner)
+                run_mission(campaign, i)
