@@ -11,6 +11,7 @@ fuzzer (or a bug) may send are bounded: 10 km, 50 m/s, 50 m/s², 6 rad/s.
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -176,29 +177,150 @@ def attitude_target_setpoint(msg: Any, airframe: Any, t_s: float) -> Setpoint | 
     return Setpoint(t_s, nan3, nan3.copy(), acc, yaw, math.nan)
 
 
+#: A sender's ``time_boot_ms`` this far behind its newest setpoint means it restarted [ms].
+SENDER_RESTART_MS = 10_000
+
+
+class SetpointOrder:
+    """Drops offboard setpoints sent before the newest one applied from the same sender.
+
+    Every SET_POSITION_TARGET_* / SET_ATTITUDE_TARGET carries the sender's ``time_boot_ms``. On
+    a link that reorders (UDP through routers, the impairment relay), a late setpoint applied as
+    new pulls the vehicle back along the trajectory by the reordering delay (issue 12: 12 mm ->
+    104 mm RMS at 30 +- 20 ms). A setpoint older than the newest applied one, or equal to it
+    (a duplicate) unless the sender does not stamp at all (0), is dropped; one more than
+    ``SENDER_RESTART_MS`` behind is a restarted sender and taken. PX4's mavlink_receiver applies
+    every setpoint as it comes (a serial radio never reorders); this is a deliberate extension.
+    The newest time is kept per (sysid, compid) of the sender, across the three messages.
+    """
+
+    def __init__(self) -> None:
+        self._newest: dict[tuple[int, int], int] = {}
+        #: Setpoints dropped as reordered or duplicated.
+        self.dropped = 0
+
+    def fresh(self, msg: Any) -> bool:
+        """True if ``msg`` is newer than every setpoint applied from its sender."""
+        src = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))
+        t = int(msg.time_boot_ms)
+        newest = self._newest.get(src)
+        if newest is not None and (t < newest or t == newest != 0):
+            if newest - t <= SENDER_RESTART_MS:
+                self.dropped += 1
+                return False
+        self._newest[src] = t
+        return True
+
+
+#: Vehicle seconds of setpoint arrivals the least delayed one is picked from (SenderClock).
+SENDER_CLOCK_WINDOW_S = 0.5
+#: Largest delay beyond the least one that is taken for jitter and compensated [vehicle s].
+SENDER_JITTER_MAX_S = 0.1
+
+
+class SenderClock:
+    """When each setpoint left its sender, on the vehicle's clock, from its ``time_boot_ms``.
+
+    A setpoint is applied from its arrival and extrapolated along its own feed-forward over its
+    age (the navigator). On a link with jitter the arrival is late by a varying delay, so every
+    setpoint is a varying distance behind the trajectory it samples (issue 12: 30 +- 20 ms).
+    The sender's stamps are evenly spaced in its own clock: with the ratio of the two clocks
+    (vehicle seconds per sender second, from the arrivals since the stream began; a vehicle at a
+    speed factor runs faster than its ground station) the least delayed arrival of the last
+    ``SENDER_CLOCK_WINDOW_S`` fixes the offset, and every other setpoint is dated as if it had
+    come with the mean delay (``arrival - (excess - mean excess)``, the excess at most
+    ``SENDER_JITTER_MAX_S``). The mean delay itself is the ground's to compensate (it samples
+    ahead by it, as it must for a PX4 that dates at arrival). A sender that does not stamp
+    (constant ``time_boot_ms``) keeps the arrival time. PX4 dates setpoints at arrival; this is
+    the simulator's extension, within its jitter bound identical on a clean link.
+    """
+
+    def __init__(self) -> None:
+        self._first: tuple[float, float] | None = None  # (arrival s, sender s)
+        self._last: tuple[float, float] | None = None
+        self._window: deque[tuple[float, float, float]] = deque()  # (offset, sender s, arrival s)
+        self._mean_excess = math.nan
+        self._anchor: tuple[float, float] | None = None  # a least delayed (arrival s, sender s)
+        self._ratio = math.nan
+
+    def sent_at(self, sender_ms: int, arrival_s: float) -> float:
+        """The vehicle time the setpoint stamped ``sender_ms`` would have arrived at, least
+        delayed (``arrival_s`` when not known)."""
+        snd = sender_ms * 1e-3
+        last = self._last
+        if last is None or arrival_s - last[0] > 0.5 or snd < last[1] or snd - last[1] > 0.5:
+            # A new stream (or a gap, or a restarted sender): start over.
+            self._first = (arrival_s, snd)
+            self._anchor = None
+            self._ratio = math.nan
+            self._window.clear()
+            self._mean_excess = math.nan
+        self._last = (arrival_s, snd)
+        first = self._first
+        assert first is not None
+        span = snd - first[1]
+        if span < 1.0:
+            return arrival_s  # too short to know the ratio of the clocks
+        # The ratio of the clocks between two least delayed arrivals (the jitter cancels), the
+        # crude first-to-now ratio until they are 1 s apart.
+        ratio = self._ratio if math.isfinite(self._ratio) else (arrival_s - first[0]) / span
+        offset = arrival_s - ratio * snd
+        win = self._window
+        while win and win[-1][0] >= offset:
+            win.pop()
+        win.append((offset, snd, arrival_s))
+        while win[0][2] < arrival_s - SENDER_CLOCK_WINDOW_S:
+            win.popleft()
+        _o, best_snd, best_arr = win[0]
+        if self._anchor is None:
+            self._anchor = (best_arr, best_snd)
+        elif best_snd - self._anchor[1] > 1.0:
+            self._ratio = (best_arr - self._anchor[0]) / (best_snd - self._anchor[1])
+            ratio = self._ratio
+        excess = (arrival_s - ratio * snd) - (best_arr - ratio * best_snd)
+        excess = min(max(excess, 0.0), SENDER_JITTER_MAX_S)
+        mean = self._mean_excess
+        self._mean_excess = mean = excess if not math.isfinite(mean) else mean + 0.02 * (excess - mean)
+        # Dated at the mean delay, not the least: the jitter goes, the mean delay stays (which is
+        # what a ground station sampling ahead for a vehicle dating at arrival compensates).
+        return arrival_s - (excess - mean)
+
+
 class OffboardHandlers:
-    """The three offboard messages, decoded and handed to the navigator."""
+    """The three offboard messages, decoded and handed to the navigator (in sender order)."""
 
     def __init__(self, core: FlightCore, runner: PhysicsRunner) -> None:
         self.core = core
         self.runner = runner
+        self.order = SetpointOrder()
+        self._clocks: dict[tuple[int, int], SenderClock] = {}
 
-    def _use(self, sp: Setpoint | None, ctx: Context) -> None:
-        if sp is not None:
-            self.core.navigator.offboard_setpoint(sp, ctx.now_s)
+    def _use(self, sp: Setpoint | None, ctx: Context, msg: Any) -> None:
+        if sp is None:
+            return
+        src = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))
+        clock = self._clocks.setdefault(src, SenderClock())
+        at = clock.sent_at(int(msg.time_boot_ms), ctx.now_s)
+        self.core.navigator.offboard_setpoint(sp, at)
 
     def on_local_ned(self, msg: Any, ctx: Context) -> None:
         """SET_POSITION_TARGET_LOCAL_NED."""
+        if not self.order.fresh(msg):
+            return
         here = self.runner.state.position_ned_m
-        self._use(local_ned_setpoint(msg, here, self.runner.snap.yaw_rad, ctx.now_s), ctx)
+        self._use(local_ned_setpoint(msg, here, self.runner.snap.yaw_rad, ctx.now_s), ctx, msg)
 
     def on_global_int(self, msg: Any, ctx: Context) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT."""
+        if not self.order.fresh(msg):
+            return
         core = self.core
         home_amsl = core.origin.alt_amsl_m - float(core.navigator.home_ned_m[2])
-        self._use(global_int_setpoint(msg, core.origin, home_amsl, ctx.now_s), ctx)
+        self._use(global_int_setpoint(msg, core.origin, home_amsl, ctx.now_s), ctx, msg)
 
     def on_attitude_target(self, msg: Any, ctx: Context) -> None:
         """SET_ATTITUDE_TARGET."""
+        if not self.order.fresh(msg):
+            return
         airframe = self.runner.vehicle.airframe
-        self._use(attitude_target_setpoint(msg, airframe, ctx.now_s), ctx)
+        self._use(attitude_target_setpoint(msg, airframe, ctx.now_s), ctx, msg)

@@ -78,7 +78,7 @@ def _load_plan(path: Path) -> Any:
     from mission.files.planjson import read_plan
     from mission.ground import FlightPlan
 
-    doc = read_plan(path)
+    doc = read_plan(path, baselines=False)
     return FlightPlan(
         trajectory=doc.trajectory,
         waypoints_ned_m=doc.waypoints_ned_m,

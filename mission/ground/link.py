@@ -33,12 +33,18 @@ from links.transport import Endpoint
 from links.vocab import enum_name
 from mission.errors import FlightError
 from mission.ground.dialect import Dialect, dialect_for
+from mission.ground.ordering import SequenceOrder
 
 FloatArray = NDArray[np.float64]
 
 __all__ = ["GCS_COMPID", "GCS_SYSID", "Telemetry", "VehicleLink"]
 
 GCS_SYSID, GCS_COMPID = 245, 190  # the ids MAVSDK uses as a ground station
+#: Wall seconds of timed messages the vehicle-clock estimate picks its least delayed one from.
+CLOCK_WINDOW_S = 1.0
+#: Sends of a COMMAND_LONG (MAVSDK: 1 + DEFAULT_RETRIES 3) and the wait for each ACK [wall s].
+COMMAND_SENDS = 4
+COMMAND_TIMEOUT_S = 0.5
 
 
 @dataclass(slots=True)
@@ -114,6 +120,13 @@ class VehicleLink:
         self._waiters: list[tuple[frozenset[str], queue.Queue]] = []
         self._clock_anchor: tuple[float, float] | None = None  # (vehicle s, monotonic s)
         self._clock_first: tuple[float, float] | None = None
+        # The timed messages of the last CLOCK_WINDOW_S, as a sliding maximum of the vehicle's
+        # clock offset (see vehicle_time_s): (vehicle s - rate * mono s, vehicle s, mono s).
+        self._clock_window: collections.deque[tuple[float, float, float]] = collections.deque()
+        self.order = SequenceOrder()
+        self._excess_down_s = math.nan
+        #: Round-trip times [wall s] of commands acknowledged at their first send (Karn's rule).
+        self.command_rtts_s: collections.deque[float] = collections.deque(maxlen=20)
         self._stop = threading.Event()
         self._rx = threading.Thread(target=self._rx_loop, name="mavlink-rx", daemon=True)
         self._hb = threading.Thread(target=self._hb_loop, name="gcs-heartbeat", daemon=True)
@@ -161,18 +174,65 @@ class VehicleLink:
     def clock_rate(self, value: float) -> None:
         with self.lock:
             self._clock_rate = float(value)
+            self._clock_window.clear()  # its offsets were taken at the old rate
+            self._excess_down_s = math.nan
 
     # ---- clock --------------------------------------------------------------------------
     def vehicle_time_s(self) -> float:
-        """The vehicle's clock now (s since its boot), extrapolated from the last timed message."""
+        """The vehicle's clock now (s since its boot), from the timed messages of the last second.
+
+        Each timed message says ``time_boot_ms`` and arrived some delay after it was sent; the
+        least delayed of the last ``CLOCK_WINDOW_S`` gives the best estimate (the largest offset
+        ``boot - rate * arrival``), so link jitter does not shake the clock the trajectory is
+        played on. Extrapolated at most 1 s of wall time past the latest message: a silent
+        vehicle's clock is not known to run (a lost link freezes the trajectory instead of
+        playing it into the void).
+        """
         with self.lock:
             anchor, rate = self._clock_anchor, self._clock_rate
+            best = self._clock_window[0] if self._clock_window else None
         if anchor is None:
             return math.nan
         boot_s, mono = anchor
-        # Extrapolate at most 1 s of wall time: a silent vehicle's clock is not known to run
-        # (so a lost link freezes the trajectory instead of playing it into the void).
-        return boot_s + min(time.monotonic() - mono, 1.0) * rate
+        now = time.monotonic()
+        latest = boot_s + min(now - mono, 1.0) * rate
+        if best is None or now - mono > 1.0:
+            return latest
+        return max(latest, best[1] + (now - best[2]) * rate)
+
+    def _clock_sample(self, boot_s: float, mono_s: float) -> None:
+        """Note a timed message (rx thread, under the lock): the sliding max of the offset."""
+        win = self._clock_window
+        offset = boot_s - self._clock_rate * mono_s
+        if win and boot_s + 5.0 < win[-1][1]:
+            win.clear()  # the vehicle rebooted: its clock restarted
+        while win and win[-1][0] <= offset:
+            win.pop()
+        win.append((offset, boot_s, mono_s))
+        while win[0][2] < mono_s - CLOCK_WINDOW_S:
+            win.popleft()
+        # This message's delay beyond the least delayed one [wall s], averaged (about 2 s).
+        excess = (win[0][0] - offset) / self._clock_rate
+        old = self._excess_down_s
+        self._excess_down_s = excess if not math.isfinite(old) else old + 0.01 * (excess - old)
+
+    def one_way_lead_s(self) -> float:
+        """How far ahead of the vehicle-clock estimate a setpoint is sampled [vehicle s].
+
+        The estimate is behind the vehicle by the least downlink delay ``d_down_min``, and a
+        setpoint reaches the vehicle a mean uplink delay ``E[d_up]`` after it was sampled: the
+        lead is their sum. A command's round trip is ``d_up + d_down``, and how much later than
+        the least delayed one each timed message arrives measures ``E[d_down] - d_down_min``;
+        so the lead is ``mean(round trip) - mean(excess downlink delay)`` (no symmetry assumed),
+        at most 0.25 s of wall time.
+        """
+        with self.lock:
+            rtts = list(self.command_rtts_s)
+            rate, excess = self._clock_rate, self._excess_down_s
+        if not rtts:
+            return 0.0
+        lead = sum(rtts) / len(rtts) - (excess if math.isfinite(excess) else 0.0)
+        return min(max(lead, 0.0), 0.25) * rate
 
     def clock_span_s(self) -> float:
         """Wall seconds between the first and the latest timed message."""
@@ -228,25 +288,30 @@ class VehicleLink:
         command: int,
         params: Sequence[float] = (),
         *,
-        timeout_s: float = 0.5,
-        retries: int = 4,
+        timeout_s: float = COMMAND_TIMEOUT_S,
+        retries: int = COMMAND_SENDS,
     ) -> int:
         """Send COMMAND_LONG (NaN for unset params) and return the ACK's MAV_RESULT.
 
-        Retries byte-identically (confirmation 0) as MAVSDK does; raises FlightError if the
-        vehicle never answers.
+        The MAVLink command protocol, as MAVSDK's MavlinkCommandSender does it: when no ACK
+        came within ``timeout_s`` the command is sent again with ``confirmation`` incremented
+        (0 first, then 1, 2, ...; the vehicle may tell a resend from a new command by it), at
+        most ``retries`` sends in all; IN_PROGRESS extends the wait. Raises FlightError if the
+        vehicle never answers. Only ACKs newer (by sequence) than the last are seen, so a
+        late or duplicated ACK is never taken twice.
         """
         target = self.target
         assert target is not None
         p = [math.nan] * 7
         for i, v in enumerate(params):
             p[i] = float(v)
-        msg = self.codec.mav.command_long_encode(*target, command, 0, *p)
         q = self.expect("COMMAND_ACK")
         try:
-            for _ in range(retries):
+            for attempt in range(retries):
+                msg = self.codec.mav.command_long_encode(*target, command, attempt & 0xFF, *p)
+                sent = time.monotonic()
                 self.send(msg)
-                deadline = time.monotonic() + timeout_s
+                deadline = sent + timeout_s
                 while (left := deadline - time.monotonic()) > 0:
                     try:
                         ack = q.get(timeout=left)
@@ -256,6 +321,9 @@ class VehicleLink:
                         if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
                             deadline = time.monotonic() + 3.0
                             continue
+                        if attempt == 0:
+                            with self.lock:
+                                self.command_rtts_s.append(time.monotonic() - sent)
                         return int(ack.result)
         finally:
             self.done(q)
@@ -288,6 +356,8 @@ class VehicleLink:
         if src[1] != 1 and not (kind == "HEARTBEAT" and self._target is None):
             return  # only the autopilot component speaks for the vehicle
         with self.lock:
+            if not self.order.accept(src, kind, msg.get_seq(), mono_ns * 1e-9):
+                return  # sent before one already taken (reordered) or a duplicate: logged only
             tel = self.tel
             if kind == "HEARTBEAT":
                 if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or src[1] != 1:
@@ -308,6 +378,7 @@ class VehicleLink:
             boot_ms = getattr(msg, "time_boot_ms", None)
             if boot_ms is not None:
                 self._clock_anchor = (boot_ms * 1e-3, mono_ns * 1e-9)
+                self._clock_sample(boot_ms * 1e-3, mono_ns * 1e-9)
                 if self._clock_first is None:
                     self._clock_first = self._clock_anchor
             if kind == "LOCAL_POSITION_NED":

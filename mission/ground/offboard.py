@@ -28,7 +28,8 @@ def setpoint_message(session: Session) -> Any:
     """The setpoint to send now (streamer thread): the plan at the vehicle's time, else the
     held one; None before any."""
     link = session.link
-    sp = session.record.next_setpoint(link.vehicle_time_s())
+    # Sampled one uplink delay ahead: it is the plan at the instant it reaches the vehicle.
+    sp = session.record.next_setpoint(link.vehicle_time_s() + link.one_way_lead_s())
     if sp is None:
         return None
     target = link.target
@@ -100,7 +101,11 @@ def fly_offboard(session: Session) -> None:
     session.phase = "trajectory"
     start = link.vehicle_time_s()
     session.record.start_playback(start)
-    session.logger.log_text(None, f"trajectory start ({traj.duration_s:.1f} s)")
+    session.logger.log_text(
+        None,
+        f"trajectory start ({traj.duration_s:.1f} s; setpoints sampled "
+        f"{link.one_way_lead_s() * 1e3:.0f} ms ahead of the vehicle clock estimate)",
+    )
     end_s = start + traj.duration_s
     session.wait_until(
         lambda: link.vehicle_time_s() >= end_s,
