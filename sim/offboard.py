@@ -280,7 +280,8 @@ class SenderClock:
         excess = (arrival_s - ratio * snd) - (best_arr - ratio * best_snd)
         excess = min(max(excess, 0.0), SENDER_JITTER_MAX_S)
         mean = self._mean_excess
-        self._mean_excess = mean = excess if not math.isfinite(mean) else mean + 0.02 * (excess - mean)
+        mean = excess if not math.isfinite(mean) else mean + 0.02 * (excess - mean)
+        self._mean_excess = mean
         # Dated at the mean delay, not the least: the jitter goes, the mean delay stays (which is
         # what a ground station sampling ahead for a vehicle dating at arrival compensates).
         return arrival_s - (excess - mean)
