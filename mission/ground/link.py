@@ -123,6 +123,7 @@ class VehicleLink:
         # The timed messages of the last CLOCK_WINDOW_S, as a sliding maximum of the vehicle's
         # clock offset (see vehicle_time_s): (vehicle s - rate * mono s, vehicle s, mono s).
         self._clock_window: collections.deque[tuple[float, float, float]] = collections.deque()
+        self._clock_raw: collections.deque[tuple[float, float]] = collections.deque()
         self.order = SequenceOrder()
         self._excess_down_s = math.nan
         #: Round-trip times [wall s] of commands acknowledged at their first send (Karn's rule).
@@ -175,6 +176,7 @@ class VehicleLink:
         with self.lock:
             self._clock_rate = float(value)
             self._clock_window.clear()  # its offsets were taken at the old rate
+            self._clock_raw.clear()
             self._excess_down_s = math.nan
 
     # ---- clock --------------------------------------------------------------------------
@@ -191,12 +193,20 @@ class VehicleLink:
         with self.lock:
             anchor, rate = self._clock_anchor, self._clock_rate
             best = self._clock_window[0] if self._clock_window else None
+            raw = self._clock_raw
+            steady = False
+            if len(raw) >= 2 and raw[-1][1] - raw[0][1] > 0.3:
+                # The least delayed sample is only comparable at the rate it is judged by: a
+                # vehicle not keeping its nominal speed factor (an overloaded simulator) makes
+                # old samples look early. Then the latest sample alone is used.
+                measured = (raw[-1][0] - raw[0][0]) / (raw[-1][1] - raw[0][1])
+                steady = abs(measured / rate - 1.0) < 0.1
         if anchor is None:
             return math.nan
         boot_s, mono = anchor
         now = time.monotonic()
         latest = boot_s + min(now - mono, 1.0) * rate
-        if best is None or now - mono > 1.0:
+        if best is None or now - mono > 1.0 or not steady:
             return latest
         return max(latest, best[1] + (now - best[2]) * rate)
 
@@ -204,8 +214,13 @@ class VehicleLink:
         """Note a timed message (rx thread, under the lock): the sliding max of the offset."""
         win = self._clock_window
         offset = boot_s - self._clock_rate * mono_s
+        raw = self._clock_raw
         if win and boot_s + 5.0 < win[-1][1]:
             win.clear()  # the vehicle rebooted: its clock restarted
+            raw.clear()
+        raw.append((boot_s, mono_s))
+        while raw[0][1] < mono_s - CLOCK_WINDOW_S:
+            raw.popleft()
         while win and win[-1][0] <= offset:
             win.pop()
         win.append((offset, boot_s, mono_s))

@@ -34,6 +34,9 @@ from mission.ground.status import StatusLine, status_text
 from mission.ground.streamer import SetpointStreamer
 from mission.ground.types import FlightOptions, FlightPlan, FlightSummary
 
+#: The shortest wait for a vehicle report [wall s]: a few heartbeats even at a high speed factor.
+MIN_WAIT_WALL_S = 3.0
+
 __all__ = ["Session", "result_name"]
 
 
@@ -117,13 +120,29 @@ class Session:
         *,
         check: Callable[[], None] | None = None,
     ) -> None:
-        """Wait (refreshing the status) until ``cond()``, for at most ``timeout`` vehicle s."""
-        deadline = time.monotonic() + timeout_vehicle_s / self.link.clock_rate
+        """Wait (refreshing the status) until ``cond()``, for at most ``timeout`` vehicle s.
+
+        The timeout runs on the vehicle's clock (its ``time_boot_ms``, as estimated by the
+        link): a vehicle at a speed factor that cannot keep up (an overloaded simulator) gets
+        the vehicle seconds it was promised, not the wall seconds the nominal rate would give.
+        It also lasts at least ``MIN_WAIT_WALL_S`` of wall time (a few of the vehicle's
+        1 s-at-the-least heartbeats). A silent vehicle's clock stops: ``check_link`` ends that.
+        """
+        link = self.link
+        start_wall = time.monotonic()
+        start_v = link.vehicle_time_s()
+        min_wall = max(MIN_WAIT_WALL_S, timeout_vehicle_s / max(link.clock_rate, 1.0))
         while not cond():
             self.check_link()
             if check is not None:
                 check()
-            if time.monotonic() > deadline:
+            now_v = link.vehicle_time_s()
+            waited_wall = time.monotonic() - start_wall
+            if math.isfinite(start_v) and math.isfinite(now_v):
+                over = now_v - start_v > timeout_vehicle_s and waited_wall > min_wall
+            else:
+                over = waited_wall > timeout_vehicle_s / link.clock_rate
+            if over:
                 raise FlightError(f"timed out after {timeout_vehicle_s:.0f} s waiting for {what}")
             self.status.show(self._status_text())
             time.sleep(0.02)

@@ -128,7 +128,15 @@ class FlightSummary:
         """Human-readable summary, one figure per line."""
         if self.tracking_samples == 0 and self.flight_time_s == 0.0:
             return [f"outcome: {self.outcome}", f"log: {self.log_path}"]
-        if self.mode == "offboard":
+        if self.tracking_samples == 0:
+            # No sample in the trajectory's time window (the flight ended before it): say so,
+            # rather than print NaN figures.
+            err = (
+                "tracking error: no samples (the flight ended before the trajectory was flown)"
+                if self.mode == "offboard"
+                else "path deviation: no samples (the flight ended before the mission legs)"
+            )
+        elif self.mode == "offboard":
             err = (
                 f"tracking error (vs plan, vehicle clock): RMS {self.rms_tracking_error_m:.3f} m, "
                 f"max {self.max_tracking_error_m:.3f} m over {self.tracking_samples} samples"
