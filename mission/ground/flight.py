@@ -25,7 +25,7 @@ from mission.errors import FlightError, InputError
 from mission.ground.link import VehicleLink
 from mission.ground.mission import fly_mission
 from mission.ground.offboard import fly_offboard
-from mission.ground.session import Session
+from mission.ground.session import LinkFailsafe, Session
 from mission.ground.types import FlightInterrupted, FlightOptions, FlightPlan, FlightSummary
 
 __all__ = ["fly"]
@@ -103,6 +103,23 @@ def fly(
             if on_summary is not None:
                 on_summary(summary)
             raise FlightInterrupted(f"{outcome}; log at {logger.path}") from None
+        except LinkFailsafe as failsafe:
+            # The vehicle's failsafe flies now (PX4: HOLD, then COM_OBL_RC_ACT): not fought.
+            # fly stops streaming and waits for its landing, then reports in one line.
+            if session.streamer is not None:
+                session.streamer.stop()
+            end = "; the vehicle landed and disarmed"
+            try:
+                session.phase = "failsafe"
+                session.wait_until(lambda: not session.tel().armed, 120.0, "the failsafe's landing")
+            except FlightError as err:
+                end = f"; not seen landing ({err})"
+            err = FlightError(f"{failsafe}{end}")
+            logger.log_text(None, f"flight failed: {err}", "error")
+            summary = session.summary(f"failed: {err}")
+            if on_summary is not None:
+                on_summary(summary)
+            raise err from None
         except FlightError as err:
             logger.log_text(None, f"flight failed: {err}", "error")
             if session.streamer is not None:

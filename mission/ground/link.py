@@ -15,6 +15,7 @@ it received with the link's codec (pymavlink), so this module never frames bytes
 from __future__ import annotations
 
 import collections
+import contextlib
 import copy
 import math
 import queue
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from links.codec import MavlinkCodec, mavlink
+from links.codec import MavlinkCodec, decode_param_value, mavlink
 from links.log import McapLogger
 from links.transport import Endpoint
 from links.vocab import enum_name
@@ -124,6 +125,7 @@ class VehicleLink:
         # clock offset (see vehicle_time_s): (vehicle s - rate * mono s, vehicle s, mono s).
         self._clock_window: collections.deque[tuple[float, float, float]] = collections.deque()
         self._clock_raw: collections.deque[tuple[float, float]] = collections.deque()
+        self._params: dict[str, float] = {}
         self.order = SequenceOrder()
         self._excess_down_s = math.nan
         #: Round-trip times [wall s] of commands acknowledged at their first send (Karn's rule).
@@ -431,6 +433,10 @@ class VehicleLink:
             elif kind == "MISSION_CURRENT":
                 tel.mission_seq = int(msg.seq)
                 tel.mission_state = int(getattr(msg, "mission_state", 0) or 0)
+            elif kind == "PARAM_VALUE":
+                with contextlib.suppress(ValueError):  # a type we cannot decode: not kept
+                    value = decode_param_value(msg.param_value, int(msg.param_type))
+                    self._params[str(msg.param_id)] = float(value)
             elif kind == "MISSION_ITEM_REACHED":
                 tel.reached.add(int(msg.seq))
             elif kind == "VFR_HUD":
@@ -465,6 +471,11 @@ class VehicleLink:
         """The vehicle's mode as text, in its family's spelling (PX4 or ArduPilot Copter names)."""
         with self.lock:
             return dialect_for(self.tel.autopilot).mode_name(self.tel)
+
+    def params_seen(self) -> dict[str, float]:
+        """The PARAM_VALUEs received, by name (decoded as PX4 encodes them, bytewise)."""
+        with self.lock:
+            return dict(self._params)
 
     def recent_statustext(self, since_mono: float) -> list[str]:
         """STATUSTEXT lines received since ``since_mono`` (time.monotonic())."""

@@ -36,13 +36,19 @@ from mission.ground.types import FlightOptions, FlightPlan, FlightSummary
 
 #: The shortest wait for a vehicle report [wall s]: a few heartbeats even at a high speed factor.
 MIN_WAIT_WALL_S = 3.0
+#: PX4's offboard-loss failsafe: loss timeout, action (3 RTL, 4 land, 5 hold), hold before it.
+FAILSAFE_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_FAIL_ACT_T")
 
-__all__ = ["Session", "result_name"]
+__all__ = ["LinkFailsafe", "Session", "result_name"]
 
 
 def result_name(res: int) -> str:
     """MAV_RESULT name of an ACK's result (e.g. MAV_RESULT_DENIED)."""
     return enum_name("MAV_RESULT", res) if res in mavlink.enums["MAV_RESULT"] else str(res)
+
+
+class LinkFailsafe(FlightError):
+    """The link was lost and the vehicle's failsafe changed its mode meanwhile."""
 
 
 class Session:
@@ -63,6 +69,9 @@ class Session:
         #: Number of uploaded mission items that fly to a position (mission mode).
         self.mission_items: int | None = None
         self.startup_allowance_s = 0.0
+        self._outage_since: float | None = None
+        #: The last link outage that ended: (start, length) in wall seconds (time.monotonic()).
+        self.last_outage: tuple[float, float] | None = None
         link.on_state = self.record.on_state
 
     # ---- views --------------------------------------------------------------------------
@@ -104,7 +113,20 @@ class Session:
         if self.watchdog is not None:
             self.watchdog()
         s = self.link.silence_s()
-        if s > self.opts.link_timeout_s and math.isfinite(s):
+        if not math.isfinite(s):
+            pass
+        elif s > self.opts.link_timeout_s and self._outage_since is None:
+            # Declared lost (MAVSDK's 3 s), and waited for: the vehicle's failsafe acts.
+            self._outage_since = time.monotonic() - s
+            self.logger.log_text(
+                None, f"link lost: nothing from the vehicle for {s:.1f} s; waiting", "warning"
+            )
+        elif s < 0.5 and self._outage_since is not None:
+            gap = time.monotonic() - s - self._outage_since
+            self.last_outage = (self._outage_since, gap)
+            self._outage_since = None
+            self.logger.log_text(None, f"link back after {gap:.1f} s of silence", "warning")
+        if s > max(self.opts.link_wait_s, self.opts.link_timeout_s) and math.isfinite(s):
             raise FlightError(
                 f"link lost: nothing from the vehicle for {s:.1f} s during {self.phase}; "
                 f"the vehicle's failsafe takes over; log kept at {self.logger.path}"
@@ -212,6 +234,10 @@ class Session:
                 out.append("vehicle is already armed")
             return out
 
+        # The offboard-loss failsafe's parameters, to name them if it acts (answers are folded
+        # in by the rx thread; none is waited for).
+        for name in FAILSAFE_PARAMS:
+            link.send(link.codec.mav.param_request_read_encode(*target, name.encode(), -1))
         deadline = time.monotonic() + self.opts.health_timeout_s
         while m := missing(tel := self.tel()):
             self.check_link()
@@ -362,12 +388,24 @@ class Session:
             self.check_armed()
             now = self.link.mode_name()
             if not self.link.dialect.accepts(expected, now):
+                outage = self.last_outage
+                if outage is not None and time.monotonic() - (outage[0] + outage[1]) < 5.0:
+                    raise LinkFailsafe(
+                        f"link lost for {outage[1]:.1f} s during {self.phase}; the vehicle's "
+                        f"failsafe took over (now {now}" + self._failsafe_params() + ")"
+                    )
                 raise FlightError(
                     f"the vehicle left {expected} (now {now}) during {self.phase}"
                     + self.reason(time.monotonic() - 3)
                 )
 
         return check
+
+    def _failsafe_params(self) -> str:
+        """``"; COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT 4"``: the vehicle's own, when it said them."""
+        got = self.link.params_seen()
+        shown = [f"{k} {got[k]:g}" for k in FAILSAFE_PARAMS if k in got]
+        return "; " + ", ".join(shown) if shown else ""
 
     def land_and_wait(self, timeout_vehicle_s: float = 90.0) -> None:
         self.phase = "landing"

@@ -58,7 +58,11 @@ class FlightOptions:
         run (a SITL may run faster than real time). Used between two timed messages and for
         the wall-clock setpoint rate.
     connect_timeout_s : how long to wait for the first HEARTBEAT.
-    link_timeout_s : silence from the vehicle that counts as a lost link (MAVSDK: 3 s).
+    link_timeout_s : silence from the vehicle that counts as a lost link (MAVSDK: 3 s); it is
+        logged and shown, and ``fly`` keeps waiting for the link to return.
+    link_wait_s : how long ``fly`` waits in all for a lost link to return before it gives up
+        (QGC waits forever; 10 s covers PX4's COM_OF_LOSS_T 1 s + COM_FAIL_ACT_T 5 s, so the
+        vehicle's failsafe action is seen when the link returns). At least ``link_timeout_s``.
     health_timeout_s : how long the health checks may take.
     acceptance_radius_m : the offboard approach to the first waypoint, and the mission's
         NAV_WAYPOINT acceptance radius (param2).
@@ -78,6 +82,7 @@ class FlightOptions:
     clock_rate: float | None = None
     connect_timeout_s: float = 15.0
     link_timeout_s: float = 3.0
+    link_wait_s: float = 10.0
     health_timeout_s: float = 20.0
     acceptance_radius_m: float = 0.3
     final_hold_s: float = 1.0
@@ -95,7 +100,7 @@ class FlightOptions:
             raise InputError("the setpoint rate must be at least 50 Hz")
         if self.clock_rate is not None and not (0.1 <= self.clock_rate <= 100.0):
             raise InputError("the vehicle clock rate (--speed) must be within 0.1..100")
-        for name in ("connect_timeout_s", "link_timeout_s", "health_timeout_s"):
+        for name in ("connect_timeout_s", "link_timeout_s", "link_wait_s", "health_timeout_s"):
             if not getattr(self, name) > 0:
                 raise InputError(f"{name} must be > 0")
 

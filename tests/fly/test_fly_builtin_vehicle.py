@@ -250,7 +250,8 @@ def test_link_lost_mid_flight_is_reported_and_the_log_kept(tmp_path: Path, plan_
                 f"udpin://127.0.0.1:{ep.local_address[1]}",
                 _load_plan(plan_path),
                 log,
-                FlightOptions(clock_rate=2.0, status=False),
+                # Give up as soon as the link is declared lost (the default waits 10 s for it).
+                FlightOptions(clock_rate=2.0, status=False, link_wait_s=3.0),
                 endpoint=ep,
                 startup_allowance_s=60.0,
                 on_phase=on_phase,
