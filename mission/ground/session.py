@@ -70,8 +70,10 @@ class Session:
         self.mission_items: int | None = None
         self.startup_allowance_s = 0.0
         self._outage_since: float | None = None
-        #: The last link outage that ended: (start, length) in wall seconds (time.monotonic()).
-        self.last_outage: tuple[float, float] | None = None
+        #: The last link outage that ended: (start, length) in wall seconds (time.monotonic())
+        #: and the phase it began in.
+        self.last_outage: tuple[float, float, str] | None = None
+        self._outage_phase = ""
         link.on_state = self.record.on_state
 
     # ---- views --------------------------------------------------------------------------
@@ -118,12 +120,13 @@ class Session:
         elif s > self.opts.link_timeout_s and self._outage_since is None:
             # Declared lost (MAVSDK's 3 s), and waited for: the vehicle's failsafe acts.
             self._outage_since = time.monotonic() - s
+            self._outage_phase = self.phase
             self.logger.log_text(
                 None, f"link lost: nothing from the vehicle for {s:.1f} s; waiting", "warning"
             )
         elif s < 0.5 and self._outage_since is not None:
             gap = time.monotonic() - s - self._outage_since
-            self.last_outage = (self._outage_since, gap)
+            self.last_outage = (self._outage_since, gap, self._outage_phase)
             self._outage_since = None
             self.logger.log_text(None, f"link back after {gap:.1f} s of silence", "warning")
         if s > max(self.opts.link_wait_s, self.opts.link_timeout_s) and math.isfinite(s):
@@ -391,7 +394,7 @@ class Session:
                 outage = self.last_outage
                 if outage is not None and time.monotonic() - (outage[0] + outage[1]) < 5.0:
                     raise LinkFailsafe(
-                        f"link lost for {outage[1]:.1f} s during {self.phase}; the vehicle's "
+                        f"link lost for {outage[1]:.1f} s during {outage[2]}; the vehicle's "
                         f"failsafe took over (now {now}" + self._failsafe_params() + ")"
                     )
                 raise FlightError(
