@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +18,8 @@ from mcap.reader import make_reader
 from links.impair import Impairment, ImpairmentRelay
 from links.transport import UdpEndpoint
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_fly_builtin_vehicle import _json, _short_plan  # noqa: E402
+# pytest puts this folder on sys.path (rootdir-relative imports, no package).
+from test_fly_builtin_vehicle import _json, _short_plan
 
 pytestmark = pytest.mark.system
 
@@ -70,7 +69,7 @@ def test_offboard_flight_through_loss_and_jitter_tracks_within_5_cm(
     ("left OFFBOARD (now TAKEOFF)": a TAKEOFF heartbeat sent before the OFFBOARD one arrived
     after it) and tracking was 81-104 mm RMS."""
     impair = Impairment(loss=0.05, delay_s=0.03, jitter_s=0.02)
-    result, _s, relay, log = _through_relay(tmp_path, plan_path, impair, 2, "lossy")
+    result, _s, relay, _log = _through_relay(tmp_path, plan_path, impair, 2, "lossy")
     assert not isinstance(result, Exception), result
     assert result.outcome == "completed"
     # The link really was that bad, both ways.
