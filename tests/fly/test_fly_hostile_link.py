@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from links.impair import Impairment, ImpairmentRelay
-from links.transport import UdpEndpoint
-
 # pytest puts this folder on sys.path (rootdir-relative imports, no package).
 from test_fly_builtin_vehicle import _json, _short_plan
+
+from links.impair import Impairment, ImpairmentRelay
+from links.transport import UdpEndpoint
 
 pytestmark = pytest.mark.system
 
