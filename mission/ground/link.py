@@ -43,6 +43,8 @@ __all__ = ["GCS_COMPID", "GCS_SYSID", "Telemetry", "VehicleLink"]
 GCS_SYSID, GCS_COMPID = 245, 190  # the ids MAVSDK uses as a ground station
 #: Wall seconds of timed messages the vehicle-clock estimate picks its least delayed one from.
 CLOCK_WINDOW_S = 1.0
+#: Longest extrapolation of the vehicle's clock past its latest timed message [vehicle s].
+EXTRAPOLATE_MAX_S = 0.25
 #: Sends of a COMMAND_LONG (MAVSDK: 1 + DEFAULT_RETRIES 3) and the wait for each ACK [wall s].
 COMMAND_SENDS = 4
 COMMAND_TIMEOUT_S = 0.5
@@ -188,9 +190,10 @@ class VehicleLink:
         Each timed message says ``time_boot_ms`` and arrived some delay after it was sent; the
         least delayed of the last ``CLOCK_WINDOW_S`` gives the best estimate (the largest offset
         ``boot - rate * arrival``), so link jitter does not shake the clock the trajectory is
-        played on. Extrapolated at most 1 s of wall time past the latest message: a silent
-        vehicle's clock is not known to run (a lost link freezes the trajectory instead of
-        playing it into the void).
+        played on. Extrapolated at most ``EXTRAPOLATE_MAX_S`` of vehicle time (and 1 s of wall
+        time) past the latest message, at the rate the vehicle really keeps: a silent vehicle's
+        clock is not known to run (a lost link freezes the trajectory instead of playing it into
+        the void), and an overloaded simulator at ``--speed 20`` is not run ahead of.
         """
         with self.lock:
             anchor, rate = self._clock_anchor, self._clock_rate
@@ -200,17 +203,23 @@ class VehicleLink:
             if len(raw) >= 2 and raw[-1][1] - raw[0][1] > 0.3:
                 # The least delayed sample is only comparable at the rate it is judged by: a
                 # vehicle not keeping its nominal speed factor (an overloaded simulator) makes
-                # old samples look early. Then the latest sample alone is used.
+                # old samples look early. Then the latest sample alone is used, extrapolated at
+                # the rate it really runs at.
                 measured = (raw[-1][0] - raw[0][0]) / (raw[-1][1] - raw[0][1])
                 steady = abs(measured / rate - 1.0) < 0.1
+                if not steady:
+                    rate = min(max(measured, 0.1 * rate), 1.5 * rate)
         if anchor is None:
             return math.nan
         boot_s, mono = anchor
         now = time.monotonic()
-        latest = boot_s + min(now - mono, 1.0) * rate
+        # Past the latest timed message (the vehicle sends them at 50 Hz of its time) by at
+        # most EXTRAPOLATE_MAX_S of vehicle time, and 1 s of wall time.
+        ahead = min(min(now - mono, 1.0) * rate, EXTRAPOLATE_MAX_S)
+        latest = boot_s + ahead
         if best is None or now - mono > 1.0 or not steady:
             return latest
-        return max(latest, best[1] + (now - best[2]) * rate)
+        return max(latest, min(best[1] + (now - best[2]) * rate, boot_s + EXTRAPOLATE_MAX_S))
 
     def _clock_sample(self, boot_s: float, mono_s: float) -> None:
         """Note a timed message (rx thread, under the lock): the sliding max of the offset."""
