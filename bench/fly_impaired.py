@@ -90,6 +90,7 @@ def main() -> None:
     ap.add_argument("--smoke", action="store_true", help="short plan, 2 conditions")
     ap.add_argument("--seeds", type=int, default=2, help="runs per condition (seeds 1..N)")
     ap.add_argument("--speeds", action="store_true", help="also speed factors 5, 10, 20")
+    ap.add_argument("--speeds-only", action="store_true", help="clean link, speeds 1, 5, 10, 20")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="fly-impaired-"))
     plan = short_plan(work / "short.json") if args.smoke else indoor_plan(work / "indoor.json")
@@ -104,7 +105,9 @@ def main() -> None:
             ("5 % + 30±20 ms", Impairment(0.05, 0.03, 0.02), 1.0),
             ("10 % + 50±30 ms", Impairment(0.1, 0.05, 0.03), 1.0),
         ]
-    if args.speeds:
+    if args.speeds_only:
+        conditions = conditions[:1]
+    if args.speeds or args.speeds_only:
         conditions += [(f"clean, speed {k:g}", Impairment(), k) for k in (5.0, 10.0, 20.0)]
     seeds = 1 if args.smoke else args.seeds
     console = Console()
