@@ -12,9 +12,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission.commands.plan import build_plan_document
 from mission.errors import InputError
 from mission.files.planjson import plan_to_dict, read_plan, write_plan
+from mission.offline.plandoc import build_plan_document
 from mission.traj import TrajConfig
 from mission.types import GeoOrigin, Waypoints
 
@@ -238,8 +238,8 @@ def test_property_round_trip_random_plans(tmp_path: Path, points, rest: bool) ->
     )
 
 
-def test_replay_and_log_read_the_encoded_series(document) -> None:
-    from links.replay import planned_trajectory_from_plan_json
+def test_review_reads_the_encoded_series(document) -> None:
+    from mission.review import planned_trajectory_from_plan_json
 
     doc, _ = document
     lists = json.dumps(plan_to_dict(doc)).encode()
