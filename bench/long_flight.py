@@ -1,7 +1,7 @@
 """Benchmark: a long offboard flight (a lawnmower survey), the built-in vehicle at a speed factor.
 
 Run: ``.venv/bin/python bench/long_flight.py`` (a one-hour survey at ``--speed 20``: about
-3.5 minutes of wall time after planning); ``--smoke``: a 2-leg survey at speed 10 (well under
+3.5 minutes of wall time after planning); ``--smoke``: a 2-leg survey at speed 4 (about
 a minute); ``--legs N --speed K`` for anything between.
 
 ``uavmission plan`` plans the survey (``bench/plan_scale.py``'s generator, 400 m legs 20 m apart
@@ -97,11 +97,11 @@ def _heartbeat_gaps(log: Path) -> tuple[int, float, bool]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--smoke", action="store_true", help="2 legs at speed 10")
+    ap.add_argument("--smoke", action="store_true", help="2 legs at speed 4")
     ap.add_argument("--legs", type=int, default=41, help="survey legs (41: about one hour)")
     ap.add_argument("--speed", type=float, default=20.0, help="built-in vehicle speed factor")
     args = ap.parse_args()
-    legs, speed = (2, 10.0) if args.smoke else (args.legs, args.speed)
+    legs, speed = (2, 4.0) if args.smoke else (args.legs, args.speed)
     work = Path(tempfile.mkdtemp(prefix="long-flight-"))
     wps = _survey_waypoints(400.0 if not args.smoke else 60.0, 20.0 * (legs - 1), 20.0,
                            alt_m=30.0 if not args.smoke else 5.0)  # fmt: skip
