@@ -3,7 +3,14 @@
 ``uavmission sim [--udp 127.0.0.1:14540] [--gcs 127.0.0.1:14550] [--home LAT,LON,ALT_AMSL]
 [--airframe x500] [--rate 500] [--speed 1.0] [--wind N,E,D] [--gust STD] [--log FILE.mcap]
 [--signing-key FILE] [--bind HOST:PORT] [--gcs-bind HOST:PORT] [--path optimal|builtin]
-[--duration S]``
+[--duration S] [--count N | --instance I]``
+
+``--count N`` starts N vehicles in this process with PX4's multi-instance conventions
+(:class:`mission.sitl.Px4Instance`, ``docs/fleets.md``): instance i has system id 1+i, its API link
+sends to 14540+i from local port 14580+i, its GCS link to the shared 14550 from 18570+i, and it
+stands 3 m north of instance i-1 (its home there). ``--udp``/``--bind``/``--gcs-bind`` then give
+instance 0's addresses (instance i adds i). ``--instance I`` is one vehicle as PX4's instance I
+(``uavmission fly`` starts each vehicle of a built-in fleet so).
 
 PX4 SITL conventions: the vehicle sends its stream to 14540 (API clients such as MAVSDK,
 ``uavmission fly``) and 14550 (a ground station such as QGroundControl), one bound socket per
@@ -26,12 +33,15 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, NamedTuple
 
 import typer
 
 from mission.commands import options
 from mission.errors import InputError
+
+#: The API link's default destination (PX4 SITL instance 0).
+DEFAULT_UDP = "127.0.0.1:14540"
 
 
 def _open_with_fallback(autopilot: Any, url: str, bind: str | None, default_bind: str) -> Any:
@@ -58,7 +68,7 @@ def register(app: typer.Typer) -> None:
                 help="API link: where the vehicle sends (PX4 SITL: 127.0.0.1:14540); "
                 "also udpin://HOST:PORT / udpout://HOST:PORT",
             ),
-        ] = "127.0.0.1:14540",
+        ] = DEFAULT_UDP,
         gcs: Annotated[
             str,
             typer.Option(
@@ -127,11 +137,28 @@ def register(app: typer.Typer) -> None:
         ] = None,
         seed: Annotated[int, typer.Option("--seed", help="seed of the gusts")] = 0,
         plan: Annotated[
-            Path | None,
+            list[Path] | None,
             typer.Option(
                 "--plan",
                 help="plan.json: start on the ground below its first waypoint, its "
-                "origin as home (unless --home), and attach it to the --log",
+                "origin as home (unless --home), and attach it to the --log; with --count "
+                "N, give it N times (vehicle i gets the i-th)",
+            ),
+        ] = None,
+        count: Annotated[
+            int | None,
+            typer.Option(
+                "--count",
+                help="start N vehicles, PX4 SITL instances 0..N-1: sysid 1+i, API link to "
+                "14540+i (bound 14580+i), GCS link to 14550 (bound 18570+i), 3 m apart",
+            ),
+        ] = None,
+        instance: Annotated[
+            int | None,
+            typer.Option(
+                "--instance",
+                help="be PX4 SITL instance I (px4 -i I): sysid 1+I and that instance's ports "
+                "and spawn point; --udp/--bind/--gcs-bind still override the ports",
             ),
         ] = None,
     ) -> None:
@@ -143,7 +170,8 @@ def register(app: typer.Typer) -> None:
         wind_ned = options.wind(wind) or (0.0, 0.0, 0.0)
         options.time_scale(speed)
         options.link_url(udp, "--udp")
-        if gcs.lower() not in ("none", "off", ""):
+        gcs_off = gcs.lower() in ("none", "off", "")
+        if not gcs_off:
             options.link_url(gcs, "--gcs")
         if not (math.isfinite(gust) and 0.0 <= gust <= 20.0):
             raise InputError(f"--gust must be within [0, 20] m/s, got {gust}")
@@ -151,66 +179,74 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--path must be 'optimal' or 'builtin', got {path!r}")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             raise InputError(f"--duration must be a positive number of seconds, got {duration}")
+        specs = _vehicle_specs(
+            count, instance, origin, udp, gcs, bind, gcs_bind, log, list(plan or [])
+        )
         from links.codec import load_signing_key
         from mission.sitl import optimal_path_generator, truth_log_sink
         from sim.airframes import load_airframe
-        from sim.autopilot import Autopilot, AutopilotConfig
+        from sim.autopilot import Autopilot
 
-        start = (0.0, 0.0, 0.0)
-        plan_bytes = None
-        if plan is not None:
-            from mission.files.planjson import read_plan
+        starts: list[tuple[float, float, float]] = []
+        plan_docs: list[bytes | None] = []
+        for i, spec in enumerate(specs):
+            starts.append((0.0, 0.0, 0.0))
+            plan_docs.append(None)
+            if spec.plan is not None:
+                from mission.files.planjson import read_plan
 
-            doc = read_plan(plan)
-            plan_bytes = plan.read_bytes()
-            first = doc.waypoints_ned_m[0]
-            start = (float(first[0]), float(first[1]), 0.0)
-            if doc.origin is not None and home is None:
-                origin = doc.origin
+                doc = read_plan(spec.plan)
+                plan_docs[i] = spec.plan.read_bytes()
+                first = doc.waypoints_ned_m[0]
+                starts[i] = (float(first[0]), float(first[1]), 0.0)
+                if doc.origin is not None and home is None:
+                    specs[i] = spec._replace(home=doc.origin)
         key = load_signing_key(signing_key) if signing_key is not None else None
         frame = load_airframe(airframe)
-        urls = [udp] + ([] if gcs.lower() in ("none", "off", "") else [gcs])
-        config = AutopilotConfig(
-            links=tuple(urls),
-            home=origin,
-            airframe=airframe,
-            rate_hz=rate,
-            speed=speed,
-            wind_ned_m_s=wind_ned,
-            gust_std_m_s=gust,
-            signing_key=key,
-            seed=seed,
-            start_position_ned_m=start,
-        )
         generator = optimal_path_generator(frame.mass_kg) if path == "optimal" else None
-
-        logger = None
-        sink = None
-        if log is not None:
-            from links.log import McapLogger
-            from mission.review.scene import scene_from_plan_json
-
-            logger = McapLogger(
-                log,
-                "vehicle",
-                plan_bytes,
-                vehicle=f"uavmission sim {airframe} {rate:g} Hz speed {speed:g}",
-                scene=scene_from_plan_json(plan_bytes) if plan_bytes else None,
-            )
-
-            sink = truth_log_sink(logger)
 
         # The io thread must get the interpreter quickly when a datagram or a stream slot is
         # due; the default 5 ms switch interval would add up to 5 ms of jitter to every period.
         sys.setswitchinterval(0.0005)
-        ap = Autopilot(config, path_generator=generator, truth_sink=sink)
+        vehicles: list[tuple[Any, Any, list[Any]]] = []
+        for spec, start, plan_bytes in zip(specs, starts, plan_docs, strict=True):
+            logger = None
+            sink = None
+            if spec.log is not None:
+                from links.log import McapLogger
+                from mission.review.scene import scene_from_plan_json
+
+                logger = McapLogger(
+                    spec.log,
+                    "vehicle",
+                    plan_bytes,
+                    vehicle=f"uavmission sim {airframe} {rate:g} Hz speed {speed:g}"
+                    f" sysid {spec.system_id}",
+                    scene=scene_from_plan_json(plan_bytes) if plan_bytes else None,
+                )
+                sink = truth_log_sink(logger)
+            config = spec.config(
+                airframe=airframe,
+                rate_hz=rate,
+                speed=speed,
+                wind_ned_m_s=wind_ned,
+                gust_std_m_s=gust,
+                signing_key=key,
+                # Each vehicle its own gusts: the same seed would blow the fleet in lockstep.
+                seed=seed + spec.instance,
+                start_position_ned_m=start,
+            )
+            ap = Autopilot(config, path_generator=generator, truth_sink=sink)
+            links = [_open_with_fallback(ap, spec.urls[0], spec.bind, spec.default_bind)]
+            if len(spec.urls) > 1:
+                links.append(
+                    _open_with_fallback(ap, spec.urls[1], spec.gcs_bind, spec.default_gcs_bind)
+                )
+            vehicles.append((ap, logger, links))
         # Everything imported so far lives for the whole run: keep it out of the cyclic
         # collector, whose full passes over it stalled the physics thread by ~100 ms.
         gc.collect()
         gc.freeze()
-        links = [_open_with_fallback(ap, udp, bind, "127.0.0.1:14580")]
-        if len(urls) > 1:
-            links.append(_open_with_fallback(ap, urls[1], gcs_bind, "127.0.0.1:18570"))
 
         stop = threading.Event()
 
@@ -219,19 +255,26 @@ def register(app: typer.Typer) -> None:
 
         old_term = signal.signal(signal.SIGTERM, _on_signal)
         old_int = signal.signal(signal.SIGINT, _on_signal)
-        ap.start()
-        desc = ", ".join(
-            "{} local {}:{} -> {}".format(
-                lk.name,
-                *lk.endpoint.local_address,
-                "{}:{}".format(*lk.endpoint.remote) if lk.endpoint.remote else "first sender",
+        started: list[float] = []
+        for ap, _logger, _links in vehicles:
+            ap.start()
+            started.append(time.monotonic())
+        for ap, _logger, links in vehicles:
+            desc = ", ".join(
+                "{} local {}:{} -> {}".format(
+                    lk.name,
+                    *lk.endpoint.local_address,
+                    "{}:{}".format(*lk.endpoint.remote) if lk.endpoint.remote else "first sender",
+                )
+                for lk in links
             )
-            for lk in links
-        )
-        print(
-            f"ready: sysid {config.system_id} {airframe} {rate:g} Hz speed {speed:g}; {desc}",
-            flush=True,
-        )
+            print(
+                f"{'ready' if len(vehicles) == 1 else 'vehicle'}: sysid {ap.system_id} "
+                f"{airframe} {rate:g} Hz speed {speed:g}; {desc}",
+                flush=True,
+            )
+        if len(vehicles) > 1:
+            print(f"ready: {len(vehicles)} vehicles (sysid 1..{len(vehicles)})", flush=True)
         t_end = None if duration is None else time.monotonic() + duration
         try:
             while not stop.wait(0.2):
@@ -240,16 +283,157 @@ def register(app: typer.Typer) -> None:
         except KeyboardInterrupt:
             pass
         finally:
-            ap.stop()
+            walls = []
+            for (ap, _logger, _links), t0 in zip(vehicles, started, strict=True):
+                ap.stop()
+                walls.append(time.monotonic() - t0)
             signal.signal(signal.SIGTERM, old_term)
             signal.signal(signal.SIGINT, old_int)
-            if logger is not None:
-                logger.close()
-            s = ap.stats()
-            rejected = sum(v["rejected"] for v in s["links"].values())
-            print(
-                f"stopped at sim time {s['sim_time_s']:.1f} s; {s['handled']} messages handled,"
-                f" {rejected} frames rejected, {s['physics_resyncs']} physics resyncs",
-                file=sys.stderr,
-                flush=True,
+            for (ap, logger, _links), wall in zip(vehicles, walls, strict=True):
+                if logger is not None:
+                    logger.close()
+                s = ap.stats()
+                rejected = sum(v["rejected"] for v in s["links"].values())
+                # Sim time over the wall time it ran: < --speed when the physics fell behind.
+                achieved = s["sim_time_s"] / wall if wall > 0 else math.nan
+                print(
+                    f"{'' if len(vehicles) == 1 else f'sysid {ap.system_id}: '}"
+                    f"stopped at sim time {s['sim_time_s']:.1f} s after {wall:.3f} s wall "
+                    f"(achieved speed {achieved:.4f}); {s['handled']} messages "
+                    f"handled, {rejected} frames rejected, {s['physics_resyncs']} physics resyncs",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+
+class _Spec(NamedTuple):
+    """One vehicle of the run: its PX4 instance number, identity, links and log."""
+
+    instance: int
+    system_id: int
+    home: Any
+    urls: tuple[str, ...]
+    bind: str | None
+    gcs_bind: str | None
+    default_bind: str
+    default_gcs_bind: str
+    log: Path | None
+    plan: Path | None
+
+    def config(self, **kw: Any) -> Any:
+        from sim.autopilot import AutopilotConfig
+
+        return AutopilotConfig(links=self.urls, home=self.home, system_id=self.system_id, **kw)
+
+
+def _vehicle_specs(
+    count: int | None,
+    instance: int | None,
+    origin: Any,
+    udp: str,
+    gcs: str,
+    bind: str | None,
+    gcs_bind: str | None,
+    log: Path | None,
+    plans: list[Path],
+) -> list[_Spec]:
+    """The vehicles to start: one (the default PX4 instance 0, or ``--instance I``) or
+    ``--count N`` PX4 instances 0..N-1 (:class:`mission.sitl.Px4Instance`)."""
+    from mission.sitl import MAX_INSTANCES, Px4Instance
+
+    gcs_off = gcs.lower() in ("none", "off", "")
+    if count is not None and instance is not None:
+        raise InputError("use --count N (instances 0..N-1) or --instance I, not both")
+    if count is None:
+        if len(plans) > 1:
+            raise InputError(f"{len(plans)} --plan files for one vehicle: add --count {len(plans)}")
+        inst = Px4Instance(0 if instance is None else _instance(instance))
+        if instance is not None:
+            if udp == DEFAULT_UDP:
+                udp = f"127.0.0.1:{inst.api_remote_port}"
+            origin = inst.home(origin)
+        urls = (udp,) + (() if gcs_off else (gcs,))
+        return [
+            _Spec(
+                inst.index,
+                inst.system_id,
+                origin,
+                urls,
+                bind,
+                gcs_bind,
+                f"127.0.0.1:{inst.api_local_port}",
+                f"127.0.0.1:{inst.gcs_local_port}",
+                log,
+                plans[0] if plans else None,
             )
+        ]
+    if not 1 <= count <= MAX_INSTANCES:
+        raise InputError(f"--count must be within 1..{MAX_INSTANCES}, got {count}")
+    # Under --count the addresses are instance 0's; instance i adds i to each port (PX4's
+    # scheme, moved to another block of ports when 14540.. is taken by another fleet).
+    api = _base(udp, "--udp", 14540)
+    api_bind = _base(bind, "--bind", 14580, ephemeral=True)
+    gcs_local = _base(gcs_bind, "--gcs-bind", 18570, ephemeral=True)
+    if plans and len(plans) != count:
+        raise InputError(
+            f"--count {count} with {len(plans)} --plan: give one --plan per vehicle, or none"
+        )
+    if log is not None and log.suffix != ".mcap":
+        raise InputError(f"--log must end in .mcap, got {log}")
+    specs = []
+    for i in range(count):
+        inst = Px4Instance(i)
+        if api[2] == 14540:
+            # PX4's own block: instances above 9 share 14549 (px4-rc.mavlink).
+            links: tuple[str, ...] = (f"{api[0]}{api[1]}:{inst.api_remote_port}",)
+        else:
+            links = (f"{api[0]}{api[1]}:{api[2] + i}",)
+        if not gcs_off:
+            links += (gcs,)
+        specs.append(
+            _Spec(
+                i,
+                inst.system_id,
+                inst.home(origin),
+                links,
+                None if bind is None else f"{api_bind[1]}:{_plus(api_bind[2], i)}",
+                None if gcs_bind is None else f"{gcs_local[1]}:{_plus(gcs_local[2], i)}",
+                f"127.0.0.1:{api_bind[2] + i}",
+                f"127.0.0.1:{gcs_local[2] + i}",
+                None if log is None else log.with_name(f"{log.stem}-{inst.system_id}{log.suffix}"),
+                plans[i] if plans else None,
+            )
+        )
+    return specs
+
+
+def _plus(port: int, i: int) -> int:
+    return 0 if port == 0 else port + i
+
+
+def _base(
+    text: str | None, option: str, default_port: int, *, ephemeral: bool = False
+) -> tuple[str, str, int]:
+    """(scheme prefix, host, port) of instance 0's address under ``--count`` (a bind port 0:
+    every instance an ephemeral port)."""
+    if text is None:
+        return "", "127.0.0.1", default_port
+    from links.errors import AddressError
+    from links.url import parse_url
+
+    try:
+        u = parse_url(text, bare="udpin" if ephemeral else "udpout")
+    except AddressError as err:
+        raise InputError(f"{option}: {err}") from None
+    if u.is_serial or (u.port == 0 and not ephemeral):
+        raise InputError(f"{option} {text!r}: with --count give instance 0's HOST:PORT")
+    prefix = f"{u.mode}://" if "://" in text else ""
+    return prefix, u.host, u.port
+
+
+def _instance(value: int) -> int:
+    from mission.sitl import MAX_INSTANCES
+
+    if not 0 <= value < MAX_INSTANCES:
+        raise InputError(f"--instance must be within 0..{MAX_INSTANCES - 1}, got {value}")
+    return value
