@@ -23,7 +23,7 @@ Inside a chunk, message records are parsed with one ``struct`` unpack of the MCA
 layout (opcode u8, length u64, channel_id u16, sequence u32, log_time u64, publish_time u64,
 data) instead of the official reader's per-field stream reads: the official path runs at about
 70k messages/s on this machine, this one several times faster (``bench/replay.py``), and
-``tests/replay`` checks it message for message against the official reader. Chunk CRCs are
+``tests/mission/review`` checks it message for message against the official reader. Chunk CRCs are
 checked on every chunk read (``zlib.crc32`` of the decompressed records, as the spec defines).
 
 Messages come out in ``log_time`` order, ties in file order: a chunk's messages are sorted

@@ -6,7 +6,7 @@ generic ``MessageToDict`` walk costs tens of microseconds a message).
 Only what the Foxglove schemas use is generated: scalars, enums, strings, bytes, nested and
 repeated messages, ``google.protobuf.Timestamp`` and ``Duration``. A type with anything else
 (maps, other well-known types, extensions) gets None, and the caller uses ``MessageToDict``.
-``tests/replay`` checks the two give the same dicts on every Foxglove channel of a log.
+``tests/mission/review`` checks the two give the same dicts on every Foxglove channel of a log.
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ reconstructed instead, in two parts:
 
 Measured (x500 at 500 Hz, in-process autopilot, exact timing; ``Vehicle.track`` offline in
 brackets): indoor plan 50 Hz held 276 mm RMS, (1) without jerk 37 mm, (1)+(2) 1.3 mm, 20 Hz
-2.0 mm [6 mm]; figure-8 of tests/vehicle 50 Hz held 255 mm, (1) without jerk 54 mm, (1) with
+2.0 mm [6 mm]; figure-8 of tests/sim 50 Hz held 255 mm, (1) without jerk 54 mm, (1) with
 jerk 37 mm, (1) without jerk + (2) 34 mm, both 1.6 mm, 20 Hz 5.2 mm [1.1 mm]. Send-time
 jitter costs accuracy (the jerk estimate divides by arrival intervals): 10 / 20 ms of uniform
 jitter give 13 / 18 mm at 50 Hz.

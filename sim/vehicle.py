@@ -622,7 +622,7 @@ class Vehicle:
         damped second-order filter of natural frequency ``1 / period_s`` (at most ``0.5 / h``):
         the rate spike each sample's small step in R_d makes becomes that sample period's mean
         rate. Measured (x500, 500 Hz, stream extrapolated by ``sim.navigator``): the 50 Hz
-        figure-8 of tests/vehicle 32 mm RMS with plain differences, 1.6 mm filtered (offline,
+        figure-8 of tests/sim 32 mm RMS with plain differences, 1.6 mm filtered (offline,
         a reference every step: 1.1 mm).
         """
         p = float(period_s)

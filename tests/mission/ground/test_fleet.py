@@ -185,7 +185,7 @@ def test_sim_count_3_each_vehicle_its_port_sysid_and_spawn_point(tmp_path: Path)
 @pytest.mark.system
 @pytest.mark.slow
 def test_fly_two_plans_on_two_builtin_vehicles_and_replay_each(tmp_path: Path) -> None:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fly"))
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from test_fly_parts import write_short_plan
 
     a = write_short_plan(tmp_path / "a.json")
@@ -261,7 +261,7 @@ def test_fly_two_plans_on_two_builtin_vehicles_and_replay_each(tmp_path: Path) -
 def test_ctrl_c_holds_and_lands_the_whole_fleet(tmp_path: Path) -> None:
     import signal
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fly"))
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from test_fly_parts import write_short_plan
 
     a = write_short_plan(tmp_path / "a.json")

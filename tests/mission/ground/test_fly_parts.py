@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from links.codec import MavlinkCodec
 from mission.ground import SetpointStreamer, path_deviation_m
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 UAVMISSION = [sys.executable, "-m", "mission"]
 
 

@@ -1,4 +1,4 @@
-"""Shared by tests/campaign: the small campaign file and the row comparison."""
+"""Shared by tests/mission/campaign: the small campaign file and the row comparison."""
 
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ from mission.campaign import CampaignError, load_campaign, parse_campaign
 from mission.campaign.runner import condition_of
 from mission.cli import app
 
-EXAMPLE = Path(__file__).resolve().parents[2] / "mission/data/campaigns/indoor_wind.toml"
+EXAMPLE = Path(__file__).resolve().parents[3] / "mission/data/campaigns/indoor_wind.toml"
 
 
 def test_example_campaign_grid() -> None:

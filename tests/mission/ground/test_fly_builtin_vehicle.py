@@ -23,7 +23,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from links.log import STATE_SCHEMA
 from links.transport import UdpEndpoint
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 UAVMISSION = [sys.executable, "-m", "mission"]
 
 pytestmark = pytest.mark.system
