@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import base64
 import csv
+import io
+import json
 import math
 import os
+import re
 import socket
 import time
 from collections.abc import Callable, Iterator
@@ -21,7 +24,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from links.errors import AddressError, LogFormatError
-from links.logread import LogFile, LogMessage, open_log
+from links.logread import LogFile, LogMessage, MessageBatch, open_log
 from links.pbdict import dict_converter
 from links.url import parse_destination
 
@@ -159,6 +162,7 @@ class _TopicCsv:
         self.row_fn: Any = None  # compiled for the first message's shape
         self.grew = False
         self.rows = 0
+        self.fast: _JsonRows | None = None  # bulk rows for json messages of the first's shape
 
     def write_message(self, t: str, d: dict[str, Any]) -> None:
         """One row from a decoded message: the compiled fast path, else the general one."""
@@ -213,6 +217,149 @@ class _TopicCsv:
         tmp.unlink()
 
 
+# The JSON value forms whose text is what ``str()`` of the decoded value writes in a CSV cell,
+# given numbers in Python's repr form (the logger writes them with json.dumps): ints without
+# leading zeros (no "-0"), floats, the three non-finite words, booleans, null and strings
+# without escapes, quotes, commas or non-ASCII (csv.writer writes those unquoted, as they are).
+_V = (
+    rb'(0|-?[1-9][0-9]*|-?(?:0|[1-9][0-9]*)\.[0-9]+(?:e[+-][0-9]+)?|-?[1-9](?:\.[0-9]+)?'
+    rb'e[+-][0-9]+|NaN|-?Infinity|true|false|null|"[ !#-+\--\[\]-~]*")'
+)
+# What csv.writer writes for json's words (in this order: "-Infinity" before "Infinity").
+_WORDS = tuple(
+    (w, re.compile(rb"(?<=,)" + w + rb"(?=[,\r])"), r)
+    for w, r in (
+        (b"true", b"True"),
+        (b"false", b"False"),
+        (b"null", b""),
+        (b"NaN", b"nan"),
+        (b"-Infinity", b"-inf"),
+        (b"Infinity", b"inf"),
+    )
+)
+_STR = re.compile(rb'(?<=,)"([^",]*)"(?=[,\r])')
+
+
+class _JsonRows:
+    """CSV rows of a json channel's messages, many at once: one regular expression, compiled
+    from the channel's first message, turns ``time<TAB>{"k":v,"a":[v,v]...}`` lines of that
+    exact shape (keys in order, list lengths, compact separators as the logger writes them)
+    into ``time,v,v,v`` rows in one pass in C. The per-message path (json.loads, the compiled
+    row, csv.writer) costs ~10x more. A block with any line of another shape is refused
+    (``rows`` returns None) and the caller writes it message by message."""
+
+    def __init__(self, pattern: bytes, n_leaves: int) -> None:
+        self.regex = re.compile(pattern, re.MULTILINE)
+        self.repl = b",".join(b"\\%d" % i for i in range(1, n_leaves + 2)) + b"\r"
+
+    @staticmethod
+    def compile(sample: dict[str, Any]) -> _JsonRows | None:
+        parts: list[bytes] = [rb"^([0-9.\-]+)\t"]
+        n = [0]
+
+        def walk(v: Any) -> bool:
+            if isinstance(v, dict):
+                parts.append(rb"\{")
+                for i, (k, x) in enumerate(v.items()):
+                    if i:
+                        parts.append(b",")
+                    parts.append(re.escape(json.dumps(k).encode()) + b":")
+                    if k == "_raw" and v is sample:
+                        if not isinstance(x, str):
+                            return False
+                        parts.append(rb'"[A-Za-z0-9+/=]*"')
+                    elif not walk(x):
+                        return False
+                parts.append(rb"\}")
+                return True
+            if isinstance(v, list):
+                parts.append(rb"\[")
+                for i, x in enumerate(v):
+                    if i:
+                        parts.append(b",")
+                    if not walk(x):
+                        return False
+                parts.append(rb"\]")
+                return True
+            if isinstance(v, str | int | float) or v is None:
+                parts.append(_V)
+                n[0] += 1
+                return True
+            return False
+
+        if not walk(sample) or n[0] == 0:
+            return None
+        parts.append(b"$")
+        try:
+            return _JsonRows(b"".join(parts), n[0])
+        except (re.error, RecursionError, OverflowError):  # huge shapes: per-message path
+            return None
+
+    def rows(self, times: list[str], datas: list[bytes]) -> bytes | None:
+        """The CSV text of these messages, or None if any is not of this shape."""
+        block = b"\n".join([t.encode() + b"\t" + d for t, d in zip(times, datas, strict=True)])
+        if b"\n" in b"".join(datas):  # a raw newline inside a message: not one line each
+            return None
+        out, n = self.regex.subn(self.repl, block)
+        if n != len(datas):
+            return None
+        out += b"\n"
+        for word, rx, repl in _WORDS:
+            if word in out:
+                out = rx.sub(repl, out)
+        if b'"' in out:
+            out = _STR.sub(rb"\1", out)
+        return out
+
+
+def _same_as_slow(tc: _TopicCsv, m: LogMessage, t: str, text: bytes) -> bool:
+    """Whether the bulk row of a block's first message is what the per-message path writes
+    (a guard against number forms other than Python's repr, checked once per block)."""
+    d = m.decoded()
+    fn = tc.row_fn
+    if d is None or fn is None:
+        return False
+    try:
+        values = fn(d)
+    except (_Shape, KeyError, IndexError, TypeError):
+        return False
+    buf = io.StringIO()
+    csv.writer(buf).writerow([t, *values])
+    return text.startswith(buf.getvalue().encode())
+
+
+def _write_batch(
+    batch: MessageBatch,
+    chans: dict[int, tuple[str, str, str]],
+    files: dict[str, _TopicCsv],
+    one: Callable[[LogMessage], None],
+    t0: int,
+    log: LogFile,
+) -> None:
+    """One chunk's messages: json channels with a bulk row builder in one block per channel,
+    everything else (and any block it refuses) message by message."""
+    msgs = batch.messages(chans, log.dropped)
+    by_topic: dict[str, list[LogMessage]] = {}
+    for m in msgs:
+        lst = by_topic.get(m.topic)
+        if lst is None:
+            lst = by_topic[m.topic] = []
+        lst.append(m)
+    for topic, ms in by_topic.items():
+        tc = files.get(topic)
+        fast = None if tc is None else tc.fast
+        if fast is not None and tc is not None and tc.fh is not None and len(ms) > 1:
+            times = [f"{(m.log_time_ns - t0) * 1e-9:.9f}" for m in ms]
+            text = fast.rows(times, [m.data for m in ms])
+            if text is not None and _same_as_slow(tc, ms[0], times[0], text):
+                tc.fh.flush()
+                tc.fh.buffer.write(text)  # type: ignore[attr-defined]
+                tc.rows += len(ms)
+                continue
+        for m in ms:
+            one(m)
+
+
 def write_csv(
     log: LogFile, out_dir: str | Path, start_s: float | None = None, end_s: float | None = None
 ) -> list[Path]:
@@ -233,7 +380,8 @@ def write_csv(
     from google.protobuf.message import DecodeError
 
     bad_schema: set[str] = set()
-    for m in log.iter_messages(start_s=start_s, end_s=end_s):
+
+    def one(m: LogMessage) -> None:
         topic = m.topic
         seen.setdefault(topic, m.encoding)
         d = m.decoded()
@@ -250,11 +398,21 @@ def write_csv(
                     d = None
         if d is None:
             log.dropped[f"{topic}: messages that could not be decoded for CSV"] += 1
-            continue
+            return
         tc = files.get(topic)
         if tc is None:
             tc = files[topic] = _TopicCsv(out / f"{_safe_name(topic)}.csv")
+            if m.encoding == "json":
+                tc.fast = _JsonRows.compile(d)
         tc.write_message(f"{(m.log_time_ns - t0) * 1e-9:.9f}", d)
+
+    if log.kind != "mcap":
+        for m in log.iter_messages(start_s=start_s, end_s=end_s):
+            one(m)
+    else:
+        chans = log._channels
+        for batch in log.iter_batches(start_s=start_s, end_s=end_s):
+            _write_batch(batch, chans, files, one, t0, log)
     written = []
     for topic, enc in seen.items():
         tc = files.get(topic)
