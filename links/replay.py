@@ -219,15 +219,16 @@ class _TopicCsv:
 
 # The JSON value forms whose text is what ``str()`` of the decoded value writes in a CSV cell,
 # given numbers in Python's repr form (the logger writes them with json.dumps): ints without
-# leading zeros (no "-0"), floats, the three non-finite words, booleans, null and strings
-# without escapes, quotes, commas or non-ASCII (csv.writer writes those unquoted, as they are).
+# leading zeros (no "-0"), floats, the three non-finite words, booleans, null and strings of
+# printable ASCII without quotes, backslashes, commas or brackets (csv.writer writes those
+# unquoted, as they are).
 _V = (
-    rb'(0|-?[1-9][0-9]*|-?(?:0|[1-9][0-9]*)\.[0-9]+(?:e[+-][0-9]+)?|-?[1-9](?:\.[0-9]+)?'
-    rb'e[+-][0-9]+|NaN|-?Infinity|true|false|null|"[ !#-+\--\[\]-~]*")'
+    rb'(?:0|-?[1-9][0-9]*|-?(?:0|[1-9][0-9]*)\.[0-9]+(?:e[+-][0-9]+)?|-?[1-9](?:\.[0-9]+)?'
+    rb'e[+-][0-9]+|NaN|-?Infinity|true|false|null|"[ !#-+\--Z^-z|~]*")'
 )
 # What csv.writer writes for json's words (in this order: "-Infinity" before "Infinity").
 _WORDS = tuple(
-    (w, re.compile(rb"(?<=,)" + w + rb"(?=[,\r])"), r)
+    (w, re.compile(rb"(?<=,)" + re.escape(w) + rb"(?=[,\n])"), r)
     for w, r in (
         (b"true", b"True"),
         (b"false", b"False"),
@@ -237,42 +238,52 @@ _WORDS = tuple(
         (b"Infinity", b"inf"),
     )
 )
-_STR = re.compile(rb'(?<=,)"([^",]*)"(?=[,\r])')
+_KEY = re.compile(rb'"[^"]*":')
+_TOP_RAW = re.compile(rb',"_raw":"[A-Za-z0-9+/=]*"\}\n')
+_SIMPLE_KEY = re.compile(r"[A-Za-z0-9_ .\-]+")
 
 
 class _JsonRows:
-    """CSV rows of a json channel's messages, many at once: one regular expression, compiled
-    from the channel's first message, turns ``time<TAB>{"k":v,"a":[v,v]...}`` lines of that
-    exact shape (keys in order, list lengths, compact separators as the logger writes them)
-    into ``time,v,v,v`` rows in one pass in C. The per-message path (json.loads, the compiled
-    row, csv.writer) costs ~10x more. A block with any line of another shape is refused
-    (``rows`` returns None) and the caller writes it message by message."""
+    """CSV rows of a json channel's messages, many at once. A regular expression compiled from
+    the channel's first message checks that a block of ``time<TAB>{"k":v,"a":[v,v]...}`` lines
+    has that exact shape (keys in order, list lengths, compact separators as the logger writes
+    them, value forms whose text is the CSV cell's); then a few whole-block substitutions with
+    constant replacements (keys, brackets, quotes out; json words to Python's) make the rows,
+    all in C. The per-message path (json.loads, the compiled row, csv.writer) costs ~10x more.
+    A block that does not match is refused (``rows`` returns None) and the caller writes it
+    message by message."""
 
-    def __init__(self, pattern: bytes, n_leaves: int) -> None:
-        self.regex = re.compile(pattern, re.MULTILINE)
-        self.repl = b",".join(b"\\%d" % i for i in range(1, n_leaves + 2)) + b"\r"
+    def __init__(self, line: bytes) -> None:
+        self.block = re.compile(b"(?:" + line + rb"\n)*")
 
     @staticmethod
     def compile(sample: dict[str, Any]) -> _JsonRows | None:
-        parts: list[bytes] = [rb"^([0-9.\-]+)\t"]
+        parts: list[bytes] = [rb"[0-9.\-]+\t"]
         n = [0]
+        keys = list(sample)
+        if "_raw" in sample and (keys[-1] != "_raw" or not isinstance(sample["_raw"], str)):
+            return None  # the logger writes _raw last; other layouts take the per-message path
 
-        def walk(v: Any) -> bool:
+        def walk(v: Any, top: bool = False) -> bool:
             if isinstance(v, dict):
+                if not v:
+                    return False
                 parts.append(rb"\{")
                 for i, (k, x) in enumerate(v.items()):
+                    if not isinstance(k, str) or not _SIMPLE_KEY.fullmatch(k):
+                        return False
                     if i:
                         parts.append(b",")
                     parts.append(re.escape(json.dumps(k).encode()) + b":")
-                    if k == "_raw" and v is sample:
-                        if not isinstance(x, str):
-                            return False
+                    if top and k == "_raw":
                         parts.append(rb'"[A-Za-z0-9+/=]*"')
                     elif not walk(x):
                         return False
                 parts.append(rb"\}")
                 return True
             if isinstance(v, list):
+                if not v:
+                    return False
                 parts.append(rb"\[")
                 for i, x in enumerate(v):
                     if i:
@@ -287,29 +298,24 @@ class _JsonRows:
                 return True
             return False
 
-        if not walk(sample) or n[0] == 0:
+        if not walk(sample, top=True) or n[0] == 0:
             return None
-        parts.append(b"$")
         try:
-            return _JsonRows(b"".join(parts), n[0])
+            return _JsonRows(b"".join(parts))
         except (re.error, RecursionError, OverflowError):  # huge shapes: per-message path
             return None
 
     def rows(self, times: list[str], datas: list[bytes]) -> bytes | None:
         """The CSV text of these messages, or None if any is not of this shape."""
-        block = b"\n".join([t.encode() + b"\t" + d for t, d in zip(times, datas, strict=True)])
-        if b"\n" in b"".join(datas):  # a raw newline inside a message: not one line each
+        block = b"".join([t.encode() + b"\t" + d + b"\n" for t, d in zip(times, datas, strict=True)])
+        if self.block.fullmatch(block) is None:
             return None
-        out, n = self.regex.subn(self.repl, block)
-        if n != len(datas):
-            return None
-        out += b"\n"
+        out = _TOP_RAW.sub(b"}\n", block)
+        out = _KEY.sub(b"", out).replace(b"\t", b",").translate(None, b"{}[]")
         for word, rx, repl in _WORDS:
             if word in out:
                 out = rx.sub(repl, out)
-        if b'"' in out:
-            out = _STR.sub(rb"\1", out)
-        return out
+        return out.translate(None, b'"').replace(b"\n", b"\r\n")
 
 
 def _same_as_slow(tc: _TopicCsv, m: LogMessage, t: str, text: bytes) -> bool:
