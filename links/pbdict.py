@@ -22,6 +22,7 @@ from google.protobuf.internal import type_checkers
 __all__ = ["dict_converter"]
 
 _WKT_STRING = frozenset({"google.protobuf.Timestamp", "google.protobuf.Duration"})
+_WKT_TEXT: dict[str, dict[tuple[int, int], str]] = {}  # full name -> (seconds, nanos) -> text
 _INT64 = frozenset({_d.FieldDescriptor.CPPTYPE_INT64, _d.FieldDescriptor.CPPTYPE_UINT64})
 
 
@@ -69,7 +70,20 @@ def _gen(desc: _d.Descriptor, src: list[str], env: dict[str, Any], done: dict[st
     fn = "c_" + desc.full_name.replace(".", "_")
     done[desc.full_name] = fn
     if desc.full_name in _WKT_STRING:
-        src.append(f"def {fn}(m):\n    return m.ToJsonString()\n")
+        # ToJsonString is the costliest step of a Foxglove message; the channels of one tick
+        # share its stamp, so the text is kept for a while (exact: keyed by the two fields).
+        cache = "k_" + fn
+        env[cache] = _WKT_TEXT.setdefault(desc.full_name, {})
+        src.append(
+            f"def {fn}(m):\n"
+            f"    k = (m.seconds, m.nanos)\n"
+            f"    s = {cache}.get(k)\n"
+            f"    if s is None:\n"
+            f"        if len({cache}) >= 4096:\n"
+            f"            {cache}.clear()\n"
+            f"        s = {cache}[k] = m.ToJsonString()\n"
+            f"    return s\n"
+        )
         return fn
     if desc.full_name.startswith("google.protobuf.") or desc.GetOptions().map_entry:
         raise _Unsupported(desc.full_name)

@@ -223,8 +223,9 @@ class _TopicCsv:
 # printable ASCII without quotes, backslashes, commas or brackets (csv.writer writes those
 # unquoted, as they are).
 _V = (
-    rb'(?:0|-?[1-9][0-9]*|-?(?:0|[1-9][0-9]*)\.[0-9]+(?:e[+-][0-9]+)?|-?[1-9](?:\.[0-9]+)?'
-    rb'e[+-][0-9]+|NaN|-?Infinity|true|false|null|"[ !#-+\--Z^-z|~]*")'
+    rb"(?:-?(?:0|[1-9][0-9]*+)\.[0-9]++(?:e[+-][0-9]++)?|0|-?[1-9][0-9]*+(?![.e])"
+    rb"|-?[1-9](?:\.[0-9]++)?e[+-][0-9]++|NaN|-?Infinity|true|false|null"
+    rb'|"[ !#-+\--Z^-z|~]*+")'
 )
 # What csv.writer writes for json's words (in this order: "-Infinity" before "Infinity").
 _WORDS = tuple(
