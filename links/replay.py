@@ -239,7 +239,6 @@ _WORDS = tuple(
         (b"Infinity", b"inf"),
     )
 )
-_KEY = re.compile(rb'"[^"]*":')
 _TOP_RAW = re.compile(rb',"_raw":"[A-Za-z0-9+/=]*"\}\n')
 _SIMPLE_KEY = re.compile(r"[A-Za-z0-9_ .\-]+")
 
@@ -254,12 +253,16 @@ class _JsonRows:
     A block that does not match is refused (``rows`` returns None) and the caller writes it
     message by message."""
 
-    def __init__(self, line: bytes) -> None:
+    def __init__(self, line: bytes, keys: list[bytes]) -> None:
         self.block = re.compile(b"(?:" + line + rb"\n)*")
+        # '"k":' occurs nowhere else in a matched block (values have no quotes; a quote opens
+        # each key), so each key goes with a plain replace.
+        self.keys = list(dict.fromkeys(keys))
 
     @staticmethod
     def compile(sample: dict[str, Any]) -> _JsonRows | None:
         parts: list[bytes] = [rb"[0-9.\-]+\t"]
+        key_text: list[bytes] = []
         n = [0]
         keys = list(sample)
         if "_raw" in sample and (keys[-1] != "_raw" or not isinstance(sample["_raw"], str)):
@@ -275,7 +278,9 @@ class _JsonRows:
                         return False
                     if i:
                         parts.append(b",")
-                    parts.append(re.escape(json.dumps(k).encode()) + b":")
+                    kt = json.dumps(k).encode() + b":"
+                    key_text.append(kt)
+                    parts.append(re.escape(kt))
                     if top and k == "_raw":
                         parts.append(rb'"[A-Za-z0-9+/=]*"')
                     elif not walk(x):
@@ -302,7 +307,7 @@ class _JsonRows:
         if not walk(sample, top=True) or n[0] == 0:
             return None
         try:
-            return _JsonRows(b"".join(parts))
+            return _JsonRows(b"".join(parts), key_text)
         except (re.error, RecursionError, OverflowError):  # huge shapes: per-message path
             return None
 
@@ -312,7 +317,9 @@ class _JsonRows:
         if self.block.fullmatch(block) is None:
             return None
         out = _TOP_RAW.sub(b"}\n", block)
-        out = _KEY.sub(b"", out).replace(b"\t", b",").translate(None, b"{}[]")
+        for kt in self.keys:
+            out = out.replace(kt, b"")
+        out = out.replace(b"\t", b",").translate(None, b"{}[]")
         for word, rx, repl in _WORDS:
             if word in out:
                 out = rx.sub(repl, out)
@@ -340,6 +347,7 @@ def _write_batch(
     chans: dict[int, tuple[str, str, str]],
     files: dict[str, _TopicCsv],
     one: Callable[[LogMessage], None],
+    pb_block: Callable[[str, list[LogMessage], _TopicCsv], bool],
     t0: int,
     log: LogFile,
 ) -> None:
@@ -363,6 +371,8 @@ def _write_batch(
                 tc.fh.buffer.write(text)  # type: ignore[attr-defined]
                 tc.rows += len(ms)
                 continue
+        if fast is None and tc is not None and len(ms) > 1 and pb_block(topic, ms, tc):
+            continue
         for m in ms:
             one(m)
 
@@ -413,13 +423,34 @@ def write_csv(
                 tc.fast = _JsonRows.compile(d)
         tc.write_message(f"{(m.log_time_ns - t0) * 1e-9:.9f}", d)
 
+    def pb_block(topic: str, ms: list[LogMessage], tc: _TopicCsv) -> bool:
+        """A protobuf channel's messages of one chunk as rows of the first row's shape, written
+        at once; False (nothing written) if any message needs the per-message path."""
+        fn, writer = tc.row_fn, tc.writer
+        if fn is None or writer is None or topic in bad_schema or topic not in log.schemas:
+            return False
+        schema = log.schemas[topic][1]
+        rows = []
+        try:
+            for m in ms:
+                if m.encoding != "protobuf":
+                    return False
+                values = fn(pb(m.schema_name, schema, m.data))
+                values.insert(0, f"{(m.log_time_ns - t0) * 1e-9:.9f}")
+                rows.append(values)
+        except (DecodeError, LogFormatError, _Shape, KeyError, IndexError, TypeError):
+            return False
+        writer.writerows(rows)
+        tc.rows += len(rows)
+        return True
+
     if log.kind != "mcap":
         for m in log.iter_messages(start_s=start_s, end_s=end_s):
             one(m)
     else:
         chans = log._channels
         for batch in log.iter_batches(start_s=start_s, end_s=end_s):
-            _write_batch(batch, chans, files, one, t0, log)
+            _write_batch(batch, chans, files, one, pb_block, t0, log)
     written = []
     for topic, enc in seen.items():
         tc = files.get(topic)
