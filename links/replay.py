@@ -313,7 +313,9 @@ class _JsonRows:
 
     def rows(self, times: list[str], datas: list[bytes]) -> bytes | None:
         """The CSV text of these messages, or None if any is not of this shape."""
-        block = b"".join([t.encode() + b"\t" + d + b"\n" for t, d in zip(times, datas, strict=True)])
+        block = b"".join(
+            [t.encode() + b"\t" + d + b"\n" for t, d in zip(times, datas, strict=True)]
+        )
         if self.block.fullmatch(block) is None:
             return None
         out = _TOP_RAW.sub(b"}\n", block)

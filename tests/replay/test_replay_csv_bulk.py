@@ -37,7 +37,9 @@ def _oracle(t: str, d: dict) -> str:
 
 @settings(max_examples=150, deadline=None)
 @given(shape, st.lists(st.integers(0, 10**6), min_size=1, max_size=4), st.data())
-def test_bulk_rows_equal_csv_writer_or_refuse(first: dict, ts: list[int], data: st.DataObject) -> None:
+def test_bulk_rows_equal_csv_writer_or_refuse(
+    first: dict, ts: list[int], data: st.DataObject
+) -> None:
     first = {**first, "_raw": "AAEC"}
     rows = _JsonRows.compile(first)
     # Later messages: same keys and list lengths, other values (any type at any leaf).
@@ -63,8 +65,17 @@ def test_bulk_rows_equal_csv_writer_or_refuse(first: dict, ts: list[int], data: 
 
 
 def test_bulk_rows_take_the_common_logger_shapes() -> None:
-    d = {"t_s": 1.5, "p": [1.0, -0.0, 2e-07], "mode": "OFFBOARD", "armed": True, "seq": None,
-         "n": -3, "big": 1e300, "bad": float("nan"), "_raw": "AAEC"}
+    d = {
+        "t_s": 1.5,
+        "p": [1.0, -0.0, 2e-07],
+        "mode": "OFFBOARD",
+        "armed": True,
+        "seq": None,
+        "n": -3,
+        "big": 1e300,
+        "bad": float("nan"),
+        "_raw": "AAEC",
+    }
     rows = _JsonRows.compile(d)
     assert rows is not None
     text = rows.rows(["0.000000000", "1.000000000"], [_ENC(d).encode()] * 2)
