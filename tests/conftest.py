@@ -8,7 +8,8 @@ import os
 # reads the variable again at every load. Test helpers set it at import (vehicle_rig,
 # gcs_clients), so a module that imported mavutil before them
 # (tests/mission/ground/test_fly_dialect.py) left a MAVLink 1 mavutil under MAVLINK20=1 and
-# mavwp's loader failed in a full run. Set it here, before any test module is imported, so the whole suite sees one dialect.
+# mavwp's loader failed in a full run. Set it here, before any test module is imported, so
+# the whole suite sees one dialect.
 os.environ.setdefault("MAVLINK20", "1")
 
 import socket
