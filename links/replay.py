@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import base64
 import csv
+import io
+import json
 import math
 import os
+import re
 import socket
 import time
 from collections.abc import Callable, Iterator
@@ -21,7 +24,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from links.errors import AddressError, LogFormatError
-from links.logread import LogFile, LogMessage, open_log
+from links.logread import LogFile, LogMessage, MessageBatch, open_log
 from links.pbdict import dict_converter
 from links.url import parse_destination
 
@@ -159,6 +162,7 @@ class _TopicCsv:
         self.row_fn: Any = None  # compiled for the first message's shape
         self.grew = False
         self.rows = 0
+        self.fast: _JsonRows | None = None  # bulk rows for json messages of the first's shape
 
     def write_message(self, t: str, d: dict[str, Any]) -> None:
         """One row from a decoded message: the compiled fast path, else the general one."""
@@ -213,6 +217,168 @@ class _TopicCsv:
         tmp.unlink()
 
 
+# The JSON value forms whose text is what ``str()`` of the decoded value writes in a CSV cell,
+# given numbers in Python's repr form (the logger writes them with json.dumps): ints without
+# leading zeros (no "-0"), floats, the three non-finite words, booleans, null and strings of
+# printable ASCII without quotes, backslashes, commas or brackets (csv.writer writes those
+# unquoted, as they are).
+_V = (
+    rb"(?:-?(?:0|[1-9][0-9]*+)\.[0-9]++(?:e[+-][0-9]++)?|0|-?[1-9][0-9]*+(?![.e])"
+    rb"|-?[1-9](?:\.[0-9]++)?e[+-][0-9]++|NaN|-?Infinity|true|false|null"
+    rb'|"[ !#-+\--Z^-z|~]*+")'
+)
+# What csv.writer writes for json's words (in this order: "-Infinity" before "Infinity").
+_WORDS = tuple(
+    (w, re.compile(rb"(?<=,)" + re.escape(w) + rb"(?=[,\n])"), r)
+    for w, r in (
+        (b"true", b"True"),
+        (b"false", b"False"),
+        (b"null", b""),
+        (b"NaN", b"nan"),
+        (b"-Infinity", b"-inf"),
+        (b"Infinity", b"inf"),
+    )
+)
+_TOP_RAW = re.compile(rb',"_raw":"[A-Za-z0-9+/=]*"\}\n')
+_SIMPLE_KEY = re.compile(r"[A-Za-z0-9_ .\-]+")
+
+
+class _JsonRows:
+    """CSV rows of a json channel's messages, many at once. A regular expression compiled from
+    the channel's first message checks that a block of ``time<TAB>{"k":v,"a":[v,v]...}`` lines
+    has that exact shape (keys in order, list lengths, compact separators as the logger writes
+    them, value forms whose text is the CSV cell's); then a few whole-block substitutions with
+    constant replacements (keys, brackets, quotes out; json words to Python's) make the rows,
+    all in C. The per-message path (json.loads, the compiled row, csv.writer) costs ~10x more.
+    A block that does not match is refused (``rows`` returns None) and the caller writes it
+    message by message."""
+
+    def __init__(self, line: bytes, keys: list[bytes]) -> None:
+        self.block = re.compile(b"(?:" + line + rb"\n)*")
+        # '"k":' occurs nowhere else in a matched block (values have no quotes; a quote opens
+        # each key), so each key goes with a plain replace.
+        self.keys = list(dict.fromkeys(keys))
+
+    @staticmethod
+    def compile(sample: dict[str, Any]) -> _JsonRows | None:
+        parts: list[bytes] = [rb"[0-9.\-]+\t"]
+        key_text: list[bytes] = []
+        n = [0]
+        keys = list(sample)
+        if "_raw" in sample and (keys[-1] != "_raw" or not isinstance(sample["_raw"], str)):
+            return None  # the logger writes _raw last; other layouts take the per-message path
+
+        def walk(v: Any, top: bool = False) -> bool:
+            if isinstance(v, dict):
+                if not v:
+                    return False
+                parts.append(rb"\{")
+                for i, (k, x) in enumerate(v.items()):
+                    if not isinstance(k, str) or not _SIMPLE_KEY.fullmatch(k):
+                        return False
+                    if i:
+                        parts.append(b",")
+                    kt = json.dumps(k).encode() + b":"
+                    key_text.append(kt)
+                    parts.append(re.escape(kt))
+                    if top and k == "_raw":
+                        parts.append(rb'"[A-Za-z0-9+/=]*"')
+                    elif not walk(x):
+                        return False
+                parts.append(rb"\}")
+                return True
+            if isinstance(v, list):
+                if not v:
+                    return False
+                parts.append(rb"\[")
+                for i, x in enumerate(v):
+                    if i:
+                        parts.append(b",")
+                    if not walk(x):
+                        return False
+                parts.append(rb"\]")
+                return True
+            if isinstance(v, str | int | float) or v is None:
+                parts.append(_V)
+                n[0] += 1
+                return True
+            return False
+
+        if not walk(sample, top=True) or n[0] == 0:
+            return None
+        try:
+            return _JsonRows(b"".join(parts), key_text)
+        except (re.error, RecursionError, OverflowError):  # huge shapes: per-message path
+            return None
+
+    def rows(self, times: list[str], datas: list[bytes]) -> bytes | None:
+        """The CSV text of these messages, or None if any is not of this shape."""
+        block = b"".join(
+            [t.encode() + b"\t" + d + b"\n" for t, d in zip(times, datas, strict=True)]
+        )
+        if self.block.fullmatch(block) is None:
+            return None
+        out = _TOP_RAW.sub(b"}\n", block)
+        for kt in self.keys:
+            out = out.replace(kt, b"")
+        out = out.replace(b"\t", b",").translate(None, b"{}[]")
+        for word, rx, repl in _WORDS:
+            if word in out:
+                out = rx.sub(repl, out)
+        return out.translate(None, b'"').replace(b"\n", b"\r\n")
+
+
+def _same_as_slow(tc: _TopicCsv, m: LogMessage, t: str, text: bytes) -> bool:
+    """Whether the bulk row of a block's first message is what the per-message path writes
+    (a guard against number forms other than Python's repr, checked once per block)."""
+    d = m.decoded()
+    fn = tc.row_fn
+    if d is None or fn is None:
+        return False
+    try:
+        values = fn(d)
+    except (_Shape, KeyError, IndexError, TypeError):
+        return False
+    buf = io.StringIO()
+    csv.writer(buf).writerow([t, *values])
+    return text.startswith(buf.getvalue().encode())
+
+
+def _write_batch(
+    batch: MessageBatch,
+    chans: dict[int, tuple[str, str, str]],
+    files: dict[str, _TopicCsv],
+    one: Callable[[LogMessage], None],
+    pb_block: Callable[[str, list[LogMessage], _TopicCsv], bool],
+    t0: int,
+    log: LogFile,
+) -> None:
+    """One chunk's messages: json channels with a bulk row builder in one block per channel,
+    everything else (and any block it refuses) message by message."""
+    msgs = batch.messages(chans, log.dropped)
+    by_topic: dict[str, list[LogMessage]] = {}
+    for m in msgs:
+        lst = by_topic.get(m.topic)
+        if lst is None:
+            lst = by_topic[m.topic] = []
+        lst.append(m)
+    for topic, ms in by_topic.items():
+        tc = files.get(topic)
+        fast = None if tc is None else tc.fast
+        if fast is not None and tc is not None and tc.fh is not None and len(ms) > 1:
+            times = [f"{(m.log_time_ns - t0) * 1e-9:.9f}" for m in ms]
+            text = fast.rows(times, [m.data for m in ms])
+            if text is not None and _same_as_slow(tc, ms[0], times[0], text):
+                tc.fh.flush()
+                tc.fh.buffer.write(text)  # type: ignore[attr-defined]
+                tc.rows += len(ms)
+                continue
+        if fast is None and tc is not None and len(ms) > 1 and pb_block(topic, ms, tc):
+            continue
+        for m in ms:
+            one(m)
+
+
 def write_csv(
     log: LogFile, out_dir: str | Path, start_s: float | None = None, end_s: float | None = None
 ) -> list[Path]:
@@ -233,7 +399,8 @@ def write_csv(
     from google.protobuf.message import DecodeError
 
     bad_schema: set[str] = set()
-    for m in log.iter_messages(start_s=start_s, end_s=end_s):
+
+    def one(m: LogMessage) -> None:
         topic = m.topic
         seen.setdefault(topic, m.encoding)
         d = m.decoded()
@@ -250,11 +417,42 @@ def write_csv(
                     d = None
         if d is None:
             log.dropped[f"{topic}: messages that could not be decoded for CSV"] += 1
-            continue
+            return
         tc = files.get(topic)
         if tc is None:
             tc = files[topic] = _TopicCsv(out / f"{_safe_name(topic)}.csv")
+            if m.encoding == "json":
+                tc.fast = _JsonRows.compile(d)
         tc.write_message(f"{(m.log_time_ns - t0) * 1e-9:.9f}", d)
+
+    def pb_block(topic: str, ms: list[LogMessage], tc: _TopicCsv) -> bool:
+        """A protobuf channel's messages of one chunk as rows of the first row's shape, written
+        at once; False (nothing written) if any message needs the per-message path."""
+        fn, writer = tc.row_fn, tc.writer
+        if fn is None or writer is None or topic in bad_schema or topic not in log.schemas:
+            return False
+        schema = log.schemas[topic][1]
+        rows = []
+        try:
+            for m in ms:
+                if m.encoding != "protobuf":
+                    return False
+                values = fn(pb(m.schema_name, schema, m.data))
+                values.insert(0, f"{(m.log_time_ns - t0) * 1e-9:.9f}")
+                rows.append(values)
+        except (DecodeError, LogFormatError, _Shape, KeyError, IndexError, TypeError):
+            return False
+        writer.writerows(rows)
+        tc.rows += len(rows)
+        return True
+
+    if log.kind != "mcap":
+        for m in log.iter_messages(start_s=start_s, end_s=end_s):
+            one(m)
+    else:
+        chans = log._channels
+        for batch in log.iter_batches(start_s=start_s, end_s=end_s):
+            _write_batch(batch, chans, files, one, pb_block, t0, log)
     written = []
     for topic, enc in seen.items():
         tc = files.get(topic)
