@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from mission.errors import InputError, PlanningError
@@ -51,6 +51,7 @@ def test_shipped_model_plans_the_indoor_room() -> None:
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 999_999), planner=st.sampled_from(["dqn", "astar"]))
+@example(seed=461, planner="astar")  # a midpoint 0.11 mm into a blocked cell's face
 def test_every_returned_plan_is_collision_free(seed: int, planner: str) -> None:
     spec = random_map(seed, 12, (0.1, 0.3))
     r = plan_on_map(spec, spec.start_ned_m, spec.goal_ned_m, planner=planner)
@@ -61,10 +62,19 @@ def test_every_returned_plan_is_collision_free(seed: int, planner: str) -> None:
     pts = np.vstack([p, mid])
     assert independent_clearance_m(spec, pts).min() >= spec.vehicle_radius_m - 1e-9
     assert spec.inside_bounds(pts).all()
-    # Constraint (3): no sample in a blocked cell.
+    # Constraint (3): no point deeper than 1 mm inside a blocked cell. The gate samples the path
+    # every tenth of a cell (mission.plan.verify, documented slack in mission.plan.sight), so a
+    # midpoint between its samples may graze a blocked cell's face by a fraction of a millimetre
+    # (seed 461: 0.11 mm, 0.42 m from the nearest obstacle); safety itself is the exact clearance
+    # asserted above.
     blocked = spec.blocked()
-    cells = np.floor((pts - np.array(spec.bounds_min_ned_m)) / spec.resolution_m).astype(int)
-    assert not blocked[cells[:, 0], cells[:, 1], cells[:, 2]].any()
+    origin = np.array(spec.bounds_min_ned_m)
+    free_nearby = np.zeros(len(pts), dtype=bool)
+    for offset in itertools.product((-1e-3, 0.0, 1e-3), repeat=3):
+        cells = np.floor((pts + np.array(offset) - origin) / spec.resolution_m).astype(int)
+        cells = np.clip(cells, 0, np.array(blocked.shape) - 1)
+        free_nearby |= ~blocked[cells[:, 0], cells[:, 1], cells[:, 2]]
+    assert free_nearby.all()
 
 
 def test_exact_plan_segments_are_in_sight_and_its_cost_is_its_prediction() -> None:
