@@ -22,9 +22,9 @@ pytestmark = pytest.mark.system
 
 @pytest.mark.xfail(
     strict=False,
-    reason="known open fault (issue 12): on a clean CI-like run at --speed 20 the flight once "
-    "reported 'completed' with no tracking samples (the trajectory phase ended before it was "
-    "flown); it passes on other runs. Kept running so a fix shows as XPASS.",
+    reason="known open fault (issue 12): on a quiet machine (two clean CI-like runs) the flight "
+    "at --speed 20 reports 'completed' with no tracking samples (the trajectory phase ends "
+    "before it is flown); it passed under load. Kept running so a fix shows as XPASS.",
 )
 def test_speed_20_flies_the_whole_trajectory(tmp_path: Path) -> None:
     plan = _short_plan(tmp_path / "short.json")
