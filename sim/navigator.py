@@ -125,13 +125,27 @@ def extrapolate_setpoint(
     t_s: float | None = None,
     jerk_ned_m_s3: FloatArray | None = None,
     jerk_horizon_s: float = 0.0,
+    max_age_s: float = OFFBOARD_EXTRAPOLATION_MAX_S,
 ) -> Setpoint:
     """``sp`` carried ``age_s`` seconds forward along its own feed-forward (``extrapolate_pva``).
 
-    ``age_s`` is clipped to ``[0, OFFBOARD_EXTRAPOLATION_MAX_S]``; the optional jerk (estimated
-    from consecutive setpoints) acts only for the first ``jerk_horizon_s``. Yaw is kept.
+    ``age_s`` is clipped to ``[-max_age_s, max_age_s]``; the optional jerk (estimated from
+    consecutive setpoints) acts only for the first ``jerk_horizon_s``. A negative age (a
+    setpoint stamped for an instant still to come, ``sim.offboard.SenderClock``) is carried
+    back along its velocity and acceleration (``p + v tau + a tau^2 / 2``, ``v + a tau``, the
+    same per-axis rules, no jerk). Yaw is kept.
     """
-    tau = min(max(age_s, 0.0), OFFBOARD_EXTRAPOLATION_MAX_S)
+    tau = min(max(age_s, -max_age_s), max_age_s)
+    if tau < 0.0:
+        pos = np.asarray(sp.position_ned_m, dtype=np.float64)
+        vel = np.asarray(sp.velocity_ned_m_s, dtype=np.float64)
+        acc = np.asarray(sp.acceleration_ned_m_s2, dtype=np.float64)
+        a = np.where(np.isfinite(acc), acc, 0.0)
+        v0 = np.where(np.isfinite(vel), vel, 0.0)
+        move = np.isfinite(pos) & np.isfinite(vel)
+        pos = np.where(move, pos + v0 * tau + a * (tau * tau / 2.0), pos)
+        t_out = sp.t_s if t_s is None else t_s
+        return Setpoint(t_out, pos, vel + a * tau, acc, sp.yaw_rad, sp.yaw_rate_rad_s)
     jerk = np.zeros(3) if jerk_ned_m_s3 is None else np.asarray(jerk_ned_m_s3, dtype=np.float64)
     pos, vel, acc = extrapolate_pva(
         np.asarray(sp.position_ned_m, dtype=np.float64),
@@ -318,6 +332,10 @@ class Navigator:
         self._last_t_s: float | None = None
         self._offboard: Setpoint | None = None
         self._offboard_times: deque[float] = deque(maxlen=3)
+        self._offboard_arrivals: deque[float] = deque(maxlen=3)
+        #: Longest age an offboard setpoint is extrapolated over [vehicle s] (the simulator
+        #: raises it at a speed factor, ``sim.offboard.OffboardHandlers``).
+        self.offboard_age_max_s = OFFBOARD_EXTRAPOLATION_MAX_S
         self._offboard_intervals: deque[float] = deque(maxlen=9)
         self._offboard_jerk = np.zeros(3)
         self._reposition: tuple[FloatArray, float, float] | None = None
@@ -328,8 +346,12 @@ class Navigator:
         self.home_ned_m = np.asarray(position_ned_m, dtype=np.float64).copy()
         self.home_valid = True
 
-    def offboard_setpoint(self, sp: Setpoint, now_s: float) -> None:
+    def offboard_setpoint(self, sp: Setpoint, now_s: float, arrival_s: float | None = None) -> None:
         """A SET_POSITION_TARGET_* arrived (already converted to local NED).
+
+        ``now_s`` is the instant the setpoint is dated at (its arrival, or when it was meant
+        for, ``sim.offboard.SenderClock``); ``arrival_s`` when it arrived (default ``now_s``),
+        which is what the offboard-signal check judges, as PX4 does.
 
         Also estimates the stream's period (median of the last intervals) and, on axes where
         this and the previous setpoint both give a position and an acceleration, the jerk
@@ -368,6 +390,7 @@ class Navigator:
         self._offboard = sp
         self._offboard_jerk = jerk
         self._offboard_times.append(now_s)
+        self._offboard_arrivals.append(now_s if arrival_s is None else arrival_s)
 
     @property
     def offboard_period_s(self) -> float:
@@ -380,7 +403,7 @@ class Navigator:
     def offboard_jerk_horizon_s(self) -> float:
         """How long after arrival the jerk estimate acts: ``OFFBOARD_JERK_PERIODS`` stream
         periods (a late next sample then still finds a moving acceleration), within the cap."""
-        return min(OFFBOARD_JERK_PERIODS * self.offboard_period_s, OFFBOARD_EXTRAPOLATION_MAX_S)
+        return min(OFFBOARD_JERK_PERIODS * self.offboard_period_s, self.offboard_age_max_s)
 
     def offboard_extrapolation(self, now_s: float) -> tuple[FloatArray, float, float]:
         """``(jerk, jerk_left_s, left_s)``: the current offboard setpoint's jerk estimate, how
@@ -389,7 +412,7 @@ class Navigator:
         if not self._offboard_times:
             return np.zeros(3), 0.0, 0.0
         age = now_s - self._offboard_times[-1]
-        left = max(0.0, OFFBOARD_EXTRAPOLATION_MAX_S - age)
+        left = max(0.0, self.offboard_age_max_s - age)
         jerk_left = max(0.0, self.offboard_jerk_horizon_s - age)
         return self._offboard_jerk, jerk_left, left
 
@@ -407,15 +430,16 @@ class Navigator:
         return SetpointTrack(vector, t_s, jerk, jerk_s, max_s)
 
     def offboard_signal(self, now_s: float) -> bool:
-        """PX4's offboard-signal check: the last setpoint is fresher than COM_OF_LOSS_T and
-        they come at >= 2 Hz (the last interval is below 0.5 s)."""
-        if not self._offboard_times:
+        """PX4's offboard-signal check: the last setpoint *arrived* less than COM_OF_LOSS_T ago
+        and they come at >= 2 Hz (the last interval between arrivals is below 0.5 s)."""
+        arrivals = self._offboard_arrivals
+        if not arrivals:
             return False
         timeout = max(self.params.real("COM_OF_LOSS_T"), 0.05)
-        if now_s - self._offboard_times[-1] > timeout:
+        if now_s - arrivals[-1] > timeout:
             return False
-        if len(self._offboard_times) >= 2:
-            gap = self._offboard_times[-1] - self._offboard_times[-2]
+        if len(arrivals) >= 2:
+            gap = arrivals[-1] - arrivals[-2]
             return gap <= max(0.5, timeout)
         return True
 
@@ -569,7 +593,12 @@ class Navigator:
             self._yaw_sp = yaw
         age = ctx.t_s - self._offboard_times[-1] if self._offboard_times else 0.0
         out = extrapolate_setpoint(
-            sp, age, ctx.t_s, self._offboard_jerk, self.offboard_jerk_horizon_s
+            sp,
+            age,
+            ctx.t_s,
+            self._offboard_jerk,
+            self.offboard_jerk_horizon_s,
+            self.offboard_age_max_s,
         )
         return Setpoint(
             ctx.t_s,

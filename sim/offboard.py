@@ -216,6 +216,16 @@ class SetpointOrder:
 SENDER_CLOCK_WINDOW_S = 0.5
 #: Largest delay beyond the least one that is taken for jitter and compensated [vehicle s].
 SENDER_JITTER_MAX_S = 0.1
+#: A sender is on the vehicle's own clock when the two clocks' ratio is within this of 1 ...
+OWN_CLOCK_RATIO_TOL = 0.1
+#: ... and its least delayed setpoint arrives within this of its stamp [wall s; times the
+#: speed factor in vehicle s: a ground station's scheduling jitter is wall time].
+OWN_CLOCK_OFFSET_MAX_S = 0.1
+#: Wall time the simulator's own message handling may lag at a speed factor (the io thread
+#: shares the interpreter with the physics) before a setpoint counts as old [wall s] ...
+HANDLING_LAG_WALL_S = 0.025
+#: ... but never extrapolate a setpoint over more than this [vehicle s].
+AGE_MAX_S = 0.5
 
 
 class SenderClock:
@@ -233,9 +243,22 @@ class SenderClock:
     ahead by it, as it must for a PX4 that dates at arrival). A sender that does not stamp
     (constant ``time_boot_ms``) keeps the arrival time. PX4 dates setpoints at arrival; this is
     the simulator's extension, within its jitter bound identical on a clean link.
+
+    A sender that stamps on the *vehicle's* clock (``fly`` does: each stamp is the vehicle-clock
+    instant the setpoint samples its plan at, as a companion on a simulator's clock would) is
+    recognised by a clock ratio within ``OWN_CLOCK_RATIO_TOL`` of 1 and a least delay within
+    ``OWN_CLOCK_OFFSET_MAX_S`` (times the speed factor, at most 1 s) of its stamps; its setpoints
+    are then dated at their stamps, exactly: neither the link's delay nor a ground station's
+    stall nor the simulator's own handling lag (all of them wall time, multiplied by the speed
+    factor) moves them. A wall-clock sender at a speed factor has a ratio of that factor and is
+    never taken for one; at speed 1 only one whose clock started within 0.1 s of the vehicle's
+    could.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, speed: float = 1.0) -> None:
+        self._speed = max(float(speed), 1.0)
+        #: Whether the sender is judged to stamp on the vehicle's clock (dated at its stamps).
+        self.own_clock = False
         self._first: tuple[float, float] | None = None  # (arrival s, sender s)
         self._last: tuple[float, float] | None = None
         self._window: deque[tuple[float, float, float]] = deque()  # (offset, sender s, arrival s)
@@ -255,6 +278,7 @@ class SenderClock:
             self._ratio = math.nan
             self._window.clear()
             self._mean_excess = math.nan
+            self.own_clock = False
         self._last = (arrival_s, snd)
         first = self._first
         assert first is not None
@@ -277,6 +301,13 @@ class SenderClock:
         elif best_snd - self._anchor[1] > 1.0:
             self._ratio = (best_arr - self._anchor[0]) / (best_snd - self._anchor[1])
             ratio = self._ratio
+        if math.isfinite(self._ratio):
+            self.own_clock = (
+                abs(self._ratio - 1.0) < OWN_CLOCK_RATIO_TOL
+                and abs(best_arr - best_snd) <= min(OWN_CLOCK_OFFSET_MAX_S * self._speed, 1.0)
+            )
+        if self.own_clock:
+            return snd  # the instant it was meant for, on this very clock
         excess = (arrival_s - ratio * snd) - (best_arr - ratio * best_snd)
         excess = min(max(excess, 0.0), SENDER_JITTER_MAX_S)
         mean = self._mean_excess
@@ -295,14 +326,21 @@ class OffboardHandlers:
         self.runner = runner
         self.order = SetpointOrder()
         self._clocks: dict[tuple[int, int], SenderClock] = {}
+        # At a speed factor the simulator's own handling lag (wall time) is that many vehicle
+        # seconds of setpoint age: extrapolate over it rather than hold (still 0.1 s at 1x).
+        nav = core.navigator
+        lag = min(HANDLING_LAG_WALL_S * runner.speed, AGE_MAX_S)
+        nav.offboard_age_max_s = max(nav.offboard_age_max_s, lag)
 
     def _use(self, sp: Setpoint | None, ctx: Context, msg: Any) -> None:
         if sp is None:
             return
         src = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))
-        clock = self._clocks.setdefault(src, SenderClock())
+        clock = self._clocks.get(src)
+        if clock is None:
+            clock = self._clocks[src] = SenderClock(self.runner.speed)
         at = clock.sent_at(int(msg.time_boot_ms), ctx.now_s)
-        self.core.navigator.offboard_setpoint(sp, at)
+        self.core.navigator.offboard_setpoint(sp, at, ctx.now_s)
 
     def on_local_ned(self, msg: Any, ctx: Context) -> None:
         """SET_POSITION_TARGET_LOCAL_NED."""

@@ -220,7 +220,10 @@ class PhysicsRunner:
         while not stop.is_set():
             target_t = (time.monotonic() - self._wall0) * self.speed
             n = 0
-            while self.sim_t_s + 0.5 * h < target_t and n < 200:
+            # One navigator tick per pass: between passes the io thread gets the interpreter
+            # (below), so a simulator that cannot keep its speed factor still handles every
+            # message within a tick of vehicle time instead of a 200-step burst (0.4 s).
+            while self.sim_t_s + 0.5 * h < target_t and n < self._nav_every:
                 try:
                     self.step()
                 except Exception as err:  # counted and reported: the loop must go on
@@ -239,3 +242,5 @@ class PhysicsRunner:
             delay = self._wall0 + (self.sim_t_s + h) / self.speed - time.monotonic()
             if delay > 0:
                 stop.wait(min(delay, 0.01))
+            else:
+                time.sleep(0)  # behind: still let the io thread in (it waits on the GIL)

@@ -81,10 +81,11 @@ def default_plan(out_path: Path) -> tuple[Path, str]:
 def _load_plan(path: Path) -> Any:
     from mission.files.planjson import read_plan
     from mission.ground import FlightPlan
+    from mission.ground.types import flight_trajectory
 
     doc = read_plan(path, baselines=False)
     return FlightPlan(
-        trajectory=doc.trajectory,
+        trajectory=flight_trajectory(doc.trajectory),  # the decoded document is dropped here
         waypoints_ned_m=doc.waypoints_ned_m,
         origin=doc.origin,
         plan_json_bytes=path.read_bytes(),

@@ -260,6 +260,17 @@ class VehicleLink:
         lead = sum(rtts) / len(rtts) - (excess if math.isfinite(excess) else 0.0)
         return min(max(lead, 0.0), 0.25) * rate
 
+    def vehicle_rate(self) -> float:
+        """Vehicle seconds per wall second over the last ``CLOCK_WINDOW_S`` (the rate the vehicle
+        really keeps: an overloaded simulator at ``--speed 20`` may run at 8); the nominal
+        ``clock_rate`` until 0.3 s of timed messages are in, within 0.1x..1.5x of it."""
+        with self.lock:
+            raw, rate = self._clock_raw, self._clock_rate
+            if len(raw) < 2 or raw[-1][1] - raw[0][1] <= 0.3:
+                return rate
+            measured = (raw[-1][0] - raw[0][0]) / (raw[-1][1] - raw[0][1])
+        return min(max(measured, 0.1 * rate), 1.5 * rate)
+
     def clock_span_s(self) -> float:
         """Wall seconds between the first and the latest timed message."""
         with self.lock:

@@ -5,38 +5,62 @@ Streams position, velocity, acceleration feed-forward and yaw (type_mask 0x0800)
 waypoint's altitude, switches to OFFBOARD (ArduPilot: GUIDED), moves onto the first waypoint,
 plays the trajectory on the vehicle's ``time_boot_ms`` (a vehicle running faster than real time is
 followed exactly), holds the end point, lands and waits for the auto-disarm.
+
+Everything about the stream is on the vehicle's clock, as a companion computer on a simulator's
+clock (ROS ``use_sim_time`` with PX4 lockstep SITL) would have it: the setpoints sample the plan
+on a grid of ``1 / setpoint_rate_hz`` of vehicle time (the streamer ticks on the wall clock at
+``TICKS_PER_SETPOINT`` times the rate the vehicle really keeps, at most ``MAX_WALL_RATE_HZ``, and
+sends each grid instant when it is due), and each setpoint's ``time_boot_ms`` is the vehicle-clock
+instant it samples the plan at. A ground stall, a late clock estimate or a vehicle that
+cannot keep its speed factor then misplaces no setpoint: the content and its stamp agree, and a
+vehicle that dates setpoints by their stamp (the built-in one, ``sim.offboard.SenderClock``) puts
+each where it belongs. PX4 ignores the field (it dates at arrival), so nothing changes there.
 """
 
 from __future__ import annotations
 
+import math
+import time
 from typing import Any
 
 import numpy as np
 
 from links.vocab import MavFrame
-from mission.errors import InputError
+from mission.errors import FlightError, InputError
 from mission.ground.session import Session
 from mission.ground.streamer import SetpointStreamer
 
-__all__ = ["TYPE_MASK_PVA_YAW", "fly_offboard", "setpoint_message"]
+__all__ = ["MAX_WALL_RATE_HZ", "TYPE_MASK_PVA_YAW", "fly_offboard", "setpoint_message"]
 
 #: Offboard type_mask: use position, velocity, acceleration and yaw; ignore yaw rate (bit 11).
 TYPE_MASK_PVA_YAW = 0x0800
+#: Highest wall-clock tick rate of the streamer (50 Hz of vehicle time at a speed factor of 20).
+MAX_WALL_RATE_HZ = 1000.0
+#: Streamer ticks per setpoint period: a grid instant leaves within a quarter period of it.
+TICKS_PER_SETPOINT = 4
 
 
 def setpoint_message(session: Session) -> Any:
     """The setpoint to send now (streamer thread): the plan at the vehicle's time, else the
-    held one; None before any."""
+    held one; None before any, or while the vehicle's clock is not known."""
     link = session.link
-    # Sampled one uplink delay ahead: it is the plan at the instant it reaches the vehicle.
-    sp = session.record.next_setpoint(link.vehicle_time_s() + link.one_way_lead_s())
+    # Sampled one uplink delay ahead: it is the plan at the instant it reaches the vehicle;
+    # on a grid of the setpoint period in vehicle time (None between two of its instants).
+    now = link.vehicle_time_s() + link.one_way_lead_s()
+    period = 1.0 / session.opts.setpoint_rate_hz
+    # No grid instant for two periods of wall time at the vehicle's rate: send the next anyway.
+    max_gap = 2.0 * period / max(link.vehicle_rate(), 1e-3)
+    t = session.record.sample_instant(now, period, time.monotonic(), max_gap)
+    if not math.isfinite(t):
+        return None
+    sp = session.record.next_setpoint(t)
     if sp is None:
         return None
     target = link.target
     assert target is not None
     p, v, a, yaw = sp
     return link.codec.mav.set_position_target_local_ned_encode(
-        link.gcs_time_ms(),
+        round(t * 1e3) & 0xFFFFFFFF,  # the vehicle-clock instant sampled, not our own
         *target,
         MavFrame.LOCAL_NED,
         TYPE_MASK_PVA_YAW,
@@ -69,10 +93,16 @@ def fly_offboard(session: Session) -> None:
             f"the plan starts {height:.2f} m above home; the first waypoint must be at least "
             "0.3 m above the ground"
         )
+
+    def wall_rate_hz() -> float:
+        # The streamer ticks TICKS_PER_SETPOINT times per setpoint period of vehicle time (at
+        # the rate the vehicle's clock really runs), so each grid instant leaves on time.
+        hz = TICKS_PER_SETPOINT * session.opts.setpoint_rate_hz * link.vehicle_rate()
+        return min(MAX_WALL_RATE_HZ, hz)
+
     # Stream first (PX4 needs fresh setpoints before OFFBOARD), then arm and take off.
-    rate = min(400.0, session.opts.setpoint_rate_hz * link.clock_rate)
     session.record.hold_setpoint((np.array(p0, dtype=float), zero, zero, yaw0))
-    session.streamer = SetpointStreamer(rate, link.send, lambda: setpoint_message(session))
+    session.streamer = SetpointStreamer(wall_rate_hz, link.send, lambda: setpoint_message(session))
     session.streamer.start()
     session.phase = "arming"
     session.prepare_arming()
@@ -113,6 +143,13 @@ def fly_offboard(session: Session) -> None:
         "the end of the trajectory",
         check=session.check_mode("OFFBOARD"),
     )
+    covered = session.record.tracking_span_s()
+    if covered is None:
+        # Never a success over nothing: the vehicle reported no position inside the trajectory.
+        raise FlightError(
+            f"no position report from the vehicle during the {traj.duration_s:.1f} s trajectory "
+            "(LOCAL_POSITION_NED); nothing was measured, check the vehicle's streams and the link"
+        )
     session.phase = "hold"
     hold_end = end_s + session.opts.final_hold_s
     session.wait_until(

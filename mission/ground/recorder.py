@@ -9,6 +9,9 @@ the mission range, and reads :meth:`view` (status line) and :meth:`summary` (the
 Tracking error (offboard): each sample is compared with the plan at that sample's own
 ``time_boot_ms`` minus the playback start, so link latency does not count as error. Mission: the
 distance to the planned path (the trajectory's polyline), and the closest approach per waypoint.
+
+Every figure is folded in as the samples come (counts, sums of squares, maxima, minima), so a
+one-hour flight holds no more than a one-minute one (no list grows with the flight).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from numpy.typing import NDArray
 
 from links.log import McapLogger
 from mission.ground.dialect import dialect_for
-from mission.ground.metrics import path_deviation_m
+from mission.ground.metrics import PolylineDistance, path_deviation_m
 from mission.ground.types import FlightSummary
 from mission.types import Trajectory
 
@@ -59,9 +62,19 @@ class FlightRecorder:
         self._t0: float | None = None  # playback start on the vehicle's clock
         self._mission_range: tuple[int, int] | None = None
         self._setpoint: Setpoint | None = None
-        self._track_err: list[float] = []
-        self._flight_positions: list[FloatArray] = []
-        self._armed_positions: list[FloatArray] = []
+        self._last_instant = -math.inf
+        self._last_sent_wall_s = -math.inf
+        # Folded figures: (count, sum of squares, max) of the errors; the first and last
+        # tracking sample's vehicle time; the largest distance to the waypoint legs; the
+        # closest approach to each waypoint.
+        self._err_n, self._err_sq, self._err_max = 0, 0.0, math.nan
+        self._track_first_s: float | None = None
+        self._track_last_s: float | None = None
+        self._flight_n = 0
+        self._legs_max = math.nan
+        self._miss = np.full(self._waypoints.shape[0], math.inf)
+        self._armed_n = 0
+        self._path_distance: PolylineDistance | None = None
         self._armed_since_s: float | None = None
         self._armed_time_s = 0.0
         self._energy_j = 0.0
@@ -95,6 +108,8 @@ class FlightRecorder:
         with self._lock:
             self._traj = trajectory
             self._waypoints = np.asarray(waypoints_ned_m, dtype=np.float64)
+            self._miss = np.full(self._waypoints.shape[0], math.inf)
+            self._path_distance = None
 
     def start_playback(self, t0_vehicle_s: float) -> None:
         """The trajectory (or the mission) starts now on the vehicle's clock."""
@@ -115,7 +130,46 @@ class FlightRecorder:
         with self._lock:
             return RecorderView(self._phase, self._t0, self._last_error_m)
 
+    def tracking_span_s(self) -> float | None:
+        """Vehicle seconds between the first and the last tracking sample (None: no sample)."""
+        with self._lock:
+            a, b = self._track_first_s, self._track_last_s
+        return None if a is None or b is None else b - a
+
     # ---- the streamer's thread -----------------------------------------------------------
+    def sample_instant(
+        self, t_vehicle_s: float, period_s: float, now_wall_s: float, max_gap_wall_s: float
+    ) -> float:
+        """The vehicle-clock instant the next setpoint samples, on a grid of ``period_s``.
+
+        The stream is at ``1 / period_s`` of vehicle time exactly: the first instant is
+        ``t_vehicle_s``, then each one ``period_s`` after the previous (several periods at once
+        when the clock estimate jumped, never backwards); NaN when none is due yet, so the
+        streamer, ticking faster on the wall clock, sends nothing. The stream never pauses for
+        more than ``max_gap_wall_s`` of wall time: a clock estimate that stopped (nothing
+        heard from the vehicle for a moment) must not stop the setpoints, or the vehicle's
+        offboard-loss failsafe would act on a downlink gap; the next instant is then sent
+        anyway (MAVSDK keeps streaming whatever it hears). NaN while the clock is not known.
+        """
+        with self._lock:
+            last = self._last_instant
+            if not math.isfinite(last):
+                if not math.isfinite(t_vehicle_s):
+                    return math.nan
+                due = 1
+                self._last_instant = t_vehicle_s - period_s
+            elif math.isfinite(t_vehicle_s):
+                due = math.floor((t_vehicle_s - last) / period_s + 1e-9)
+            else:
+                due = 0
+            if due < 1:
+                if now_wall_s - self._last_sent_wall_s <= max_gap_wall_s:
+                    return math.nan
+                due = 1
+            self._last_instant += due * period_s
+            self._last_sent_wall_s = now_wall_s
+            return self._last_instant
+
     def next_setpoint(self, t_vehicle_s: float) -> Setpoint | None:
         """The setpoint for vehicle time ``t_vehicle_s``: the plan once playing (zero velocity
         and acceleration after its end), else the held one."""
@@ -142,18 +196,31 @@ class FlightRecorder:
                 if 0.0 <= tt <= traj.duration_s:
                     ref, _v, _a, _y = traj.at(tt)
                     err = float(np.linalg.norm(p - ref))
-                    self._track_err.append(err)
+                    self._fold_error(err)
+                    if self._track_first_s is None:
+                        self._track_first_s = t_s
+                    self._track_last_s = t_s
                     sp_pos = ref
             rng = self._mission_range
             in_mission = (
                 phase == "mission" and rng is not None and rng[0] <= tel.mission_seq < rng[1]
             )
             if (phase in ("trajectory", "hold") or in_mission) and tel.armed:
-                self._flight_positions.append(p)
+                self._flight_n += 1
+                if self._waypoints.shape[0]:
+                    legs = float(path_deviation_m(p[None, :], self._waypoints)[0])
+                    self._legs_max = legs if not legs <= self._legs_max else self._legs_max
                 if self.mode == "mission":
-                    err = float(path_deviation_m(p[None, :], traj.position_ned_m)[0])
+                    if self._path_distance is None:
+                        self._path_distance = PolylineDistance(traj.position_ned_m)
+                    err = self._path_distance(p)
+                    self._fold_error(err)
             if tel.armed and phase in ("trajectory", "hold", "mission", "landing"):
-                self._armed_positions.append(p)
+                self._armed_n += 1
+                if self._miss.size:
+                    np.minimum(
+                        self._miss, np.linalg.norm(self._waypoints - p, axis=1), out=self._miss
+                    )
             if err is not None:
                 self._last_error_m = err
             self._fold_armed_time_and_energy(tel, t_s)
@@ -177,6 +244,11 @@ class FlightRecorder:
             setpoint_position_ned_m=sp_pos,
             tracking_error_m=err,
         )
+
+    def _fold_error(self, err: float) -> None:
+        self._err_n += 1
+        self._err_sq += err * err
+        self._err_max = err if not err <= self._err_max else self._err_max
 
     def _fold_armed_time_and_energy(self, tel: Telemetry, t_s: float) -> None:
         # Armed time and battery energy, on the vehicle's clock.
@@ -208,44 +280,36 @@ class FlightRecorder:
         """The end-of-flight figures from the record and a telemetry snapshot."""
         with self._lock:
             armed_since, armed_time = self._armed_since_s, self._armed_time_s
-            pts = np.asarray(self._flight_positions).reshape(-1, 3)
-            around = np.asarray(self._armed_positions).reshape(-1, 3)
-            track = np.asarray(self._track_err)
-            path, wps = self._traj.position_ned_m, self._waypoints
+            n, sq, mx = self._err_n, self._err_sq, self._err_max
+            legs = self._legs_max if self._flight_n else math.nan
+            miss = tuple(float(m) for m in self._miss) if self._armed_n else ()
             peak, energy = self._peak_thrust, self._energy_j
         if armed_since is not None and math.isfinite(tel.position_time_s):
             flight_time = armed_time + tel.position_time_s - armed_since
         else:
             flight_time = armed_time
-        # Offboard: against the trajectory (it was commanded); mission: against the straight
-        # waypoint legs (what a mission flies).
-        dev_path = path_deviation_m(pts, path) if pts.size else np.zeros(0)
-        dev_legs = path_deviation_m(pts, wps) if pts.size else np.zeros(0)
-        errs = track if self.mode == "offboard" else dev_path
-        if around.size:
-            miss = tuple(float(np.min(np.linalg.norm(around - w, axis=1))) for w in wps)
-        else:
-            miss = ()
+        # Offboard: against the trajectory at each sample's time (it was commanded); mission:
+        # the distance to the planned path; both folded in by on_state.
         if math.isfinite(peak):
             thrust, source = peak, "reported by the vehicle"
         else:
             thrust = float(np.max(planned_trajectory.thrust_newton))
             source = "planned; the vehicle reports no thrust"
-        n, rate, p99 = streamer_stats
+        sent, rate, p99 = streamer_stats
         return FlightSummary(
             mode=self.mode,
             autopilot=autopilot,
             outcome=outcome,
             flight_time_s=float(flight_time),
-            rms_tracking_error_m=float(np.sqrt(np.mean(errs**2))) if errs.size else math.nan,
-            max_tracking_error_m=float(np.max(errs)) if errs.size else math.nan,
-            max_path_deviation_m=float(np.max(dev_legs)) if dev_legs.size else math.nan,
+            rms_tracking_error_m=math.sqrt(sq / n) if n else math.nan,
+            max_tracking_error_m=float(mx) if n else math.nan,
+            max_path_deviation_m=float(legs),
             waypoint_miss_m=miss,
-            tracking_samples=int(errs.size),
+            tracking_samples=int(n),
             peak_thrust_newton=float(thrust),
             peak_thrust_source=source,
             energy_j=float(energy) if energy > 0 else math.nan,
-            setpoints_sent=n,
+            setpoints_sent=sent,
             setpoint_rate_hz=rate,
             setpoint_period_p99_error_ms=p99,
             log_path=log_path,

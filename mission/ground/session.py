@@ -297,7 +297,7 @@ class Session:
         # A pure translation (the two tangent planes are parallel to < 1e-6 rad over a room or a
         # field): shift every trajectory quantity that is a position.
         self.record.move_plan(
-            replace(t, position_ned_m=t.position_ned_m + shift),
+            replace(t, position_ned_m=(t.position_ned_m + shift).astype(t.position_ned_m.dtype)),
             self.plan.waypoints_ned_m + shift,
         )
 

@@ -21,6 +21,8 @@ __all__ = ["SetpointStreamer", "period_error_stats"]
 class SetpointStreamer:
     """Sends a setpoint at a fixed rate from its own thread, on absolute deadlines (no drift).
 
+    ``rate_hz`` is a number, or a callable read at every tick (the period then follows it).
+
     ``sample()`` returns the message to send (or None to skip); it is called at each tick. The
     period statistics of the actual send instants are kept for the summary and the benchmark.
     Deadlines are absolute (``t0 + k T``), so a late tick is followed by a short one and the
@@ -28,8 +30,16 @@ class SetpointStreamer:
     microseconds on an idle machine, up to a time slice when every core is busy).
     """
 
-    def __init__(self, rate_hz: float, send: Callable[[Any], None], sample: Callable[[], Any]):
-        self.period_s = 1.0 / float(rate_hz)
+    def __init__(
+        self,
+        rate_hz: float | Callable[[], float],
+        send: Callable[[Any], None],
+        sample: Callable[[], Any],
+    ):
+        # A callable rate is read at every tick: the offboard stream follows the rate the
+        # vehicle's clock really runs at (its setpoint rate is on the vehicle's clock).
+        self._rate = rate_hz if callable(rate_hz) else None
+        self.period_s = 1.0 / float(rate_hz() if callable(rate_hz) else rate_hz)
         self._send = send
         self.sample = sample
         self._stop = threading.Event()
@@ -67,9 +77,14 @@ class SetpointStreamer:
             except Exception as err:  # a broken sample must not die silently
                 self.errors.append(err)
                 return
+            if self._rate is not None:
+                self.period_s = 1.0 / max(float(self._rate()), 1e-3)
             next_t += self.period_s
-            if time.monotonic() - next_t > max(10 * self.period_s, 0.25):
-                next_t = time.monotonic()  # the process was suspended: do not burst
+            # Suspended (or, on the vehicle's clock, late by more than two ticks: a burst of
+            # setpoints sampling the same instant tells the vehicle nothing): do not burst.
+            slack = 2 * self.period_s if self._rate is not None else max(10 * self.period_s, 0.25)
+            if time.monotonic() - next_t > slack:
+                next_t = time.monotonic()
 
     def stats(self) -> tuple[int, float, float]:
         """(count, mean rate in Hz, p99 of |period - nominal| in ms) of the sends so far."""
@@ -77,7 +92,10 @@ class SetpointStreamer:
         if t.size < 3:
             return int(t.size), math.nan, math.nan
         d = np.diff(t)
-        err = np.abs(d - self.period_s) * 1e3
+        # A variable rate (a stream on the vehicle's clock, sending when its instant is due):
+        # judged against its own mean period.
+        nominal = self.period_s if self._rate is None else float(np.mean(d))
+        err = np.abs(d - nominal) * 1e3
         return int(t.size), float((t.size - 1) / (t[-1] - t[0])), float(np.percentile(err, 99))
 
 

@@ -19,7 +19,40 @@ from mission.types import Trajectory
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["FlightInterrupted", "FlightOptions", "FlightPlan", "FlightSummary"]
+__all__ = [
+    "FlightInterrupted",
+    "FlightOptions",
+    "FlightPlan",
+    "FlightSummary",
+    "flight_trajectory",
+]
+
+
+def flight_trajectory(traj: Trajectory) -> Trajectory:
+    """What a flight needs of ``traj``, in the least memory: a copy to fly, not to analyse.
+
+    Kept: the sample times (float64), position, velocity, acceleration and yaw as float32 (the
+    precision plan.json stores them in by default, and that of the SET_POSITION_TARGET_* fields
+    that carry them: 0.06 mm at 1 km), and the peak thrust as a one-sample thrust series (the
+    summary's planned peak). Left out (empty): jerk, snap and the thrust direction, which
+    ``fly`` never reads. A one-hour plan (364 000 samples) drops from 61 MB to 19 MB.
+    """
+    empty = np.zeros((0, 3), dtype=np.float32)
+    thrust = np.asarray(traj.thrust_newton, dtype=np.float64)
+    return Trajectory(
+        t_s=np.asarray(traj.t_s, dtype=np.float64),
+        position_ned_m=np.asarray(traj.position_ned_m, dtype=np.float32),
+        velocity_ned_m_s=np.asarray(traj.velocity_ned_m_s, dtype=np.float32),
+        acceleration_ned_m_s2=np.asarray(traj.acceleration_ned_m_s2, dtype=np.float32),
+        jerk_ned_m_s3=empty,
+        snap_ned_m_s4=empty,
+        thrust_newton=np.array([float(np.max(thrust))]) if thrust.size else thrust,
+        thrust_direction_ned=empty,
+        waypoint_indices=np.asarray(traj.waypoint_indices, dtype=np.int64),
+        mass_kg=traj.mass_kg,
+        gravity_m_s2=traj.gravity_m_s2,
+        yaw_rad=np.asarray(traj.yaw_rad, dtype=np.float32),
+    )
 
 
 class FlightInterrupted(FlightError):
