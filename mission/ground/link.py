@@ -45,6 +45,8 @@ GCS_SYSID, GCS_COMPID = 245, 190  # the ids MAVSDK uses as a ground station
 CLOCK_WINDOW_S = 1.0
 #: Longest extrapolation of the vehicle's clock past its latest timed message [vehicle s].
 EXTRAPOLATE_MAX_S = 0.25
+#: Longest lead a setpoint is sampled ahead of the vehicle-clock estimate [wall s and vehicle s].
+LEAD_MAX_S = 0.25
 #: Sends of a COMMAND_LONG (MAVSDK: 1 + DEFAULT_RETRIES 3) and the wait for each ACK [wall s].
 COMMAND_SENDS = 4
 COMMAND_TIMEOUT_S = 0.5
@@ -208,7 +210,7 @@ class VehicleLink:
                 measured = (raw[-1][0] - raw[0][0]) / (raw[-1][1] - raw[0][1])
                 steady = abs(measured / rate - 1.0) < 0.1
                 if not steady:
-                    rate = min(max(measured, 0.1 * rate), 1.5 * rate)
+                    rate = min(max(measured, 0.05 * rate), 1.5 * rate)
         if anchor is None:
             return math.nan
         boot_s, mono = anchor
@@ -249,27 +251,32 @@ class VehicleLink:
         setpoint reaches the vehicle a mean uplink delay ``E[d_up]`` after it was sampled: the
         lead is their sum. A command's round trip is ``d_up + d_down``, and how much later than
         the least delayed one each timed message arrives measures ``E[d_down] - d_down_min``;
-        so the lead is ``mean(round trip) - mean(excess downlink delay)`` (no symmetry assumed),
-        at most 0.25 s of wall time.
+        so the lead is ``median(round trip) - mean(excess downlink delay)`` (no symmetry
+        assumed), at the rate the vehicle keeps, at most ``LEAD_MAX_S`` of vehicle time.
         """
         with self.lock:
             rtts = list(self.command_rtts_s)
-            rate, excess = self._clock_rate, self._excess_down_s
+            excess = self._excess_down_s
         if not rtts:
             return 0.0
-        lead = sum(rtts) / len(rtts) - (excess if math.isfinite(excess) else 0.0)
-        return min(max(lead, 0.0), 0.25) * rate
+        # The median round trip: one command answered late by a loaded machine is not the link.
+        lead = float(np.median(rtts)) - (excess if math.isfinite(excess) else 0.0)
+        # Wall seconds to vehicle seconds at the rate the vehicle keeps, not the one asked for
+        # (at --speed 100 a simulator keeping 8x: the nominal rate made a 10 ms lead 1 s), and
+        # at most LEAD_MAX_S of either (a loaded machine's 100 ms round trip at 10x is not a
+        # 1 s link: sampled that far ahead, the vehicle flew a second ahead of its plan).
+        return min(max(lead, 0.0) * self.vehicle_rate(), LEAD_MAX_S)
 
     def vehicle_rate(self) -> float:
         """Vehicle seconds per wall second over the last ``CLOCK_WINDOW_S`` (the rate the vehicle
         really keeps: an overloaded simulator at ``--speed 20`` may run at 8); the nominal
-        ``clock_rate`` until 0.3 s of timed messages are in, within 0.1x..1.5x of it."""
+        ``clock_rate`` until 0.3 s of timed messages are in, within 0.05x..1.5x of it."""
         with self.lock:
             raw, rate = self._clock_raw, self._clock_rate
             if len(raw) < 2 or raw[-1][1] - raw[0][1] <= 0.3:
                 return rate
             measured = (raw[-1][0] - raw[0][0]) / (raw[-1][1] - raw[0][1])
-        return min(max(measured, 0.1 * rate), 1.5 * rate)
+        return min(max(measured, 0.05 * rate), 1.5 * rate)
 
     def clock_span_s(self) -> float:
         """Wall seconds between the first and the latest timed message."""

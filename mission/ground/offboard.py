@@ -10,7 +10,8 @@ Everything about the stream is on the vehicle's clock, as a companion computer o
 clock (ROS ``use_sim_time`` with PX4 lockstep SITL) would have it: the setpoints sample the plan
 on a grid of ``1 / setpoint_rate_hz`` of vehicle time (the streamer ticks on the wall clock at
 ``TICKS_PER_SETPOINT`` times the rate the vehicle really keeps, at most ``MAX_WALL_RATE_HZ``, and
-sends each grid instant when it is due), and each setpoint's ``time_boot_ms`` is the vehicle-clock
+sends each grid instant when it is due; when the clock estimate stops, the next instant still
+goes after ``STALL_VEHICLE_S``), and each setpoint's ``time_boot_ms`` is the vehicle-clock
 instant it samples the plan at. A ground stall, a late clock estimate or a vehicle that
 cannot keep its speed factor then misplaces no setpoint: the content and its stamp agree, and a
 vehicle that dates setpoints by their stamp (the built-in one, ``sim.offboard.SenderClock``) puts
@@ -38,6 +39,8 @@ TYPE_MASK_PVA_YAW = 0x0800
 MAX_WALL_RATE_HZ = 1000.0
 #: Streamer ticks per setpoint period: a grid instant leaves within a quarter period of it.
 TICKS_PER_SETPOINT = 4
+#: Vehicle seconds without a grid instant due after which the next one is sent anyway.
+STALL_VEHICLE_S = 0.25
 
 
 def setpoint_message(session: Session) -> Any:
@@ -48,8 +51,9 @@ def setpoint_message(session: Session) -> Any:
     # on a grid of the setpoint period in vehicle time (None between two of its instants).
     now = link.vehicle_time_s() + link.one_way_lead_s()
     period = 1.0 / session.opts.setpoint_rate_hz
-    # No grid instant for two periods of wall time at the vehicle's rate: send the next anyway.
-    max_gap = 2.0 * period / max(link.vehicle_rate(), 1e-3)
+    # No grid instant for STALL_VEHICLE_S (the clock estimate stopped: nothing heard): send
+    # the next anyway, well before the vehicle's offboard-loss timeout (COM_OF_LOSS_T, 1 s).
+    max_gap = STALL_VEHICLE_S / max(link.vehicle_rate(), 1e-3)
     t = session.record.sample_instant(now, period, time.monotonic(), max_gap)
     if not math.isfinite(t):
         return None

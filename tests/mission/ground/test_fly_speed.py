@@ -2,9 +2,12 @@
 
 Before issue 12 every plan failed at 20x ("timed out after 5 s waiting for the vehicle to report
 mode OFFBOARD"); then, with the waits on the vehicle clock, the ground's clock estimate ran
-seconds ahead of an overloaded simulator and the trajectory was cut short (1.4 m RMS). Figures
-for every speed are in ``bench/fly_impaired.py --speeds``; here: it completes, flies the whole
-trajectory, and tracks within a generous bound.
+seconds ahead of an overloaded simulator and the trajectory was cut short (1.4 m RMS); then, on
+a quiet machine, it reported "completed" over 0 tracking samples. Now the stream is on the
+vehicle's clock (a vehicle-time grid of setpoints stamped with the instant they sample, which
+the vehicle dates them at) and fly never reports success over nothing. Figures for every speed
+are in ``bench/fly_impaired.py --speeds``; here: it completes, flies the whole trajectory, and
+tracks within a generous bound.
 """
 
 from __future__ import annotations
@@ -20,16 +23,13 @@ from test_fly_builtin_vehicle import _json, _short_plan
 pytestmark = pytest.mark.system
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known open fault (issue 12): on a quiet machine (two clean CI-like runs) the flight "
-    "at --speed 20 reports 'completed' with no tracking samples (the trajectory phase ends "
-    "before it is flown); it passed under load. Kept running so a fix shows as XPASS.",
-)
-def test_speed_20_flies_the_whole_trajectory(tmp_path: Path) -> None:
+@pytest.mark.parametrize("speed", [20, 100])
+def test_high_speed_factors_fly_the_whole_trajectory(tmp_path: Path, speed: int) -> None:
+    """20 (the issue's) and 100 (the highest the CLI accepts: the vehicle cannot keep it and
+    runs as fast as it can, which fly follows)."""
     plan = _short_plan(tmp_path / "short.json")
     out = subprocess.run(
-        [sys.executable, "-m", "mission", "fly", str(plan), "--udp", "--speed", "20",
+        [sys.executable, "-m", "mission", "fly", str(plan), "--udp", "--speed", str(speed),
          "--log", str(tmp_path / "s20.mcap"), "--quiet"],
         cwd=tmp_path, capture_output=True, text=True, timeout=240,
     )  # fmt: skip
