@@ -289,6 +289,7 @@ class Autopilot:
     def stop(self) -> None:
         """Stop the threads and close the sockets (idempotent)."""
         self._stop.set()
+        self.runner.io_t_s = None
         for t in self._threads:
             t.join(timeout=5.0)
         self._threads.clear()
@@ -349,6 +350,7 @@ class Autopilot:
             except Exception as err:  # counted: heartbeats must not stop because one part failed
                 self.counters.inc("io_errors")
                 self._last_error = f"io: {type(err).__name__}: {err}"
+            self.runner.io_t_s = self.runner.sim_t_s  # the physics' lockstep (sim.runner)
 
     def housekeeping(self) -> None:
         """One io pass besides the inbound messages: timers, events, urgent messages, streams."""

@@ -30,6 +30,10 @@ from sim.snapshot import Snapshot, TruthSample, euler_from_q
 Position = tuple[float, float, float]
 VehicleFactory = Callable[[Position, float], Any]
 
+#: Vehicle seconds the physics may run past the io thread's last pass: further, and it waits
+#: for the io thread (a CPU-starved process otherwise flies on messages nobody handled).
+IO_LAG_MAX_S = 0.1
+
 #: Thrust of the x500 (4 × 8.55 N), for a model that does not say its own.
 DEFAULT_THRUST_MAX_N = 4.0 * 8.55
 
@@ -134,6 +138,8 @@ class PhysicsRunner:
         #: Ground truth for ``--log``, drained by the io thread (overflow counted).
         self.truth: Mailbox[TruthSample] = Mailbox(1024)
         self.last_error = ""
+        #: Vehicle time of the io thread's last pass (None: no io thread, the physics runs free).
+        self.io_t_s: float | None = None
         self.snap = core.snapshot(self.state, self.thrust_max_newton)
         self._ring: deque[Snapshot] = deque([self.snap], maxlen=64)
 
@@ -218,6 +224,13 @@ class PhysicsRunner:
         """The physics thread: step to wall time × speed until ``stop``; never dies silently."""
         h = self.dt_s
         while not stop.is_set():
+            io_t = self.io_t_s
+            if io_t is not None and self.sim_t_s - io_t > IO_LAG_MAX_S:
+                # Lockstep with the io thread, as a lockstep simulator waits for its autopilot:
+                # at a speed factor on a loaded machine the OS may run this thread alone for
+                # many ticks, and setpoints would go unhandled (the offboard signal "lost").
+                stop.wait(0.0005)
+                continue
             target_t = (time.monotonic() - self._wall0) * self.speed
             n = 0
             # One navigator tick per pass: between passes the io thread gets the interpreter
