@@ -393,6 +393,12 @@ class Navigator:
         self._offboard_arrivals.append(now_s if arrival_s is None else arrival_s)
 
     @property
+    def offboard_last_arrival_s(self) -> float | None:
+        """Vehicle time the newest offboard setpoint arrived at (None: none yet)."""
+        arrivals = self._offboard_arrivals
+        return arrivals[-1] if arrivals else None
+
+    @property
     def offboard_period_s(self) -> float:
         """Median interval of the recent offboard setpoints [s] (0 = unknown)."""
         if not self._offboard_intervals:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from links.messages import Setpoint
+from links.messages import FlightMode, Setpoint
 from sim.counters import Counters
 from sim.errors import SimError
 from sim.flight_core import FlightCore
@@ -33,6 +33,13 @@ VehicleFactory = Callable[[Position, float], Any]
 #: Vehicle seconds the physics may run past the io thread's last pass: further, and it waits
 #: for the io thread (a CPU-starved process otherwise flies on messages nobody handled).
 IO_LAG_MAX_S = 0.1
+
+#: At a speed factor, in OFFBOARD, the physics waits for the next setpoint once the newest is
+#: this old [vehicle s] (the navigator extrapolates over it) ...
+STREAM_WAIT_AFTER_S = 0.25
+#: ... for at most this long [wall s]; then it runs on (a sender that stopped meets the
+#: offboard-loss failsafe, COM_OF_LOSS_T, as it would at 1x).
+STREAM_WAIT_MAX_WALL_S = 0.5
 
 #: Thrust of the x500 (4 × 8.55 N), for a model that does not say its own.
 DEFAULT_THRUST_MAX_N = 4.0 * 8.55
@@ -140,6 +147,9 @@ class PhysicsRunner:
         self.last_error = ""
         #: Vehicle time of the io thread's last pass (None: no io thread, the physics runs free).
         self.io_t_s: float | None = None
+        # The offboard setpoint arrival already waited for, and since when (wall s).
+        self._waited_arrival: float | None = None
+        self._wait_since = 0.0
         self.snap = core.snapshot(self.state, self.thrust_max_newton)
         self._ring: deque[Snapshot] = deque([self.snap], maxlen=64)
 
@@ -220,6 +230,41 @@ class PhysicsRunner:
         """Align the wall clock with the vehicle clock (before the loop starts)."""
         self._wall0 = time.monotonic() - self.sim_t_s / self.speed
 
+    def _waiting_for_stream(self) -> bool:
+        """At a speed factor, in OFFBOARD: hold the clock for the offboard sender.
+
+        A lockstep simulation waits for the slowest participant of the loop; in OFFBOARD the
+        ground station streaming setpoints is one. At ``--speed K`` a ground-station stall of
+        ``d`` wall seconds is ``K d`` seconds without setpoints for the vehicle: 0.1 s of OS
+        scheduling on a loaded machine at 10x meets COM_OF_LOSS_T (1 s), and the survey flight
+        failed with "offboard signal lost" while its ground station had streamed without a
+        gap of its own clock. So once the newest setpoint is ``STREAM_WAIT_AFTER_S`` old the
+        physics waits for the next one, at most ``STREAM_WAIT_MAX_WALL_S`` per setpoint
+        (a sender that really stopped still meets the failsafe). Not at 1x or slower: there
+        the vehicle keeps real time, as a real one does.
+        """
+        if self.speed <= 1.0:
+            return False
+        core = self.core
+        last = core.navigator.offboard_last_arrival_s
+        fresh = (
+            last is None
+            or core.commander.mode is not FlightMode.OFFBOARD
+            or self.sim_t_s - last <= STREAM_WAIT_AFTER_S
+            or self._waited_arrival == last
+        )
+        now = time.monotonic()
+        if not fresh:
+            if self._wait_since == 0.0:
+                self._wait_since = now
+            if now - self._wait_since < STREAM_WAIT_MAX_WALL_S:
+                return True
+            self._waited_arrival = last  # waited long enough for this one: run on
+        if self._wait_since != 0.0:
+            self._wait_since = 0.0
+            self.restart_clock()  # the wait is not a debt to catch up
+        return False
+
     def loop(self, stop: threading.Event) -> None:
         """The physics thread: step to wall time × speed until ``stop``; never dies silently."""
         h = self.dt_s
@@ -229,6 +274,9 @@ class PhysicsRunner:
                 # Lockstep with the io thread, as a lockstep simulator waits for its autopilot:
                 # at a speed factor on a loaded machine the OS may run this thread alone for
                 # many ticks, and setpoints would go unhandled (the offboard signal "lost").
+                stop.wait(0.0005)
+                continue
+            if self._waiting_for_stream():
                 stop.wait(0.0005)
                 continue
             target_t = (time.monotonic() - self._wall0) * self.speed

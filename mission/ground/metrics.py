@@ -56,12 +56,11 @@ class PolylineDistance:
         if n == 1:
             return float(np.linalg.norm(q - self._path[0]))
         d_nn, _ = self._tree.query(q)
-        near = np.asarray(self._tree.query_ball_point(q, float(d_nn) + self._max_seg_m + 1e-9))
-        first = np.unique(np.clip(np.concatenate([near - 1, near]), 0, n - 2))
-        best = np.inf
-        # Contiguous runs of candidate segments, each measured as one small polyline.
-        breaks = np.flatnonzero(np.diff(first) > 1) + 1
-        for run in np.split(first, breaks):
-            sub = self._path[run[0] : run[-1] + 2]
-            best = min(best, float(path_deviation_m(q[None, :], sub)[0]))
-        return best
+        near = self._tree.query_ball_point(q, float(d_nn) + self._max_seg_m + 1e-9)
+        idx = np.asarray(near, dtype=np.int64)
+        seg = np.unique(np.clip(np.concatenate([idx - 1, idx]), 0, n - 2))
+        a = self._path[seg]
+        d = self._path[seg + 1] - a
+        dd = np.einsum("ij,ij->i", d, d)
+        s = np.clip(np.einsum("ij,ij->i", q - a, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+        return float(np.min(np.linalg.norm(q - (a + s[:, None] * d), axis=1)))

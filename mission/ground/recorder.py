@@ -113,8 +113,15 @@ class FlightRecorder:
 
     def start_playback(self, t0_vehicle_s: float) -> None:
         """The trajectory (or the mission) starts now on the vehicle's clock."""
+        # The mission's path index is built here, on the session's thread, not by the rx
+        # thread at the first sample (a 360 000-sample path takes ~0.1 s).
+        index = None
+        if self.mode == "mission" and self._path_distance is None:
+            index = PolylineDistance(self.trajectory.position_ned_m)
         with self._lock:
             self._t0 = t0_vehicle_s
+            if index is not None and self._path_distance is None:
+                self._path_distance = index
 
     def set_mission_range(self, first: int, end: int) -> None:
         """Mission seqs [first, end) during which the path deviation is measured."""
