@@ -1,6 +1,7 @@
 """How many built-in vehicles keep real time at 500 Hz physics on this machine, flying at once.
 
-Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/fleet.py [--counts 1,2,5,10] [--arch both]``
+Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/fleet.py [--counts 1,2,5,10]
+[--arch fleet,threads,processes]``
 (a few minutes; ``--smoke``: one vehicle of each architecture at 4x, for CI: the figures then
 mean nothing about real time).
 
@@ -9,8 +10,10 @@ For each fleet size N and each architecture the bench starts N vehicles at ``--r
 through :func:`mission.ground.fleet.fly_fleet` (one ground process, as ``uavmission fly A B ...
 --udp`` does). Architectures:
 
-* ``threads``: one ``uavmission sim --count N`` process, N autopilots (2 threads each) sharing
-  one interpreter;
+* ``fleet``: one ``uavmission sim --count N`` process, N autopilots on one shared physics thread
+  and one shared io thread (``sim.fleet``, the default of ``--count``);
+* ``threads``: one ``uavmission sim --count N --scheduler vehicle`` process, N autopilots with
+  2 threads each sharing one interpreter (the architecture before ``sim.fleet``, the baseline);
 * ``processes``: N ``uavmission sim --instance i`` processes (what ``fly`` starts for a built-in
   fleet).
 
@@ -25,9 +28,12 @@ Per row, over all N vehicles:
   flight).
 
 A row "keeps real time" if every flight completed, no heartbeat was missed, no physics resync
-happened and the slowest vehicle ran at >= 0.99x. Baseline: N = 1 of the same architecture,
-measured in the same run (the ratio column is the setpoint p99 against it). The load average of
-the machine is printed with the table: the machine is shared, and the figures depend on it.
+happened and the slowest vehicle ran at >= 0.99x. Baselines, measured in the same run: N = 1 of
+the same architecture (the setpoint p99 against it), and ``threads`` at the same N (the slowest
+vehicle's speed against it). **CPU vehicles/ground** is the CPU time of the vehicle process(es)
+and of the ground (this process, every flight's thread) while the fleet flew, per wall second
+(cores). The load average of the machine is printed with the table:
+the machine is shared, and the figures depend on it.
 """
 
 from __future__ import annotations
@@ -106,7 +112,8 @@ def _heartbeat_gaps(log: Path, speed: float) -> tuple[int, int]:
 def _start(arch: str, n: int, base: int, speed: float, rate: float, out: Path) -> list:
     common = ["--gcs", "none", "--bind", "127.0.0.1:0", "--path", "builtin"]
     common += ["--speed", f"{speed:g}", "--rate", f"{rate:g}", "--duration", "900"]
-    if arch == "threads":
+    if arch in ("fleet", "threads"):
+        common += ["--scheduler", "fleet" if arch == "fleet" else "vehicle"]
         cmds = [[*UAVMISSION, "sim", "--count", str(n), "--udp", f"127.0.0.1:{base}", *common]]
     else:
         cmds = [
@@ -133,6 +140,15 @@ def _wait_ready(procs: list, timeout_s: float) -> None:
                 break
             if time.monotonic() > deadline:
                 raise RuntimeError("vehicles not ready in time")
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU time (user + system) a process used so far, from /proc (Linux; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _stop(procs: list) -> tuple[list[float], int]:
@@ -173,8 +189,12 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
             for i in range(n)
         ]
         t0 = time.monotonic()
+        cpu0 = sum(_cpu_s(p.pid) for p, _err in procs)
+        ground0 = time.process_time()
         results = fly_fleet(flights, FlightOptions(clock_rate=speed, log_sent=False))
         wall = time.monotonic() - t0
+        cpu = sum(_cpu_s(p.pid) for p, _err in procs) - cpu0
+        ground_cpu = time.process_time() - ground0
     finally:
         speeds, resyncs = _stop(procs)
     hb = [_heartbeat_gaps(f.log_path, speed) for f in flights]
@@ -191,6 +211,10 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
         "resyncs": resyncs,
         "setpoint_p99_ms": max(p99) if p99 else float("nan"),
         "fleet_wall_s": wall,
+        # CPU of the vehicle process(es) while the fleet flew, in cores (1.0 = one core busy).
+        "vehicle_cpu_cores": cpu / wall if wall > 0 else float("nan"),
+        # The same for the ground (this process: every flight's thread).
+        "ground_cpu_cores": ground_cpu / wall if wall > 0 else float("nan"),
     }
     row["real_time"] = bool(
         row["completed"] == n
@@ -204,14 +228,21 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", default="1,2,5,10", help="fleet sizes, comma-separated")
-    ap.add_argument("--arch", choices=("threads", "processes", "both"), default="both")
+    ap.add_argument(
+        "--arch",
+        default="fleet,threads,processes",
+        help="architectures, comma-separated: fleet, threads, processes",
+    )
     ap.add_argument("--rate", type=float, default=500.0, help="physics rate, Hz")
     ap.add_argument("--smoke", action="store_true", help="one vehicle per architecture at 4x")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = ap.parse_args()
     counts = [1] if args.smoke else [int(c) for c in args.counts.split(",")]
     speed = 4.0 if args.smoke else 1.0
-    archs = ["threads", "processes"] if args.arch == "both" else [args.arch]
+    archs = [a.strip() for a in args.arch.split(",") if a.strip()]
+    bad = [a for a in archs if a not in ("fleet", "threads", "processes")]
+    if bad or not archs:
+        ap.error(f"--arch: unknown architecture(s) {bad}; use fleet, threads, processes")
     console = Console(width=150)
     load_before = os.getloadavg()
     rows = []
@@ -245,12 +276,21 @@ def main() -> None:
         "resyncs",
         "setpoint p99 [ms]",
         "p99 vs N=1",
+        "CPU vehicles/ground [cores]",
+        "speed min vs threads",
         "load 1 min",
         "real time",
     ):
         table.add_column(col, justify="right")
+    threads_at = {r["n"]: r for r in rows if r["arch"] == "threads"}
     for r in rows:
         b = base[r["arch"]]["setpoint_p99_ms"]
+        t = threads_at.get(r["n"])
+        vs_threads = (
+            f"{r['speed_min'] / t['speed_min']:.3f}x"
+            if t is not None and t is not r and t["speed_min"] > 0
+            else "-"
+        )
         table.add_row(
             r["arch"],
             str(r["n"]),
@@ -260,6 +300,8 @@ def main() -> None:
             str(r["resyncs"]),
             f"{r['setpoint_p99_ms']:.2f}",
             f"{r['setpoint_p99_ms'] / b:.2f}x" if b > 0 else "-",
+            f"{r['vehicle_cpu_cores']:.2f}/{r['ground_cpu_cores']:.2f}",
+            vs_threads,
             f"{r['load_1min']:.2f}",
             "yes" if r["real_time"] else "NO",
         )

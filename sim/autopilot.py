@@ -274,13 +274,20 @@ class Autopilot:
             self._links.append(link)
         return link
 
-    def start(self) -> None:
-        """Open the configured links (if not yet) and start the physics and io threads."""
+    def start(self, *, threads: bool = True) -> None:
+        """Open the configured links (if not yet) and start the physics and io threads.
+
+        ``threads=False`` starts the clock but no thread: a scheduler that runs several
+        vehicles on shared threads (``sim.fleet``) then calls ``runner.advance`` and
+        :meth:`io_pass`; :meth:`stop` is the same.
+        """
         if not self._links:
             for url in self.config.links:
                 self.add_link(url)
         self._stop.clear()
         self.runner.restart_clock()
+        if not threads:
+            return
         for target, name in ((self._physics_loop, "physics"), (self._io_loop, "mavlink-io")):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
@@ -336,19 +343,26 @@ class Autopilot:
                 ready, _, _ = select.select(links, [], [], 0.002)
             except (OSError, ValueError):
                 ready = []
-            for link in ready:
-                for _ in range(256):  # bounded burst per link per pass
-                    got = link.receive()
-                    if got is None:
-                        break
-                    msgs, addr = got
-                    for msg in msgs:
-                        self.handle_message(msg, link, addr)
-            try:
-                self.housekeeping()
-            except Exception as err:  # counted: heartbeats must not stop because one part failed
-                self.counters.inc("io_errors")
-                self._last_error = f"io: {type(err).__name__}: {err}"
+            self.io_pass(ready)
+
+    def io_pass(self, ready: list[VehicleLink], *, housekeeping: bool = True) -> None:
+        """One io pass: the waiting datagrams of the ``ready`` links, then :meth:`housekeeping`
+        (unless False); never raises (errors are counted)."""
+        for link in ready:
+            for _ in range(256):  # bounded burst per link per pass
+                got = link.receive()
+                if got is None:
+                    break
+                msgs, addr = got
+                for msg in msgs:
+                    self.handle_message(msg, link, addr)
+        if not housekeeping:
+            return
+        try:
+            self.housekeeping()
+        except Exception as err:  # counted: heartbeats must not stop because one part failed
+            self.counters.inc("io_errors")
+            self._last_error = f"io: {type(err).__name__}: {err}"
 
     def housekeeping(self) -> None:
         """One io pass besides the inbound messages: timers, events, urgent messages, streams."""

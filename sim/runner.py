@@ -216,26 +216,34 @@ class PhysicsRunner:
 
     def loop(self, stop: threading.Event) -> None:
         """The physics thread: step to wall time × speed until ``stop``; never dies silently."""
-        h = self.dt_s
         while not stop.is_set():
-            target_t = (time.monotonic() - self._wall0) * self.speed
-            n = 0
-            while self.sim_t_s + 0.5 * h < target_t and n < 200:
-                try:
-                    self.step()
-                except Exception as err:  # counted and reported: the loop must go on
-                    self.counters.inc("physics_errors")
-                    self.last_error = f"physics: {type(err).__name__}: {err}"
-                    stop.wait(0.01)
-                    break
-                n += 1
-            behind_s = target_t - self.sim_t_s
-            if behind_s > 2.0 * h:
-                self.counters.inc("physics_late_steps")
-            if behind_s > 0.25 * self.speed:
-                # Cannot keep up: drop the debt instead of running faster than real time later.
-                self.counters.inc("physics_resyncs")
-                self.restart_clock()
-            delay = self._wall0 + (self.sim_t_s + h) / self.speed - time.monotonic()
+            delay = self.advance()
             if delay > 0:
                 stop.wait(min(delay, 0.01))
+
+    def advance(self) -> float:
+        """Step to wall time × speed now (at most 200 steps); the wall seconds until the next
+        step is due. One pass of :meth:`loop`, for a scheduler that paces several runners on
+        one thread (``sim.fleet``)."""
+        h = self.dt_s
+        target_t = (time.monotonic() - self._wall0) * self.speed
+        n = 0
+        pause = 0.0
+        while self.sim_t_s + 0.5 * h < target_t and n < 200:
+            try:
+                self.step()
+            except Exception as err:  # counted and reported: the loop must go on
+                self.counters.inc("physics_errors")
+                self.last_error = f"physics: {type(err).__name__}: {err}"
+                pause = 0.01
+                break
+            n += 1
+        behind_s = target_t - self.sim_t_s
+        if behind_s > 2.0 * h:
+            self.counters.inc("physics_late_steps")
+        if behind_s > 0.25 * self.speed:
+            # Cannot keep up: drop the debt instead of running faster than real time later.
+            self.counters.inc("physics_resyncs")
+            self.restart_clock()
+        delay = self._wall0 + (self.sim_t_s + h) / self.speed - time.monotonic()
+        return max(delay, pause)

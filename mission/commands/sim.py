@@ -161,6 +161,14 @@ def register(app: typer.Typer) -> None:
                 "and spawn point; --udp/--bind/--gcs-bind still override the ports",
             ),
         ] = None,
+        scheduler: Annotated[
+            str,
+            typer.Option(
+                "--scheduler",
+                help="with --count: 'fleet' = one physics and one io thread for all vehicles "
+                "(sim.fleet); 'vehicle' = each vehicle its own two threads",
+            ),
+        ] = "fleet",
     ) -> None:
         """Run the built-in quadrotor as a PX4-like MAVLink vehicle on UDP until Ctrl-C."""
         from links.geo import PX4_SITL_HOME
@@ -179,6 +187,8 @@ def register(app: typer.Typer) -> None:
             raise InputError(f"--path must be 'optimal' or 'builtin', got {path!r}")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             raise InputError(f"--duration must be a positive number of seconds, got {duration}")
+        if scheduler not in ("fleet", "vehicle"):
+            raise InputError(f"--scheduler must be 'fleet' or 'vehicle', got {scheduler!r}")
         specs = _vehicle_specs(
             count, instance, origin, udp, gcs, bind, gcs_bind, log, list(plan or [])
         )
@@ -256,9 +266,17 @@ def register(app: typer.Typer) -> None:
         old_term = signal.signal(signal.SIGTERM, _on_signal)
         old_int = signal.signal(signal.SIGINT, _on_signal)
         started: list[float] = []
-        for ap, _logger, _links in vehicles:
-            ap.start()
-            started.append(time.monotonic())
+        fleet = None
+        if count is not None and scheduler == "fleet":
+            from sim.fleet import FleetScheduler
+
+            fleet = FleetScheduler([ap for ap, _logger, _links in vehicles])
+            fleet.start()
+            started = [time.monotonic()] * len(vehicles)
+        else:
+            for ap, _logger, _links in vehicles:
+                ap.start()
+                started.append(time.monotonic())
         for ap, _logger, links in vehicles:
             desc = ", ".join(
                 "{} local {}:{} -> {}".format(
@@ -284,9 +302,13 @@ def register(app: typer.Typer) -> None:
             pass
         finally:
             walls = []
+            if fleet is not None:
+                fleet.stop()
+                walls = [time.monotonic() - t0 for t0 in started]
             for (ap, _logger, _links), t0 in zip(vehicles, started, strict=True):
-                ap.stop()
-                walls.append(time.monotonic() - t0)
+                if fleet is None:
+                    ap.stop()
+                    walls.append(time.monotonic() - t0)
             signal.signal(signal.SIGTERM, old_term)
             signal.signal(signal.SIGINT, old_int)
             for (ap, logger, _links), wall in zip(vehicles, walls, strict=True):
