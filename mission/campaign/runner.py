@@ -29,7 +29,7 @@ import math
 import os
 import socket
 import time
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -113,11 +113,12 @@ def _draw_start_goal(spec: Any, min_sep_m: float, ss: np.random.SeedSequence) ->
 def _traj_config(campaign: Campaign, cond: Condition, mass_kg: float) -> Any:
     import dataclasses
 
-    from mission.traj import TrajConfig
+    from mission.traj import Objective, TrajConfig
 
     cfg = TrajConfig(mass_kg=mass_kg, speed_m_s=cond.speed_m_s)
     if cond.objective is not None and "objective" in {f.name for f in dataclasses.fields(cfg)}:
-        cfg = dataclasses.replace(cfg, objective=cond.objective)  # type: ignore[call-arg]
+        # config.py accepted only the values of the generator's ``Objective``.
+        cfg = dataclasses.replace(cfg, objective=cast(Objective, cond.objective))
     return cfg
 
 
@@ -125,11 +126,11 @@ def _generate(waypoints: Any, cfg: Any, objective: str | None) -> Any:
     import dataclasses
     import inspect
 
-    from mission.traj import generate
+    from mission.traj import Objective, generate
 
     if objective is not None and "objective" not in {f.name for f in dataclasses.fields(cfg)}:
         if "objective" in inspect.signature(generate).parameters:
-            return generate(waypoints, cfg, objective=objective)  # type: ignore[call-arg]
+            return generate(waypoints, cfg, objective=cast(Objective, objective))
     return generate(waypoints, cfg)
 
 

@@ -400,7 +400,10 @@ def mission_from_path(
     items = [
         MissionItem(MavCmd.NAV_TAKEOFF, rel, 0.0, 0.0, 0.0, nan, rows[0][0], rows[0][1], rows[0][2])
     ]
-    items += [MissionItem(MavCmd.NAV_WAYPOINT, rel, 0.0, 0.0, 0.0, nan, *r) for r in rows[1:]]
+    items += [
+        MissionItem(MavCmd.NAV_WAYPOINT, rel, 0.0, 0.0, 0.0, nan, r[0], r[1], r[2])
+        for r in rows[1:]
+    ]
     if end == "land":
         items.append(
             MissionItem(MavCmd.NAV_LAND, rel, 0.0, 0.0, 0.0, nan, rows[-1][0], rows[-1][1])

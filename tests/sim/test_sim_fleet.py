@@ -1,0 +1,129 @@
+"""``sim.fleet``: several vehicles on one physics thread and one io thread.
+
+Each vehicle must stay its own MAVLink endpoint: checked with pymavlink ground stations (an
+independent MAVLink implementation, ``vehicle_rig.Gcs``), one per vehicle. The scheduler's point,
+a number of wake-ups that does not grow with the fleet, is checked as a count, not a time.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from vehicle_rig import Gcs, M
+
+from sim.autopilot import Autopilot, AutopilotConfig
+from sim.fleet import FleetScheduler
+
+
+def _fleet(n: int, speed: float) -> tuple[list[Autopilot], list[Gcs]]:
+    aps, gcss = [], []
+    for i in range(n):
+        gcs = Gcs()
+        ap = Autopilot(
+            AutopilotConfig(
+                links=(f"127.0.0.1:{gcs.port}",),
+                speed=speed,
+                system_id=1 + i,
+                start_position_ned_m=(3.0 * i, 0.0, 0.0),
+            )
+        )
+        ap.add_link(f"127.0.0.1:{gcs.port}", bind="127.0.0.1:0")
+        aps.append(ap)
+        gcss.append(gcs)
+    return aps, gcss
+
+
+def test_fleet_vehicles_are_separate_endpoints_on_two_shared_threads() -> None:
+    aps, gcss = _fleet(3, speed=2.0)
+    before = threading.active_count()
+    fleet = FleetScheduler(aps)
+    try:
+        fleet.start()
+        # Two threads for the whole fleet, whatever its size (each vehicle alone starts two).
+        assert threading.active_count() == before + 2
+        assert fleet.running
+        for i, gcs in enumerate(gcss):
+            hb = gcs.wait("HEARTBEAT", 10.0)
+            assert hb.get_srcSystem() == 1 + i
+            pos = gcs.wait("LOCAL_POSITION_NED", 5.0)
+            assert pos.get_srcSystem() == 1 + i
+            assert pos.x == pytest.approx(3.0 * i, abs=0.05)
+        # Arm vehicle 2 through its own link; 1 and 3 stay disarmed.
+        gcs2 = gcss[1]
+        gcs2.mav.command_long_send(2, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = gcs2.wait("COMMAND_ACK", 5.0, lambda m: m.command == M.MAV_CMD_COMPONENT_ARM_DISARM)
+        assert ack.get_srcSystem() == 2 and ack.result == M.MAV_RESULT_ACCEPTED
+        armed = M.MAV_MODE_FLAG_SAFETY_ARMED
+        gcs2.wait("HEARTBEAT", 5.0, lambda m: bool(m.base_mode & armed))
+        for gcs in (gcss[0], gcss[2]):
+            assert not gcs.wait("HEARTBEAT", 5.0).base_mode & armed
+        assert [ap.commander.armed for ap in aps] == [False, True, False]
+        # Every vehicle's clock runs (generous: at least half the speed asked for).
+        t0 = [ap.runner.sim_t_s for ap in aps]
+        w0 = time.monotonic()
+        time.sleep(1.0)
+        wall = time.monotonic() - w0
+        for ap, t in zip(aps, t0, strict=True):
+            assert ap.runner.sim_t_s - t > 0.5 * 2.0 * wall
+        # A link opened while the fleet runs is served too (the io thread rebuilds its set).
+        extra = Gcs()
+        try:
+            aps[2].add_link(f"127.0.0.1:{extra.port}", bind="127.0.0.1:0")
+            assert extra.wait("HEARTBEAT", 5.0).get_srcSystem() == 3
+        finally:
+            extra.close()
+    finally:
+        fleet.stop()
+        for gcs in gcss:
+            gcs.close()
+    assert not fleet.running and threading.active_count() == before
+    assert fleet.errors == 0, fleet.last_error
+    for ap in aps:
+        s = ap.stats()
+        assert s["physics_errors"] == 0 and s["io_errors"] == 0, ap.last_handler_error
+        assert all(link.endpoint.fileno() == -1 for link in ap.links)
+
+
+def test_physics_wakeups_do_not_grow_with_the_fleet() -> None:
+    # Six vehicles at 500 Hz: per-vehicle threads would wake about six times per physics
+    # period; the shared thread steps every vehicle within half a step of its time at once,
+    # so it wakes at most about twice per period (fewer on a loaded machine, where each wake
+    # catches up several steps).
+    aps, gcss = _fleet(6, speed=1.0)
+    fleet = FleetScheduler(aps)
+    try:
+        fleet.start()
+        time.sleep(0.5)
+        w0, s0 = fleet.physics_wakeups, [ap.runner.steps for ap in aps]
+        time.sleep(2.0)
+        wakes = fleet.physics_wakeups - w0
+        steps = [ap.runner.steps - s for ap, s in zip(aps, s0, strict=True)]
+    finally:
+        fleet.stop()
+        for gcs in gcss:
+            gcs.close()
+    assert min(steps) > 0
+    periods = max(steps)  # physics periods that passed (the busiest vehicle's steps)
+    assert wakes <= 3 * periods, (wakes, steps)
+    assert wakes < sum(steps) / 2, (wakes, steps)
+
+
+def test_fleet_needs_a_vehicle() -> None:
+    with pytest.raises(ValueError, match="at least one vehicle"):
+        FleetScheduler([])
+
+
+def test_sim_scheduler_option_is_checked_in_one_line() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "mission", "sim", "--count", "2", "--scheduler", "bogus"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode != 0
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "--scheduler" in lines[0] and "Traceback" not in r.stderr
