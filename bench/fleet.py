@@ -1,7 +1,7 @@
 """How many built-in vehicles keep real time at 500 Hz physics on this machine, flying at once.
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/fleet.py [--counts 1,2,5,10]
-[--arch fleet,threads,processes]``
+[--arch fleet,fleet2,threads,processes]``
 (a few minutes; ``--smoke``: one vehicle of each architecture at 4x, for CI: the figures then
 mean nothing about real time).
 
@@ -12,6 +12,8 @@ through :func:`mission.ground.fleet.fly_fleet` (one ground process, as ``uavmiss
 
 * ``fleet``: one ``uavmission sim --count N`` process, N autopilots on one shared physics thread
   and one shared io thread (``sim.fleet``, the default of ``--count``);
+* ``fleet2``: ``uavmission sim --count N --processes 2``: the fleet split over two processes
+  (one per core of this machine), each a ``sim.fleet`` scheduler over its half;
 * ``threads``: one ``uavmission sim --count N --scheduler vehicle`` process, N autopilots with
   2 threads each sharing one interpreter (the architecture before ``sim.fleet``, the baseline);
 * ``processes``: N ``uavmission sim --instance i`` processes (what ``fly`` starts for a built-in
@@ -59,6 +61,7 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 
 UAVMISSION = [sys.executable, "-m", "mission"]
+ARCHS = ("fleet", "fleet2", "threads", "processes")
 _STOPPED = re.compile(
     r"(?:sysid (\d+): )?stopped at sim time [\d.]+ s after [\d.]+ s wall "
     r"\(achieved speed ([\d.]+)\);.* (\d+) physics resyncs"
@@ -112,8 +115,10 @@ def _heartbeat_gaps(log: Path, speed: float) -> tuple[int, int]:
 def _start(arch: str, n: int, base: int, speed: float, rate: float, out: Path) -> list:
     common = ["--gcs", "none", "--bind", "127.0.0.1:0", "--path", "builtin"]
     common += ["--speed", f"{speed:g}", "--rate", f"{rate:g}", "--duration", "900"]
-    if arch in ("fleet", "threads"):
-        common += ["--scheduler", "fleet" if arch == "fleet" else "vehicle"]
+    if arch in ("fleet", "fleet2", "threads"):
+        common += ["--scheduler", "vehicle" if arch == "threads" else "fleet"]
+        if arch == "fleet2":
+            common += ["--processes", str(min(2, n))]
         cmds = [[*UAVMISSION, "sim", "--count", str(n), "--udp", f"127.0.0.1:{base}", *common]]
     else:
         cmds = [
@@ -142,28 +147,41 @@ def _wait_ready(procs: list, timeout_s: float) -> None:
                 raise RuntimeError("vehicles not ready in time")
 
 
+_FLEET = re.compile(r"longest pass ([\d.]+) ms, longest oversleep ([\d.]+) ms")
+
+
 def _cpu_s(pid: int) -> float:
-    """CPU time (user + system) a process used so far, from /proc (Linux; NaN elsewhere)."""
+    """CPU time (user + system) a process and its live children used so far, from /proc
+    (Linux; NaN elsewhere)."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
     except OSError:
         return float("nan")
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    own = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return own + sum(_cpu_s(int(k)) for k in kids)
 
 
-def _stop(procs: list) -> tuple[list[float], int]:
-    """Stop the vehicles; (achieved speed of each vehicle, physics resyncs in all)."""
+def _stop(procs: list) -> tuple[list[float], int, list[float]]:
+    """Stop the vehicles; (achieved speed of each vehicle, physics resyncs in all, the fleet
+    scheduler's longest physics pass and oversleep in ms, NaN without one)."""
     for p, _err in procs:
         p.send_signal(signal.SIGINT)
-    speeds, resyncs = [], 0
+    speeds, resyncs, fleet = [], 0, [float("nan"), float("nan")]
     for p, err in procs:
         p.wait(timeout=30)
         err.seek(0)
-        for m in _STOPPED.finditer(err.read()):
+        text = err.read()
+        for m in _STOPPED.finditer(text):
             speeds.append(float(m.group(2)))
             resyncs += int(m.group(3))
+        for m in _FLEET.finditer(text):
+            fleet = [
+                float(np.fmax(fleet[0], float(m.group(1)))),
+                float(np.fmax(fleet[1], float(m.group(2)))),
+            ]
         err.close()
-    return speeds, resyncs
+    return speeds, resyncs, fleet
 
 
 def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path) -> dict:
@@ -196,7 +214,7 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
         cpu = sum(_cpu_s(p.pid) for p, _err in procs) - cpu0
         ground_cpu = time.process_time() - ground0
     finally:
-        speeds, resyncs = _stop(procs)
+        speeds, resyncs, fleet_ms = _stop(procs)
     hb = [_heartbeat_gaps(f.log_path, speed) for f in flights]
     p99 = [r.summary.setpoint_period_p99_error_ms for r in results if r.summary is not None]
     row = {
@@ -215,6 +233,9 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
         "vehicle_cpu_cores": cpu / wall if wall > 0 else float("nan"),
         # The same for the ground (this process: every flight's thread).
         "ground_cpu_cores": ground_cpu / wall if wall > 0 else float("nan"),
+        # sim.fleet only: its longest physics pass over all vehicles and its longest oversleep.
+        "fleet_longest_pass_ms": fleet_ms[0],
+        "fleet_longest_oversleep_ms": fleet_ms[1],
     }
     row["real_time"] = bool(
         row["completed"] == n
@@ -230,8 +251,8 @@ def main() -> None:
     ap.add_argument("--counts", default="1,2,5,10", help="fleet sizes, comma-separated")
     ap.add_argument(
         "--arch",
-        default="fleet,threads,processes",
-        help="architectures, comma-separated: fleet, threads, processes",
+        default=",".join(ARCHS),
+        help=f"architectures, comma-separated: {', '.join(ARCHS)}",
     )
     ap.add_argument("--rate", type=float, default=500.0, help="physics rate, Hz")
     ap.add_argument("--smoke", action="store_true", help="one vehicle per architecture at 4x")
@@ -240,9 +261,9 @@ def main() -> None:
     counts = [1] if args.smoke else [int(c) for c in args.counts.split(",")]
     speed = 4.0 if args.smoke else 1.0
     archs = [a.strip() for a in args.arch.split(",") if a.strip()]
-    bad = [a for a in archs if a not in ("fleet", "threads", "processes")]
+    bad = [a for a in archs if a not in ARCHS]
     if bad or not archs:
-        ap.error(f"--arch: unknown architecture(s) {bad}; use fleet, threads, processes")
+        ap.error(f"--arch: unknown architecture(s) {bad}; use {', '.join(ARCHS)}")
     console = Console(width=150)
     load_before = os.getloadavg()
     rows = []
@@ -259,7 +280,10 @@ def main() -> None:
                     f"[dim]{arch} N={n}: {row['completed']}/{n} flights, speed min "
                     f"{row['speed_min']:.3f}, missed hb {row['missed_heartbeats']}, resyncs "
                     f"{row['resyncs']}, setpoint p99 {row['setpoint_p99_ms']:.2f} ms, load "
-                    f"{row['load_1min']:.2f}[/]"
+                    f"{row['load_1min']:.2f}, CPU {row['vehicle_cpu_cores']:.2f}/"
+                    f"{row['ground_cpu_cores']:.2f}, fleet longest pass/oversleep "
+                    f"{row['fleet_longest_pass_ms']:.1f}/{row['fleet_longest_oversleep_ms']:.1f}"
+                    " ms[/]"
                 )
     base = {r["arch"]: r for r in rows if r["n"] == min(counts)}
     table = Table(

@@ -9,12 +9,13 @@ an emitter never raises on a strange state. Field meanings follow PX4's streams
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
 
 from links.codec import mavlink
-from links.geo import ned_to_geodetic
+from links.geo import GeoOrigin, ned_to_geodetic
 from links.messages import FlightMode
 from links.vocab import MavAutopilot
 from sim.mission_exec import MissionState
@@ -172,8 +173,21 @@ def _hdg_cdeg(snap: Snapshot) -> int:
     return round(math.degrees(snap.yaw_rad) * 100.0) % 36000
 
 
+@functools.lru_cache(maxsize=64)
+def _geodetic(origin: GeoOrigin, n: float, e: float, d: float) -> tuple[float, float, float]:
+    # pymap3d takes ~0.2 ms a point, and one snapshot's position is converted for every link
+    # and for both GLOBAL_POSITION_INT and GPS_RAW_INT: each distinct point once.
+    lat, lon, alt = (float(x) for x in ned_to_geodetic(origin, (n, e, d)))
+    return lat, lon, alt
+
+
+def _lla(snap: Snapshot) -> tuple[float, float, float]:
+    p = snap.position_ned_m
+    return _geodetic(snap.origin, float(p[0]), float(p[1]), float(p[2]))
+
+
 def global_position_int(mav: Any, snap: Snapshot) -> Any:
-    lat, lon, alt = (float(x) for x in ned_to_geodetic(snap.origin, snap.position_ned_m))
+    lat, lon, alt = _lla(snap)
     rel = float(snap.home_ned_m[2]) - float(snap.position_ned_m[2])
     v = snap.velocity_ned_m_s
     return mav.global_position_int_encode(
@@ -190,7 +204,7 @@ def global_position_int(mav: Any, snap: Snapshot) -> Any:
 
 
 def gps_raw_int(mav: Any, snap: Snapshot) -> Any:
-    lat, lon, alt = (float(x) for x in ned_to_geodetic(snap.origin, snap.position_ned_m))
+    lat, lon, alt = _lla(snap)
     v = snap.velocity_ned_m_s
     ground = math.hypot(float(v[0]), float(v[1]))
     cog = (

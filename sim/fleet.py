@@ -63,6 +63,11 @@ class FleetScheduler:
         #: Wake-ups of each thread since start (for the bench and the tests).
         self.physics_wakeups = 0
         self.io_wakeups = 0
+        #: The longest physics pass over all vehicles, and the longest the physics thread woke
+        #: after it asked to [s]: where a vehicle's lateness comes from (its own steps, or the
+        #: machine not running the thread).
+        self.longest_physics_pass_s = 0.0
+        self.longest_oversleep_s = 0.0
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
 
@@ -109,16 +114,21 @@ class FleetScheduler:
     def _physics_loop(self) -> None:
         runners = [ap.runner for ap in self.vehicles]
         stop = self._stop
+        clock = time.monotonic
         while not stop.is_set():
             self.physics_wakeups += 1
+            t0 = clock()
             delay = MAX_SLEEP_S
             for runner in runners:
                 try:
                     delay = min(delay, runner.advance())
                 except Exception as err:  # advance counts its own step errors; this is a bug
                     self._count("physics", err)
+            t1 = clock()
+            self.longest_physics_pass_s = max(self.longest_physics_pass_s, t1 - t0)
             if delay > 0:
                 stop.wait(delay)
+                self.longest_oversleep_s = max(self.longest_oversleep_s, clock() - t1 - delay)
 
     # ------------------------------------------------------------------ io thread
     def _io_loop(self) -> None:

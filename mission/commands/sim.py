@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -169,6 +171,18 @@ def register(app: typer.Typer) -> None:
                 "(sim.fleet); 'vehicle' = each vehicle its own two threads",
             ),
         ] = "fleet",
+        processes: Annotated[
+            int,
+            typer.Option(
+                "--processes",
+                help="with --count: split the fleet over P processes (about one per core), "
+                "each running its share of the vehicles on its own two threads",
+            ),
+        ] = 1,
+        fleet_part: Annotated[
+            str | None,
+            typer.Option("--fleet-part", hidden=True, help="internal: run share J of P (J/P)"),
+        ] = None,
     ) -> None:
         """Run the built-in quadrotor as a PX4-like MAVLink vehicle on UDP until Ctrl-C."""
         from links.geo import PX4_SITL_HOME
@@ -192,6 +206,35 @@ def register(app: typer.Typer) -> None:
         specs = _vehicle_specs(
             count, instance, origin, udp, gcs, bind, gcs_bind, log, list(plan or [])
         )
+        part = _fleet_part(fleet_part, processes, len(specs), count is not None)
+        children: list[Any] = []
+        if part is not None:
+            # One share of a fleet split over processes: the same specs, this share's slice.
+            lo, hi = _share(len(specs), part[1], part[0])
+            specs = specs[lo:hi]
+        elif processes > 1:
+            lo, hi = _share(len(specs), processes, 0)
+            children = _start_parts(
+                processes,
+                udp=udp,
+                gcs=gcs,
+                home=home,
+                airframe=airframe,
+                rate=rate,
+                speed=speed,
+                wind=wind,
+                gust=gust,
+                log=log,
+                signing_key=signing_key,
+                bind=bind,
+                gcs_bind=gcs_bind,
+                path=path,
+                seed=seed,
+                plans=list(plan or []),
+                count=count,
+                scheduler=scheduler,
+            )
+            specs = specs[lo:hi]
         from links.codec import load_signing_key
         from mission.sitl import optimal_path_generator, truth_log_sink
         from sim.airframes import load_airframe
@@ -271,8 +314,8 @@ def register(app: typer.Typer) -> None:
             from sim.fleet import FleetScheduler
 
             fleet = FleetScheduler([ap for ap, _logger, _links in vehicles])
+            started = [time.monotonic()] * len(vehicles)  # each clock starts in fleet.start()
             fleet.start()
-            started = [time.monotonic()] * len(vehicles)
         else:
             for ap, _logger, _links in vehicles:
                 ap.start()
@@ -287,24 +330,41 @@ def register(app: typer.Typer) -> None:
                 for lk in links
             )
             print(
-                f"{'ready' if len(vehicles) == 1 else 'vehicle'}: sysid {ap.system_id} "
+                f"{'ready' if count is None or count == 1 else 'vehicle'}: sysid {ap.system_id} "
                 f"{airframe} {rate:g} Hz speed {speed:g}; {desc}",
                 flush=True,
             )
-        if len(vehicles) > 1:
-            print(f"ready: {len(vehicles)} vehicles (sysid 1..{len(vehicles)})", flush=True)
+        failed = _wait_parts(children, stop) if children else None
+        if part is not None:
+            print(f"ready: {len(vehicles)} vehicles (share {part[0]} of {part[1]})", flush=True)
+        elif count is not None and count > 1 and failed is None:
+            print(f"ready: {count} vehicles (sysid 1..{count})", flush=True)
         t_end = None if duration is None else time.monotonic() + duration
+        parent = os.getppid()
         try:
-            while not stop.wait(0.2):
+            while failed is None and not stop.wait(0.2):
                 if t_end is not None and time.monotonic() >= t_end:
                     break
+                if part is not None and os.getppid() != parent:
+                    break  # the process that started this share is gone: so is the fleet
+                if any(c.poll() is not None for c in children):
+                    failed = "a share of the fleet stopped on its own (see above)"
         except KeyboardInterrupt:
             pass
         finally:
+            _stop_parts(children)
             walls = []
             if fleet is not None:
                 fleet.stop()
                 walls = [time.monotonic() - t0 for t0 in started]
+                print(
+                    f"fleet: one physics and one io thread for {len(vehicles)} vehicles; "
+                    f"{fleet.physics_wakeups} physics wake-ups, longest pass "
+                    f"{1e3 * fleet.longest_physics_pass_s:.1f} ms, longest oversleep "
+                    f"{1e3 * fleet.longest_oversleep_s:.1f} ms; {fleet.errors} scheduler errors",
+                    file=sys.stderr,
+                    flush=True,
+                )
             for (ap, _logger, _links), t0 in zip(vehicles, started, strict=True):
                 if fleet is None:
                     ap.stop()
@@ -326,6 +386,8 @@ def register(app: typer.Typer) -> None:
                     file=sys.stderr,
                     flush=True,
                 )
+        if failed is not None:
+            raise InputError(failed)
 
 
 class _Spec(NamedTuple):
@@ -459,3 +521,84 @@ def _instance(value: int) -> int:
     if not 0 <= value < MAX_INSTANCES:
         raise InputError(f"--instance must be within 0..{MAX_INSTANCES - 1}, got {value}")
     return value
+
+
+def _fleet_part(text: str | None, processes: int, n: int, fleet: bool) -> tuple[int, int] | None:
+    """Checks ``--processes``; (J, P) of ``--fleet-part J/P``, or None."""
+    if processes != 1 and not fleet:
+        raise InputError("--processes splits a fleet: use it with --count N")
+    if not 1 <= processes <= max(1, n):
+        raise InputError(f"--processes must be within 1..{n} (the fleet's size), got {processes}")
+    if text is None:
+        return None
+    try:
+        j, p = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise InputError(f"--fleet-part must be J/P, got {text!r}") from None
+    if not (fleet and 1 <= j < p <= n):
+        raise InputError(f"--fleet-part {text!r}: needs --count N and 1 <= J < P <= N")
+    return j, p
+
+
+def _share(n: int, parts: int, j: int) -> tuple[int, int]:
+    """Vehicles [lo, hi) of share ``j`` of ``parts`` (contiguous, sizes differing by <= 1)."""
+    return j * n // parts, (j + 1) * n // parts
+
+
+def _start_parts(processes: int, **o: Any) -> list[Any]:
+    """Start shares 1..P-1 of the fleet as child ``uavmission sim`` processes (share 0 runs
+    here). Each rebuilds the same vehicle list from the same options and keeps its slice, so
+    every vehicle keeps its PX4 instance number, ports, spawn point and seed. They run until
+    this process stops them (``--duration`` is this process's), or until it is gone."""
+    args = ["sim", "--udp", o["udp"], "--gcs", o["gcs"], "--airframe", o["airframe"]]
+    args += ["--rate", repr(o["rate"]), "--speed", repr(o["speed"]), "--gust", repr(o["gust"])]
+    args += ["--path", o["path"], "--seed", str(o["seed"]), "--count", str(o["count"])]
+    args += ["--scheduler", o["scheduler"]]
+    for flag, key in (
+        ("--home", "home"),
+        ("--wind", "wind"),
+        ("--bind", "bind"),
+        ("--gcs-bind", "gcs_bind"),
+        ("--log", "log"),
+        ("--signing-key", "signing_key"),
+    ):
+        if o[key] is not None:
+            args += [flag, str(o[key])]
+    for p in o["plans"]:
+        args += ["--plan", str(p)]
+    cmd = [sys.executable, "-m", "mission", *args]
+    return [
+        subprocess.Popen(
+            [*cmd, "--fleet-part", f"{j}/{processes}"], stdout=subprocess.PIPE, text=True
+        )
+        for j in range(1, processes)
+    ]
+
+
+def _wait_parts(children: list[Any], stop: threading.Event) -> str | None:
+    """Forward each child's ``vehicle:`` lines until its ``ready`` line; None when all are
+    ready, else why not (a child exited, or a stop came first)."""
+    for child in children:
+        while True:
+            line = child.stdout.readline()
+            if not line:
+                return f"a share of the fleet exited before it was ready (code {child.wait()})"
+            if line.startswith("ready"):
+                break
+            print(line.rstrip("\n"), flush=True)
+            if stop.is_set():
+                return None
+    return None
+
+
+def _stop_parts(children: list[Any]) -> None:
+    """Stop the child shares (SIGTERM, as Ctrl-C would) and wait for their stop lines."""
+    for child in children:
+        if child.poll() is None:
+            child.send_signal(signal.SIGTERM)
+    for child in children:
+        try:
+            child.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
