@@ -7,11 +7,12 @@ the indoor room, random start/goal, A* and DQN, wind 0-6 m/s, gusts, estimator n
 "default mission size", one mission per task (``chunk = 1``), into no store (the executors
 alone). The machine is shared, so the three executors are measured **interleaved**, ``--rounds``
 times (the order rotates each round), and every figure is given as the median and the spread
-(min-max) over the rounds. Per measurement: start-up (to the first row) and the steady rate
-(first to last row, start-up excluded). Figures, each computed within one round:
+(min-max) over the rounds. Per measurement: start-up (to the first row), "all busy" (until every
+worker has delivered a row: each worker's own warm-up is start-up too) and the steady rate (rows
+after that, to the last row). Figures, each computed within one round:
 
 * scaling efficiency 1 -> 2 workers = rate(pool 2) / (2 rate(pool 1)) (target >= 85 %);
-* Ray overhead per task = (steady wall of Ray - steady wall of pool) / missions at 2 workers
+* Ray overhead per task = steady wall per mission of Ray - that of the pool, at 2 workers
   each, and as a fraction of the pool's wall per mission (target <= 10 %). Ray is started once
   (``ray.init``, shown separately) and kept for every round; both workers are warmed (torch,
   the model) by untimed missions first, shown apart too (else a warm-up falls in a steady window);
@@ -52,20 +53,31 @@ def _measure(batches: Any) -> dict[str, Any]:
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     arrivals: list[float] = []
+    first_of: dict[str, float] = {}
     cpu = 0.0
     for rows in batches:
         now = time.perf_counter()
         for r in rows:
             arrivals.append(now)
+            first_of.setdefault(r["worker"], now)
             cpu += r["mission_cpu_s"]
     n = len(arrivals)
-    steady_s = arrivals[-1] - arrivals[0] if n > 1 else float("nan")
+    # The steady window opens when *every* worker has delivered a row: a worker still warming
+    # up (imports, numba cache loads, ~2-3 s of CPU each) is start-up, not throughput; timed
+    # from the first row only, a 2-worker pool's late second worker counted against it.
+    t_all = max(first_of.values()) if first_of else float("nan")
+    after = [t for t in arrivals if t > t_all]
+    if len(after) < max(2, n // 2):  # a worker that came very late: the whole window then
+        t_all, after = arrivals[0] if arrivals else float("nan"), arrivals[1:]
+    steady_s = arrivals[-1] - t_all if n > 1 else float("nan")
     return {
         "n": n,
+        "workers": len(first_of),
         "wall_s": time.perf_counter() - t0,
         "startup_s": arrivals[0] - t0 if arrivals else float("nan"),
+        "all_busy_s": t_all - t0,
         "steady_s": steady_s,
-        "rate": (n - 1) / steady_s if n > 1 and steady_s > 0 else float("nan"),
+        "rate": len(after) / steady_s if n > 1 and steady_s > 0 else float("nan"),
         "cpu_ms": 1e3 * cpu / max(n, 1),
         "load": (load0, os.getloadavg()[0]),
     }
@@ -139,7 +151,8 @@ def main() -> None:
                 res[name].append(m)
                 console.print(
                     f"  round {rnd + 1} {name}: {m['rate']:.2f} missions/s steady, start-up "
-                    f"{m['startup_s']:.1f} s, CPU {m['cpu_ms']:.0f} ms/mission, load "
+                    f"{m['startup_s']:.1f} s (all {m['workers']} workers busy at "
+                    f"{m['all_busy_s']:.1f} s), CPU {m['cpu_ms']:.0f} ms/mission, load "
                     f"{m['load'][0]:.1f} -> {m['load'][1]:.1f}"
                 )
     finally:
@@ -147,13 +160,14 @@ def main() -> None:
             ray.shutdown()
 
     table = Table(title=f"offline campaign throughput, median (min-max) over {args.rounds} rounds")
-    for col in ("executor", "missions", "start-up [s]", "steady [missions/s]",
+    for col in ("executor", "missions", "start-up [s]", "all busy [s]", "steady [missions/s]",
                 "wall per mission [ms]", "CPU per mission [ms]", "load avg"):
         table.add_column(col, justify="left" if col == "executor" else "right")
     for name in names:
         ms = res[name]
         table.add_row(
             name, str(n), _spread([m["startup_s"] for m in ms], ".1f"),
+            _spread([m["all_busy_s"] for m in ms], ".1f"),
             _spread([m["rate"] for m in ms], ".2f"),
             _spread([1e3 / m["rate"] for m in ms], ".0f"),
             _spread([m["cpu_ms"] for m in ms], ".0f"),
@@ -171,7 +185,7 @@ def main() -> None:
     )
     if use_ray:
         rr = res["local Ray, 2 CPUs"]
-        over = [(r["steady_s"] - p["steady_s"]) / (n - 1) for r, p in zip(rr, p2, strict=True)]
+        over = [1.0 / r["rate"] - 1.0 / p["rate"] for r, p in zip(rr, p2, strict=True)]
         frac = [o * p["rate"] for o, p in zip(over, p2, strict=True)]
         ok = "met" if statistics.median(frac) <= 0.10 else "not met"
         console.print(
