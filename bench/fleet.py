@@ -8,7 +8,8 @@ mean nothing about real time).
 For each fleet size N and each architecture the bench starts N vehicles at ``--rate 500
 --speed 1`` on private loopback ports and flies the same short offboard plan on all N at once
 through :func:`mission.ground.fleet.fly_fleet` (one ground process, as ``uavmission fly A B ...
---udp`` does). Architectures:
+--udp`` does; the vehicle processes in a session of their own, as ``fly`` starts them, unless
+``--same-session``). Architectures:
 
 * ``fleet``: one ``uavmission sim --count N`` process, N autopilots on one shared physics thread
   and one shared io thread (``sim.fleet``, the default of ``--count``);
@@ -112,7 +113,9 @@ def _heartbeat_gaps(log: Path, speed: float) -> tuple[int, int]:
     return len(t), int(np.sum(gaps > 1.5 * speed))
 
 
-def _start(arch: str, n: int, base: int, speed: float, rate: float, out: Path) -> list:
+def _start(
+    arch: str, n: int, base: int, speed: float, rate: float, out: Path, own_session: bool
+) -> list:
     common = ["--gcs", "none", "--bind", "127.0.0.1:0", "--path", "builtin"]
     common += ["--speed", f"{speed:g}", "--rate", f"{rate:g}", "--duration", "900"]
     if arch in ("fleet", "fleet2", "threads"):
@@ -128,7 +131,12 @@ def _start(arch: str, n: int, base: int, speed: float, rate: float, out: Path) -
     procs = []
     for k, cmd in enumerate(cmds):
         err = open(out / f"sim-{arch}-{n}-{k}.err", "w+")
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
+        # A session of its own, as ``fly`` starts its built-in vehicles (and as a vehicle started
+        # from another terminal runs): with the kernel's autogroup scheduler CPU is shared per
+        # session, and the vehicles then do not split one share with this ground process.
+        p = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=err, text=True, start_new_session=own_session
+        )
         procs.append((p, err))
     return procs
 
@@ -184,7 +192,9 @@ def _stop(procs: list) -> tuple[list[float], int, list[float]]:
     return speeds, resyncs, fleet
 
 
-def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path) -> dict:
+def run_row(
+    arch: str, n: int, speed: float, rate: float, plan: Path, out: Path, own_session: bool = True
+) -> dict:
     from links.transport import UdpEndpoint
     from mission.commands.fly import _load_plan
     from mission.ground import FlightOptions
@@ -192,7 +202,7 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
 
     base = _free_block(n)
     endpoints = [UdpEndpoint.open(f"udpin://127.0.0.1:{base + i}") for i in range(n)]
-    procs = _start(arch, n, base, speed, rate, out)
+    procs = _start(arch, n, base, speed, rate, out, own_session)
     try:
         _wait_ready(procs, 120.0 + 15.0 * n)
         fp = _load_plan(plan)
@@ -256,6 +266,12 @@ def main() -> None:
     )
     ap.add_argument("--rate", type=float, default=500.0, help="physics rate, Hz")
     ap.add_argument("--smoke", action="store_true", help="one vehicle per architecture at 4x")
+    ap.add_argument(
+        "--same-session",
+        action="store_true",
+        help="start the vehicles in this process's session (they then share its CPU share "
+        "under autogroup; the default gives them their own, as fly does)",
+    )
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = ap.parse_args()
     counts = [1] if args.smoke else [int(c) for c in args.counts.split(",")]
@@ -273,7 +289,7 @@ def main() -> None:
         for n in counts:
             for arch in archs:
                 console.print(f"[dim]{arch} N={n}: starting ...[/]")
-                row = run_row(arch, n, speed, args.rate, plan, out)
+                row = run_row(arch, n, speed, args.rate, plan, out, not args.same_session)
                 row["load_1min"] = os.getloadavg()[0]
                 rows.append(row)
                 console.print(
@@ -287,7 +303,8 @@ def main() -> None:
                 )
     base = {r["arch"]: r for r in rows if r["n"] == min(counts)}
     table = Table(
-        title=f"Fleet at {args.rate:g} Hz physics, speed {speed:g} (load average before "
+        title=f"Fleet at {args.rate:g} Hz physics, speed {speed:g}, vehicles in "
+        f"{'the bench' if args.same_session else 'their own'} session (load average before "
         f"{load_before[0]:.2f}/{load_before[1]:.2f}/{load_before[2]:.2f}, "
         f"{os.cpu_count()} CPUs)"
     )
