@@ -267,7 +267,6 @@ class PhysicsRunner:
 
     def loop(self, stop: threading.Event) -> None:
         """The physics thread: step to wall time × speed until ``stop``; never dies silently."""
-        h = self.dt_s
         while not stop.is_set():
             io_t = self.io_t_s
             if io_t is not None and self.sim_t_s - io_t > IO_LAG_MAX_S:
@@ -279,29 +278,39 @@ class PhysicsRunner:
             if self._waiting_for_stream():
                 stop.wait(0.0005)
                 continue
-            target_t = (time.monotonic() - self._wall0) * self.speed
-            n = 0
             # One navigator tick per pass: between passes the io thread gets the interpreter
             # (below), so a simulator that cannot keep its speed factor still handles every
             # message within a tick of vehicle time instead of a 200-step burst (0.4 s).
-            while self.sim_t_s + 0.5 * h < target_t and n < self._nav_every:
-                try:
-                    self.step()
-                except Exception as err:  # counted and reported: the loop must go on
-                    self.counters.inc("physics_errors")
-                    self.last_error = f"physics: {type(err).__name__}: {err}"
-                    stop.wait(0.01)
-                    break
-                n += 1
-            behind_s = target_t - self.sim_t_s
-            if behind_s > 2.0 * h:
-                self.counters.inc("physics_late_steps")
-            if behind_s > 0.25 * self.speed:
-                # Cannot keep up: drop the debt instead of running faster than real time later.
-                self.counters.inc("physics_resyncs")
-                self.restart_clock()
-            delay = self._wall0 + (self.sim_t_s + h) / self.speed - time.monotonic()
+            delay = self.advance(self._nav_every)
             if delay > 0:
                 stop.wait(min(delay, 0.01))
             else:
                 time.sleep(0)  # behind: still let the io thread in (it waits on the GIL)
+
+    def advance(self, max_steps: int = 200) -> float:
+        """Step to wall time × speed now (at most ``max_steps`` steps); the wall seconds until
+        the next step is due. One pass of :meth:`loop`, for a scheduler that paces several
+        runners on one thread (``sim.fleet``; :meth:`loop`'s lockstep with the io thread and
+        with the offboard stream is not applied there)."""
+        h = self.dt_s
+        target_t = (time.monotonic() - self._wall0) * self.speed
+        n = 0
+        pause = 0.0
+        while self.sim_t_s + 0.5 * h < target_t and n < max_steps:
+            try:
+                self.step()
+            except Exception as err:  # counted and reported: the loop must go on
+                self.counters.inc("physics_errors")
+                self.last_error = f"physics: {type(err).__name__}: {err}"
+                pause = 0.01
+                break
+            n += 1
+        behind_s = target_t - self.sim_t_s
+        if behind_s > 2.0 * h:
+            self.counters.inc("physics_late_steps")
+        if behind_s > 0.25 * self.speed:
+            # Cannot keep up: drop the debt instead of running faster than real time later.
+            self.counters.inc("physics_resyncs")
+            self.restart_clock()
+        delay = self._wall0 + (self.sim_t_s + h) / self.speed - time.monotonic()
+        return max(delay, pause)

@@ -9,8 +9,8 @@ from the code under test.
 
 from __future__ import annotations
 
+import itertools
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +42,8 @@ def _recorder(traj=None, wps=None, mode="offboard") -> FlightRecorder:
         t = np.arange(0.0, 2.0, 0.01)
         pos = np.stack([t, 0 * t, -1 + 0 * t], axis=1)
         z = np.zeros_like(pos)
-        traj = Trajectory(t, pos, z + [1, 0, 0], z, z, z, 0 * t + 15, z, np.array([0]), 1.5, 9.81)
+        vel = z + np.array([1.0, 0.0, 0.0])
+        traj = Trajectory(t, pos, vel, z, z, z, 0 * t + 15, z, np.array([0]), 1.5, 9.81)
     w = np.array([[0.0, 0.0, -1.0]]) if wps is None else wps
     return FlightRecorder(traj, w, mode, _NullLogger())  # type: ignore[arg-type]
 
@@ -90,7 +91,8 @@ def test_a_sender_on_the_vehicle_clock_is_dated_at_its_stamps(speed: float) -> N
     stamps = np.arange(3.0, 8.0, PERIOD)
     arrive = stamps + speed * rng.uniform(0.0, 0.004, stamps.size)
     clock = SenderClock(speed)
-    dated = np.array([clock.sent_at(round(s * 1e3), a) for s, a in zip(stamps, arrive)])
+    pairs = zip(stamps, arrive, strict=True)
+    dated = np.array([clock.sent_at(round(s * 1e3), a) for s, a in pairs])
     late = stamps > 6.0
     assert clock.own_clock
     assert np.allclose(dated[late], np.round(stamps[late] * 1e3) * 1e-3, atol=1e-9)
@@ -103,7 +105,7 @@ def test_a_sender_on_its_own_clock_is_not_dated_at_its_stamps(speed, ratio, offs
     sent = np.arange(0.0, 5.0, PERIOD)  # sender seconds
     arrive = 50.0 + offset_s + ratio * sent + 0.01
     clock = SenderClock(speed)
-    dated = [clock.sent_at(round(s * 1e3), a) for s, a in zip(sent, arrive)]
+    dated = [clock.sent_at(round(s * 1e3), a) for s, a in zip(sent, arrive, strict=True)]
     assert not clock.own_clock
     assert abs(dated[-1] - arrive[-1]) < 0.05  # dated at arrival, as before
 
@@ -127,7 +129,7 @@ def test_extrapolation_runs_both_ways_along_the_feed_forward(vals, age) -> None:
 
 def _closest_on_polyline(q: np.ndarray, path: np.ndarray) -> float:
     best = math.inf
-    for a, b in zip(path[:-1], path[1:]):
+    for a, b in itertools.pairwise(path):
         d = b - a
         s = 0.0 if not d.any() else min(1.0, max(0.0, float(np.dot(q - a, d) / np.dot(d, d))))
         best = min(best, float(np.linalg.norm(q - (a + s * d))))
@@ -165,10 +167,17 @@ def test_the_recorder_folds_its_figures_as_numpy_computes_them() -> None:
     rec.phase = "trajectory"
     t = 100.0 + np.arange(0, 190) * 0.01
     pos = np.stack([t - 100.0, 0 * t, -1 + 0 * t], axis=1) + rng.normal(0, 0.02, (t.size, 3))
-    for ti, p in zip(t, pos):
+    for ti, p in zip(t, pos, strict=True):
         rec.on_state(tel, _lpn(mav, round(ti * 1e3), p))
-    s = rec.summary("completed", tel, planned_trajectory=rec.trajectory, autopilot="PX4",
-                    streamer_stats=(0, math.nan, math.nan), log_path="x", mission_items=None)  # fmt: skip
+    s = rec.summary(
+        "completed",
+        tel,
+        planned_trajectory=rec.trajectory,
+        autopilot="PX4",
+        streamer_stats=(0, math.nan, math.nan),
+        log_path="x",
+        mission_items=None,
+    )
     p32 = pos.astype(np.float32).astype(np.float64)  # LOCAL_POSITION_NED carries float32
     ref = np.stack([np.round(t * 1e3) * 1e-3 - 100.0, 0 * t, -1 + 0 * t], axis=1)
     err = np.linalg.norm(p32 - ref, axis=1)
@@ -184,12 +193,13 @@ def test_fly_never_reports_success_over_zero_tracking_samples(tmp_path: Path) ->
     """The real vehicle stops its LOCAL_POSITION_NED stream as the trajectory starts (its other
     timed messages keep the clock going): fly fails with one line saying nothing was measured,
     instead of "completed" over 0 samples (issue 12)."""
+    from test_fly_builtin_vehicle import _short_plan
+
     from links.transport import UdpEndpoint
     from mission.commands.fly import _load_plan
     from mission.errors import FlightError
     from mission.ground import FlightOptions, fly
     from sim.autopilot import Autopilot, AutopilotConfig
-    from test_fly_builtin_vehicle import _short_plan
 
     plan = _short_plan(tmp_path / "short.json")
     ep = UdpEndpoint.open("udpin://127.0.0.1:0")
