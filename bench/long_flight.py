@@ -1,17 +1,19 @@
 """Benchmark: a long offboard flight (a lawnmower survey), the built-in vehicle at a speed factor.
 
-Run: ``.venv/bin/python bench/long_flight.py`` (a one-hour survey at ``--speed 20``: about
-3.5 minutes of wall time after planning); ``--smoke``: a 2-leg survey at speed 4 (about
-a minute); ``--legs N --speed K`` for anything between.
+Run: ``.venv/bin/python bench/long_flight.py --speed 10`` (a one-hour survey: 6 minutes of
+wall time if the vehicle keeps 10x, about 25 on a loaded 2-core machine where it keeps ~2.5x);
+``--smoke``: a 2-leg survey at speed 4 (about a minute); ``--legs N --speed K`` in between.
 
 ``uavmission plan`` plans the survey (``bench/plan_scale.py``'s generator, 400 m legs 20 m apart
-at 30 m, ``plan --speed 5``), then ``uavmission fly PLAN --udp --speed K`` flies it with the
-built-in vehicle as a child process. Sampled every second from /proc: the vehicle's CPU share
-and RSS, and the ground's RSS. Reported: outcome and tracking (fly's summary), the vehicle's
-CPU and memory, **RSS growth after warm-up** (last sample vs the sample at 20 % of the flight;
-target <= 10 %), **missed heartbeats** (gaps between received HEARTBEATs over 1.5 s of vehicle
-time, from the ground log), and whether both logs close intact (the official MCAP reader,
-summary and CRCs). Baseline: the warm-up sample of each process (ratios).
+at 30 m, ``plan --speed 5``); this process then flies it as ``uavmission fly PLAN --udp --speed
+K`` does (``mission.ground.fly``, the built-in vehicle as a child process), after setting the
+vehicle's BAT1_CAPACITY to ``--battery-mah`` (25 Ah: the default 5 Ah is empty after ~21
+minutes, and the vehicle falls). Sampled every second from /proc: the vehicle's CPU share and
+RSS, and the ground's (this process's) RSS. Reported: outcome and tracking (fly's summary),
+the vehicle's CPU and memory, **RSS growth after warm-up** (last sample vs the sample at 20 %
+of the flight; target <= 10 %), **missed heartbeats** (gaps between received HEARTBEATs over
+1.5 s of vehicle time, from the ground log), and whether both logs close intact (the official
+MCAP reader, summary and CRCs). Baseline: the warm-up sample of each process (ratios).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -63,13 +66,6 @@ def _proc(pid: int) -> tuple[float, float] | None:
         return None
 
 
-def _children(pid: int) -> list[int]:
-    try:
-        return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    except OSError:
-        return []
-
-
 def _heartbeat_gaps(log: Path) -> tuple[int, float, bool]:
     """(missed heartbeats, largest gap in vehicle s, log intact) from the ground log."""
     from mcap.reader import make_reader
@@ -95,11 +91,53 @@ def _heartbeat_gaps(log: Path) -> tuple[int, float, bool]:
     return missed, max(gaps, default=float("nan")), intact
 
 
+def _fly(plan: Path, log: Path, speed: float, battery_mah: float, result: dict) -> None:
+    """``uavmission fly PLAN --udp --speed K`` in this process (the ground whose RSS is
+    sampled), after one PARAM_SET: BAT1_CAPACITY ``battery_mah`` (the default 5 Ah lasts
+    ~20 minutes of flight; an hour on it ends with the battery empty and the vehicle falling)."""
+    from links.codec import MavlinkCodec, mavlink
+    from links.transport import UdpEndpoint
+    from mission.commands.fly import BuiltinVehicle, _load_plan
+    from mission.errors import FlightError
+    from mission.ground import FlightOptions, fly
+
+    ep = UdpEndpoint.open("udpin://127.0.0.1:0")
+    vehicle = BuiltinVehicle(ep.local_address[1], speed, plan, log.parent, log.stem)
+    result["vehicle_pid"] = vehicle.proc.pid
+    codec = MavlinkCodec(245, 190)
+    try:
+        deadline = time.monotonic() + 120.0
+        acked = False
+        while not acked and time.monotonic() < deadline:
+            got = ep.recv(timeout_s=0.2)
+            if got is None:
+                continue
+            for msg in ep.decode(codec, got[0]):
+                if msg.get_type() == "HEARTBEAT":
+                    ep.send(codec.encode(codec.mav.param_set_encode(
+                        1, 1, b"BAT1_CAPACITY", battery_mah, mavlink.MAV_PARAM_TYPE_REAL32)))
+                elif msg.get_type() == "PARAM_VALUE" and msg.param_id == "BAT1_CAPACITY":
+                    acked = abs(msg.param_value - battery_mah) < 1.0
+        lines: list[str] = []
+        try:
+            s = fly(f"udpin://127.0.0.1:{ep.local_address[1]}", _load_plan(plan), log,
+                    FlightOptions(clock_rate=speed, status=False), endpoint=ep,
+                    on_summary=lambda x: lines.extend(x.lines()))  # fmt: skip
+            del s
+        except FlightError as err:
+            lines.append(f"error: {err}")
+        result["out"] = "\n".join(lines)
+    finally:
+        vehicle.stop()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="2 legs at speed 4")
     ap.add_argument("--legs", type=int, default=41, help="survey legs (41: about one hour)")
     ap.add_argument("--speed", type=float, default=20.0, help="built-in vehicle speed factor")
+    ap.add_argument("--battery-mah", type=float, default=25000.0,
+                    help="BAT1_CAPACITY set first (an hour needs ~20 Ah)")  # fmt: skip
     args = ap.parse_args()
     legs, speed = (2, 4.0) if args.smoke else (args.legs, args.speed)
     work = Path(tempfile.mkdtemp(prefix="long-flight-"))
@@ -119,24 +157,22 @@ def main() -> None:
     console.print(f"survey: {legs} legs, {duration / 60:.1f} min of trajectory, speed {speed:g}")
     log = work / "flight.mcap"
     t0 = time.monotonic()
-    ground = subprocess.Popen(
-        [PY, "-m", "mission", "fly", str(plan), "--udp", "--speed", f"{speed:g}",
-         "--log", str(log), "--quiet"],
-        cwd=work, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )  # fmt: skip
-    # (wall s, vehicle CPU s, vehicle MB, ground MB)
+    # (wall s, vehicle CPU s, vehicle MB, ground MB): this process is the ground station.
     samples: list[tuple[float, float, float, float]] = []
-    vehicle_pid = None
-    while ground.poll() is None:
+    result: dict[str, object] = {}
+    flight = threading.Thread(
+        target=_fly, args=(plan, log, speed, args.battery_mah, result), daemon=True
+    )
+    flight.start()
+    while flight.is_alive():
         time.sleep(1.0)
-        if vehicle_pid is None:
-            kids = _children(ground.pid)
-            vehicle_pid = kids[0] if kids else None
-        g = _proc(ground.pid)
-        v = _proc(vehicle_pid) if vehicle_pid else None
+        g = _proc(os.getpid())
+        vpid = result.get("vehicle_pid")
+        v = _proc(vpid) if isinstance(vpid, int) else None
         if g and v:
             samples.append((time.monotonic() - t0, v[0], v[1], g[1]))
-    out = ground.stdout.read() if ground.stdout else ""
+    out = str(result.get("out", ""))
+    returncode = 0 if out.startswith("outcome: completed") else 1
     wall = time.monotonic() - t0
     missed, gap, intact = _heartbeat_gaps(log)
     vlog = work / "flight-vehicle.mcap"
@@ -162,7 +198,7 @@ def main() -> None:
     t.add_row("missed heartbeats (gap > 1.5 s)", str(missed), f"largest gap {gap:.2f} s")
     t.add_row("logs intact (ground / vehicle)", f"{intact} / {v_intact}", "")
     console.print(t)
-    if ground.returncode != 0:
+    if returncode != 0:
         console.print(out[-2000:])
         raise SystemExit(1)
 

@@ -39,7 +39,7 @@ IO_LAG_MAX_S = 0.1
 STREAM_WAIT_AFTER_S = 0.25
 #: ... for at most this long [wall s]; then it runs on (a sender that stopped meets the
 #: offboard-loss failsafe, COM_OF_LOSS_T, as it would at 1x).
-STREAM_WAIT_MAX_WALL_S = 0.5
+STREAM_WAIT_MAX_WALL_S = 2.0
 
 #: Thrust of the x500 (4 × 8.55 N), for a model that does not say its own.
 DEFAULT_THRUST_MAX_N = 4.0 * 8.55
