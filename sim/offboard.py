@@ -271,20 +271,26 @@ class SenderClock:
         delayed (``arrival_s`` when not known)."""
         snd = sender_ms * 1e-3
         last = self._last
+        bound = min(OWN_CLOCK_OFFSET_MAX_S * self._speed, 1.0)
         if last is None or arrival_s - last[0] > 0.5 or snd < last[1] or snd - last[1] > 0.5:
-            # A new stream (or a gap, or a restarted sender): start over.
+            # A new stream (or a gap, or a restarted sender): start over. A sender on the
+            # vehicle's clock whose stream merely paused (a stalled ground station) is still
+            # on it if its stamp still matches: it stays dated at its stamps through the gap
+            # (re-judged once the ratio is measured again).
+            keep = self.own_clock and last is not None and abs(arrival_s - snd) <= bound
             self._first = (arrival_s, snd)
             self._anchor = None
             self._ratio = math.nan
             self._window.clear()
             self._mean_excess = math.nan
-            self.own_clock = False
+            self.own_clock = keep
         self._last = (arrival_s, snd)
         first = self._first
         assert first is not None
         span = snd - first[1]
         if span < 1.0:
-            return arrival_s  # too short to know the ratio of the clocks
+            # Too short to know the ratio of the clocks.
+            return snd if self.own_clock else arrival_s
         # The ratio of the clocks between two least delayed arrivals (the jitter cancels), the
         # crude first-to-now ratio until they are 1 s apart.
         ratio = self._ratio if math.isfinite(self._ratio) else (arrival_s - first[0]) / span
@@ -304,7 +310,7 @@ class SenderClock:
         if math.isfinite(self._ratio):
             self.own_clock = (
                 abs(self._ratio - 1.0) < OWN_CLOCK_RATIO_TOL
-                and abs(best_arr - best_snd) <= min(OWN_CLOCK_OFFSET_MAX_S * self._speed, 1.0)
+                and abs(best_arr - best_snd) <= bound
             )
         if self.own_clock:
             return snd  # the instant it was meant for, on this very clock

@@ -98,6 +98,18 @@ def test_a_sender_on_the_vehicle_clock_is_dated_at_its_stamps(speed: float) -> N
     assert np.allclose(dated[late], np.round(stamps[late] * 1e3) * 1e-3, atol=1e-9)
 
 
+def test_an_own_clock_sender_stays_dated_at_its_stamps_through_a_stall() -> None:
+    """The ground station stalls for 0.8 s (its stream pauses, the stamps jump with the clock):
+    its setpoints after the gap are still dated at their stamps, not at arrival for 2 s."""
+    clock = SenderClock(2.0)
+    stamps = np.concatenate([np.arange(3.0, 6.0, PERIOD), np.arange(6.8, 8.0, PERIOD)])
+    arrive = stamps + 0.003
+    dated = [clock.sent_at(round(t * 1e3), a) for t, a in zip(stamps, arrive, strict=True)]
+    after = stamps >= 6.8
+    assert clock.own_clock
+    assert np.allclose(np.array(dated)[after], np.round(stamps[after] * 1e3) * 1e-3, atol=1e-9)
+
+
 @pytest.mark.parametrize(("speed", "ratio", "offset_s"), [(20.0, 20.0, 0.0), (1.0, 1.0, 3.0)])
 def test_a_sender_on_its_own_clock_is_not_dated_at_its_stamps(speed, ratio, offset_s) -> None:
     """A wall-clock sender at a speed factor (ratio 20), or one whose clock started 3 s apart
