@@ -35,7 +35,8 @@ VehicleFactory = Callable[[Position, float], Any]
 IO_LAG_MAX_S = 0.1
 
 #: At a speed factor, in OFFBOARD, the physics waits for the next setpoint once the newest is
-#: this old [vehicle s] (the navigator extrapolates over it) ...
+#: this old [vehicle s], or half the navigator's extrapolation cap if that is less (the wait
+#: must begin while the setpoint is still extrapolated, not after it froze) ...
 STREAM_WAIT_AFTER_S = 0.25
 #: ... for at most this long [wall s]; then it runs on (a sender that stopped meets the
 #: offboard-loss failsafe, COM_OF_LOSS_T, as it would at 1x).
@@ -238,9 +239,10 @@ class PhysicsRunner:
         ``d`` wall seconds is ``K d`` seconds without setpoints for the vehicle: 0.1 s of OS
         scheduling on a loaded machine at 10x meets COM_OF_LOSS_T (1 s), and the survey flight
         failed with "offboard signal lost" while its ground station had streamed without a
-        gap of its own clock. So once the newest setpoint is ``STREAM_WAIT_AFTER_S`` old the
-        physics waits for the next one, at most ``STREAM_WAIT_MAX_WALL_S`` per setpoint
-        (a sender that really stopped still meets the failsafe). Not at 1x or slower: there
+        gap of its own clock. So once the newest setpoint is ``STREAM_WAIT_AFTER_S`` old (or
+        half the extrapolation cap) the physics waits for the next one, at most
+        ``STREAM_WAIT_MAX_WALL_S`` per setpoint (a sender that really stopped still meets the
+        failsafe). Not at 1x or slower: there
         the vehicle keeps real time, as a real one does.
         """
         if self.speed <= 1.0:
@@ -250,7 +252,8 @@ class PhysicsRunner:
         fresh = (
             last is None
             or core.commander.mode is not FlightMode.OFFBOARD
-            or self.sim_t_s - last <= STREAM_WAIT_AFTER_S
+            or self.sim_t_s - last
+            <= min(STREAM_WAIT_AFTER_S, 0.5 * core.navigator.offboard_age_max_s)
             or self._waited_arrival == last
         )
         now = time.monotonic()
