@@ -159,6 +159,8 @@ class FlightCore:
         self._mission_state_seen = mstate
         for seq in out.mission.reached:
             self.reached.append(seq)
+        # BAT1_CAPACITY takes effect when set, as in PX4 (a PARAM_SET before a long flight).
+        self.battery.capacity_mah = max(self.params.real("BAT1_CAPACITY"), 1.0)
         self.battery.step(dt_s, state.thrust_newton, self.track.motors_on)
         return rebuild
 

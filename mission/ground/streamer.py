@@ -1,12 +1,13 @@
 """The setpoint streamer: one thread sending at a fixed rate on absolute deadlines.
 
-Its only shared state is the list of send instants, which it alone appends to; readers take
+Its only shared state is the record of send instants, which it alone appends to; readers take
 :meth:`SetpointStreamer.stats` (a copy) once it has stopped or while it runs (a list append is
 atomic in CPython, and the copy is taken before any arithmetic).
 """
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -15,7 +16,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SetpointStreamer", "period_error_stats"]
+__all__ = ["SEND_TIMES_KEPT", "SetpointStreamer", "period_error_stats"]
+
+#: Send instants kept for the period statistics (the p99 is over the most recent ones).
+SEND_TIMES_KEPT = 100_000
 
 
 class SetpointStreamer:
@@ -44,7 +48,11 @@ class SetpointStreamer:
         self.sample = sample
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="setpoints", daemon=True)
-        self.send_times: list[float] = []
+        #: The most recent send instants (at most SEND_TIMES_KEPT: an hour's stream is not
+        #: kept whole); the count and the first instant of the whole stream are kept apart.
+        self.send_times: collections.deque[float] = collections.deque(maxlen=SEND_TIMES_KEPT)
+        self.sent = 0
+        self._first_send: float | None = None
         self.errors: list[BaseException] = []
 
     def start(self) -> None:
@@ -74,6 +82,9 @@ class SetpointStreamer:
                 if msg is not None:
                     self._send(msg)
                     self.send_times.append(t_send)
+                    self.sent += 1
+                    if self._first_send is None:
+                        self._first_send = t_send
             except Exception as err:  # a broken sample must not die silently
                 self.errors.append(err)
                 return
@@ -89,14 +100,16 @@ class SetpointStreamer:
     def stats(self) -> tuple[int, float, float]:
         """(count, mean rate in Hz, p99 of |period - nominal| in ms) of the sends so far."""
         t = np.asarray(list(self.send_times))
-        if t.size < 3:
-            return int(t.size), math.nan, math.nan
+        n, first = self.sent, self._first_send
+        if t.size < 3 or first is None:
+            return int(n), math.nan, math.nan
         d = np.diff(t)
         # A variable rate (a stream on the vehicle's clock, sending when its instant is due):
         # judged against its own mean period.
         nominal = self.period_s if self._rate is None else float(np.mean(d))
         err = np.abs(d - nominal) * 1e3
-        return int(t.size), float((t.size - 1) / (t[-1] - t[0])), float(np.percentile(err, 99))
+        rate = (n - 1) / (t[-1] - first) if t[-1] > first else math.nan
+        return int(n), float(rate), float(np.percentile(err, 99))
 
 
 def period_error_stats(send_times: Iterable[float], period_s: float) -> dict[str, float]:
