@@ -42,6 +42,7 @@ the machine is shared, and the figures depend on it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -52,6 +53,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rich.console import Console
@@ -256,6 +258,46 @@ def run_row(
     return row
 
 
+def idle_row(arch: str, n: int, rate: float, seconds: float, out: Path) -> dict:
+    """CPU of N vehicles standing on the ground (streams and physics only, no flight): the cost
+    of an architecture itself, much less dependent on the machine's load than a flight row."""
+    base = _free_block(n)
+    socks = []
+    for i in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", base + i))
+        s.setblocking(False)
+        socks.append(s)
+    procs = _start(arch, n, base, 1.0, rate, out, True)
+    received = 0
+    try:
+        _wait_ready(procs, 120.0 + 15.0 * n)
+        time.sleep(1.0)
+        cpu0, t0 = sum(_cpu_s(p.pid) for p, _err in procs), time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            for s in socks:
+                with contextlib.suppress(BlockingIOError):
+                    while True:
+                        s.recv(65535)
+                        received += 1
+            time.sleep(0.05)
+        wall = time.monotonic() - t0
+        cpu = sum(_cpu_s(p.pid) for p, _err in procs) - cpu0
+    finally:
+        speeds, resyncs, _ = _stop(procs)
+        for s in socks:
+            s.close()
+    return {
+        "arch": arch,
+        "n": n,
+        "vehicle_cpu_cores": cpu / wall,
+        "messages_per_s": received / wall,
+        "speed_min": min(speeds) if speeds else float("nan"),
+        "resyncs": resyncs,
+        "load_1min": os.getloadavg()[0],
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", default="1,2,5,10", help="fleet sizes, comma-separated")
@@ -273,6 +315,13 @@ def main() -> None:
         "under autogroup; the default gives them their own, as fly does)",
     )
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
+    ap.add_argument(
+        "--idle",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="instead of flights: CPU of each fleet standing on the ground for S seconds",
+    )
     args = ap.parse_args()
     counts = [1] if args.smoke else [int(c) for c in args.counts.split(",")]
     speed = 4.0 if args.smoke else 1.0
@@ -282,6 +331,9 @@ def main() -> None:
         ap.error(f"--arch: unknown architecture(s) {bad}; use {', '.join(ARCHS)}")
     console = Console(width=150)
     load_before = os.getloadavg()
+    if args.idle > 0:
+        _idle_table(console, archs, counts, args, load_before)
+        return
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
         out = Path(tmp)
@@ -350,6 +402,53 @@ def main() -> None:
     for r in rows:
         for e in r["errors"]:
             console.print(f"[yellow]{r['arch']} N={r['n']}: {e}[/]")
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+
+
+def _idle_table(console: Console, archs: list, counts: list, args: Any, load: tuple) -> None:
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
+        for n in counts:
+            for arch in archs:
+                rows.append(idle_row(arch, n, args.rate, args.idle, Path(tmp)))
+                r = rows[-1]
+                console.print(
+                    f"[dim]{arch} N={n} idle: {r['vehicle_cpu_cores']:.3f} cores, "
+                    f"{r['messages_per_s']:.0f} messages/s, load {r['load_1min']:.2f}[/]"
+                )
+    table = Table(
+        title=f"Fleets standing on the ground, {args.rate:g} Hz physics, {args.idle:g} s each "
+        f"(load average before {load[0]:.2f}/{load[1]:.2f}/{load[2]:.2f}, "
+        f"{os.cpu_count()} CPUs)"
+    )
+    for col in (
+        "arch",
+        "N",
+        "CPU [cores]",
+        "per vehicle [ms/s]",
+        "vs threads",
+        "messages/s",
+        "speed min",
+        "resyncs",
+        "load 1 min",
+    ):
+        table.add_column(col, justify="right")
+    threads_at = {r["n"]: r for r in rows if r["arch"] == "threads"}
+    for r in rows:
+        t = threads_at.get(r["n"])
+        table.add_row(
+            r["arch"],
+            str(r["n"]),
+            f"{r['vehicle_cpu_cores']:.3f}",
+            f"{1e3 * r['vehicle_cpu_cores'] / r['n']:.1f}",
+            f"{r['vehicle_cpu_cores'] / t['vehicle_cpu_cores']:.2f}x" if t else "-",
+            f"{r['messages_per_s']:.0f}",
+            f"{r['speed_min']:.3f}",
+            str(r["resyncs"]),
+            f"{r['load_1min']:.2f}",
+        )
+    console.print(table)
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=2) + "\n")
 
