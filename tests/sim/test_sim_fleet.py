@@ -7,6 +7,7 @@ a number of wake-ups that does not grow with the fleet, is checked as a count, n
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
 import threading
@@ -117,13 +118,86 @@ def test_fleet_needs_a_vehicle() -> None:
         FleetScheduler([])
 
 
-def test_sim_scheduler_option_is_checked_in_one_line() -> None:
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--count", "2", "--scheduler", "bogus"], "--scheduler"),
+        (["--processes", "2"], "--processes splits a fleet"),
+        (["--count", "2", "--processes", "3"], "--processes must be within 1..2"),
+    ],
+)
+def test_sim_fleet_options_are_checked_in_one_line(args: list[str], needle: str) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "mission", "sim", "--count", "2", "--scheduler", "bogus"],
+        [sys.executable, "-m", "mission", "sim", *args],
         capture_output=True,
         text=True,
         timeout=120,
     )
-    assert r.returncode != 0
+    assert r.returncode == 2, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and "--scheduler" in lines[0] and "Traceback" not in r.stderr
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in r.stderr, r.stderr
+
+
+def _free_block(n: int) -> int:
+    """A base port with n consecutive free loopback UDP ports (bound, then released)."""
+    for _ in range(200):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = int(s.getsockname()[1])
+        if base + n > 65535:
+            continue
+        socks = []
+        try:
+            for port in range(base, base + n):
+                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(t)
+                t.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for t in socks:
+                t.close()
+    raise RuntimeError("no block of free UDP ports")
+
+
+@pytest.mark.system
+def test_sim_count_3_on_2_processes_keeps_each_instance() -> None:
+    from pymavlink import mavutil
+
+    base = _free_block(3)
+    cmd = [sys.executable, "-m", "mission", "sim", "--count", "3", "--processes", "2"]
+    cmd += ["--udp", f"127.0.0.1:{base}", "--gcs", "none", "--bind", "127.0.0.1:0"]
+    cmd += ["--path", "builtin", "--speed", "2", "--duration", "120"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        lines = []
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            assert line, "sim exited before it was ready"
+            lines.append(line)
+            if line.startswith("ready"):
+                break
+        assert lines[-1].startswith("ready: 3 vehicles"), lines
+        assert sorted(ln.split()[2] for ln in lines[:-1]) == ["1", "2", "3"], lines
+        # Each instance on its own port with its own system id and spawn point (3 m north each),
+        # whichever process runs it.
+        for i in range(3):
+            conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{base + i}", source_system=250)
+            try:
+                hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=15)
+                assert hb is not None and hb.get_srcSystem() == i + 1
+                gp = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=10)
+                assert gp is not None and gp.get_srcSystem() == i + 1
+                # 3 m north of the previous one: latitude steps of 3 m / (111.2 km per degree).
+                assert (gp.lat / 1e7 - 47.397742) * 111_200 == pytest.approx(3.0 * i, abs=0.2)
+            finally:
+                conn.close()
+    finally:
+        proc.terminate()
+        _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert err.count("stopped at sim time") == 3, err
+    assert err.count("fleet: one physics and one io thread") == 2, err
