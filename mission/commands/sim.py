@@ -3,14 +3,16 @@
 ``uavmission sim [--udp 127.0.0.1:14540] [--gcs 127.0.0.1:14550] [--home LAT,LON,ALT_AMSL]
 [--airframe x500] [--rate 500] [--speed 1.0] [--wind N,E,D] [--gust STD] [--log FILE.mcap]
 [--signing-key FILE] [--bind HOST:PORT] [--gcs-bind HOST:PORT] [--path optimal|builtin]
-[--duration S] [--count N | --instance I]``
+[--duration S] [--count N [--scheduler fleet|vehicle] [--processes P] | --instance I]``
 
 ``--count N`` starts N vehicles in this process with PX4's multi-instance conventions
 (:class:`mission.sitl.Px4Instance`, ``docs/fleets.md``): instance i has system id 1+i, its API link
 sends to 14540+i from local port 14580+i, its GCS link to the shared 14550 from 18570+i, and it
 stands 3 m north of instance i-1 (its home there). ``--udp``/``--bind``/``--gcs-bind`` then give
 instance 0's addresses (instance i adds i). ``--instance I`` is one vehicle as PX4's instance I
-(``uavmission fly`` starts each vehicle of a built-in fleet so).
+(``uavmission fly`` starts each vehicle of a built-in fleet so). The vehicles of a ``--count``
+process share one physics thread and one io thread (:mod:`sim.fleet`; ``--scheduler vehicle``:
+two threads per vehicle), and ``--processes P`` splits them over P such processes.
 
 PX4 SITL conventions: the vehicle sends its stream to 14540 (API clients such as MAVSDK,
 ``uavmission fly``) and 14550 (a ground station such as QGroundControl), one bound socket per
