@@ -349,8 +349,11 @@ def register(app: typer.Typer) -> None:
                     break
                 if part is not None and os.getppid() != parent:
                     break  # the process that started this share is gone: so is the fleet
-                if any(c.poll() is not None for c in children):
-                    failed = "a share of the fleet stopped on its own (see above)"
+                codes = [c.poll() for c in children]
+                if any(code not in (None, 0) for code in codes):
+                    failed = "a share of the fleet failed (see above); the fleet is stopped"
+                elif 0 in codes:
+                    break  # a share was stopped (a terminal's Ctrl-C reaches the whole group)
         except KeyboardInterrupt:
             pass
         finally:
@@ -381,7 +384,7 @@ def register(app: typer.Typer) -> None:
                 # Sim time over the wall time it ran: < --speed when the physics fell behind.
                 achieved = s["sim_time_s"] / wall if wall > 0 else math.nan
                 print(
-                    f"{'' if len(vehicles) == 1 else f'sysid {ap.system_id}: '}"
+                    f"{'' if count is None or count == 1 else f'sysid {ap.system_id}: '}"
                     f"stopped at sim time {s['sim_time_s']:.1f} s after {wall:.3f} s wall "
                     f"(achieved speed {achieved:.4f}); {s['handled']} messages "
                     f"handled, {rejected} frames rejected, {s['physics_resyncs']} physics resyncs",
