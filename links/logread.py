@@ -49,21 +49,17 @@ from typing import Any, BinaryIO, Literal, NamedTuple
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
-from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.records import Attachment, Channel, Chunk, Message, MessageIndex, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from links.errors import LogFormatError
 from links.tlog import TlogStream
 
-__all__ = ["MCAP_MAGIC", "LogFile", "LogMessage", "MessageBatch", "open_log"]
+__all__ = ["MCAP_MAGIC", "BatchPlan", "LogFile", "LogMessage", "MessageBatch", "open_log"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
-_REC = struct.Struct("<BQ")
-_MSG = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
-_MSG_HEAD = _MSG.size
 
 
 class LogMessage(NamedTuple):
@@ -132,6 +128,21 @@ class _ChunkRef:
     channel_ids: frozenset[int] | None  # None: unknown (no message index)
     index_offset: int = 0  # file offset of the chunk's message index records (0: none)
     index_length: int = 0
+    index_offsets: tuple[tuple[int, int], ...] = ()  # (channel id, its message index's offset)
+
+
+@dataclass(frozen=True, slots=True)
+class BatchPlan:
+    """One batch of :meth:`LogFile.iter_batches`: a group of chunks that overlap in time (or
+    the unchunked messages), and the filters. ``by_index``: read through the message indexes."""
+
+    chunks: tuple[_ChunkRef, ...]
+    ids: frozenset[int] | None
+    windowed: bool
+    lo_s: float
+    hi_s: float
+    by_index: bool
+    loose: bool = False
 
 
 @dataclass(slots=True)
@@ -219,15 +230,16 @@ class LogFile:
         ch = self._channels.get(channel_id)
         return None if ch is None else ch[0]
 
-    def iter_batches(
+    def plan_batches(
         self,
         topics: Iterable[str] | None = None,
         start_s: float | None = None,
         end_s: float | None = None,
-    ) -> Iterator[MessageBatch]:
-        """The messages of :meth:`iter_messages` (MCAP only) as batches, one per chunk (or per
-        group of chunks overlapping in time): arrays of log times and channel ids in log-time
-        order, the bytes fetched only for the messages a caller asks for."""
+        *,
+        lazy: bool = False,
+    ) -> list[BatchPlan]:
+        """What :meth:`iter_batches` reads, one :class:`BatchPlan` per batch (picklable: worker
+        processes read their share of a log with :meth:`read_batch`). MCAP only."""
         if self.kind != "mcap":
             raise TypeError("iter_batches reads MCAP files; iterate a tlog with iter_messages")
         lo_ns, hi_ns = self.window_ns(start_s, end_s)
@@ -243,55 +255,76 @@ class LogFile:
             and (ids is None or r.channel_ids is None or not r.channel_ids.isdisjoint(ids))
         ]
         refs.sort(key=lambda r: (r.start_ns, r.offset))
-        with open(self.path, "rb") as f:
-            group: list[_ChunkRef] = []
-            group_end = group_offset = -1
-            for r in refs:
-                # A chunk that starts before the group ends overlaps it: merge. One that only
-                # touches it (starts at its end time, later in the file) follows as it is.
-                if group and (
-                    r.start_ns > group_end or (r.start_ns == group_end and r.offset > group_offset)
-                ):
-                    yield self._batch(f, group, ids, windowed, lo_s, hi_s)
-                    group = []
-                if not group:
-                    group_end, group_offset = r.end_ns, r.offset
-                else:
-                    group_end, group_offset = max(group_end, r.end_ns), max(group_offset, r.offset)
-                group.append(r)
-            if group:
-                yield self._batch(f, group, ids, windowed, lo_s, hi_s)
-        if self._loose:
-            batch = _loose_batch(self._loose)
-            yield batch.select(ids, self.t0_ns, windowed, lo_s, hi_s)
+        plans: list[BatchPlan] = []
 
-    def _batch(
+        def add(group: list[_ChunkRef]) -> None:
+            # Through the message indexes (only the wanted records parsed, on demand) when a
+            # caller takes few messages' bytes or filters topics; else every record of the chunk.
+            by_index = (lazy or ids is not None) and all(r.index_length for r in group)
+            plans.append(BatchPlan(tuple(group), ids, windowed, lo_s, hi_s, by_index))
+
+        group: list[_ChunkRef] = []
+        group_end = group_offset = -1
+        for r in refs:
+            # A chunk that starts before the group ends overlaps it: merge. One that only
+            # touches it (starts at its end time, later in the file) follows as it is.
+            if group and (
+                r.start_ns > group_end or (r.start_ns == group_end and r.offset > group_offset)
+            ):
+                add(group)
+                group = []
+            if not group:
+                group_end, group_offset = r.end_ns, r.offset
+            else:
+                group_end, group_offset = max(group_end, r.end_ns), max(group_offset, r.offset)
+            group.append(r)
+        if group:
+            add(group)
+        if self._loose:
+            plans.append(BatchPlan((), ids, windowed, lo_s, hi_s, False, loose=True))
+        return plans
+
+    def read_batch(self, plan: BatchPlan, f: BinaryIO | None = None) -> MessageBatch:
+        """The messages of one planned batch, filtered and sorted (``f``: this log, open)."""
+        if plan.loose:
+            batch = _loose_batch(self._loose)
+        elif f is None:
+            with open(self.path, "rb") as fh:
+                return self.read_batch(plan, fh)
+        else:
+            parts = [
+                _chunk_batch(f, r, self.path, plan.by_index, plan.ids)
+                for r in sorted(plan.chunks, key=lambda r: r.offset)
+            ]
+            batch = parts[0] if len(parts) == 1 else MessageBatch.concat(parts)
+        return batch.select(plan.ids, self.t0_ns, plan.windowed, plan.lo_s, plan.hi_s)
+
+    def iter_batches(
         self,
-        f: BinaryIO,
-        group: list[_ChunkRef],
-        ids: frozenset[int] | None,
-        windowed: bool,
-        lo_s: float,
-        hi_s: float,
-    ) -> MessageBatch:
-        parts = [_chunk_batch(f, r, self.path) for r in sorted(group, key=lambda r: r.offset)]
-        batch = parts[0] if len(parts) == 1 else MessageBatch.concat(parts)
-        return batch.select(ids, self.t0_ns, windowed, lo_s, hi_s)
+        topics: Iterable[str] | None = None,
+        start_s: float | None = None,
+        end_s: float | None = None,
+        *,
+        lazy: bool = False,
+    ) -> Iterator[MessageBatch]:
+        """The messages of :meth:`iter_messages` (MCAP only) as batches, one per chunk (or per
+        group of chunks overlapping in time): arrays of log times and channel ids in log-time
+        order, the bytes fetched only for the messages a caller asks for. ``lazy``: read the
+        chunks through their message indexes and parse a message record only when its bytes
+        are asked for (a caller that counts every message but decodes a few)."""
+        plans = self.plan_batches(topics, start_s, end_s, lazy=lazy)
+        with open(self.path, "rb") as f:
+            for plan in plans:
+                yield self.read_batch(plan, f)
 
     def iter_file_order(self) -> Iterator[tuple[int, int, int, int, bytes]]:
         """(channel_id, sequence, log_time, publish_time, data) of every message in file order
         (what a faithful copy needs: ``links.log.recover_log``). MCAP only."""
         with open(self.path, "rb") as f:
             for ref in sorted(self._chunks, key=lambda r: r.offset):
-                buf = _read_chunk(f, ref.offset, self.path)
-                i, n = 0, len(buf)
-                while i < n:
-                    op, length = _REC.unpack_from(buf, i)
-                    body = i + 9
-                    i = body + length
-                    if op == _OP_MESSAGE:
-                        cid, seq, t, pub = _MSG.unpack_from(buf, body)
-                        yield cid, seq, t, pub, buf[body + _MSG_HEAD : i]
+                for rec in _chunk_records(f, ref.offset, self.path):
+                    if type(rec) is Message:
+                        yield rec.channel_id, rec.sequence, rec.log_time, rec.publish_time, rec.data
         for t, cid, data in self._loose:
             yield cid, 0, t, t, data
 
@@ -341,55 +374,121 @@ def _decompress(chunk: Chunk, where: Path) -> bytes:
     return bytes(data)
 
 
-def _read_chunk(f: BinaryIO, offset: int, where: Path) -> bytes:
-    f.seek(offset + 1 + 8)
-    try:
-        chunk = Chunk.read(ReadDataStream(f))
-        return _decompress(chunk, where)
-    except CRCValidationError as err:
-        raise LogFormatError(f"{where}: CRC check failed ({err}): the file is corrupt") from None
-    except LogFormatError:
-        raise
-    except (McapError, EndOfFile, struct.error, ValueError, RuntimeError) as err:
-        # lz4/zstd raise RuntimeError / ValueError subclasses on corrupt compressed data.
-        raise LogFormatError(
-            f"{where}: unreadable MCAP chunk ({err}): the file is corrupt"
-        ) from None
+class _Corrupt:
+    """Turns what the mcap library and the decompressors raise on a bad chunk into one line."""
+
+    def __init__(self, where: Path) -> None:
+        self.where = where
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, typ: Any, err: Any, tb: Any) -> bool:
+        if err is None or isinstance(err, LogFormatError):
+            return False
+        if isinstance(err, CRCValidationError):
+            raise LogFormatError(f"{self.where}: CRC check failed ({err}): the file is corrupt")
+        if isinstance(err, McapError | EndOfFile | struct.error | ValueError | RuntimeError):
+            # lz4/zstd raise RuntimeError / ValueError subclasses on corrupt compressed data.
+            raise LogFormatError(
+                f"{self.where}: unreadable MCAP chunk ({err or type(err).__name__}): the file "
+                "is corrupt"
+            ) from None
+        return False
 
 
-_HDR = np.arange(9 + _MSG_HEAD)  # record header + message header, bytes
+def _chunk_record(f: BinaryIO, offset: int) -> Chunk:
+    f.seek(offset + 1 + 8)  # the record's opcode and length
+    return Chunk.read(ReadDataStream(f))
+
+
+def _chunk_records(f: BinaryIO, offset: int, where: Path) -> list[Any]:
+    """Every record of the chunk at ``offset``: the mcap library's ``breakup_chunk`` (CRC
+    checked)."""
+    with _Corrupt(where):
+        return breakup_chunk(_chunk_record(f, offset), validate_crc=True)
+    raise AssertionError("unreachable")  # pragma: no cover (mypy: __exit__ may swallow)
+
+
+def _chunk_messages(f: BinaryIO, offset: int, where: Path) -> list[Message]:
+    """The Message records of the chunk at ``offset``, parsed by the mcap library's
+    ``Message.read`` (``breakup_chunk`` without its Schema/Channel records, which the summary
+    already gave: about 20 % less work per message)."""
+    with _Corrupt(where):
+        chunk = _chunk_record(f, offset)
+        data = _decompress(chunk, where)
+        stream = ReadDataStream(io.BytesIO(data))
+        read1, read8, skip, read = stream.read1, stream.read8, stream.read, Message.read
+        end = len(data)
+        out = []
+        while stream.count < end:
+            op = read1()
+            length = read8()
+            if op == Opcode.MESSAGE:
+                out.append(read(stream, length))
+            else:
+                skip(length)
+        if stream.count != end:
+            raise LogFormatError(f"{where}: a chunk's records are cut: the file is corrupt")
+        return out
+    raise AssertionError("unreachable")  # pragma: no cover (mypy: __exit__ may swallow)
 
 
 class MessageBatch:
     """Messages of one chunk (or a group of overlapping chunks), sorted by log time (stable).
 
-    ``log_time_ns`` (uint64) and ``channel_id`` (uint16) are arrays; message bytes stay in the
-    decompressed chunk until :meth:`data` or :meth:`messages` takes them.
+    ``log_time_ns`` (uint64) and ``channel_id`` (uint16) are arrays. The bytes are either the
+    mcap library's parsed ``Message`` data (a chunk read whole: ``_datas``, ``_ref`` indexes
+    it) or still in the decompressed chunk (read through its message indexes: ``_ref`` is the
+    record's offset in ``_buf``, parsed by the library's ``Message.read`` when asked for). In
+    both cases ``_ref`` grows with the position in the file, which sorts ties.
     """
 
-    __slots__ = ("_buf", "_start", "_stop", "channel_id", "log_time_ns")
+    __slots__ = ("_bio", "_buf", "_datas", "_ref", "_where", "channel_id", "log_time_ns")
 
     def __init__(
-        self, buf: bytes, log_time_ns: Any, channel_id: Any, start: Any, stop: Any
+        self,
+        log_time_ns: Any,
+        channel_id: Any,
+        ref: Any,
+        datas: list[bytes] | None,
+        buf: bytes = b"",
+        where: Path | None = None,
     ) -> None:
-        self._buf = buf
         self.log_time_ns = log_time_ns
         self.channel_id = channel_id
-        self._start = start
-        self._stop = stop
+        self._ref = ref
+        self._datas = datas
+        self._buf = buf
+        self._bio: io.BytesIO | None = None
+        self._where = where
 
     def __len__(self) -> int:
         return int(self.log_time_ns.size)
 
     @staticmethod
     def concat(parts: list[MessageBatch]) -> MessageBatch:
-        shift = np.cumsum([0] + [len(p._buf) for p in parts[:-1]])
+        if any(p._datas is None for p in parts) and any(p._datas is not None for p in parts):
+            parts = [p._parsed() for p in parts]
+        lazy = parts[0]._datas is None
+        sizes = [len(p._buf) if lazy else len(p._datas or ()) for p in parts[:-1]]
+        shift = np.cumsum([0, *sizes])
         return MessageBatch(
-            b"".join(p._buf for p in parts),
             np.concatenate([p.log_time_ns for p in parts]),
             np.concatenate([p.channel_id for p in parts]),
-            np.concatenate([p._start + k for p, k in zip(parts, shift, strict=True)]),
-            np.concatenate([p._stop + k for p, k in zip(parts, shift, strict=True)]),
+            np.concatenate([p._ref + k for p, k in zip(parts, shift, strict=True)]),
+            None if lazy else [d for p in parts for d in (p._datas or ())],
+            b"".join(p._buf for p in parts) if lazy else b"",
+            parts[0]._where,
+        )
+
+    def _parsed(self) -> MessageBatch:
+        """The same messages with their bytes parsed (index-read -> whole-read form)."""
+        if self._datas is not None:
+            return self
+        datas = [self.data(i) for i in range(len(self))]
+        return MessageBatch(
+            self.log_time_ns, self.channel_id, np.arange(len(datas), dtype=np.int64), datas
         )
 
     def select(
@@ -404,148 +503,168 @@ class MessageBatch:
             rel = (self.log_time_ns.astype(np.int64) - np.int64(t0_ns)) * 1e-9
             w = (rel >= lo_s) & (rel <= hi_s)
             keep = w if keep is None else keep & w
-        t, c, a, b = self.log_time_ns, self.channel_id, self._start, self._stop
+        t, c, r = self.log_time_ns, self.channel_id, self._ref
         if keep is not None:
-            t, c, a, b = t[keep], c[keep], a[keep], b[keep]
-        order = np.lexsort((a, t))
-        return MessageBatch(self._buf, t[order], c[order], a[order], b[order])
+            t, c, r = t[keep], c[keep], r[keep]
+        order = np.lexsort((r, t))
+        return MessageBatch(t[order], c[order], r[order], self._datas, self._buf, self._where)
 
     def data(self, i: int) -> bytes:
         """The bytes of message i."""
-        return self._buf[int(self._start[i]) : int(self._stop[i])]
+        ref = int(self._ref[i])
+        if self._datas is not None:
+            return self._datas[ref]
+        bio = self._bio
+        if bio is None:
+            bio = self._bio = io.BytesIO(self._buf)
+        bio.seek(ref)
+        msg = _message_at(ReadDataStream(bio), self._where)
+        if msg.channel_id != self.channel_id[i] or msg.log_time != self.log_time_ns[i]:
+            raise LogFormatError(
+                f"{self._where}: a message index does not match its chunk: the file is corrupt"
+            )
+        return msg.data
 
     def messages(
         self, channels: dict[int, tuple[str, str, str]], dropped: Counter[str] | None = None
     ) -> list[LogMessage]:
         """All messages of the batch as :class:`LogMessage` (unknown channels are dropped and
         counted in ``dropped``)."""
-        buf = self._buf
         new = tuple.__new__
         cls = LogMessage
-        rows = zip(
-            self.log_time_ns.tolist(),
-            self.channel_id.tolist(),
-            self._start.tolist(),
-            self._stop.tolist(),
-            strict=True,
-        )
+        if self._datas is not None:
+            datas = self._datas
+            rows = zip(
+                self.log_time_ns.tolist(),
+                self.channel_id.tolist(),
+                [datas[r] for r in self._ref.tolist()],
+                strict=True,
+            )
+        else:
+            rows = zip(
+                self.log_time_ns.tolist(),
+                self.channel_id.tolist(),
+                [self.data(i) for i in range(len(self))],
+                strict=True,
+            )
+        rows_l = list(rows)
         try:
             # One comprehension per chunk: far cheaper than a generator step per message.
-            return [new(cls, (t, *channels[c], buf[a:b], None)) for t, c, a, b in rows]
+            return [new(cls, (t, *channels[c], d, None)) for t, c, d in rows_l]
         except KeyError:
             pass
         out = []
-        for t, c, a, b in zip(
-            self.log_time_ns.tolist(),
-            self.channel_id.tolist(),
-            self._start.tolist(),
-            self._stop.tolist(),
-            strict=True,
-        ):
+        for t, c, d in rows_l:
             ch = channels.get(c)
             if ch is None:
                 if dropped is not None:
                     dropped["messages on a channel the file never defines"] += 1
                 continue
-            out.append(new(cls, (t, *ch, buf[a:b], None)))
+            out.append(new(cls, (t, *ch, d, None)))
         return out
 
 
+def _message_at(stream: ReadDataStream, where: Path | None) -> Message:
+    """The Message record at the stream's position (the mcap library's parser)."""
+    try:
+        op = stream.read1()
+        length = stream.read8()
+        if op != Opcode.MESSAGE or length < 22:
+            raise ValueError("not a message record")
+        msg = Message.read(stream, length)
+    except (EndOfFile, struct.error, ValueError):
+        raise LogFormatError(
+            f"{where}: a message index does not match its chunk: the file is corrupt"
+        ) from None
+    if len(msg.data) != length - 22:
+        raise LogFormatError(f"{where}: a message record is cut: the file is corrupt")
+    return msg
+
+
 def _loose_batch(loose: list[tuple[int, int, bytes]]) -> MessageBatch:
-    sizes = np.array([len(d) for _t, _c, d in loose], dtype=np.int64)
-    stop = np.cumsum(sizes)
     return MessageBatch(
-        b"".join(d for _t, _c, d in loose),
         np.array([t for t, _c, _d in loose], dtype=np.uint64),
         np.array([c for _t, c, _d in loose], dtype=np.uint16),
-        stop - sizes,
-        stop,
+        np.arange(len(loose), dtype=np.int64),
+        [d for _t, _c, d in loose],
     )
 
 
-def _index_offsets(f: BinaryIO, ref: _ChunkRef, where: Path) -> Any:
-    """Offsets of the chunk's message records, from its message index records."""
+def _index_entries(
+    f: BinaryIO, ref: _ChunkRef, ids: frozenset[int] | None, where: Path
+) -> tuple[Any, Any, Any]:
+    """(log times, channel ids, record offsets) of the chunk's wanted channels, from its
+    message index records (the mcap library's ``MessageIndex.read``), reached through the
+    chunk index's per-channel offsets."""
     f.seek(ref.index_offset)
     raw = f.read(ref.index_length)
-    out = []
-    i, n = 0, len(raw)
+    bio = io.BytesIO(raw)
+    times, cids, offs = [], [], []
     try:
-        while i < n:
-            op, length = _REC.unpack_from(raw, i)
-            if op == 0x07:  # MessageIndex: channel_id u16, pairs byte length u32, pairs
-                (nbytes,) = struct.unpack_from("<I", raw, i + 9 + 2)
-                pairs = np.frombuffer(raw, dtype="<u8", count=nbytes // 8, offset=i + 9 + 6)
-                out.append(pairs[1::2])
-            i += 9 + length
-    except (struct.error, ValueError):
+        for cid, off in ref.index_offsets:
+            if ids is not None and cid not in ids:
+                continue
+            bio.seek(off - ref.index_offset)
+            stream = ReadDataStream(bio)
+            if stream.read1() != Opcode.MESSAGE_INDEX:
+                raise ValueError("not a message index record")
+            stream.read8()
+            mi = MessageIndex.read(stream)
+            if mi.channel_id != cid:
+                raise ValueError("message index of another channel")
+            if mi.records:
+                a = np.array(mi.records, dtype=np.uint64)
+                times.append(a[:, 0])
+                offs.append(a[:, 1].astype(np.int64))
+                cids.append(np.full(len(a), cid, dtype=np.uint16))
+    except (EndOfFile, struct.error, ValueError, OverflowError):
         raise LogFormatError(f"{where}: a message index is cut or corrupt") from None
-    return np.concatenate(out).astype(np.int64) if out else np.zeros(0, dtype=np.int64)
+    if not times:
+        return np.zeros(0, np.uint64), np.zeros(0, np.uint16), np.zeros(0, np.int64)
+    return np.concatenate(times), np.concatenate(cids), np.concatenate(offs)
 
 
-def _walk_offsets(buf: bytes) -> Any:
-    """Offsets of the message records of a chunk without index: a walk over its records."""
-    out = []
-    rec = _REC.unpack_from
-    i, n = 0, len(buf)
-    while i < n:
-        op, length = rec(buf, i)
-        if op == _OP_MESSAGE:
-            out.append(i)
-        i += 9 + length
-    if i != n:
-        raise struct.error("chunk record overruns the chunk")
-    return np.array(out, dtype=np.int64)
+def _chunk_batch(
+    f: BinaryIO, ref: _ChunkRef, where: Path, by_index: bool, ids: frozenset[int] | None
+) -> MessageBatch:
+    """One chunk's messages: through its message indexes (records parsed on demand), or every
+    record parsed by the mcap library's ``breakup_chunk``. CRC-checked either way."""
+    if not by_index:
+        msgs = _chunk_messages(f, ref.offset, where)
+        n = len(msgs)
+        return MessageBatch(
+            np.fromiter((m.log_time for m in msgs), dtype=np.uint64, count=n),
+            np.fromiter((m.channel_id for m in msgs), dtype=np.uint16, count=n),
+            np.arange(n, dtype=np.int64),
+            [m.data for m in msgs],
+            where=where,
+        )
+    with _Corrupt(where):
+        buf = _decompress(_chunk_record(f, ref.offset), where)
+    t, c, off = _index_entries(f, ref, ids, where)
+    return MessageBatch(t, c, off, None, buf, where)
 
 
-def _chunk_batch(f: BinaryIO, ref: _ChunkRef, where: Path) -> MessageBatch:
-    """Read, decompress and CRC-check one chunk; its messages' times, channels and extents."""
-    buf = _read_chunk(f, ref.offset, where)
-    try:
-        offsets = _index_offsets(f, ref, where) if ref.index_length else _walk_offsets(buf)
-    except struct.error:
-        raise LogFormatError(f"{where}: a chunk's records are cut: the file is corrupt") from None
-    n = len(buf)
-    if offsets.size and (offsets.min() < 0 or offsets.max() + _HDR.size > n):
-        raise LogFormatError(f"{where}: a message index points outside its chunk: corrupt file")
-    b = np.frombuffer(buf, dtype=np.uint8)
-    hdr = b[offsets[:, None] + _HDR]  # (N, 31): opcode, length, channel, seq, times
-    length = hdr[:, 1:9].copy().view("<u8").ravel().astype(np.int64)
-    stop = offsets + 9 + length
-    if offsets.size and (np.any(hdr[:, 0] != _OP_MESSAGE) or stop.max() > n):
-        raise LogFormatError(f"{where}: a message index does not match its chunk: corrupt file")
-    return MessageBatch(
-        buf,
-        hdr[:, 15:23].copy().view("<u8").ravel(),
-        hdr[:, 9:11].copy().view("<u2").ravel(),
-        offsets + 9 + _MSG_HEAD,
-        stop,
-    )
-
-
-def _chunk_channels(buf: bytes) -> tuple[list[Schema], list[Channel], int, int, set[int]]:
-    """Schemas, channels, time range and channel ids of a decompressed chunk (recovery scan)."""
+def _chunk_contents(
+    records: list[Any],
+) -> tuple[list[Schema], list[Channel], int, int, set[int], int]:
+    """Schemas, channels, time range, channel ids and message count of a chunk's records."""
     schemas: list[Schema] = []
     channels: list[Channel] = []
     lo, hi = 2**64, -1
     cids: set[int] = set()
-    i, n = 0, len(buf)
-    while i < n:
-        op, length = _REC.unpack_from(buf, i)
-        body = i + 9
-        if op == _OP_MESSAGE:
-            cid, _seq, t, _pub = _MSG.unpack_from(buf, body)
+    n = 0
+    for r in records:
+        if type(r) is Message:
+            t = r.log_time
             lo, hi = min(lo, t), max(hi, t)
-            cids.add(cid)
-        elif op in (_OP_SCHEMA, _OP_CHANNEL):
-            stream = ReadDataStream(io.BytesIO(buf[body : body + length]))
-            if op == _OP_SCHEMA:
-                schemas.append(Schema.read(stream))
-            else:
-                channels.append(Channel.read(stream))
-        i = body + length
-    if i != n:
-        raise struct.error("chunk record overruns the chunk")
-    return schemas, channels, lo, hi, cids
+            cids.add(r.channel_id)
+            n += 1
+        elif type(r) is Schema:
+            schemas.append(r)
+        elif type(r) is Channel:
+            channels.append(r)
+    return schemas, channels, lo, hi, cids, n
 
 
 # --------------------------------------------------------------------------------------------
@@ -623,6 +742,7 @@ def _open_mcap(p: Path, allow_empty: bool = False) -> LogFile:
                     frozenset(ci.message_index_offsets) or None,
                     min(ci.message_index_offsets.values(), default=0),
                     ci.message_index_length if ci.message_index_offsets else 0,
+                    tuple(sorted(ci.message_index_offsets.items())),
                 )
             )
         try:
@@ -652,14 +772,14 @@ def _scan_mcap(p: Path, allow_empty: bool = False) -> LogFile:
                 # The generator yields right after a record: the file is at the next one.
                 offset, record_start = record_start, f.tell()
                 if isinstance(record, Chunk):
-                    buf = _decompress(record, p)
-                    s_list, c_list, c_lo, c_hi, cids = _chunk_channels(buf)
+                    records = breakup_chunk(record, validate_crc=True)
+                    s_list, c_list, c_lo, c_hi, cids, n_chunk = _chunk_contents(records)
                     for s in s_list:
                         schemas[s.id] = s
                     pending.extend(c_list)
                     if cids:
                         log._chunks.append(_ChunkRef(offset, c_lo, c_hi, frozenset(cids)))
-                        n_msgs += sum(1 for _ in _count_messages(buf))
+                        n_msgs += n_chunk
                         lo, hi = min(lo, c_lo), max(hi, c_hi)
                 elif isinstance(record, Schema):
                     schemas[record.id] = record
@@ -703,15 +823,6 @@ def _scan_mcap(p: Path, allow_empty: bool = False) -> LogFile:
     else:
         log.notes.append("log has no summary section: read linearly (CRCs checked)")
     return log
-
-
-def _count_messages(buf: bytes) -> Iterator[None]:
-    i, n = 0, len(buf)
-    while i < n:
-        op, length = _REC.unpack_from(buf, i)
-        if op == _OP_MESSAGE:
-            yield None
-        i += 9 + length
 
 
 def _open_tlog(p: Path) -> LogFile:

@@ -12,20 +12,24 @@ from __future__ import annotations
 import base64
 import csv
 import io
+import itertools
 import json
 import math
 import os
 import re
 import socket
 import time
+from collections import Counter, deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
 from links.errors import AddressError, LogFormatError
-from links.logread import LogFile, LogMessage, MessageBatch, open_log
-from links.pbdict import dict_converter
+from links.logread import BatchPlan, LogFile, LogMessage, MessageBatch, open_log
+from links.pbdict import Shape, dict_converter, long_rows_function, row_function
 from links.url import parse_destination
 
 __all__ = [
@@ -149,55 +153,57 @@ def _safe_name(topic: str) -> str:
     return "".join(c if c.isalnum() or c in "._-" else "_" for c in s) or "root"
 
 
+def _csv_bytes(rows: list[list[Any]]) -> bytes:
+    buf = io.StringIO()
+    csv.writer(buf).writerows(rows)
+    return buf.getvalue().encode("utf-8")
+
+
 class _TopicCsv:
-    """One channel's CSV, written as rows come. The header is the first row's columns; if a
-    later row brings new ones, the file is rewritten once at the end with the union (streamed,
-    row by row), which is what a header over all rows means."""
+    """One channel's CSV file, written as segments come (rows that share columns, in log-time
+    order). The header is the first segment's columns. A segment with other columns has its
+    cells placed by column name; new columns make the file be rewritten once at the end with
+    the union header (streamed, row by row), which is what a header over all rows means. The
+    long layout (``links.pbdict.long_rows_function``) has fixed columns and never grows."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self.columns: dict[str, None] = {}
-        self.fh: IO[str] | None = None
-        self.writer: Any = None
-        self.row_fn: Any = None  # compiled for the first message's shape
+        self.key: tuple[str, ...] = ()
+        self.fh: IO[bytes] | None = None
         self.grew = False
         self.rows = 0
-        self.fast: _JsonRows | None = None  # bulk rows for json messages of the first's shape
 
-    def write_message(self, t: str, d: dict[str, Any]) -> None:
-        """One row from a decoded message: the compiled fast path, else the general one."""
-        fn = self.row_fn
-        if fn is not None:
-            try:
-                values = fn(d)
-            except (_Shape, KeyError, IndexError, TypeError):
-                values = None
-            if values is not None:
-                values.insert(0, t)
-                self.writer.writerow(values)  # the first row's columns, in order
-                self.rows += 1
-                return
-        flat: dict[str, Any] = {"log_time_s": t}
-        _flatten("", {k: v for k, v in d.items() if k != "_raw"}, flat)
-        first = self.writer is None
-        self.write(flat)
-        if first:
-            self.row_fn = compile_row(d)
+    def add(self, cols: tuple[str, ...], data: bytes, n: int) -> None:
+        if self.fh is None:
+            self.fh = open(self.path, "wb")
+            self.columns = dict.fromkeys(cols)
+            self.key = cols
+            self.fh.write(_csv_bytes([list(cols)]))
+        if cols == self.key or (self.grew and self.key[: len(cols)] == cols):
+            # Short rows (written before the header grew) are padded by finish().
+            self.fh.write(data)
+        else:
+            self._place(cols, data)
+        self.rows += n
 
-    def write(self, row: dict[str, Any]) -> None:
-        if self.writer is None:
-            self.columns = dict.fromkeys(row)
-            self.fh = open(self.path, "w", newline="")
-            self.writer = csv.writer(self.fh)
-            self.writer.writerow(list(self.columns))
-        elif row.keys() - self.columns.keys():
-            for k in row:
-                if k not in self.columns:
-                    self.columns[k] = None
-                    self.grew = True  # the final header will name them
-        # As csv.DictWriter(restval="") would write it, over the columns known so far.
-        self.writer.writerow([row.get(k, "") for k in self.columns])
-        self.rows += 1
+    def _place(self, cols: tuple[str, ...], data: bytes) -> None:
+        for k in cols:
+            if k not in self.columns:
+                self.columns[k] = None
+                self.grew = True  # the final header will name them
+        self.key = tuple(self.columns)
+        where = {k: i for i, k in enumerate(self.key)}
+        idx = [where[k] for k in cols]
+        width = len(self.key)
+        out = []
+        for r in csv.reader(io.StringIO(data.decode("utf-8"), newline="")):
+            row = [""] * width  # as csv.DictWriter(restval="") writes a missing key
+            for j, v in zip(idx, r, strict=True):
+                row[j] = v
+            out.append(row)
+        assert self.fh is not None
+        self.fh.write(_csv_bytes(out))
 
     def finish(self) -> None:
         if self.fh is None:
@@ -207,10 +213,13 @@ class _TopicCsv:
             return
         tmp = self.path.with_suffix(".csv.tmp")
         os.replace(self.path, tmp)
-        with open(tmp, newline="") as src, open(self.path, "w", newline="") as dst:
+        with (
+            open(tmp, newline="", encoding="utf-8") as src,
+            open(self.path, "w", newline="", encoding="utf-8") as dst,
+        ):
             rd = csv.reader(src)
             w = csv.writer(dst)
-            next(rd)  # the first row's header
+            next(rd)  # the first segment's header
             w.writerow(list(self.columns))
             n = len(self.columns)
             w.writerows(r + [""] * (n - len(r)) for r in rd)  # as DictWriter pads them
@@ -328,11 +337,265 @@ class _JsonRows:
         return out.translate(None, b'"').replace(b"\n", b"\r\n")
 
 
-def _same_as_slow(tc: _TopicCsv, m: LogMessage, t: str, text: bytes) -> bool:
+@dataclass(slots=True)
+class _Part:
+    """What one batch of messages gives the CSV files (made in this process or a worker)."""
+
+    segments: dict[str, list[tuple[tuple[str, ...], bytes, int]]] = field(default_factory=dict)
+    seen: dict[str, str] = field(default_factory=dict)  # topic -> encoding, first seen order
+    dropped: Counter[str] = field(default_factory=Counter)
+    notes: list[str] = field(default_factory=list)
+    bad_schema: set[str] = field(default_factory=set)
+
+
+class _Rows:
+    """Rows of one topic in one batch, cut into segments where the columns change."""
+
+    __slots__ = ("cols", "out", "rows")
+
+    def __init__(self, out: list[tuple[tuple[str, ...], bytes, int]]) -> None:
+        self.out = out
+        self.cols: tuple[str, ...] | None = None
+        self.rows: list[list[Any]] = []
+
+    def add(self, cols: tuple[str, ...], row: list[Any]) -> None:
+        if cols is not self.cols and cols != self.cols:
+            self.flush()
+            self.cols = cols
+        self.rows.append(row)
+
+    def extend(self, cols: tuple[str, ...], rows: list[list[Any]]) -> None:
+        if cols is not self.cols and cols != self.cols:
+            self.flush()
+            self.cols = cols
+        self.rows.extend(rows)
+
+    def text(self, cols: tuple[str, ...], data: bytes, n: int) -> None:
+        self.flush()
+        self.out.append((cols, data, n))
+
+    def flush(self) -> None:
+        if self.rows and self.cols is not None:
+            self.out.append((self.cols, _csv_bytes(self.rows), len(self.rows)))
+        self.rows = []
+
+
+@dataclass(slots=True)
+class _Channel:
+    """How one topic's rows are made in this process (compiled from its first message here)."""
+
+    kind: str  # "json", "protobuf", "long", "other"
+    cls: Any = None  # protobuf message class
+    pb_cols: tuple[str, ...] = ()
+    pb_row: Any = None  # links.pbdict.row_function of the first message's shape
+    long_rows: Any = None  # links.pbdict.long_rows_function
+    d_cols: tuple[str, ...] = ()
+    d_row: Any = None  # compile_row of the first decoded dict
+    fast: _JsonRows | None = None
+
+
+class _CsvBuilder:
+    """Turns batches of messages into CSV segments per topic. One per process: the compiled
+    row functions are kept across batches."""
+
+    def __init__(self, log: LogFile) -> None:
+        from google.protobuf.message import DecodeError
+
+        self.log = log
+        self.t0 = log.t0_ns
+        self.pb = _protobuf_decoder()
+        self.decode_error = DecodeError
+        self.chans: dict[str, _Channel] = {}
+        self.bad_schema: set[str] = set()
+        self._classes: dict[str, Any] = {}
+
+    # ---- per batch ---------------------------------------------------------------------
+    def batch(self, batch: MessageBatch) -> _Part:
+        part = _Part()
+        msgs = batch.messages(self.log._channels, part.dropped)
+        rel = (batch.log_time_ns.astype(np.int64) - np.int64(self.t0)) * 1e-9
+        if len(msgs) != len(rel):  # messages on undefined channels were left out
+            rel = np.array([(m.log_time_ns - self.t0) * 1e-9 for m in msgs])
+        return self._rows(msgs, [f"{x:.9f}" for x in rel.tolist()], part)
+
+    def messages(self, msgs: list[LogMessage]) -> _Part:
+        t0 = self.t0
+        return self._rows(msgs, [f"{(m.log_time_ns - t0) * 1e-9:.9f}" for m in msgs], _Part())
+
+    def _rows(self, msgs: list[LogMessage], times: list[str], part: _Part) -> _Part:
+        by_topic: dict[str, list[int]] = {}
+        for i, m in enumerate(msgs):
+            lst = by_topic.get(m.topic)
+            if lst is None:
+                lst = by_topic[m.topic] = []
+                part.seen.setdefault(m.topic, m.encoding)
+            lst.append(i)
+        for topic, idx in by_topic.items():
+            out = part.segments.setdefault(topic, [])
+            rows = _Rows(out)
+            self._topic(topic, [msgs[i] for i in idx], [times[i] for i in idx], rows, part)
+            rows.flush()
+        part.bad_schema = set(self.bad_schema)
+        return part
+
+    def _topic(
+        self, topic: str, ms: list[LogMessage], ts: list[str], rows: _Rows, part: _Part
+    ) -> None:
+        ch = self.chans.get(topic)
+        if ch is None:
+            ch = self._channel(ms[0], part)
+            if ch is None:
+                for m, t in zip(ms, ts, strict=True):
+                    self._general(m, t, None, rows, part)
+                return
+            self.chans[topic] = ch
+        if ch.kind == "json" and ch.fast is not None and len(ms) > 1:
+            text = ch.fast.rows(ts, [m.data for m in ms])
+            if text is not None and _same_as_slow(ch, ms[0], ts[0], text):
+                rows.text(ch.d_cols, text, len(ms))
+                return
+        if ch.kind in ("long", "protobuf"):
+            self._protobuf(ch, ms, ts, rows, part)
+            return
+        for m, t in zip(ms, ts, strict=True):
+            self._general(m, t, ch, rows, part)
+
+    def _protobuf(
+        self, ch: _Channel, ms: list[LogMessage], ts: list[str], rows: _Rows, part: _Part
+    ) -> None:
+        parse = ch.cls.FromString
+        err = self.decode_error
+        if ch.kind == "long":
+            fn, cols = ch.long_rows, ch.pb_cols
+            for m, t in zip(ms, ts, strict=True):
+                if m.encoding != "protobuf":
+                    self._general(m, t, ch, rows, part)
+                    continue
+                try:
+                    rows.extend(cols, fn(parse(m.data), t))
+                except err:
+                    part.dropped[f"{m.topic}: messages that could not be decoded for CSV"] += 1
+            return
+        fn, cols = ch.pb_row, ch.pb_cols
+        for m, t in zip(ms, ts, strict=True):
+            if m.encoding == "protobuf":
+                try:
+                    values = fn(parse(m.data))
+                except (Shape, KeyError, IndexError, TypeError, err):
+                    pass
+                else:
+                    values.insert(0, t)
+                    rows.add(cols, values)
+                    continue
+            self._general(m, t, ch, rows, part)
+
+    # ---- the general path: a decoded dict, flattened ----------------------------------------
+    def _decoded(self, m: LogMessage, part: _Part) -> dict[str, Any] | None:
+        d = m.decoded()
+        topic = m.topic
+        if d is None and m.encoding == "protobuf" and topic in self.log.schemas:
+            if topic in self.bad_schema:
+                return None
+            try:
+                d = self.pb(m.schema_name, self.log.schemas[topic][1], m.data)
+            except LogFormatError as err:
+                self.bad_schema.add(topic)
+                part.notes.append(f"{topic}: {err}: no CSV")
+            except self.decode_error:
+                d = None
+        if d is None:
+            part.dropped[f"{topic}: messages that could not be decoded for CSV"] += 1
+        return d
+
+    def _general(
+        self, m: LogMessage, t: str, ch: _Channel | None, rows: _Rows, part: _Part
+    ) -> None:
+        d = self._decoded(m, part)
+        if d is None:
+            return
+        if ch is not None and ch.d_row is None and not ch.d_cols:
+            ch.d_row = compile_row(d)
+            ch.d_cols = _columns(d)
+        fn = None if ch is None else ch.d_row
+        if fn is not None and ch is not None:
+            try:
+                values = fn(d)
+            except (_Shape, KeyError, IndexError, TypeError):
+                values = None
+            if values is not None:
+                values.insert(0, t)
+                rows.add(ch.d_cols, values)
+                return
+        flat: dict[str, Any] = {"log_time_s": t}
+        _flatten("", {k: v for k, v in d.items() if k != "_raw"}, flat)
+        rows.add(tuple(flat), list(flat.values()))
+
+    def _channel(self, m: LogMessage, part: _Part) -> _Channel | None:
+        """The row machinery of a topic, from its first message (None: not decodable)."""
+        if m.encoding == "protobuf":
+            cls = self._class(m, part)
+            if cls is None:
+                return None
+            long = long_rows_function(cls.DESCRIPTOR)
+            if long is not None:
+                return _Channel("long", cls, ("log_time_s", *long[0]), long_rows=long[1])
+            try:
+                sample = cls.FromString(m.data)
+            except self.decode_error:
+                return _Channel("other")
+            got = row_function(cls.DESCRIPTOR, sample)
+            if got is None:
+                return _Channel("other")
+            return _Channel("protobuf", cls, ("log_time_s", *got[0]), got[1])
+        d = m.decoded()
+        if d is None:
+            return _Channel("other")
+        ch = _Channel("json" if m.encoding == "json" else "other")
+        ch.d_row, ch.d_cols = compile_row(d), _columns(d)
+        if m.encoding == "json":
+            ch.fast = _JsonRows.compile(d)
+        return ch
+
+    def _class(self, m: LogMessage, part: _Part) -> Any:
+        topic = m.topic
+        if topic in self._classes:
+            return self._classes[topic]
+        cls = None
+        if topic in self.log.schemas and topic not in self.bad_schema:
+            try:
+                cls = _message_class(m.schema_name, self.log.schemas[topic][1])
+            except LogFormatError as err:
+                self.bad_schema.add(topic)
+                part.notes.append(f"{topic}: {err}: no CSV")
+        self._classes[topic] = cls
+        return cls
+
+
+def _columns(d: dict[str, Any]) -> tuple[str, ...]:
+    flat: dict[str, Any] = {"log_time_s": None}
+    _flatten("", {k: v for k, v in d.items() if k != "_raw"}, flat)
+    return tuple(flat)
+
+
+def _message_class(schema_name: str, schema_data: bytes) -> Any:
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from google.protobuf.message import DecodeError
+
+    try:
+        fds = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
+        pool = descriptor_pool.DescriptorPool()
+        for fd in fds.file:
+            pool.Add(fd)
+        return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+    except (KeyError, TypeError, ValueError, DecodeError) as err:
+        raise LogFormatError(f"protobuf schema {schema_name}: {err}") from None
+
+
+def _same_as_slow(ch: _Channel, m: LogMessage, t: str, text: bytes) -> bool:
     """Whether the bulk row of a block's first message is what the per-message path writes
     (a guard against number forms other than Python's repr, checked once per block)."""
     d = m.decoded()
-    fn = tc.row_fn
+    fn = ch.d_row
     if d is None or fn is None:
         return False
     try:
@@ -344,115 +607,119 @@ def _same_as_slow(tc: _TopicCsv, m: LogMessage, t: str, text: bytes) -> bool:
     return text.startswith(buf.getvalue().encode())
 
 
-def _write_batch(
-    batch: MessageBatch,
-    chans: dict[int, tuple[str, str, str]],
-    files: dict[str, _TopicCsv],
-    one: Callable[[LogMessage], None],
-    pb_block: Callable[[str, list[LogMessage], _TopicCsv], bool],
-    t0: int,
-    log: LogFile,
-) -> None:
-    """One chunk's messages: json channels with a bulk row builder in one block per channel,
-    everything else (and any block it refuses) message by message."""
-    msgs = batch.messages(chans, log.dropped)
-    by_topic: dict[str, list[LogMessage]] = {}
-    for m in msgs:
-        lst = by_topic.get(m.topic)
-        if lst is None:
-            lst = by_topic[m.topic] = []
-        lst.append(m)
-    for topic, ms in by_topic.items():
-        tc = files.get(topic)
-        fast = None if tc is None else tc.fast
-        if fast is not None and tc is not None and tc.fh is not None and len(ms) > 1:
-            times = [f"{(m.log_time_ns - t0) * 1e-9:.9f}" for m in ms]
-            text = fast.rows(times, [m.data for m in ms])
-            if text is not None and _same_as_slow(tc, ms[0], times[0], text):
-                tc.fh.flush()
-                tc.fh.buffer.write(text)  # type: ignore[attr-defined]
-                tc.rows += len(ms)
-                continue
-        if fast is None and tc is not None and len(ms) > 1 and pb_block(topic, ms, tc):
-            continue
-        for m in ms:
-            one(m)
+# Worker processes (``jobs`` > 1): the log is inherited through fork, one builder per process.
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_part(plan: BatchPlan) -> _Part:
+    log = _WORKER["log"]
+    builder = _WORKER.get("builder")
+    if builder is None:
+        builder = _WORKER["builder"] = _CsvBuilder(log)
+        _WORKER["file"] = open(log.path, "rb")  # kept open for the worker's life
+    return builder.batch(log.read_batch(plan, _WORKER["file"]))
+
+
+def _parallel_parts(log: LogFile, plans: list[BatchPlan], jobs: int) -> Iterator[_Part]:
+    """The parts of ``plans`` in order, made by ``jobs`` forked workers; at most 2 * jobs
+    batches are in flight, so memory stays bounded whatever the log's size."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    _WORKER.clear()
+    _WORKER["log"] = log
+    try:
+        with ctx.Pool(jobs) as pool:
+            pending: deque[Any] = deque()
+            it = iter(plans)
+            for plan in itertools.islice(it, 2 * jobs):
+                pending.append(pool.apply_async(_worker_part, (plan,)))
+            while pending:
+                part = pending.popleft().get()
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.append(pool.apply_async(_worker_part, (nxt,)))
+                yield part
+    finally:
+        _WORKER.clear()
+
+
+def default_jobs() -> int:
+    """Worker processes for ``write_csv``: the CPUs this process may use, at most 4."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        n = os.cpu_count() or 1
+    return max(1, min(4, n))
 
 
 def write_csv(
-    log: LogFile, out_dir: str | Path, start_s: float | None = None, end_s: float | None = None
+    log: LogFile,
+    out_dir: str | Path,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    *,
+    jobs: int = 1,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[Path]:
     """One CSV per channel: ``log_time_s`` (from the first message), then the flattened fields.
 
     Nested fields become ``a.b`` and ``arr[i]`` columns; the ``_raw`` MAVLink frame is left out
     (it is binary; re-stream it with ``--udp``). Protobuf channels are decoded with their
-    embedded FileDescriptorSet. Streamed: one open file per channel, no message held. Messages
-    that cannot be decoded are counted in ``log.dropped`` (and a channel with none decoded gets
-    no file and a note).
+    embedded FileDescriptorSet; a type with one repeated list of messages
+    (``foxglove.PosesInFrame``: ``/uav/trail``, ``/plan/path``) is written long, one row per
+    element with its index (``docs/logs.md``). Streamed: one open file per channel, a chunk at
+    a time. ``jobs`` > 1: chunks are turned into rows by that many forked processes (MCAP
+    only), written here in order. Messages that cannot be decoded are counted in
+    ``log.dropped`` (and a channel with none decoded gets no file and a note).
+    ``progress(done, total)`` is called per batch.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    pb = _protobuf_decoder()
     files: dict[str, _TopicCsv] = {}
     seen: dict[str, str] = {}
-    t0 = log.t0_ns
-    from google.protobuf.message import DecodeError
-
     bad_schema: set[str] = set()
+    notes: list[str] = []
 
-    def one(m: LogMessage) -> None:
-        topic = m.topic
-        seen.setdefault(topic, m.encoding)
-        d = m.decoded()
-        if d is None and m.encoding == "protobuf" and topic in log.schemas:
-            if topic in bad_schema:
-                d = None
-            else:
-                try:
-                    d = pb(m.schema_name, log.schemas[topic][1], m.data)
-                except LogFormatError as err:
-                    bad_schema.add(topic)
-                    log.notes.append(f"{topic}: {err}: no CSV")
-                except DecodeError:
-                    d = None
-        if d is None:
-            log.dropped[f"{topic}: messages that could not be decoded for CSV"] += 1
-            return
-        tc = files.get(topic)
-        if tc is None:
-            tc = files[topic] = _TopicCsv(out / f"{_safe_name(topic)}.csv")
-            if m.encoding == "json":
-                tc.fast = _JsonRows.compile(d)
-        tc.write_message(f"{(m.log_time_ns - t0) * 1e-9:.9f}", d)
+    def take(part: _Part) -> None:
+        for topic, enc in part.seen.items():
+            seen.setdefault(topic, enc)
+        log.dropped.update(part.dropped)
+        bad_schema.update(part.bad_schema)
+        for n in part.notes:
+            if n not in notes:
+                notes.append(n)
+        for topic, segs in part.segments.items():
+            if not segs:
+                continue
+            tc = files.get(topic)
+            if tc is None:
+                tc = files[topic] = _TopicCsv(out / f"{_safe_name(topic)}.csv")
+            for cols, data, n in segs:
+                tc.add(cols, data, n)
 
-    def pb_block(topic: str, ms: list[LogMessage], tc: _TopicCsv) -> bool:
-        """A protobuf channel's messages of one chunk as rows of the first row's shape, written
-        at once; False (nothing written) if any message needs the per-message path."""
-        fn, writer = tc.row_fn, tc.writer
-        if fn is None or writer is None or topic in bad_schema or topic not in log.schemas:
-            return False
-        schema = log.schemas[topic][1]
-        rows = []
-        try:
-            for m in ms:
-                if m.encoding != "protobuf":
-                    return False
-                values = fn(pb(m.schema_name, schema, m.data))
-                values.insert(0, f"{(m.log_time_ns - t0) * 1e-9:.9f}")
-                rows.append(values)
-        except (DecodeError, LogFormatError, _Shape, KeyError, IndexError, TypeError):
-            return False
-        writer.writerows(rows)
-        tc.rows += len(rows)
-        return True
-
+    builder = _CsvBuilder(log)
     if log.kind != "mcap":
+        batch: list[LogMessage] = []
         for m in log.iter_messages(start_s=start_s, end_s=end_s):
-            one(m)
+            batch.append(m)
+            if len(batch) >= 4096:
+                take(builder.messages(batch))
+                batch = []
+        take(builder.messages(batch))
     else:
-        chans = log._channels
-        for batch in log.iter_batches(start_s=start_s, end_s=end_s):
-            _write_batch(batch, chans, files, one, pb_block, t0, log)
+        plans = log.plan_batches(start_s=start_s, end_s=end_s)
+        use = max(1, min(int(jobs), len(plans)))
+        parts = (
+            _parallel_parts(log, plans, use)
+            if use > 1 and hasattr(os, "fork")
+            else (builder.batch(log.read_batch(p)) for p in plans)
+        )
+        for i, part in enumerate(parts):
+            take(part)
+            if progress is not None:
+                progress(i + 1, len(plans))
+    log.notes.extend(n for n in notes if n not in log.notes)
     written = []
     for topic, enc in seen.items():
         tc = files.get(topic)

@@ -221,7 +221,7 @@ def _counted(
         return
     wanted_ids = np.fromiter(log.channel_ids(wanted), dtype=np.uint16)
     chans = log._channels
-    for batch in log.iter_batches(start_s=start_s, end_s=end_s):
+    for batch in log.iter_batches(start_s=start_s, end_s=end_s, lazy=True):
         cid, t = batch.channel_id, batch.log_time_ns
         if not cid.size:
             continue
