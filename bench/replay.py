@@ -1,17 +1,18 @@
 """Benchmark: `uavmission replay` on big logs -- messages/s and peak RSS against log size.
 
-Run: ``.venv/bin/python bench/replay.py [--sizes 0.1,1,5] [--smoke]`` (sizes in millions of
-messages; ``--smoke``: one 20k-message log, a few seconds).
+Run: ``.venv/bin/python bench/replay.py [--sizes 0.1,1,5] [--ops ...] [--base REF] [--smoke]``
+(sizes in millions of messages; ``--smoke``: one 20k-message log, a few seconds).
 
 The logs are written by the project's own logger (``links.log.McapLogger``) with the mix of a
 flight: per 20 ms tick LOCAL_POSITION_NED and ATTITUDE (``/mavlink/*`` json) and a state sample
 (``/uav/state``, ``/tf``, ``/uav/pose``); per second HEARTBEAT, SYS_STATUS, GLOBAL_POSITION_INT
-(+ ``/uav/gps``) and the trail. They are cached in ``$TMPDIR/uavmission-bench-replay-v1/`` (5 M
-messages take minutes to write; delete the folder to regenerate). No plan is attached, so the
-summary does not include the plan comparison (``mission.review.compare``).
+(+ ``/uav/gps``) and the trail (a pose a minute, so it grows to ~330 poses in the 5 M log). They
+are cached in ``$TMPDIR/uavmission-bench-replay-v1/`` (5 M messages take minutes to write;
+delete the folder to regenerate). No plan is attached, so the summary does not include the
+plan comparison (``mission.review.compare``).
 
-Each operation runs in a fresh process, which reports its wall time, CPU time and peak RSS
-(``ru_maxrss``):
+Each operation runs in a fresh process, which reports its wall time, CPU time (its own plus its
+worker processes') and peak RSS (``ru_maxrss`` of the process, and of its largest worker):
 
 * ``baseline: mcap iter_messages`` -- the official ``mcap`` reader iterating every message in
   log-time order (``make_reader(f, validate_crcs=True).iter_messages()``), doing nothing else;
@@ -19,11 +20,14 @@ Each operation runs in a fresh process, which reports its wall time, CPU time an
 * ``--summary`` -- ``mission.review.summarize`` + ``summary_text`` (what the command prints);
 * ``--start/--end`` -- the summary of the 10 % window in the middle of the log (rate: messages
   in the window per second);
-* ``--csv`` -- ``links.replay.write_csv`` of every channel;
+* ``--csv`` -- ``links.replay.write_csv`` of every channel, one process; ``--csv --jobs 2``:
+  with two forked worker processes (CPU and RSS include them);
 * ``--udp --speed max`` -- ``links.replay.restream`` of every MAVLink frame to a loopback socket.
 
-``x base`` is messages/s over the baseline's messages/s on the same log in the same run.
-Targets (issue 12): >= 100k messages/s and <= 400 MB RSS at >= 5 M messages.
+``x base`` is messages/s over the baseline's on the same log in the same run. ``x prev``: over
+the same operation of the previous implementation (``--base REF``, default ``main``: that
+revision's ``links``/``mission`` exported with ``git archive`` and run by the same worker), in
+the same run. Targets (issue 12): >= 100k messages/s and <= 400 MB RSS at >= 5 M messages.
 """
 
 from __future__ import annotations
@@ -46,15 +50,18 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 sys.path.insert(0, str(REPO))
 
 CACHE = Path(tempfile.gettempdir()) / "uavmission-bench-replay-v1"
-OPS = ("baseline", "read", "summary", "window", "csv", "udp")
+OPS = ("baseline", "read", "summary", "window", "csv", "csv2", "udp")
 LABELS = {
     "baseline": "baseline: mcap iter_messages",
     "read": "read (links.logread)",
     "summary": "--summary",
     "window": "--start/--end (10 % window)",
     "csv": "--csv",
+    "csv2": "--csv --jobs 2",
     "udp": "--udp --speed max",
 }
+#: Operations also run with the previous implementation (``--base``) for the ``x prev`` ratio.
+PREV_OPS = ("summary", "window", "csv", "udp")
 
 
 def write_log(path: Path, n_messages: int) -> int:
@@ -165,27 +172,33 @@ def _worker(op: str, path: Path) -> dict[str, float]:
             s = review.summarize(log, 0.45 * d, 0.55 * d)
             review.summary_text(s)
             n = sum(c for _t, c, _r in s.messages_per_channel)
-        elif op == "csv":
+        elif op in ("csv", "csv2"):
             with tempfile.TemporaryDirectory() as out:
-                replay.write_csv(log, out)
+                if op == "csv2":
+                    replay.write_csv(log, out, jobs=2)
+                else:
+                    replay.write_csv(log, out)
             n = log.message_count or 0
         elif op == "udp":
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
                 sink.bind(("127.0.0.1", 0))  # never read: the kernel drops what overflows
                 stats = replay.restream(log, f"127.0.0.1:{sink.getsockname()[1]}", None)
             n = stats.frames
+    wall = time.perf_counter() - t
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     return {
         "n": n,
-        "wall_s": time.perf_counter() - t,
-        "cpu_s": time.process_time() - c,
+        "wall_s": wall,
+        "cpu_s": time.process_time() - c + kids.ru_utime + kids.ru_stime,
         "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "child_rss_mb": kids.ru_maxrss / 1024,
     }
 
 
-def run_op(op: str, path: Path) -> dict[str, float]:
+def run_op(op: str, path: Path, tree: Path = REPO) -> dict[str, float]:
     env = dict(os.environ, OMP_NUM_THREADS="1")
     out = subprocess.run(
-        [sys.executable, __file__, "--worker", op, str(path)],
+        [sys.executable, __file__, "--worker", op, str(path), str(tree)],
         capture_output=True,
         text=True,
         env=env,
@@ -196,14 +209,30 @@ def run_op(op: str, path: Path) -> dict[str, float]:
     return json.loads(out.stdout)
 
 
+def export_tree(ref: str, into: Path) -> Path | None:
+    """The packages of revision ``ref`` (``git archive``), or None when git cannot give it."""
+    try:
+        data = subprocess.run(
+            ["git", "-C", str(REPO), "archive", ref, "links", "mission"],
+            capture_output=True,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    subprocess.run(["tar", "-x", "-C", str(into)], input=data, check=True)
+    return into
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="0.1,1,5", help="log sizes, millions of messages")
     ap.add_argument("--ops", default=",".join(OPS), help=f"subset of {','.join(OPS)}")
+    ap.add_argument("--base", default="main", help="revision of the previous implementation")
     ap.add_argument("--smoke", action="store_true", help="one 20k-message log (seconds)")
-    ap.add_argument("--worker", nargs=2, metavar=("OP", "PATH"), help=argparse.SUPPRESS)
+    ap.add_argument("--worker", nargs=3, metavar=("OP", "PATH", "TREE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
+        sys.path.insert(0, args.worker[2])  # the implementation to measure
         print(json.dumps(_worker(args.worker[0], Path(args.worker[1]))))
         return
     from rich.console import Console
@@ -213,28 +242,52 @@ def main() -> None:
     ops = [o for o in OPS if o in args.ops.split(",")]
     if "baseline" not in ops:
         ops.insert(0, "baseline")
-    table = Table(title="replay: messages/s and peak RSS vs log size (each op a fresh process)")
-    for col in ("log", "operation", "messages", "wall s", "msg/s", "msg/CPU-s", "RSS MB", "x base"):
-        table.add_column(col, justify="left" if col in ("log", "operation") else "right")
-    for size in sizes:
-        path = cached_log(size)
-        base = None
-        for op in ops:
-            r = run_op(op, path)
-            rate = r["n"] / r["wall_s"]
-            if op == "baseline":
-                base = rate
-            table.add_row(
-                f"{size / 1e6:g} M ({path.stat().st_size / 1e6:.0f} MB)",
-                LABELS[op],
-                f"{int(r['n']):,}",
-                f"{r['wall_s']:.2f}",
-                f"{rate:,.0f}",
-                f"{r['n'] / max(r['cpu_s'], 1e-9):,.0f}",
-                f"{r['rss_mb']:.0f}",
-                f"{rate / base:.2f}" if base else "",
+    with tempfile.TemporaryDirectory() as tmp:
+        prev = export_tree(args.base, Path(tmp))
+        if prev is None:
+            print(f"note: cannot export {args.base!r} with git: no x prev column", file=sys.stderr)
+        title = f"replay: messages/s and peak RSS vs log size (prev = {args.base})"
+        table = Table(title=title)
+        for col in (
+            "log", "operation", "code", "messages", "wall s", "msg/s", "msg/CPU-s",
+            "RSS MB", "x base", "x prev",
+        ):  # fmt: skip
+            table.add_column(
+                col, justify="left" if col in ("log", "operation", "code") else "right"
             )
-    Console(width=150).print(table)
+        for size in sizes:
+            path = cached_log(size)
+            base = None
+            label = f"{size / 1e6:g} M ({path.stat().st_size / 1e6:.0f} MB)"
+            for op in ops:
+                runs = [("this", REPO)]
+                if prev is not None and op in PREV_OPS:
+                    runs.insert(0, ("prev", prev))
+                prev_rate = None
+                for code, tree in runs:
+                    r = run_op(op, path, tree)
+                    rate = r["n"] / r["wall_s"]
+                    if op == "baseline":
+                        base = rate
+                    rss = f"{r['rss_mb']:.0f}"
+                    if r["child_rss_mb"] > 0:
+                        rss += f" + 2x{r['child_rss_mb']:.0f}"
+                    table.add_row(
+                        label,
+                        LABELS[op],
+                        code if op != "baseline" else "mcap",
+                        f"{int(r['n']):,}",
+                        f"{r['wall_s']:.2f}",
+                        f"{rate:,.0f}",
+                        f"{r['n'] / max(r['cpu_s'], 1e-9):,.0f}",
+                        rss,
+                        f"{rate / base:.2f}" if base else "",
+                        f"{rate / prev_rate:.2f}" if prev_rate and code == "this" else "",
+                    )
+                    if code == "prev":
+                        prev_rate = rate
+                    print(f"{label} {op} {code}: {json.dumps(r)}", file=sys.stderr, flush=True)
+        Console(width=170).print(table)
 
 
 if __name__ == "__main__":

@@ -686,9 +686,9 @@ def write_csv(
             seen.setdefault(topic, enc)
         log.dropped.update(part.dropped)
         bad_schema.update(part.bad_schema)
-        for n in part.notes:
-            if n not in notes:
-                notes.append(n)
+        for note in part.notes:
+            if note not in notes:
+                notes.append(note)
         for topic, segs in part.segments.items():
             if not segs:
                 continue
