@@ -227,7 +227,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="0.1,1,5", help="log sizes, millions of messages")
     ap.add_argument("--ops", default=",".join(OPS), help=f"subset of {','.join(OPS)}")
-    ap.add_argument("--base", default="main", help="revision of the previous implementation")
+    ap.add_argument(
+        "--base", default="main", help="previous implementation: a git revision, or a tree"
+    )
     ap.add_argument("--smoke", action="store_true", help="one 20k-message log (seconds)")
     ap.add_argument("--worker", nargs=3, metavar=("OP", "PATH", "TREE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -243,7 +245,8 @@ def main() -> None:
     if "baseline" not in ops:
         ops.insert(0, "baseline")
     with tempfile.TemporaryDirectory() as tmp:
-        prev = export_tree(args.base, Path(tmp))
+        prev = Path(args.base) if Path(args.base, "links").is_dir() else None
+        prev = prev or export_tree(args.base, Path(tmp))
         if prev is None:
             print(f"note: cannot export {args.base!r} with git: no x prev column", file=sys.stderr)
         title = f"replay: messages/s and peak RSS vs log size (prev = {args.base})"

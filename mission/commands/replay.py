@@ -73,6 +73,12 @@ def register(app: typer.Typer) -> None:
         as_json: Annotated[
             bool, typer.Option("--json", help="Print the summary as JSON instead of text.")
         ] = False,
+        jobs: Annotated[
+            int,
+            typer.Option(
+                min=1, max=64, help="Worker processes for --csv (MCAP): chunks in parallel."
+            ),
+        ] = 1,
     ) -> None:
         """Summarise, plot, export or re-stream a flight log (MCAP or MAVLink .tlog)."""
         from links import replay
@@ -105,7 +111,7 @@ def register(app: typer.Typer) -> None:
             files = write_plots(log, plot, start, end, plan_p, plan_t)
             print(f"plots: {', '.join(str(f) for f in files)}")
         if csv is not None:
-            files = replay.write_csv(log, csv, start, end)
+            files = _write_csv(replay, log, csv, start, end, jobs)
             print(f"csv: {len(files)} files in {csv}")
         if udp is not None:
             _restream(replay, log, udp, rate, start, end)
@@ -135,6 +141,30 @@ def _summaries(paths: list[Path], start: float | None, end: float | None, as_jso
             print(review.summary_text(s), end="")
     if as_json:
         print(json.dumps(docs, indent=2, default=list))
+
+
+def _write_csv(
+    replay: Any, log: Any, out: Path, start: float | None, end: float | None, jobs: int
+) -> list[Path]:
+    """``--csv`` with a progress bar on stderr (chunks written)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn
+
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("[bold]csv[/] {task.fields[where]}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} chunks"),
+        console=console,
+        transient=not console.is_terminal,
+    ) as progress:
+        task = progress.add_task("csv", total=None, where=str(out))
+
+        def report(done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total)
+
+        files: list[Path] = replay.write_csv(log, out, start, end, jobs=jobs, progress=report)
+    return files
 
 
 def _restream(
