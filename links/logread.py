@@ -19,12 +19,17 @@ of the files are those of ``docs/logs.md``.
 * **tlog** (``links.tlog``): streamed record by record; channels ``/mavlink/<NAME>`` with
   ``log_time`` = the record's Unix µs timestamp, the same shape as an MCAP's MAVLink channels.
 
-Inside a chunk, message records are parsed with one ``struct`` unpack of the MCAP spec's Message
-layout (opcode u8, length u64, channel_id u16, sequence u32, log_time u64, publish_time u64,
-data) instead of the official reader's per-field stream reads: the official path runs at about
-70k messages/s on this machine, this one several times faster (``bench/replay.py``), and
-``tests/mission/review`` checks it message for message against the official reader. Chunk CRCs are
-checked on every chunk read (``zlib.crc32`` of the decompressed records, as the spec defines).
+Every MCAP record is parsed by the ``mcap`` library: ``Chunk.read``, ``Message.read``,
+``MessageIndex.read`` and, for the recovery scan, ``breakup_chunk`` and ``StreamReader``. Inside
+a decompressed chunk the library's parsers read from :class:`_MemoryStream`, which serves
+``ReadDataStream``'s interface from memory (no MCAP layout of its own). A chunk is read whole
+(every Message record parsed) when a caller takes every message (``--csv``, ``read``); when it
+filters topics or takes few messages' bytes (``lazy``: ``--summary`` counts every message and
+decodes the state channel), the chunk's message index records give the log times, channels and
+record offsets, and only the records asked for are parsed, each checked against its index
+entry. Chunk CRCs are checked on every chunk read (``zlib.crc32`` of the decompressed records,
+as the spec defines). ``tests/mission/review`` checks the messages against the official
+reader's ``iter_messages``.
 
 Messages come out in ``log_time`` order, ties in file order: a chunk's messages are sorted
 (stable), and chunks whose time ranges overlap are merged (``heapq.merge``, stable). Memory is
@@ -475,8 +480,11 @@ def _chunk_messages(f: BinaryIO, offset: int, where: Path) -> list[Message]:
         while stream.count < end:
             op = read1()
             length = read8()
+            stop = stream.count + length
             if op == Opcode.MESSAGE:
                 out.append(read(stream, length))  # type: ignore[arg-type]
+                if stream.count != stop:  # a length shorter than the record's own fields
+                    raise LogFormatError(f"{where}: a message record is cut: the file is corrupt")
             else:
                 skip(length)
         if stream.count != end:
@@ -575,6 +583,29 @@ class MessageBatch:
             )
         return msg.data
 
+    def datas(self, idx: list[int]) -> list[bytes]:
+        """The bytes of messages ``idx`` (one pass: what :meth:`data` does for each)."""
+        refs = self._ref[idx].tolist()
+        if self._datas is not None:
+            datas = self._datas
+            return [datas[r] for r in refs]
+        stream = self._bio
+        if stream is None:
+            stream = self._bio = _MemoryStream(self._buf)
+        seek, where = stream.seek, self._where
+        out = []
+        for r, c, t in zip(
+            refs, self.channel_id[idx].tolist(), self.log_time_ns[idx].tolist(), strict=True
+        ):
+            seek(r)
+            msg = _message_at(stream, where)
+            if msg.channel_id != c or msg.log_time != t:
+                raise LogFormatError(
+                    f"{where}: a message index does not match its chunk: the file is corrupt"
+                )
+            out.append(msg.data)
+        return out
+
     def messages(
         self, channels: dict[int, tuple[str, str, str]], dropped: Counter[str] | None = None
     ) -> list[LogMessage]:
@@ -594,7 +625,7 @@ class MessageBatch:
             rows = zip(
                 self.log_time_ns.tolist(),
                 self.channel_id.tolist(),
-                [self.data(i) for i in range(len(self))],
+                self.datas(list(range(len(self)))),
                 strict=True,
             )
         rows_l = list(rows)
@@ -619,14 +650,15 @@ def _message_at(stream: _MemoryStream, where: Path | None) -> Message:
     try:
         op = stream.read1()
         length = stream.read8()
-        if op != Opcode.MESSAGE or length < 22:
+        end = stream.count + length
+        if op != Opcode.MESSAGE:
             raise ValueError("not a message record")
         msg = Message.read(stream, length)  # type: ignore[arg-type]
     except (EndOfFile, struct.error, ValueError):
         raise LogFormatError(
             f"{where}: a message index does not match its chunk: the file is corrupt"
         ) from None
-    if len(msg.data) != length - 22:
+    if stream.count != end:  # the record's length and its fields disagree
         raise LogFormatError(f"{where}: a message record is cut: the file is corrupt")
     return msg
 

@@ -237,10 +237,10 @@ def _counted(
             old = first_last.get(topic)
             counts[topic] = counts.get(topic, 0) + k
             first_last[topic] = (a, b) if old is None else (min(old[0], a), max(old[1], b))
-        for i in np.flatnonzero(np.isin(cid, wanted_ids)).tolist():
-            c = int(cid[i])
+        idx = np.flatnonzero(np.isin(cid, wanted_ids)).tolist()
+        for c, tn, data in zip(cid[idx].tolist(), t[idx].tolist(), batch.datas(idx), strict=True):
             topic, schema, enc = chans[c]
-            yield LogMessage(int(t[i]), topic, schema, enc, batch.data(i))
+            yield LogMessage(tn, topic, schema, enc, data)
 
 
 def tracking_mask(track: Track) -> NDArray[np.bool_]:
