@@ -174,6 +174,7 @@ class LogFile:
     _chunks: list[_ChunkRef] = field(default_factory=list)
     _loose: list[tuple[int, int, bytes]] = field(default_factory=list)  # unchunked messages
     _topic_counts: dict[str, int] | None = None
+    _channel_counts: dict[int, int] | None = None  # from the summary's statistics
     _channel_records: dict[int, Channel] = field(default_factory=dict)
     _schema_records: dict[int, Schema] = field(default_factory=dict)
     complete: bool = True  # False: the file ends (or breaks) before its footer
@@ -223,6 +224,47 @@ class LogFile:
         chans = self._channels
         for batch in self.iter_batches(topics, start_s, end_s):
             yield from batch.messages(chans, self.dropped)
+
+    def channel_extents(self) -> dict[int, tuple[int, int, int]] | None:
+        """(count, first, last log time) of every channel with messages, for the whole log:
+        the counts from the summary's Statistics record, the times from the message indexes of
+        only the chunks that can hold a channel's first or last message. None when the file
+        does not give that (no statistics, a chunk without message index, unchunked messages,
+        messages on a channel id the file never defines): count the messages instead."""
+        counts = self._channel_counts
+        if (
+            self.kind != "mcap"
+            or counts is None
+            or self._loose
+            or not all(r.index_length for r in self._chunks)
+            or any(n and c not in self._channels for c, n in counts.items())
+        ):
+            return None
+        out = {}
+        with open(self.path, "rb") as f:
+            for cid, n in counts.items():
+                if not n:
+                    continue
+                refs = [r for r in self._chunks if r.channel_ids and cid in r.channel_ids]
+                first = self._extreme(f, cid, sorted(refs, key=lambda r: r.start_ns), True)
+                last = self._extreme(f, cid, sorted(refs, key=lambda r: -r.end_ns), False)
+                if first is None or last is None:
+                    return None
+                out[cid] = (n, first, last)
+        return out
+
+    def _extreme(self, f: BinaryIO, cid: int, refs: list[_ChunkRef], first: bool) -> int | None:
+        """The earliest (``first``) or latest log time of channel ``cid`` over ``refs``, sorted
+        by start (or by end, latest first): chunks that cannot beat the best so far are left."""
+        best: int | None = None
+        for r in refs:
+            if best is not None and (r.start_ns > best if first else r.end_ns < best):
+                break
+            t, _c, _o = _index_entries(f, r, frozenset((cid,)), self.path)
+            if t.size:
+                v = int(t.min()) if first else int(t.max())
+                best = v if best is None else (min(best, v) if first else max(best, v))
+        return best
 
     def channel_ids(self, topics: Iterable[str]) -> frozenset[int]:
         """Channel ids of the given topics (MCAP)."""
@@ -809,6 +851,7 @@ def _open_mcap(p: Path, allow_empty: bool = False) -> LogFile:
         for ch in summary.channels.values():
             _set_channel(log, ch, summary.schemas)
         if stats is not None:
+            log._channel_counts = dict(stats.channel_message_counts)
             log._topic_counts = {}
             for cid, n in stats.channel_message_counts.items():
                 topic = log._channels[cid][0] if cid in log._channels else "?"

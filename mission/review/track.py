@@ -203,7 +203,9 @@ def _counted(
     """Count every message of the window into ``stats``; yield those of ``wanted`` topics.
 
     MCAP goes by batches (``LogFile.iter_batches``): counts and first/last times come from the
-    arrays, and only the wanted messages' bytes are taken out of the chunk.
+    arrays, and only the wanted messages' bytes are taken out of the chunk. For the whole log
+    they come from the file's Statistics record and message indexes
+    (``LogFile.channel_extents``), and only the wanted channels are read.
     """
     counts, first_last = stats.counts, stats.first_last
     if log.kind != "mcap":
@@ -219,8 +221,24 @@ def _counted(
             if topic in wanted:
                 yield m
         return
-    wanted_ids = np.fromiter(log.channel_ids(wanted), dtype=np.uint16)
     chans = log._channels
+    extents = log.channel_extents() if start_s is None and end_s is None else None
+    if extents is not None:
+        # The whole log: counts and first/last times from the file's statistics and indexes;
+        # only the wanted channels' index records and messages are read.
+        for c, (k, a, b) in extents.items():
+            topic = chans[c][0]
+            old = first_last.get(topic)
+            counts[topic] = counts.get(topic, 0) + k
+            first_last[topic] = (a, b) if old is None else (min(old[0], a), max(old[1], b))
+        for batch in log.iter_batches(wanted, lazy=True):
+            cid, t = batch.channel_id, batch.log_time_ns
+            idx = list(range(len(batch)))
+            for c, tn, data in zip(cid.tolist(), t.tolist(), batch.datas(idx), strict=True):
+                topic, schema, enc = chans[c]
+                yield LogMessage(tn, topic, schema, enc, data)
+        return
+    wanted_ids = np.fromiter(log.channel_ids(wanted), dtype=np.uint16)
     for batch in log.iter_batches(start_s=start_s, end_s=end_s, lazy=True):
         cid, t = batch.channel_id, batch.log_time_ns
         if not cid.size:

@@ -273,3 +273,24 @@ def test_bytes_and_enums_follow_message_to_dict(fg_classes) -> None:
     ref = {}
     _flat("", _to_dict(fix), ref)
     assert dict(zip(got[0], map(_cell, got[1](fix)), strict=True)) == ref
+
+
+# --- the summary's channel statistics ---------------------------------------------------------
+
+
+def test_channel_counts_and_times_equal_the_official_reader(flight: Path) -> None:
+    from mission.review.track import extract_track
+
+    ref: dict[str, list[int]] = {}
+    with open(flight, "rb") as f:
+        for _s, ch, m in make_reader(f, validate_crcs=True).iter_messages(log_time_order=True):
+            r = ref.setdefault(ch.topic, [0, m.log_time, m.log_time])
+            r[0], r[2] = r[0] + 1, m.log_time
+    log = replay.open_log(flight)
+    assert log.channel_extents() is not None  # the whole log: statistics + message indexes
+    whole, stats = extract_track(log)
+    assert {t: [n, *stats.first_last[t]] for t, n in stats.counts.items()} == ref
+    # The same as counting every message of a window that holds them all.
+    windowed, wstats = extract_track(replay.open_log(flight), -1.0, 1e9)
+    assert wstats.counts == stats.counts and wstats.first_last == stats.first_last
+    assert whole.t_s.tolist() == windowed.t_s.tolist() and whole.modes == windowed.modes
