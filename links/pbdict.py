@@ -382,15 +382,14 @@ def long_rows_function(
         *head.lines,
         *tail.lines,
         *(f"    {x} = _double({x})" for x in head.floats + tail.floats),
-        f"    pre = [{', '.join(['t', *head.values])}]",
-        f"    post = [{', '.join(tail.values)}]",
         "    out = []",
+        "    add = out.append",
         f"    for i, p in enumerate(m.{rep.name}):",
         *elem.lines,
         *_nonfinite_to_text(elem.floats, "        "),
-        f"        out.append(pre + [i, {', '.join(elem.values)}] + post)",
+        f"        add([{', '.join(['t', *head.values, 'i', *elem.values, *tail.values])}])",
         "    if not out:",
-        f"        out.append(pre + [{empty}] + post)",
+        f"        add([{', '.join(['t', *head.values, empty, *tail.values])}])",
         "    return out",
     ]
     exec(compile("\n".join(src), f"<pb long rows {desc.full_name}>", "exec"), env)
