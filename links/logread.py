@@ -32,7 +32,10 @@ as the spec defines). ``tests/mission/review`` checks the messages against the o
 reader's ``iter_messages``.
 
 Messages come out in ``log_time`` order, ties in file order: a chunk's messages are sorted
-(stable), and chunks whose time ranges overlap are merged (``heapq.merge``, stable). Memory is
+(stable), and chunks whose time ranges overlap are read as one batch and sorted the same way.
+The summary of a whole log takes its counts and first/last times from the Statistics record and
+the message indexes (:meth:`LogFile.channel_extents`) and reads only the channels it decodes.
+Memory is
 bounded by the largest group of mutually overlapping chunks (one or two with the project's
 logger, whose chunks are cut by time).
 """

@@ -294,3 +294,35 @@ def test_channel_counts_and_times_equal_the_official_reader(flight: Path) -> Non
     windowed, wstats = extract_track(replay.open_log(flight), -1.0, 1e9)
     assert wstats.counts == stats.counts and wstats.first_last == stats.first_last
     assert whole.t_s.tolist() == windowed.t_s.tolist() and whole.modes == windowed.modes
+
+
+def test_a_message_index_that_lies_is_one_line(tmp_path: Path) -> None:
+    from mcap.writer import CompressionType, Writer
+
+    from links.errors import LogFormatError
+
+    p = tmp_path / "lie.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start()
+        sid = w.register_schema("uav.State", "jsonschema", b"{}")
+        a = w.register_channel("/a", "json", sid)
+        b = w.register_channel("/b", "json", sid)
+        for i in range(20):
+            for c in (a, b):
+                w.add_message(c, log_time=i * 10**7, publish_time=i * 10**7, data=b'{"i": %d}' % i)
+        w.finish()
+    with open(p, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    off = summary.chunk_indexes[0].message_index_offsets[a]
+    data = bytearray(p.read_bytes())
+    # The first entry of /a's index: after opcode, length, channel id and the entries' length.
+    first = off + 1 + 8 + 2 + 4
+    data[first + 8 : first + 16] = (
+        int.from_bytes(data[first + 8 : first + 16], "little") + 1
+    ).to_bytes(8, "little")
+    p.write_bytes(bytes(data))
+    log = replay.open_log(p)
+    with pytest.raises(LogFormatError, match=r"message index does not match|record is cut"):
+        list(log.iter_messages(["/a"]))
