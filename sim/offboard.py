@@ -221,11 +221,6 @@ OWN_CLOCK_RATIO_TOL = 0.1
 #: ... and its least delayed setpoint arrives within this of its stamp [wall s; times the
 #: speed factor in vehicle s: a ground station's scheduling jitter is wall time].
 OWN_CLOCK_OFFSET_MAX_S = 0.1
-#: Wall time the simulator's own message handling may lag at a speed factor (the io thread
-#: shares the interpreter with the physics) before a setpoint counts as old [wall s] ...
-HANDLING_LAG_WALL_S = 0.025
-#: ... but never extrapolate a setpoint over more than this [vehicle s].
-AGE_MAX_S = 0.5
 
 
 class SenderClock:
@@ -332,11 +327,9 @@ class OffboardHandlers:
         self.runner = runner
         self.order = SetpointOrder()
         self._clocks: dict[tuple[int, int], SenderClock] = {}
-        # At a speed factor the simulator's own handling lag (wall time) is that many vehicle
-        # seconds of setpoint age: extrapolate over it rather than hold (still 0.1 s at 1x).
-        nav = core.navigator
-        lag = min(HANDLING_LAG_WALL_S * runner.speed, AGE_MAX_S)
-        nav.offboard_age_max_s = max(nav.offboard_age_max_s, lag)
+        # The extrapolation cap stays 0.1 s at every speed factor: raised to 25 ms of wall time
+        # (0.25 s at 10x) it made the survey's 7-9 m/s legs fall 10-20 m (RMS 4.2 m against
+        # 0.5 m); the physics waits for the stream instead (sim.runner).
 
     def _use(self, sp: Setpoint | None, ctx: Context, msg: Any) -> None:
         if sp is None:
