@@ -4,10 +4,11 @@ Steps (``plan_on_map``):
 
 1. check start and goal (inside the room, clear of obstacles, in a free cell, connected);
 2. waypoints: the exact planner's (``mission.plan.anyangle``: least predicted flown F over
-   in-sight segments between corner cells), or for the DQN its greedy masked rollout's cell
-   path (start point, cell centres, goal point) reduced to its least-F in-sight waypoints
-   (``sight.best_waypoints``); a DQN rollout that dead-ends or runs out of steps falls back to
-   the exact planner and says why (``PlanResult.fallback_reason``);
+   chains of straight segments between free cell centres that touch no blocked cell), or for
+   the DQN its greedy masked rollout's cell path (start point, cell centres, goal point)
+   reduced to its least-F in-sight waypoints (``sight.best_waypoints``); a DQN rollout that
+   dead-ends or runs out of steps falls back to the exact planner and says why
+   (``PlanResult.fallback_reason``);
 3. trajectory: ``mission.traj.generate`` through the waypoints;
 4. verification of the *smooth* trajectory (``mission.plan.verify``); a failing segment is
    repaired by putting back the path point farthest from its chord (or its midpoint), and,
@@ -313,14 +314,15 @@ def _exact(
     goal: FloatArray,
     traj_config: Any,
 ) -> tuple[FloatArray, Any, Verification, int, float]:
-    """Exact plan, verified; if it needed repairs, also plans with larger grid margins.
+    """Exact plan, verified; larger grid margins only if nothing could be verified.
 
     The grid only guarantees that cell *centres* keep radius + margin; the smooth trajectory
-    through waypoints at corner cells cuts the corners and may need a repair (an extra
+    through waypoints next to obstacles cuts the corners and may need a repair (an extra
     waypoint, about one segment's time overhead of F) that the plan's cost did not include.
-    A larger grid margin keeps the waypoints further from the obstacles. At each margin the
-    optimum and then the search's seed plan (``AnyAnglePath.seed_points_ned_m``) are tried,
-    until one needs no repair; the verified one with the least flown F is returned.
+    When the optimum needs a repair, the search's seed plan (``AnyAnglePath.seed_points_ned_m``)
+    is flown too and the verified one with the least flown F is returned. Only when neither
+    can be verified is the map re-planned with a larger grid margin (waypoints further from
+    the obstacles), up to ``FALLBACK_MARGINS_M``.
     """
     from mission.plan.costs import trajectory_cost
 
@@ -357,7 +359,9 @@ def _exact(
                 found.append((f, pts, res, final, repairs, costs.path(dense)))
                 if repairs == 0:
                     break
-        if found and min(x[4] for x in found) == 0:
+        if found:
+            # A verified plan at this margin: larger margins (a re-plan each) only when
+            # nothing here could be verified.
             break
     if found:
         _, pts, res, final, repairs, cost = min(found, key=lambda x: x[0])
