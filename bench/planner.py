@@ -16,9 +16,11 @@ Run: ``.venv/bin/python bench/planner.py [--maps 200] [--big-maps 50] [--large 3
    correlation between predicted and flown F over candidate waypoint sets per map (exact, DQN,
    greedy, previous planner, the previous planner's unpruned path, and three random in-sight
    prunings of it; each flown through its waypoints as given).
-3. The exact planner's candidate restriction: corner cells (default) against every free cell.
+3. The exact planner (every free cell centre, closed sight) against the previous exact planner
+   (corner cells + seed path, sampled sight; baseline, same run): predicted F and time.
 4. Large rooms: 64 x 64 x 16 cells (32 x 32 x 8 m), boxes standing, hanging and floating: time
-   of each planner alone and of the whole pipeline, the previous A* in the same run.
+   of each planner alone and of the whole pipeline, the previous exact planner and the previous
+   A* in the same run.
 5. The indoor room, as found; then the issue's targets with PASS / MISS.
 """
 
@@ -53,8 +55,18 @@ LABELS = {
 
 def table(summary: dict[str, dict[str, float]], title: str) -> Table:
     t = Table(title=title)
-    cols = ("planner", "success", "coll.", "raw coll.", "F ratio med", "p90", "<=1.05",
-            "pred err med", "p90", "latency med ms")
+    cols = (
+        "planner",
+        "success",
+        "coll.",
+        "raw coll.",
+        "F ratio med",
+        "p90",
+        "<=1.05",
+        "pred err med",
+        "p90",
+        "latency med ms",
+    )
     for c in cols:
         t.add_column(c, justify="right")
     for name, s in summary.items():
@@ -151,6 +163,9 @@ def large_rooms(
         plan_any_angle(spec, p.blocked, s, g, costs)
         t_exact = time.perf_counter() - t
         t = time.perf_counter()
+        plan_any_angle(spec, p.blocked, s, g, costs, "corners", "sampled")
+        t_prev = time.perf_counter() - t
+        t = time.perf_counter()
         greedy_rollout(net, cfg.world, costs, p)
         t_dqn = time.perf_counter() - t
         ex = plan_on_map(spec, s, g, "astar", costs=costs)
@@ -160,6 +175,7 @@ def large_rooms(
             "boxes": len(spec.obstacles),
             "grid_s": t_grid,
             "exact_s": t_exact,
+            "prev_exact_s": t_prev,
             "dqn_s": t_dqn,
             "plan_exact_s": ex.latency_s,
             "plan_dqn_s": dq.latency_s,
@@ -243,25 +259,41 @@ def main() -> None:
         f"{pr['spearman_min']:.3f}, share >= 0.95: {pr['spearman_share_ge_095']:.2f}"
     )
 
-    console.print(f"[bold]3. exact planner: corner cells vs every free cell, {args.gap_maps} maps")
-    gaps = []
+    console.print(
+        f"[bold]3. exact planner (all cells, closed sight) vs previous (corners, sampled), "
+        f"{args.gap_maps} maps"
+    )
+    ratios, t_new, t_old = [], [], []
     for spec in a[: args.gap_maps]:
         s, g = np.asarray(spec.start_ned_m), np.asarray(spec.goal_ned_m)
         blocked = spec.blocked()
-        c1 = plan_any_angle(spec, blocked, s, g, costs).cost
-        c2 = plan_any_angle(spec, blocked, s, g, costs, candidates="all").cost
-        gaps.append(c1 / c2 - 1.0)
-    gaps_a = np.asarray(gaps)
-    out["corner_gap"] = {
-        "maps": len(gaps),
-        "share_worse": float(np.mean(gaps_a > 1e-9)),
-        "median": float(np.median(gaps_a)),
-        "max": float(np.max(gaps_a)),
+        t = time.perf_counter()
+        c_old = plan_any_angle(spec, blocked, s, g, costs, "corners", "sampled").cost
+        t_old.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        c_new = plan_any_angle(spec, blocked, s, g, costs).cost
+        t_new.append(time.perf_counter() - t)
+        ratios.append(c_new / c_old)
+    ra = np.asarray(ratios)
+    out["exact_vs_previous"] = {
+        "maps": len(ra),
+        "share_better": float(np.mean(ra < 1 - 1e-9)),
+        "share_worse": float(np.mean(ra > 1 + 1e-9)),
+        "ratio_median": float(np.median(ra)),
+        "ratio_min": float(np.min(ra)),
+        "ratio_max": float(np.max(ra)),
+        "time_new_median_s": float(np.median(t_new)),
+        "time_old_median_s": float(np.median(t_old)),
     }
-    cg = out["corner_gap"]
+    ev = out["exact_vs_previous"]
     console.print(
-        f"  predicted F (corners) / (all cells) - 1: worse on {100 * cg['share_worse']:.0f} % "
-        f"of maps, median {100 * cg['median']:.2f} %, max {100 * cg['max']:.2f} %"
+        f"  predicted F new / previous: median {ev['ratio_median']:.4f}, min "
+        f"{ev['ratio_min']:.4f}, max {ev['ratio_max']:.4f}; lower on "
+        f"{100 * ev['share_better']:.0f} % of maps, higher on {100 * ev['share_worse']:.0f} % "
+        f"(the previous plans may cut blocked corners, which the closed rule forbids)\n"
+        f"  time median: new {1e3 * ev['time_new_median_s']:.0f} ms, previous "
+        f"{1e3 * ev['time_old_median_s']:.0f} ms "
+        f"(x{ev['time_new_median_s'] / ev['time_old_median_s']:.2f})"
     )
 
     if args.large:
@@ -269,8 +301,20 @@ def main() -> None:
         rows = large_rooms(args.large, net, cfg, costs, True, args.model)
         out["large"] = rows
         t = Table(title="64 x 64 x 16 cells (32 x 32 x 8 m), boxes standing/hanging/floating")
-        cols = ("seed", "boxes", "grid s", "exact s", "DQN s", "plan exact s", "plan DQN s",
-                "F DQN / F exact", "fallback", "previous A* s", "previous / exact time")
+        cols = (
+            "seed",
+            "boxes",
+            "grid s",
+            "exact s",
+            "prev. exact s",
+            "DQN s",
+            "plan exact s",
+            "plan DQN s",
+            "F DQN / F exact",
+            "fallback",
+            "previous A* s",
+            "prev. A* / exact",
+        )
         for c in cols:
             t.add_column(c, justify="right")
         for row in rows:
@@ -279,6 +323,7 @@ def main() -> None:
                 str(row["boxes"]),
                 f"{row['grid_s']:.2f}",
                 f"{row['exact_s']:.2f}",
+                f"{row['prev_exact_s']:.2f}",
                 f"{row['dqn_s']:.2f}",
                 f"{row['plan_exact_s']:.2f}",
                 f"{row['plan_dqn_s']:.2f}",
@@ -314,20 +359,36 @@ def main() -> None:
     targets = [
         ("prediction error median <= 3 %", pr["err_median"] <= 0.03, f"{pr['err_median']:.4f}"),
         ("prediction error p90 <= 8 %", pr["err_p90"] <= 0.08, f"{pr['err_p90']:.4f}"),
-        ("Spearman per map >= 0.95 (median)", pr["spearman_median"] >= 0.95,
-         f"{pr['spearman_median']:.3f}"),
+        (
+            "Spearman per map >= 0.95 (median)",
+            pr["spearman_median"] >= 0.95,
+            f"{pr['spearman_median']:.3f}",
+        ),
         ("DQN alone success >= 0.99", d["success_rate"] >= 0.99, f"{d['success_rate']:.3f}"),
         ("DQN median F ratio <= 1.02", d["ratio_median"] <= 1.02, f"{d['ratio_median']:.3f}"),
         ("DQN p90 F ratio <= 1.10", d["ratio_p90"] <= 1.10, f"{d['ratio_p90']:.3f}"),
-        ("final trajectories collide: 0 (audit)",
-         sum(al[k]["collisions"] for k in al) == 0,
-         f"{sum(al[k]['collisions'] for k in al):.0f}"),
-        ("pipeline success = 1", al["pipeline"]["success_rate"] == 1.0,
-         f"{al['pipeline']['success_rate']:.3f}"),
+        (
+            "final trajectories collide: 0 (audit)",
+            sum(al[k]["collisions"] for k in al) == 0,
+            f"{sum(al[k]['collisions'] for k in al):.0f}",
+        ),
+        (
+            "pipeline success = 1",
+            al["pipeline"]["success_rate"] == 1.0,
+            f"{al['pipeline']['success_rate']:.3f}",
+        ),
     ]
     if args.large:
         worst = max(max(r["exact_s"], r["dqn_s"]) for r in out["large"])
         targets.append(("64x64x16: each planner <= 1 s", worst <= 1.0, f"{worst:.2f} s"))
+        worst_plan = max(r["plan_exact_s"] for r in out["large"])
+        targets.append(
+            (
+                "64x64x16: plan with the exact planner <= 1 s",
+                worst_plan <= 1.0,
+                f"{worst_plan:.2f} s",
+            )
+        )
     for name, ok, val in targets:
         console.print(f"  {'PASS' if ok else 'MISS'}  {name:40s} {val}")
     console.print(f"total {time.perf_counter() - t0:.0f} s")

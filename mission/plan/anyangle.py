@@ -1,26 +1,38 @@
-"""Exact planner for the flown cost: A* over straight segments between corner cells.
+"""Exact planner for the flown cost: A* over straight segments between free cell centres.
 
 Problem 1 with the flown cost of ``mission.plan.flown``: choose waypoints w_0 = start, ...,
-w_k = goal minimising ``F_pred = sum_i f(w_i, w_i+1)`` where every segment is in sight on the
-inflated grid (``mission.plan.sight``: it touches free cells only, constraint (3)). Because f is
-additive over segments, this is a shortest path on the visibility graph of the candidate
+w_k = goal minimising ``F_pred = sum_i f(w_i, w_i+1)`` where every segment is in sight. Because
+f is additive over segments, this is a shortest path on the visibility graph of the candidate
 waypoints; the waypoints found are the ones flown (no pruning afterwards).
 
-Candidate waypoints: start, goal and the centres of *corner cells*, free cells at a convex edge
-or corner of the blocked region (a diagonal neighbour in some axis plane is blocked while both
-cells beside it are free, or only the 3-D diagonal cell of a 2x2x2 block is). Why corners: f
-grows with segment length, and an interior waypoint that is not against an obstacle can move
-along the bisector of its bend, shortening both of its segments; so an optimal waypoint sits
-where that move is blocked, against a convex edge or corner. On the grid this is a restriction
-(the claim is "optimal over waypoints at corner cells"), and ``candidates="all"`` searches every
-free cell centre instead (exact over all cell centres, slow on large maps); the bench reports
-how often the two differ.
+**The claim** (default, ``candidates="all", rule="closed"``): the plan is optimal for F_pred
+over every chain of straight segments whose interior waypoints are free cell centres and whose
+segments pass ``sight.clear_closed`` (no point of a segment touches a blocked cell's closed
+box or leaves the room). Tested against scipy's Dijkstra on the explicitly built graph over
+every free cell under hypothesis. It rests on f obeying the triangle inequality (tested on the
+table): that makes f(v, goal) a consistent heuristic and f(a, b) a bound on every chain a -> b.
 
-Search: A* with ``h(v) = f(v, goal)``, consistent because f obeys the triangle inequality (each
-extra waypoint adds a segment's time overhead; tested on the table); an edge's sight check runs
-only when the edge would improve its end node. Compiled with numba: a 64 x 64 x 16 map with a
-few thousand corner cells plans in well under a second. Checked against scipy's Dijkstra on an
-explicitly built graph in the tests.
+Why every cell and not corner cells: with a per-segment time overhead, an optimal waypoint can
+sit in open space where both of its segments graze obstacles further along; the previous
+planner's corner cells (``candidates="corners", rule="sampled"``, kept as the bench's
+baseline) missed such plans by up to 7 % on 64 x 64 x 16 rooms and 5 % on 16 x 16 x 8 ones.
+Why the closed rule: the sampled rule (``sight.clear_in_cells``) lets a segment cut a blocked
+cell's corner between two samples, which the trajectory gate then rejects and no repair on the
+same line can fix (the held-out map that had no verifiable plan).
+
+Search, in three passes, each exact for what it is given:
+
+1. the seed plan: the shortest 26-move grid path (scipy Dijkstra) reduced to its best
+   closed-sight waypoints, an upper bound U;
+2. A* over the corner cells and the seed path's cells, which tightens U cheaply;
+3. A* over every free cell centre that can lie on a plan cheaper than U: a cell w is kept only
+   if G(w) + H(w) < U, with H(w) = f(w, goal) when w sees the goal, else min over cells b that
+   see the goal of f(w, b) + f(b, goal) (a plan from w bends last at such a b), and G the same
+   from the start; H is the heuristic (``_bounds_all_cells``).
+
+Every pass prunes pairs with ``f >= rho m g t(d) - c_d dD`` (``lower_bound_factor``) and whole
+4 x 4 x 4-cell blocks of nodes by the same bound; a segment's sight is checked only when it
+would improve its end node. Compiled with numba.
 """
 
 from __future__ import annotations
@@ -422,7 +434,8 @@ def lower_bound_factor(costs: SegmentCosts) -> float:
     f = r(d, s) m g t(d) with r bilinear in the table; the drag work c_d dD is split off
     (r + c_d s d / (m g t(d)) is about 1 at every slope), and on every table cell (and the
     clamped ends) the bound takes the cell's least r and the least value of the drag term
-    over the cell's slopes and lengths, so it holds between the nodes too.
+    over the cell's slopes and lengths, so it holds between the nodes too. Tested on random
+    segments against the table's own f.
     """
     mg = costs.mass_kg * costs.gravity_m_s2
     v, a = costs.speed_m_s, costs.accel_m_s2
@@ -433,10 +446,12 @@ def lower_bound_factor(costs: SegmentCosts) -> float:
             for d in lengths
         ]
     )
-    # d / t(d) <= v (t >= d / v), with 1 % for the rounding of t to h.
+    # d / t(d) grows with d on every branch of t, and stays below v (t >= d / v); 1 % covers
+    # the rounding of t to h.
+    q = costs.drag_kg_s * lengths / (mg * t)
     q_max = costs.drag_kg_s * v / mg * 1.01
-    q_lo = costs.drag_kg_s * lengths[:-1] / (mg * t[1:])
-    q_hi = np.minimum(costs.drag_kg_s * lengths[1:] / (mg * t[:-1]), q_max)
+    q_lo = 0.99 * q[:-1]
+    q_hi = np.minimum(1.01 * q[1:], q_max)
     r = np.vstack([costs.ratio[:1], costs.ratio, costs.ratio[-1:]])
     s = costs.slopes
     r_min = np.minimum(np.minimum(r[:-1, :-1], r[1:, :-1]), np.minimum(r[:-1, 1:], r[1:, 1:]))

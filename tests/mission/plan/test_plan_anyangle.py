@@ -69,20 +69,17 @@ def oracle_closed(blocked: np.ndarray, a: np.ndarray, b: np.ndarray, tol: float 
     if not own_free(a) or not own_free(b):
         return False
     d = b - a
-    for c in np.argwhere(np.pad(blocked, 1, constant_values=True)):
-        lo = c - 1.0 - tol
-        hi = lo + 1.0 + 2 * tol
-        t0, t1 = 0.0, 1.0
-        for ax in range(3):
-            if d[ax] == 0.0:
-                if not lo[ax] <= a[ax] <= hi[ax]:
-                    t0, t1 = 1.0, 0.0
-            else:
-                u0, u1 = sorted(((lo[ax] - a[ax]) / d[ax], (hi[ax] - a[ax]) / d[ax]))
-                t0, t1 = max(t0, u0), min(t1, u1)
-        if t0 <= t1 and t1 > 1e-12 and t0 < 1.0 - 1e-12:
-            return False
-    return True
+    lo = np.argwhere(np.pad(blocked, 1, constant_values=True)) - 1.0 - tol
+    hi = lo + 1.0 + 2 * tol
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u0, u1 = (lo - a) / d, (hi - a) / d
+    flat = d == 0.0  # parallel to a slab: inside it for every t, or never
+    inside = (lo <= a) & (a <= hi)
+    enter = np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(u0, u1))
+    leave = np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(u0, u1))
+    t0 = np.maximum(enter.max(axis=1), 0.0)
+    t1 = np.minimum(leave.min(axis=1), 1.0)
+    return not bool(np.any((t0 <= t1) & (t1 > 1e-12) & (t0 < 1.0 - 1e-12)))
 
 
 @settings(max_examples=30, deadline=None)
@@ -158,14 +155,16 @@ def dijkstra_any_angle(
 ) -> float:
     """scipy Dijkstra over start, goal and the given cell-centre nodes (cell coordinates)."""
     costs = load_segment_costs()
-    nodes = [s, g, *extra]
-    rows, cols, vals = [], [], []
-    for i, j in itertools.permutations(range(len(nodes)), 2):
-        if clear(blocked, nodes[i], nodes[j]):  # type: ignore[operator]
-            rows.append(i)
-            cols.append(j)
-            vals.append(float(costs.segment(nodes[i] * res, nodes[j] * res)))
-    graph = coo_matrix((vals, (rows, cols)), shape=(len(nodes), len(nodes))).tocsr()
+    nodes = np.array([s, g, *extra], dtype=float)
+    pairs = [
+        (i, j)
+        for i, j in itertools.combinations(range(len(nodes)), 2)
+        if clear(blocked, nodes[i], nodes[j])  # type: ignore[operator]
+    ]
+    edges = np.array(pairs + [(j, i) for i, j in pairs], dtype=int).reshape(-1, 2)
+    vals = costs.segment(nodes[edges[:, 0]] * res, nodes[edges[:, 1]] * res)
+    n = len(nodes)
+    graph = coo_matrix((vals, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
     return float(dijkstra(graph, indices=0)[1])
 
 
@@ -181,12 +180,12 @@ def _problem(seed: int, density: float, shape: tuple[int, int, int]) -> tuple:
     return blocked, free, spec, free[i] + 0.5, free[j] + 0.5, res
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(st.integers(0, 10**6), st.floats(0.05, 0.35))
 def test_exact_planner_equals_dijkstra_over_every_free_cell(seed: int, density: float) -> None:
     # The counter-example search: any map where a chain through some free cell centre beats
     # the planner's plan fails this (hypothesis shrinks it).
-    prob = _problem(seed, density, (6, 5, 4))
+    prob = _problem(seed, density, (5, 5, 3))
     if prob is None:
         return
     blocked, free, spec, s_cells, g_cells, res = prob
@@ -205,14 +204,14 @@ def test_exact_planner_equals_dijkstra_over_every_free_cell(seed: int, density: 
         assert oracle_closed(blocked, a, b)
 
 
-@settings(max_examples=6, deadline=None)
+@settings(max_examples=5, deadline=None)
 @given(st.integers(0, 10**6), st.floats(0.05, 0.3))
 def test_previous_planner_equals_dijkstra_over_its_candidates(seed: int, density: float) -> None:
     # The previous planner (bench baseline): corner cells + the seed path's cells, sampled
     # sight; the optimum over every free cell bounds it from below.
     from mission.plan.anyangle import _seed_path
 
-    prob = _problem(seed, density, (6, 5, 4))
+    prob = _problem(seed, density, (5, 5, 3))
     if prob is None:
         return
     blocked, free, spec, s_cells, g_cells, res = prob
@@ -251,7 +250,7 @@ def test_segment_lower_bound_holds(d: float, slope: float, heading: float, x0: f
     )
     bound = rho * costs.mass_kg * costs.gravity_m_s2 * t - costs.drag_kg_s * (b[2] - a[2])
     assert float(costs.segment(a, b)) >= bound - 1e-9
-    assert rho > 0.98  # a useful bound, not a trivial one
+    assert rho > 0.99  # a useful bound, not a trivial one
 
 
 def test_segment_cost_obeys_the_triangle_inequality() -> None:

@@ -92,6 +92,36 @@ def test_exact_plan_segments_are_in_sight_and_its_cost_is_its_prediction() -> No
     assert r.predicted_F_ns == pytest.approx(load_segment_costs().path(w), rel=1e-12)
 
 
+def test_exact_plan_verifies_where_a_sampled_segment_cut_a_blocked_corner() -> None:
+    # Held-out map 101 of bench/planner.py: the previous planner's sampled sight accepted a
+    # segment that cuts a blocked cell's corner between two samples; the smooth trajectory
+    # ran through that cell, waypoints added on the same straight line could not clear it,
+    # and no plan verified. The closed rule keeps every segment out of blocked cells.
+    from mission.plan.anyangle import plan_any_angle
+    from mission.plan.flown import load_segment_costs
+    from mission.plan.pipeline import waypoints_from_dense
+    from mission.traj import TrajConfig
+
+    spec = random_map(101, 16, (0.1, 0.25))
+    blocked = spec.blocked()
+    old = plan_any_angle(
+        spec,
+        blocked,
+        spec.start_ned_m,
+        spec.goal_ned_m,
+        load_segment_costs(),
+        "corners",
+        "sampled",
+    )
+    with pytest.raises(PlanningError, match="clips an obstacle"):
+        params = [float(k) for k in range(len(old.points_ned_m))]
+        waypoints_from_dense(spec, blocked, old.points_ned_m, params, TrajConfig())
+    r = plan_on_map(spec, spec.start_ned_m, spec.goal_ned_m, planner="astar")
+    assert r.verification.ok
+    clr = independent_clearance_m(spec, r.result.trajectory.position_ned_m)
+    assert clr.min() >= spec.vehicle_radius_m - 1e-9
+
+
 def test_bad_start_goal_and_unreachable() -> None:
     m = indoor_map()
     with pytest.raises(InputError, match="inside an obstacle"):
