@@ -320,9 +320,10 @@ def _exact(
     through waypoints next to obstacles cuts the corners and may need a repair (an extra
     waypoint, about one segment's time overhead of F) that the plan's cost did not include.
     When the optimum needs a repair, the search's seed plan (``AnyAnglePath.seed_points_ned_m``)
-    is flown too and the verified one with the least flown F is returned. Only when neither
-    can be verified is the map re-planned with a larger grid margin (waypoints further from
-    the obstacles), up to ``FALLBACK_MARGINS_M``.
+    and the previous planner's optimum (corner cells, sampled sight) are flown too, and the
+    verified one with the least flown F is returned. Only when none of them can be verified
+    is the map re-planned with a larger grid margin (waypoints further from the obstacles), up
+    to ``FALLBACK_MARGINS_M``.
     """
     from mission.plan.costs import trajectory_cost
 
@@ -341,11 +342,21 @@ def _exact(
         except PlanningError as err:
             last = err
             continue
-        tries = [plan.points_ned_m]
-        if plan.seed_points_ned_m is not None:
-            tries.append(plan.seed_points_ned_m)
-        for dense in tries:
+        seed_plan = plan.seed_points_ned_m
+
+        def previous_rule(sp: MapSpec = sp, blocked: NDArray[np.bool_] = p.blocked) -> FloatArray:
+            # The previous planner's optimum (corner cells, sampled sight): its segments may
+            # graze a blocked cell's corner, so it is only an alternative to fly and verify.
+            return plan_any_angle(
+                sp, blocked, start, goal, costs, "corners", "sampled"
+            ).points_ned_m
+
+        tries: list[Any] = [plan.points_ned_m, seed_plan, previous_rule]
+        for item in tries:
+            if item is None:
+                continue
             try:
+                dense = item() if callable(item) else item
                 pts, res, _, repairs = waypoints_from_dense(
                     sp, p.blocked, dense, [float(i) for i in range(len(dense))], traj_config
                 )
