@@ -72,6 +72,14 @@ class Cylinder:
 Obstacle = Box | Cylinder
 
 
+def _bbox(ob: Obstacle) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Axis-aligned bounding box (min, max) of an obstacle, NED metres."""
+    if isinstance(ob, Box):
+        return ob.min_ned_m, ob.max_ned_m
+    (n, e), r = ob.center_ne_m, ob.radius_m
+    return (n - r, e - r, ob.d_min_m), (n + r, e + r, ob.d_max_m)
+
+
 @dataclass(frozen=True, slots=True)
 class MapSpec:
     """A room with obstacles, as read from a map file (see ``mission.maps.io``).
@@ -142,11 +150,32 @@ class MapSpec:
         return np.asarray(np.all((p >= lo - 1e-12) & (p <= hi + 1e-12), axis=-1))
 
     def obstacle_distance_m(self, points_ned_m: FloatArray) -> FloatArray:
-        """Distance (m) from each point (..., 3) to the nearest obstacle (inf if there is none)."""
+        """Distance (m) from each point (..., 3) to the nearest obstacle (inf if there is none).
+
+        Points (K, 3) are taken in chunks of consecutive points (a trajectory's are close
+        together); per chunk, obstacles are visited nearest bounding box first and the visit
+        stops once the next box is farther than every point's distance so far: an obstacle
+        is never nearer than its bounding box, so the result is the same as visiting all.
+        """
         p = np.asarray(points_ned_m, dtype=np.float64)
-        out = np.full(p.shape[:-1], np.inf)
-        for ob in self.obstacles:
-            out = np.minimum(out, ob.distance_m(p))
+        if p.ndim != 2 or len(self.obstacles) < 8:
+            out = np.full(p.shape[:-1], np.inf)
+            for ob in self.obstacles:
+                out = np.minimum(out, ob.distance_m(p))
+            return out
+        lo = np.array([_bbox(ob)[0] for ob in self.obstacles])
+        hi = np.array([_bbox(ob)[1] for ob in self.obstacles])
+        out = np.full(len(p), np.inf)
+        for k in range(0, len(p), 256):
+            chunk = p[k : k + 256]
+            gap = np.maximum(np.maximum(lo - chunk.max(axis=0), chunk.min(axis=0) - hi), 0.0)
+            box_lb = np.linalg.norm(gap, axis=1)
+            best = np.full(len(chunk), np.inf)
+            for i in np.argsort(box_lb, kind="stable"):
+                if box_lb[i] > best.max():
+                    break
+                best = np.minimum(best, self.obstacles[i].distance_m(chunk))
+            out[k : k + 256] = best
         return out
 
     def wall_distance_m(self, points_ned_m: FloatArray) -> FloatArray:

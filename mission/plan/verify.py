@@ -52,7 +52,8 @@ def dense_positions(traj: Trajectory, max_step_m: float) -> tuple[FloatArray, ND
     ids = [np.zeros(1, dtype=np.int64)]
     # Each interval k gets sub[k] points at fractions 1/sub .. 1 of the way to sample k+1.
     rows = np.repeat(np.arange(len(p) - 1), sub)
-    offs = np.concatenate([np.arange(1, s + 1) / s for s in sub])
+    first = np.repeat(np.cumsum(sub) - sub, sub)
+    offs = (np.arange(len(rows)) - first + 1) / np.repeat(sub, sub)
     parts.append(p[rows] + offs[:, None] * (p[rows + 1] - p[rows]))
     ids.append(rows + 1)
     return np.vstack(parts), np.concatenate(ids)

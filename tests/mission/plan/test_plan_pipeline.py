@@ -35,6 +35,17 @@ def independent_clearance_m(spec: MapSpec, points: np.ndarray) -> np.ndarray:
     return out
 
 
+def test_obstacle_distance_equals_the_per_obstacle_oracle() -> None:
+    # MapSpec.obstacle_distance_m skips obstacles whose bounding box is farther than every
+    # point's distance so far; the oracle visits every obstacle.
+    spec = random_map(7, 24, (0.2, 0.3), shape=(24, 24, 12), floating=True)
+    rng = np.random.default_rng(3)
+    walk = np.cumsum(rng.normal(0.0, 0.05, (2000, 3)), axis=0) + spec.cell_center((12, 12, 6))
+    pts = np.vstack([walk, rng.uniform(spec.bounds_min_ned_m, spec.bounds_max_ned_m, (300, 3))])
+    got = spec.clearance_m(pts)
+    assert np.allclose(got, independent_clearance_m(spec, pts), rtol=0.0, atol=1e-12)
+
+
 def test_shipped_model_plans_the_indoor_room() -> None:
     assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size <= 5_000_000
     m = indoor_map()
