@@ -52,6 +52,7 @@ def test_shipped_model_plans_the_indoor_room() -> None:
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 999_999), planner=st.sampled_from(["dqn", "astar"]))
 @example(seed=461, planner="astar")  # a midpoint 0.11 mm into a blocked cell's face
+@example(seed=2623, planner="dqn")  # a chord 1-2 mm into a blocked cell between gate samples
 def test_every_returned_plan_is_collision_free(seed: int, planner: str) -> None:
     spec = random_map(seed, 12, (0.1, 0.3))
     r = plan_on_map(spec, spec.start_ned_m, spec.goal_ned_m, planner=planner)
@@ -62,11 +63,11 @@ def test_every_returned_plan_is_collision_free(seed: int, planner: str) -> None:
     pts = np.vstack([p, mid])
     assert independent_clearance_m(spec, pts).min() >= spec.vehicle_radius_m - 1e-9
     assert spec.inside_bounds(pts).all()
-    # Constraint (3): no point deeper than 1 mm inside a blocked cell. The gate samples the path
-    # every tenth of a cell (mission.plan.verify, documented slack in mission.plan.sight), so a
-    # midpoint between its samples may graze a blocked cell's face by a fraction of a millimetre
-    # (seed 461: 0.11 mm, 0.42 m from the nearest obstacle); safety itself is the exact clearance
-    # asserted above.
+    # Constraint (3): no point deeper than 1 mm inside a blocked cell. The gate tests every chord
+    # between samples exactly against the blocked cells (mission.plan.verify); before it did,
+    # midpoints between its samples grazed blocked cells (seed 461: 0.11 mm; seed 2623, DQN:
+    # 1-2 mm). The 1 mm allowance is round-off room, not slack the gate relies on; safety
+    # itself is the exact clearance asserted above.
     blocked = spec.blocked()
     origin = np.array(spec.bounds_min_ned_m)
     free_nearby = np.zeros(len(pts), dtype=bool)
