@@ -11,10 +11,11 @@ through :func:`mission.ground.fleet.fly_fleet` (one ground process, as ``uavmiss
 --udp`` does; the vehicle processes in a session of their own, as ``fly`` starts them, unless
 ``--same-session``). Architectures:
 
-* ``fleet``: one ``uavmission sim --count N`` process, N autopilots on one shared physics thread
-  and one shared io thread (``sim.fleet``, the default of ``--count``);
+* ``fleet``: one ``uavmission sim --count N --processes 1`` process, N autopilots on one shared
+  physics thread and one shared io thread (``sim.fleet``);
 * ``fleet2``: ``uavmission sim --count N --processes 2``: the fleet split over two processes
-  (one per core of this machine), each a ``sim.fleet`` scheduler over its half;
+  (one per core of this machine), each a ``sim.fleet`` scheduler over its half (what
+  ``--count 10`` does by default on 2 cores);
 * ``threads``: one ``uavmission sim --count N --scheduler vehicle`` process, N autopilots with
   2 threads each sharing one interpreter (the architecture before ``sim.fleet``, the baseline);
 * ``processes``: N ``uavmission sim --instance i`` processes (what ``fly`` starts for a built-in
@@ -122,8 +123,7 @@ def _start(
     common += ["--speed", f"{speed:g}", "--rate", f"{rate:g}", "--duration", "900"]
     if arch in ("fleet", "fleet2", "threads"):
         common += ["--scheduler", "vehicle" if arch == "threads" else "fleet"]
-        if arch == "fleet2":
-            common += ["--processes", str(min(2, n))]
+        common += ["--processes", str(min(2, n) if arch == "fleet2" else 1)]
         cmds = [[*UAVMISSION, "sim", "--count", str(n), "--udp", f"127.0.0.1:{base}", *common]]
     else:
         cmds = [

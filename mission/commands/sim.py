@@ -174,13 +174,14 @@ def register(app: typer.Typer) -> None:
             ),
         ] = "fleet",
         processes: Annotated[
-            int,
+            int | None,
             typer.Option(
                 "--processes",
-                help="with --count: split the fleet over P processes (about one per core), "
-                "each running its share of the vehicles on its own two threads",
+                help="with --count: split the fleet over P processes, each running its share "
+                "of the vehicles on its own two threads (default: one per 5 vehicles, at most "
+                "one per core)",
             ),
-        ] = 1,
+        ] = None,
         fleet_part: Annotated[
             str | None,
             typer.Option("--fleet-part", hidden=True, help="internal: run share J of P (J/P)"),
@@ -208,6 +209,8 @@ def register(app: typer.Typer) -> None:
         specs = _vehicle_specs(
             count, instance, origin, udp, gcs, bind, gcs_bind, log, list(plan or [])
         )
+        if processes is None:
+            processes = _auto_processes(count) if fleet_part is None else 1
         part = _fleet_part(fleet_part, processes, len(specs), count is not None)
         children: list[Any] = []
         if part is not None:
@@ -543,6 +546,21 @@ def _fleet_part(text: str | None, processes: int, n: int, fleet: bool) -> tuple[
     if not (fleet and 1 <= j < p <= n):
         raise InputError(f"--fleet-part {text!r}: needs --count N and 1 <= J < P <= N")
     return j, p
+
+
+#: Vehicles per process when ``--processes`` is not given. Measured (docs/fleets.md): one
+#: process kept 5 vehicles at real time on a loaded 2-core machine, while at 10 a single
+#: process, whose two threads hold one GIL, got only about one core's share (0.42 cores at load
+#: 10, against 0.6 for two processes) and fell behind.
+VEHICLES_PER_PROCESS = 5
+
+
+def _auto_processes(count: int | None) -> int:
+    """The default ``--processes``: one per ``VEHICLES_PER_PROCESS`` vehicles, at most one per
+    core (1 without ``--count``)."""
+    if count is None or count < 1:
+        return 1
+    return max(1, min(os.cpu_count() or 1, -(-count // VEHICLES_PER_PROCESS), count))
 
 
 def _share(n: int, parts: int, j: int) -> tuple[int, int]:
