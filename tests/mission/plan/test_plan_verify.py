@@ -81,7 +81,9 @@ def test_gate_rejects_a_chord_that_cuts_a_blocked_corner_between_samples() -> No
     # and the chord between them cuts the blocked cell's corner over t in (0.4, 0.6), between
     # the refinement points at t = 1/3 and 2/3 (a tenth of a cell apart), which lie outside it.
     box = Box((0.5, 0.5, -1.5), (1.0, 1.0, -1.0))
-    spec = MapSpec((0.0, 0.0, -2.0), (2.0, 2.0, 0.0), RES, (box,), vehicle_radius_m=0.0, margin_m=0.0)
+    spec = MapSpec(
+        (0.0, 0.0, -2.0), (2.0, 2.0, 0.0), RES, (box,), vehicle_radius_m=0.0, margin_m=0.0
+    )
     blocked = np.zeros(spec.shape, dtype=bool)
     blocked[1, 1, 1] = True
     origin = np.array(spec.bounds_min_ned_m)
