@@ -42,9 +42,13 @@ from mission.maps import indoor_map
 from mission.maps.generator import random_map
 from mission.plan.evaluation import evaluate_map, held_out_maps, summarise
 
+#: The model shipped before the flown-F retraining (the warm start of today's; a baseline row).
+PREVIOUS_MODEL = Path(__file__).resolve().parents[1] / "mission" / "data" / "dqn_v1.pt"
+
 LABELS = {
     "exact": "exact (anyangle)",
     "dqn": "DQN alone (no fallback)",
+    "dqn_prev": "DQN alone, previous model",
     "greedy": "greedy heuristic (baseline)",
     "old": "previous A* + pruning (baseline)",
     "pipeline": "DQN + fallback (plan)",
@@ -102,7 +106,11 @@ def candidate_spearman(spec: Any, rec: dict[str, Any], costs: Any, rng: Any) -> 
 
     start, goal = np.asarray(spec.start_ned_m), np.asarray(spec.goal_ned_m)
     p = make_problem(spec, spec.cell_of(start), spec.cell_of(goal))
-    cands = [f.waypoints for f in rec.values() if f.ok and f.waypoints is not None]
+    cands = [  # the previous model's row is a baseline, not one of the candidates
+        f.waypoints
+        for k, f in rec.items()
+        if k != "dqn_prev" and f.ok and f.waypoints is not None
+    ]
     old = astar(p.allowed, load_move_costs(spec.resolution_m), p.start, p.goal)
     dense = np.vstack([start, spec.cell_center(old.cells), goal])
     cands += [dense, *random_prunings(spec, p.blocked, dense, rng, 3)]
@@ -117,12 +125,18 @@ def candidate_spearman(spec: Any, rec: dict[str, Any], costs: Any, rng: Any) -> 
 
 
 def run_set(
-    maps: list[Any], net: Any, cfg: Any, costs: Any, console: Console, model: str | None
+    maps: list[Any],
+    net: Any,
+    cfg: Any,
+    costs: Any,
+    console: Console,
+    model: str | None,
+    others: dict[str, Any] | None = None,
 ) -> list[Any]:
     recs = []
     t0 = time.perf_counter()
     for i, spec in enumerate(maps):
-        recs.append(evaluate_map(spec, net, cfg, costs, model, pipeline=True))
+        recs.append(evaluate_map(spec, net, cfg, costs, model, pipeline=True, other_models=others))
         if (i + 1) % 25 == 0 or i + 1 == len(maps):
             console.print(f"  {i + 1}/{len(maps)} maps, {time.perf_counter() - t0:.0f} s")
     return recs
@@ -185,6 +199,12 @@ def main() -> None:
     ap.add_argument("--spearman-maps", type=int, default=100)
     ap.add_argument("--gap-maps", type=int, default=30)
     ap.add_argument("--model", type=str, default=None)
+    ap.add_argument(
+        "--previous-model",
+        type=str,
+        default=str(PREVIOUS_MODEL),
+        help="also fly this model alone, as the baseline row ('' = none)",
+    )
     ap.add_argument("--smoke", action="store_true", help="a few maps of each kind (seconds)")
     ap.add_argument("--json", type=str, default=None, help="also write the results here")
     args = ap.parse_args()
@@ -197,13 +217,14 @@ def main() -> None:
     console = Console(width=150)
     costs = load_segment_costs()
     net, cfg = load_planner_model(args.model)
+    others = {"dqn_prev": load_planner_model(args.previous_model)} if args.previous_model else None
     out: dict[str, Any] = {}
     t0 = time.perf_counter()
     console.print(f"[bold]1. {args.maps} maps 16x16x8 + {args.big_maps} maps 24x24x12 floating")
     a = held_out_maps(args.maps, 0, 16, (0.1, 0.25))
     b = held_out_maps(args.big_maps, 0, 24, (0.1, 0.25), shape=(24, 24, 12), floating=True)
-    rec_a = run_set(a, net, cfg, costs, console, args.model)
-    rec_b = run_set(b, net, cfg, costs, console, args.model)
+    rec_a = run_set(a, net, cfg, costs, console, args.model, others)
+    rec_b = run_set(b, net, cfg, costs, console, args.model, others)
     for name, recs in (("16x16x8", rec_a), ("24x24x12 floating", rec_b), ("all", rec_a + rec_b)):
         s = summarise(recs)
         out[name] = s
@@ -219,8 +240,8 @@ def main() -> None:
     errs = [
         abs(f.predicted_F_ns - f.F_ns) / f.F_ns
         for rec in rec_a + rec_b
-        for f in rec.values()
-        if f.ok
+        for k, f in rec.items()
+        if f.ok and k != "dqn_prev"
     ]
     out["prediction"] = {
         "plans": len(errs),

@@ -35,6 +35,25 @@ def register(app: typer.Typer) -> None:
         floating: Annotated[
             bool, typer.Option(help="a third of the obstacles float in the air")
         ] = False,
+        init_from: Annotated[
+            Path | None,
+            typer.Option(help="warm start: begin from this model file's weights (version 1 or 2)"),
+        ] = None,
+        lr: Annotated[float, typer.Option(help="Adam learning rate")] = 5e-4,
+        epsilon: Annotated[
+            str, typer.Option(help="exploration probability, START-END (falls linearly)")
+        ] = "1.0-0.03",
+        exploration_fraction: Annotated[
+            float, typer.Option(help="fraction of the steps over which epsilon falls")
+        ] = 0.4,
+        demos: Annotated[
+            int, typer.Option(help="DQfD: training problems solved by the exact planner")
+        ] = 0,
+        demo_margin: Annotated[float, typer.Option(help="DQfD: large-margin loss margin")] = 0.5,
+        demo_weight: Annotated[float, typer.Option(help="DQfD: large-margin loss weight")] = 1.0,
+        val_size: Annotated[
+            int, typer.Option(help="validation rooms: size (every third 1.5x, capped at 24)")
+        ] = 16,
     ) -> None:
         """Train the DQN planner on seeded random maps, with held-out evaluation and checkpoints."""
         from dataclasses import replace
@@ -50,7 +69,11 @@ def register(app: typer.Typer) -> None:
 
         from mission.plan.dqn import DqnConfig, TrainProgress
         from mission.plan.dqn import train as train_dqn
-        from mission.plan.evaluation import validation_problems, validation_summary
+        from mission.plan.evaluation import (
+            validation_problems,
+            validation_reference,
+            validation_summary,
+        )
         from mission.plan.flown import load_segment_costs
 
         if steps < 1 or size < 6 or size > 64:
@@ -58,6 +81,20 @@ def register(app: typer.Typer) -> None:
         lo, hi = options.density_range(density)
         if out.suffix != ".pt":
             raise InputError(f"--out must name a .pt file, got {out}")
+        eps = _pair(epsilon, "--epsilon")
+        if not 0.0 < lr < 1.0 or not 0.0 <= exploration_fraction <= 1.0:
+            raise InputError("--lr must lie in (0, 1) and --exploration-fraction in [0, 1]")
+        if demos < 0 or demo_margin < 0.0 or demo_weight < 0.0 or not 6 <= val_size <= 64:
+            raise InputError(
+                "--demos, --demo-margin and --demo-weight must be >= 0, --val-size within 6..64"
+            )
+        init = ""
+        sha = ""
+        if init_from is not None:
+            from mission.plan.dqn import file_sha256, load_model
+
+            load_model(init_from)  # a missing or foreign file is a one-line ModelError
+            init, sha = str(init_from), file_sha256(init_from)
         base = DqnConfig()
         cfg = replace(
             base,
@@ -66,6 +103,15 @@ def register(app: typer.Typer) -> None:
             learning_starts=min(learning_starts, steps),
             eval_every=eval_every,
             eval_maps=eval_maps,
+            learning_rate=lr,
+            start_e=eps[0],
+            end_e=eps[1],
+            exploration_fraction=exploration_fraction,
+            init_from=init,
+            init_sha256=sha,
+            demo_problems=demos,
+            demo_margin=demo_margin,
+            demo_weight=demo_weight,
             world=replace(
                 base.world,
                 size=size,
@@ -78,11 +124,14 @@ def register(app: typer.Typer) -> None:
         costs = load_segment_costs()
         # Validation (chooses the checkpoint `out` keeps): map seeds 500000.. (never drawn in
         # training, disjoint from the benchmark's seeds 0.. and from the indoor room).
-        problems = validation_problems(eval_maps, size, (lo, hi), floating)
+        # The reference is the exact plan of each validation map (seconds, once).
+        problems = validation_problems(eval_maps, val_size, (lo, hi), floating)
         console = Console()
+        console.print(f"validation: {len(problems)} maps (seeds 500000..), exact plans ...")
+        reference = validation_reference(problems, costs)
 
         def evaluate(net: object) -> dict[str, float]:
-            return validation_summary(net, cfg, costs, problems)
+            return validation_summary(net, cfg, costs, problems, reference)
 
         columns = (
             TextColumn("[bold]train"),
@@ -115,10 +164,49 @@ def register(app: typer.Typer) -> None:
                     e = p.eval
                     bar.console.print(
                         f"step {p.global_step}: validation success {e['success_rate']:.3f}, "
-                        f"F / straight-line F median {e['ratio_median']:.3f} "
-                        f"p90 {e['ratio_p90']:.3f}, score {e['score']:.4f} "
-                        f"(best so far is kept in {out})"
+                        f"F / exact-plan F median {e['ratio_median']:.3f} "
+                        f"p90 {e['ratio_p90']:.3f}, <= 1.05 {e['within_1_05']:.2f}, "
+                        f"score {e['score']:.4f} (best so far is kept in {out})"
                     )
 
-            train_dqn(cfg, costs, out, evaluate=evaluate, progress=show, resume=resume)
+            def show_demos(tried: int, kept: int) -> None:
+                if tried % 250 == 0 or tried == demos:
+                    bar.console.print(f"demonstrations: {kept} kept of {tried} problems")
+
+            if init:
+                bar.console.print(f"warm start from {init} (sha256 {sha[:12]}...)")
+                e = evaluate(_load(init))
+                bar.console.print(
+                    f"step 0 (warm-start model as saved): validation success "
+                    f"{e['success_rate']:.3f}, F / exact-plan F median {e['ratio_median']:.3f} "
+                    f"p90 {e['ratio_p90']:.3f}, score {e['score']:.4f}"
+                )
+            train_dqn(
+                cfg,
+                costs,
+                out,
+                evaluate=evaluate,
+                progress=show,
+                resume=resume,
+                demo_progress=show_demos,
+            )
         console.print(f"model written to {out}")
+
+
+def _pair(text: str, option: str) -> tuple[float, float]:
+    """``"1.0-0.03"`` -> (1.0, 0.03); ``"0.05"`` -> (0.05, 0.05); both within [0, 1]."""
+    try:
+        parts = [float(x) for x in text.split("-")]
+    except ValueError:
+        raise InputError(
+            f"{option} must be a number or START-END like 1.0-0.03, got {text!r}"
+        ) from None
+    if len(parts) > 2 or not all(0.0 <= x <= 1.0 for x in parts):
+        raise InputError(f"{option} must be one or two numbers within 0..1, got {text!r}")
+    return parts[0], parts[-1]
+
+
+def _load(path: str) -> object:
+    from mission.plan.dqn import load_model
+
+    return load_model(path)[0]

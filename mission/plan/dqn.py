@@ -77,6 +77,19 @@ class DqnConfig:
     """held-out random maps per periodic evaluation"""
     world: WorldConfig = field(default_factory=WorldConfig)
     """the grid world (map size, density, crop, rewards)"""
+    init_from: str = ""
+    """warm start: a model file whose weights start the training ('' = random initial weights);
+    a version-1 model's 34 vector inputs keep their weights, the 4 anchor inputs start at 0"""
+    init_sha256: str = ""
+    """SHA-256 of the ``init_from`` file (recorded so the start is identifiable)"""
+    demo_problems: int = 0
+    """DQfD: training problems solved by the exact planner, kept as demonstrations (0 = none)"""
+    demo_batch: int = 16
+    """DQfD: demonstration transitions added to each gradient step's batch"""
+    demo_margin: float = 0.5
+    """DQfD: margin l of the large-margin loss max_a [Q(s, a) + l [a != a_E]] - Q(s, a_E)"""
+    demo_weight: float = 1.0
+    """DQfD: weight of the large-margin loss against the TD loss"""
 
 
 class QNetwork(nn.Module):
@@ -138,6 +151,7 @@ class ReplayBuffer:
         self.vec = np.zeros((size, VECTOR_SIZE), dtype=np.float32)
         self.next_vec = np.zeros((size, VECTOR_SIZE), dtype=np.float32)
         self.next_mask = np.zeros((size, N_MOVES), dtype=bool)
+        self.mask = np.zeros((size, N_MOVES), dtype=bool)
         self.action = np.zeros(size, dtype=np.int64)
         self.reward = np.zeros(size, dtype=np.float32)
         self.done = np.zeros(size, dtype=np.float32)
@@ -153,9 +167,15 @@ class ReplayBuffer:
         reward: float,
         terminated: bool,
         next_mask: NDArray[np.bool_],
+        mask: NDArray[np.bool_] | None = None,
     ) -> None:
-        """Store one transition (``terminated``, not ``truncated``, stops bootstrapping)."""
+        """Store one transition (``terminated``, not ``truncated``, stops bootstrapping).
+
+        ``mask`` (the moves allowed in ``obs``) is only needed by the large-margin loss.
+        """
         i = self.pos
+        if mask is not None:
+            self.mask[i] = mask
         self.grid[i] = np.packbits(obs[0].astype(bool).ravel())
         self.next_grid[i] = np.packbits(next_obs[0].astype(bool).ravel())
         self.vec[i], self.next_vec[i] = obs[1], next_obs[1]
@@ -178,6 +198,7 @@ class ReplayBuffer:
             "next_grid": self._unpack(self.next_grid[idx]),
             "next_vec": torch.from_numpy(self.next_vec[idx]),
             "next_mask": torch.from_numpy(self.next_mask[idx]),
+            "mask": torch.from_numpy(self.mask[idx]),
             "action": torch.from_numpy(self.action[idx]),
             "reward": torch.from_numpy(self.reward[idx]),
             "done": torch.from_numpy(self.done[idx]),
@@ -289,6 +310,96 @@ def load_model(path: Path | str) -> tuple[QNetwork, DqnConfig, dict[str, Any]]:
 
 
 # -- training ---------------------------------------------------------------------------------
+def file_sha256(path: Path | str) -> str:
+    """SHA-256 of a file (identifies a warm-start model)."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def warm_start(q_network: QNetwork, cfg: DqnConfig) -> None:
+    """Copy a saved model's weights into ``q_network`` (``cfg.init_from``; see ``DqnConfig``).
+
+    A version-1 model reads 34 vector entries; its first-layer weights for them are kept and
+    those of the 4 anchor entries start at zero, so the warm-started network first acts exactly
+    as the saved one did.
+    """
+    if cfg.init_sha256 and file_sha256(cfg.init_from) != cfg.init_sha256:
+        raise ModelError(f"warm-start model {cfg.init_from} is not the file this run recorded")
+    net, _, _ = load_model(cfg.init_from)
+    state = net.state_dict()
+    w = state["head.0.weight"]
+    extra = q_network.vector_size - net.vector_size
+    if extra > 0:
+        state["head.0.weight"] = torch.cat([w, torch.zeros(w.shape[0], extra)], dim=1)
+    mine = q_network.state_dict()
+    if any(state[k].shape != v.shape for k, v in mine.items()):
+        raise ModelError(
+            f"warm-start model {cfg.init_from} has another network shape (convolution "
+            "channels, hidden width or crop) than this run"
+        )
+    q_network.load_state_dict(state)
+
+
+def large_margin_loss(
+    q: torch.Tensor, action: torch.Tensor, mask: torch.Tensor, margin: float
+) -> torch.Tensor:
+    """DQfD's supervised loss: mean of max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E) over allowed a.
+
+    l is ``margin`` for every move but the demonstrated one a_E (Hester et al. 2018, eq. 2).
+    """
+    penalty = torch.full_like(q, margin).scatter(1, action[:, None], 0.0)
+    best = torch.where(mask, q + penalty, torch.full_like(q, -1e9)).max(dim=1).values
+    return (best - q.gather(1, action[:, None])[:, 0]).mean()
+
+
+def demo_buffer(
+    cfg: DqnConfig,
+    costs: SegmentCosts,
+    rng: np.random.Generator,
+    progress: Callable[[int, int], None] | None = None,
+) -> ReplayBuffer:
+    """Transitions of the exact planner's plans on ``cfg.demo_problems`` training problems.
+
+    The problems are drawn like every training problem (map seeds >= ``HELD_OUT_SEEDS``), from
+    a generator seeded by ``rng``; each plan is played in the grid world, so its rewards are the
+    environment's own (``mission.plan.demos``).
+    """
+    from mission.plan.demos import exact_demo
+
+    env = GridWorld(cfg.world, costs)
+    obs, info = env.reset(seed=int(rng.integers(2**31 - 1)))
+    plays: list[list[tuple[Any, ...]]] = []
+    n_tr = 0
+    for k in range(cfg.demo_problems):
+        if k:
+            obs, info = env.reset()
+        assert env.problem is not None
+        moves = exact_demo(env.problem, costs)
+        if moves is None:
+            continue
+        play = []
+        for a in moves:
+            mask = info["action_mask"]
+            next_obs, reward, terminated, _, info = env.step(a)
+            play.append((obs, next_obs, a, reward, terminated, info["action_mask"], mask))
+            obs = next_obs
+            if terminated:
+                break
+        if info["success"]:
+            plays.append(play)
+            n_tr += len(play)
+        if progress and ((k + 1) % 50 == 0 or k + 1 == cfg.demo_problems):
+            progress(k + 1, len(plays))
+    if not plays:
+        raise ModelError("no demonstration could be made (the exact planner found no plan)")
+    buf = ReplayBuffer(n_tr, (3, *cfg.world.crop_shape), rng)
+    for play in plays:
+        for tr in play:
+            buf.add(*tr)
+    return buf
+
+
 @dataclass(slots=True)
 class TrainProgress:
     """What ``train`` reports to its callback."""
@@ -309,6 +420,7 @@ def train(
     evaluate: Callable[[QNetwork], dict[str, float]] | None = None,
     progress: Callable[[TrainProgress], None] | None = None,
     resume: bool = False,
+    demo_progress: Callable[[int, int], None] | None = None,
 ) -> QNetwork:
     """Train a double DQN on random maps; checkpoint to ``out`` (``out`` + ``.ckpt`` for resume).
 
@@ -322,7 +434,8 @@ def train(
         entry (lower is better) selects the checkpoint that ``out`` keeps.
     progress : called about every 1000 steps.
     resume : continue from ``out.ckpt`` (weights, optimiser, counters; the replay memory is
-        refilled, as it is not checkpointed).
+        refilled, as it is not checkpointed; demonstrations are made again, identically).
+    demo_progress : called with (problems tried, demonstrations kept) while they are made.
     """
     torch.set_num_threads(1)
     torch.use_deterministic_algorithms(True)
@@ -330,6 +443,8 @@ def train(
     torch.manual_seed(cfg.seed)
     env = GridWorld(cfg.world, costs)
     q_network = QNetwork(cfg.world, cfg.conv_channels, cfg.hidden)
+    if cfg.init_from:
+        warm_start(q_network, cfg)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=cfg.learning_rate)
     start_step = 0
     episodes = 0
@@ -347,6 +462,7 @@ def train(
         torch.set_rng_state(state["torch_rng"])
     target_network = copy.deepcopy(q_network)
     rb = ReplayBuffer(cfg.buffer_size, (3, *cfg.world.crop_shape), np_rng)
+    demos = demo_buffer(cfg, costs, np_rng, demo_progress) if cfg.demo_problems > 0 else None
     learning_starts = start_step + cfg.learning_starts if resume else cfg.learning_starts
 
     obs, info = env.reset(seed=int(np_rng.integers(2**31 - 1)))
@@ -369,7 +485,7 @@ def train(
             action = int(masked_argmax(q, torch.from_numpy(mask[None]))[0])
 
         next_obs, reward, terminated, truncated, info = env.step(action)
-        rb.add(obs, next_obs, action, reward, terminated, info["action_mask"])
+        rb.add(obs, next_obs, action, reward, terminated, info["action_mask"], mask)
         obs = next_obs
         if terminated or truncated:
             episodes += 1
@@ -379,6 +495,11 @@ def train(
         # ALGO LOGIC: training
         if global_step >= learning_starts and global_step % cfg.train_frequency == 0:
             b = rb.sample(cfg.batch_size)
+            n_demo = 0
+            if demos is not None:
+                d = demos.sample(cfg.demo_batch)
+                n_demo = cfg.demo_batch
+                b = {k: torch.cat([b[k], d[k]]) for k in b}
             with torch.no_grad():
                 # Double DQN: the online network picks the next move, the target network rates it.
                 next_a = masked_argmax(q_network(b["next_grid"], b["next_vec"]), b["next_mask"])
@@ -386,8 +507,13 @@ def train(
                     :, 0
                 ]
                 td_target = b["reward"] + cfg.gamma * next_q * (1.0 - b["done"])
-            old_val = q_network(b["grid"], b["vec"]).gather(1, b["action"][:, None])[:, 0]
+            q_all = q_network(b["grid"], b["vec"])
+            old_val = q_all.gather(1, b["action"][:, None])[:, 0]
             loss = nn.functional.smooth_l1_loss(old_val, td_target)
+            if n_demo:
+                loss = loss + cfg.demo_weight * large_margin_loss(
+                    q_all[-n_demo:], b["action"][-n_demo:], b["mask"][-n_demo:], cfg.demo_margin
+                )
             optimizer.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(q_network.parameters(), cfg.max_grad_norm)

@@ -95,34 +95,61 @@ def validation_problems(
     return out
 
 
-def validation_summary(
-    net: object, cfg: object, costs: SegmentCosts, problems: list[Problem]
-) -> dict[str, float]:
-    """Success and predicted flown F of the DQN's best waypoints over the straight-line F.
+def validation_reference(problems: list[Problem], costs: SegmentCosts) -> list[float]:
+    """Predicted F of the exact plan (``anyangle``) of each validation problem, cell centre to
+    cell centre as the DQN's rollout is scored (``nan`` where it finds none)."""
+    from mission.plan.anyangle import plan_any_angle
 
-    ``score`` (lower is better; chooses the shipped checkpoint) is the mean of that ratio, with
-    3.0 for a failed map; the straight-line F of a map is fixed, so this ranks checkpoints as
-    their F does. No exact search is needed, which keeps validation cheap during training.
+    out = []
+    for p in problems:
+        assert p.spec is not None
+        s, g = p.spec.cell_center(p.start), p.spec.cell_center(p.goal)
+        try:
+            out.append(plan_any_angle(p.spec, p.blocked, s, g, costs).cost)
+        except PlanningError:
+            out.append(float("nan"))
+    return out
+
+
+def validation_summary(
+    net: object,
+    cfg: object,
+    costs: SegmentCosts,
+    problems: list[Problem],
+    reference: list[float] | None = None,
+) -> dict[str, float]:
+    """Success and predicted flown F of the DQN's best waypoints over a reference F.
+
+    The reference is the exact plan's predicted F (``validation_reference``) when given, else
+    the straight line's. ``score`` (lower is better; chooses the shipped checkpoint) is the
+    mean of that ratio, with 3.0 for a failed map: the mean weighs the tail that a median hides.
+    The reference of a map is fixed, so this ranks checkpoints as their F does. Nothing is
+    flown, which keeps validation cheap during training (the flown F follows the predicted one
+    within about 1 %, ``bench/planner.py``).
     """
     from mission.plan.dqn import greedy_rollout
     from mission.plan.policy import cells_from_moves, check_grid_path, predicted_cost_of_cells
 
     ratios, ok = [], []
     res = cfg.world.resolution_m  # type: ignore[attr-defined]
-    for p in problems:
+    for k, p in enumerate(problems):
         moves, _ = greedy_rollout(net, cfg.world, costs, p)  # type: ignore[arg-type, attr-defined]
         good = check_grid_path(p, moves) is None
         ok.append(good)
         if good:
             f = predicted_cost_of_cells(p, cells_from_moves(p.start, moves), costs, res)
-            straight = float(costs.segment(np.asarray(p.start) * res, np.asarray(p.goal) * res))
-            ratios.append(f / straight)
+            if reference is not None and np.isfinite(reference[k]):
+                ref = reference[k]
+            else:
+                ref = float(costs.segment(np.asarray(p.start) * res, np.asarray(p.goal) * res))
+            ratios.append(f / ref)
     r = np.asarray(ratios) if ratios else np.array([np.nan])
     score = (float(np.sum(ratios)) + 3.0 * (len(problems) - len(ratios))) / max(len(problems), 1)
     return {
         "success_rate": float(np.mean(ok)),
         "ratio_median": float(np.median(r)),
         "ratio_p90": float(np.percentile(r, 90)),
+        "within_1_05": float(np.mean(r <= 1.05 + 1e-9)),
         "score": score,
     }
 
@@ -216,8 +243,13 @@ def evaluate_map(
     costs: SegmentCosts,
     model_path: str | None,
     pipeline: bool = True,
+    other_models: dict[str, tuple[Any, Any]] | None = None,
 ) -> dict[str, Flown]:
-    """Every planner of the module doc on one map."""
+    """Every planner of the module doc on one map.
+
+    ``other_models`` maps a row name to another (network, config), flown like ``dqn`` (alone,
+    no fallback): the bench compares the previous model with the shipped one this way.
+    """
     from mission.plan.astar import astar
     from mission.plan.costs import load_move_costs
     from mission.plan.dqn import greedy_rollout
@@ -261,6 +293,13 @@ def evaluate_map(
         return moves if ok else None
 
     grid_planner("dqn", dqn_moves)
+    for name, (o_net, o_cfg) in (other_models or {}).items():
+
+        def other_moves(o_net: Any = o_net, o_cfg: Any = o_cfg) -> list[int] | None:
+            moves, ok = greedy_rollout(o_net, o_cfg.world, costs, problem)
+            return moves if ok else None
+
+        grid_planner(name, other_moves)
     cheb = int(np.max(np.abs(np.subtract(problem.goal, problem.start))))
     grid_planner("greedy", lambda: greedy_heuristic_moves(problem, 3 * cheb + 10))
 
@@ -294,9 +333,9 @@ def _asdict(f: Flown) -> dict[str, Any]:
 
 def summarise(records: list[dict[str, Flown]]) -> dict[str, dict[str, float]]:
     """Per-planner summaries; ratios are flown F over the exact plan's flown F, same map."""
-    names = [
-        n for n in ("exact", "dqn", "greedy", "old", "pipeline") if any(n in r for r in records)
-    ]
+    known = ("exact", "dqn", "greedy", "old", "pipeline")
+    extra = sorted({n for r in records for n in r} - set(known))
+    names = [n for n in (*known[:2], *extra, *known[2:]) if any(n in r for r in records)]
     stats = {n: PlannerStats(n) for n in names}
     for rec in records:
         ref = rec["exact"]

@@ -121,7 +121,9 @@ class GridWorld:
         self.unit_cost = self._f(np.zeros(3), np.array([res, 0.0, 0.0]))
         self.np_random = np.random.default_rng()
         self._episodes_on_map = 0
-        self._map: tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int32]] | None = None
+        self._map: (
+            tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int32], MapSpec] | None
+        ) = None
         self.problem: Problem | None = None
 
     # -- Gymnasium protocol -------------------------------------------------------------------
@@ -275,10 +277,10 @@ class GridWorld:
                 seed, cfg.size, density, cfg.shapes, shape=shape, floating=cfg.floating
             )
             blocked = spec.blocked()
-            self._map = (blocked, allowed_moves(blocked), connected_components(blocked))
+            self._map = (blocked, allowed_moves(blocked), connected_components(blocked), spec)
             self._episodes_on_map = 0
         self._episodes_on_map += 1
-        blocked, allowed, comp = self._map
+        blocked, allowed, comp, spec = self._map
         free = np.argwhere(~blocked)
         min_sep = cfg.min_separation * max(blocked.shape[0], blocked.shape[1])
         idx = np.indices(blocked.shape).transpose(1, 2, 3, 0)
@@ -288,7 +290,7 @@ class GridWorld:
             cand = np.argwhere(ok)
             if len(cand):
                 g = tuple(int(x) for x in cand[int(rng.integers(len(cand)))])
-                return Problem(blocked, allowed, s, g)  # type: ignore[arg-type]
+                return Problem(blocked, allowed, s, g, spec)  # type: ignore[arg-type]
         self._map = None  # this map has no usable pair: draw another
         self._episodes_on_map = cfg.episodes_per_map
         return self._random_problem()
