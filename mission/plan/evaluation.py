@@ -251,10 +251,10 @@ def evaluate_map(
     no fallback): the bench compares the previous model with the shipped one this way.
     """
     from mission.plan.astar import astar
+    from mission.plan.audit import audit_trajectory
     from mission.plan.costs import load_move_costs
-    from mission.plan.dqn import greedy_rollout
-    from mission.plan.pipeline import plan_on_map
-    from mission.plan.policy import cells_from_moves, check_grid_path
+    from mission.plan.pipeline import _trajectory, plan_on_map
+    from mission.plan.policy import cells_from_moves, check_grid_path, dqn_plan
     from mission.plan.sight import best_waypoints
     from mission.plan.simplify import prune_line_of_sight
     from mission.traj import TrajConfig
@@ -288,18 +288,22 @@ def evaluate_map(
         f = _flown_from_result(spec, res, time.perf_counter() - t0, costs, pts)
         out[name] = Flown(**{**_asdict(f), "raw_collides": raw_hit, "waypoints": pts})
 
-    def dqn_moves() -> list[int] | None:
-        moves, ok = greedy_rollout(net, cfg.world, costs, problem)
-        return moves if ok else None
+    def dqn_alone(name: str, d_net: Any, d_cfg: Any) -> None:
+        # The DQN planner as `plan` runs it, without the exact fallback (policy.dqn_plan).
+        t0 = time.perf_counter()
+        try:
+            d = dqn_plan(spec, problem, start, goal, d_net, d_cfg, costs, tc)
+        except PlanningError:
+            out[name] = Flown(ok=False)
+            return
+        f = _flown_from_result(spec, d.result, time.perf_counter() - t0, costs, d.points_ned_m)
+        raw = _trajectory(d.planned_points_ned_m, tc, 1.0)
+        raw_hit = audit_trajectory(spec, raw.trajectory.position_ned_m).collides
+        out[name] = Flown(**{**_asdict(f), "raw_collides": raw_hit})
 
-    grid_planner("dqn", dqn_moves)
+    dqn_alone("dqn", net, cfg)
     for name, (o_net, o_cfg) in (other_models or {}).items():
-
-        def other_moves(o_net: Any = o_net, o_cfg: Any = o_cfg) -> list[int] | None:
-            moves, ok = greedy_rollout(o_net, o_cfg.world, costs, problem)
-            return moves if ok else None
-
-        grid_planner(name, other_moves)
+        dqn_alone(name, o_net, o_cfg)
     cheb = int(np.max(np.abs(np.subtract(problem.goal, problem.start))))
     grid_planner("greedy", lambda: greedy_heuristic_moves(problem, 3 * cheb + 10))
 

@@ -7,7 +7,8 @@ Steps (``plan_on_map``):
    in-sight segments between corner cells), or for the DQN its greedy masked rollout's cell
    path (start point, cell centres, goal point) reduced to its least-F in-sight waypoints
    (``sight.best_waypoints``); a DQN rollout that dead-ends or runs out of steps falls back to
-   the exact planner and says why (``PlanResult.fallback_reason``);
+   the exact planner and says why (``PlanResult.fallback_reason``); a DQN plan that needs a
+   repair (step 4) is planned again by the DQN with larger margins (``policy.dqn_plan``);
 3. trajectory: ``mission.traj.generate`` through the waypoints;
 4. verification of the *smooth* trajectory (``mission.plan.verify``); a failing segment is
    repaired by putting back the path point farthest from its chord (or its midpoint), and,
@@ -258,23 +259,15 @@ def plan_on_map(
     used = planner
     planned_cost = float("nan")
     if planner == "dqn":
-        from mission.plan.policy import dqn_grid_path
+        from mission.plan.policy import dqn_plan
 
         net, cfg = load_planner_model(model_path)
-        path, why = dqn_grid_path(net, cfg, costs, problem)
-        if why is not None:
-            fallback = f"{why}; fell back to exact search"
-    if path is not None:
-        try:
-            centres = spec.cell_center(path.cells)
-            dense = np.vstack([start, centres, goal])
-            keep = best_waypoints(spec, problem.blocked, dense, costs)
-            planned_cost = costs.path(dense[keep])
-            pts, res, check, repairs = waypoints_from_dense(
-                spec, problem.blocked, dense, [float(k) for k in keep], traj_config
-            )
+        try:  # the DQN's plan, re-planned with larger margins if it needed repairs (policy.py)
+            dq = dqn_plan(spec, problem, start, goal, net, cfg, costs, traj_config)
+            path, pts, res, check = dq.path, dq.points_ned_m, dq.result, dq.verification
+            repairs, planned_cost = dq.repairs, dq.planned_cost
         except PlanningError as err:
-            fallback = f"the DQN plan could not be verified ({err}); fell back to exact search"
+            fallback = f"{err}; fell back to exact search"
             path = None
     if path is None:
         used = "astar"
