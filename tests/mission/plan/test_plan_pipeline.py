@@ -117,3 +117,38 @@ def test_grid_path_check_catches_what_masks_should_prevent() -> None:
     assert "loop" in str(check_grid_path(p, [north, south]))
     assert "obstacle" in str(check_grid_path(p, [MOVE_INDEX[(0, 0, 1)]] * 3))  # into the floor
     assert check_grid_path(p, [east, north, north, north, MOVE_INDEX[(0, -1, 0)]]) is None
+
+
+def test_dqn_replans_with_larger_margins_when_its_plan_needs_repairs() -> None:
+    # On some of these maps the DQN's plan on the map as given needs repairs (extra waypoints,
+    # about a segment's overhead of F each). The planner's tries include that plan, so what it
+    # returns flies no more F, and it is checked against the map as given.
+    from mission.plan.costs import trajectory_cost
+    from mission.plan.flown import load_segment_costs
+    from mission.plan.pipeline import check_problem, load_planner_model, waypoints_from_dense
+    from mission.plan.policy import dqn_grid_path, dqn_plan
+    from mission.plan.sight import best_waypoints
+    from mission.traj import TrajConfig
+
+    costs, tc = load_segment_costs(), TrajConfig()
+    net, cfg = load_planner_model()
+    repaired = 0
+    for seed in (2, 28, 37):
+        spec = random_map(seed, 16, (0.1, 0.25))
+        s, g = np.asarray(spec.start_ned_m), np.asarray(spec.goal_ned_m)
+        p = check_problem(spec, s, g)
+        path, why = dqn_grid_path(net, cfg, costs, p)
+        assert path is not None, why
+        dense = np.vstack([s, spec.cell_center(path.cells), g])
+        keep = best_waypoints(spec, p.blocked, dense, costs)
+        _, plain, _, plain_repairs = waypoints_from_dense(
+            spec, p.blocked, dense, [float(k) for k in keep], tc
+        )
+        repaired += plain_repairs > 0
+        d = dqn_plan(spec, p, s, g, net, cfg, costs, tc)
+        assert d.repairs <= plain_repairs
+        assert trajectory_cost(d.result.trajectory) <= trajectory_cost(plain.trajectory) + 1e-9
+        assert d.verification.ok
+        clr = independent_clearance_m(spec, d.result.trajectory.position_ned_m)
+        assert clr.min() >= spec.vehicle_radius_m - 1e-9
+    assert repaired  # the re-planning was exercised
