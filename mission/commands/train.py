@@ -181,6 +181,17 @@ def register(app: typer.Typer) -> None:
                     f"{e['success_rate']:.3f}, F / exact-plan F median {e['ratio_median']:.3f} "
                     f"p90 {e['ratio_p90']:.3f}, score {e['score']:.4f}"
                 )
+            # The model file records the command that reproduces it, every option explicit.
+            command = (
+                f"uavmission train --size {size} --density {density} --steps {steps} "
+                f"--seed {seed} --eval-every {eval_every} --eval-maps {eval_maps} "
+                f"--learning-starts {cfg.learning_starts}"
+                f"{' --room-jitter' if room_jitter else ''}{' --floating' if floating else ''}"
+                f"{f' --init-from {init}' if init else ''} --lr {lr:g} --epsilon {epsilon} "
+                f"--exploration-fraction {exploration_fraction:g} --demos {demos} "
+                f"--demo-margin {demo_margin:g} --demo-weight {demo_weight:g} "
+                f"--val-size {val_size} --out {out}"
+            )
             train_dqn(
                 cfg,
                 costs,
@@ -189,6 +200,7 @@ def register(app: typer.Typer) -> None:
                 progress=show,
                 resume=resume,
                 demo_progress=show_demos,
+                meta={"command": command},
             )
         console.print(f"model written to {out}")
 

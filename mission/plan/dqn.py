@@ -421,6 +421,7 @@ def train(
     progress: Callable[[TrainProgress], None] | None = None,
     resume: bool = False,
     demo_progress: Callable[[int, int], None] | None = None,
+    meta: dict[str, Any] | None = None,
 ) -> QNetwork:
     """Train a double DQN on random maps; checkpoint to ``out`` (``out`` + ``.ckpt`` for resume).
 
@@ -436,6 +437,7 @@ def train(
     resume : continue from ``out.ckpt`` (weights, optimiser, counters; the replay memory is
         refilled, as it is not checkpointed; demonstrations are made again, identically).
     demo_progress : called with (problems tried, demonstrations kept) while they are made.
+    meta : extra entries of the model file (e.g. the command that trained it).
     """
     torch.set_num_threads(1)
     torch.use_deterministic_algorithms(True)
@@ -534,7 +536,11 @@ def train(
             if score <= best_score or not np.isfinite(score):
                 best_score = score
                 save_model(
-                    out, q_network, cfg, costs, {"global_step": done_steps, "eval": last_eval}
+                    out,
+                    q_network,
+                    cfg,
+                    costs,
+                    {**(meta or {}), "global_step": done_steps, "eval": last_eval},
                 )
             torch.save(
                 {

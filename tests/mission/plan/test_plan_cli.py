@@ -105,6 +105,10 @@ def test_train_and_evaluate_tiny(tmp_path: Path) -> None:
     )
     assert r.exit_code == 0, r.output
     assert "validation success" in r.output and model.is_file()
+    from mission.plan.dqn import load_model
+
+    command = load_model(model)[2]["command"]  # the model file names the command that made it
+    assert command.startswith("uavmission train --size 16 ") and "--steps 300 " in command
     r = _run(["evaluate", "--maps", "3", "--model", str(model), "--json"])
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout.strip().splitlines()[-1])
@@ -112,6 +116,8 @@ def test_train_and_evaluate_tiny(tmp_path: Path) -> None:
     assert res["pipeline"]["success_rate"] == 1.0 and res["pipeline"]["collisions"] == 0
     _one_line_error(_run(["train", "--density", "0.5-0.1"]), "--density")
     _one_line_error(_run(["evaluate", "--maps", "0"]), "--maps")
+    _one_line_error(_run(["train", "--epsilon", "1.5-0.1"]), "--epsilon")
+    _one_line_error(_run(["train", "--init-from", str(tmp_path / "none.pt")]), "does not exist")
     _one_line_error(
         _run(["train", "--steps", "10", "--resume", "--out", str(tmp_path / "x.pt")]), "resume"
     )
