@@ -1,16 +1,22 @@
 """How many built-in vehicles keep real time at 500 Hz physics on this machine, flying at once.
 
-Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/fleet.py [--counts 1,2,5,10] [--arch both]``
+Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/fleet.py [--counts 1,2,5,10]
+[--arch fleet,fleet2,threads,processes]``
 (a few minutes; ``--smoke``: one vehicle of each architecture at 4x, for CI: the figures then
 mean nothing about real time).
 
 For each fleet size N and each architecture the bench starts N vehicles at ``--rate 500
 --speed 1`` on private loopback ports and flies the same short offboard plan on all N at once
 through :func:`mission.ground.fleet.fly_fleet` (one ground process, as ``uavmission fly A B ...
---udp`` does). Architectures:
+--udp`` does; the vehicle processes in a session of their own, as ``fly`` starts them, unless
+``--same-session``). Architectures:
 
-* ``threads``: one ``uavmission sim --count N`` process, N autopilots (2 threads each) sharing
-  one interpreter;
+* ``fleet``: one ``uavmission sim --count N`` process, N autopilots on one shared physics thread
+  and one shared io thread (``sim.fleet``, the default of ``--count``);
+* ``fleet2``: ``uavmission sim --count N --processes 2``: the fleet split over two processes
+  (one per core of this machine), each a ``sim.fleet`` scheduler over its half;
+* ``threads``: one ``uavmission sim --count N --scheduler vehicle`` process, N autopilots with
+  2 threads each sharing one interpreter (the architecture before ``sim.fleet``, the baseline);
 * ``processes``: N ``uavmission sim --instance i`` processes (what ``fly`` starts for a built-in
   fleet).
 
@@ -25,9 +31,12 @@ Per row, over all N vehicles:
   flight).
 
 A row "keeps real time" if every flight completed, no heartbeat was missed, no physics resync
-happened and the slowest vehicle ran at >= 0.99x. Baseline: N = 1 of the same architecture,
-measured in the same run (the ratio column is the setpoint p99 against it). The load average of
-the machine is printed with the table: the machine is shared, and the figures depend on it.
+happened and the slowest vehicle ran at >= 0.99x. Baselines, measured in the same run: N = 1 of
+the same architecture (the setpoint p99 against it), and ``threads`` at the same N (the slowest
+vehicle's speed against it). **CPU vehicles/ground** is the CPU time of the vehicle process(es)
+and of the ground (this process, every flight's thread) while the fleet flew, per wall second
+(cores). The load average of the machine is printed with the table:
+the machine is shared, and the figures depend on it.
 """
 
 from __future__ import annotations
@@ -53,6 +62,7 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 
 UAVMISSION = [sys.executable, "-m", "mission"]
+ARCHS = ("fleet", "fleet2", "threads", "processes")
 _STOPPED = re.compile(
     r"(?:sysid (\d+): )?stopped at sim time [\d.]+ s after [\d.]+ s wall "
     r"\(achieved speed ([\d.]+)\);.* (\d+) physics resyncs"
@@ -103,10 +113,15 @@ def _heartbeat_gaps(log: Path, speed: float) -> tuple[int, int]:
     return len(t), int(np.sum(gaps > 1.5 * speed))
 
 
-def _start(arch: str, n: int, base: int, speed: float, rate: float, out: Path) -> list:
+def _start(
+    arch: str, n: int, base: int, speed: float, rate: float, out: Path, own_session: bool
+) -> list:
     common = ["--gcs", "none", "--bind", "127.0.0.1:0", "--path", "builtin"]
     common += ["--speed", f"{speed:g}", "--rate", f"{rate:g}", "--duration", "900"]
-    if arch == "threads":
+    if arch in ("fleet", "fleet2", "threads"):
+        common += ["--scheduler", "vehicle" if arch == "threads" else "fleet"]
+        if arch == "fleet2":
+            common += ["--processes", str(min(2, n))]
         cmds = [[*UAVMISSION, "sim", "--count", str(n), "--udp", f"127.0.0.1:{base}", *common]]
     else:
         cmds = [
@@ -116,7 +131,12 @@ def _start(arch: str, n: int, base: int, speed: float, rate: float, out: Path) -
     procs = []
     for k, cmd in enumerate(cmds):
         err = open(out / f"sim-{arch}-{n}-{k}.err", "w+")
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
+        # A session of its own, as ``fly`` starts its built-in vehicles (and as a vehicle started
+        # from another terminal runs): with the kernel's autogroup scheduler CPU is shared per
+        # session, and the vehicles then do not split one share with this ground process.
+        p = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=err, text=True, start_new_session=own_session
+        )
         procs.append((p, err))
     return procs
 
@@ -135,22 +155,46 @@ def _wait_ready(procs: list, timeout_s: float) -> None:
                 raise RuntimeError("vehicles not ready in time")
 
 
-def _stop(procs: list) -> tuple[list[float], int]:
-    """Stop the vehicles; (achieved speed of each vehicle, physics resyncs in all)."""
+_FLEET = re.compile(r"longest pass ([\d.]+) ms, longest oversleep ([\d.]+) ms")
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU time (user + system) a process and its live children used so far, from /proc
+    (Linux; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return float("nan")
+    own = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return own + sum(_cpu_s(int(k)) for k in kids)
+
+
+def _stop(procs: list) -> tuple[list[float], int, list[float]]:
+    """Stop the vehicles; (achieved speed of each vehicle, physics resyncs in all, the fleet
+    scheduler's longest physics pass and oversleep in ms, NaN without one)."""
     for p, _err in procs:
         p.send_signal(signal.SIGINT)
-    speeds, resyncs = [], 0
+    speeds, resyncs, fleet = [], 0, [float("nan"), float("nan")]
     for p, err in procs:
         p.wait(timeout=30)
         err.seek(0)
-        for m in _STOPPED.finditer(err.read()):
+        text = err.read()
+        for m in _STOPPED.finditer(text):
             speeds.append(float(m.group(2)))
             resyncs += int(m.group(3))
+        for m in _FLEET.finditer(text):
+            fleet = [
+                float(np.fmax(fleet[0], float(m.group(1)))),
+                float(np.fmax(fleet[1], float(m.group(2)))),
+            ]
         err.close()
-    return speeds, resyncs
+    return speeds, resyncs, fleet
 
 
-def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path) -> dict:
+def run_row(
+    arch: str, n: int, speed: float, rate: float, plan: Path, out: Path, own_session: bool = True
+) -> dict:
     from links.transport import UdpEndpoint
     from mission.commands.fly import _load_plan
     from mission.ground import FlightOptions
@@ -158,7 +202,7 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
 
     base = _free_block(n)
     endpoints = [UdpEndpoint.open(f"udpin://127.0.0.1:{base + i}") for i in range(n)]
-    procs = _start(arch, n, base, speed, rate, out)
+    procs = _start(arch, n, base, speed, rate, out, own_session)
     try:
         _wait_ready(procs, 120.0 + 15.0 * n)
         fp = _load_plan(plan)
@@ -173,10 +217,14 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
             for i in range(n)
         ]
         t0 = time.monotonic()
+        cpu0 = sum(_cpu_s(p.pid) for p, _err in procs)
+        ground0 = time.process_time()
         results = fly_fleet(flights, FlightOptions(clock_rate=speed, log_sent=False))
         wall = time.monotonic() - t0
+        cpu = sum(_cpu_s(p.pid) for p, _err in procs) - cpu0
+        ground_cpu = time.process_time() - ground0
     finally:
-        speeds, resyncs = _stop(procs)
+        speeds, resyncs, fleet_ms = _stop(procs)
     hb = [_heartbeat_gaps(f.log_path, speed) for f in flights]
     p99 = [r.summary.setpoint_period_p99_error_ms for r in results if r.summary is not None]
     row = {
@@ -191,6 +239,13 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
         "resyncs": resyncs,
         "setpoint_p99_ms": max(p99) if p99 else float("nan"),
         "fleet_wall_s": wall,
+        # CPU of the vehicle process(es) while the fleet flew, in cores (1.0 = one core busy).
+        "vehicle_cpu_cores": cpu / wall if wall > 0 else float("nan"),
+        # The same for the ground (this process: every flight's thread).
+        "ground_cpu_cores": ground_cpu / wall if wall > 0 else float("nan"),
+        # sim.fleet only: its longest physics pass over all vehicles and its longest oversleep.
+        "fleet_longest_pass_ms": fleet_ms[0],
+        "fleet_longest_oversleep_ms": fleet_ms[1],
     }
     row["real_time"] = bool(
         row["completed"] == n
@@ -204,14 +259,27 @@ def run_row(arch: str, n: int, speed: float, rate: float, plan: Path, out: Path)
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", default="1,2,5,10", help="fleet sizes, comma-separated")
-    ap.add_argument("--arch", choices=("threads", "processes", "both"), default="both")
+    ap.add_argument(
+        "--arch",
+        default=",".join(ARCHS),
+        help=f"architectures, comma-separated: {', '.join(ARCHS)}",
+    )
     ap.add_argument("--rate", type=float, default=500.0, help="physics rate, Hz")
     ap.add_argument("--smoke", action="store_true", help="one vehicle per architecture at 4x")
+    ap.add_argument(
+        "--same-session",
+        action="store_true",
+        help="start the vehicles in this process's session (they then share its CPU share "
+        "under autogroup; the default gives them their own, as fly does)",
+    )
     ap.add_argument("--json", type=Path, help="also write the rows as JSON here")
     args = ap.parse_args()
     counts = [1] if args.smoke else [int(c) for c in args.counts.split(",")]
     speed = 4.0 if args.smoke else 1.0
-    archs = ["threads", "processes"] if args.arch == "both" else [args.arch]
+    archs = [a.strip() for a in args.arch.split(",") if a.strip()]
+    bad = [a for a in archs if a not in ARCHS]
+    if bad or not archs:
+        ap.error(f"--arch: unknown architecture(s) {bad}; use {', '.join(ARCHS)}")
     console = Console(width=150)
     load_before = os.getloadavg()
     rows = []
@@ -221,18 +289,22 @@ def main() -> None:
         for n in counts:
             for arch in archs:
                 console.print(f"[dim]{arch} N={n}: starting ...[/]")
-                row = run_row(arch, n, speed, args.rate, plan, out)
+                row = run_row(arch, n, speed, args.rate, plan, out, not args.same_session)
                 row["load_1min"] = os.getloadavg()[0]
                 rows.append(row)
                 console.print(
                     f"[dim]{arch} N={n}: {row['completed']}/{n} flights, speed min "
                     f"{row['speed_min']:.3f}, missed hb {row['missed_heartbeats']}, resyncs "
                     f"{row['resyncs']}, setpoint p99 {row['setpoint_p99_ms']:.2f} ms, load "
-                    f"{row['load_1min']:.2f}[/]"
+                    f"{row['load_1min']:.2f}, CPU {row['vehicle_cpu_cores']:.2f}/"
+                    f"{row['ground_cpu_cores']:.2f}, fleet longest pass/oversleep "
+                    f"{row['fleet_longest_pass_ms']:.1f}/{row['fleet_longest_oversleep_ms']:.1f}"
+                    " ms[/]"
                 )
     base = {r["arch"]: r for r in rows if r["n"] == min(counts)}
     table = Table(
-        title=f"Fleet at {args.rate:g} Hz physics, speed {speed:g} (load average before "
+        title=f"Fleet at {args.rate:g} Hz physics, speed {speed:g}, vehicles in "
+        f"{'the bench' if args.same_session else 'their own'} session (load average before "
         f"{load_before[0]:.2f}/{load_before[1]:.2f}/{load_before[2]:.2f}, "
         f"{os.cpu_count()} CPUs)"
     )
@@ -245,12 +317,21 @@ def main() -> None:
         "resyncs",
         "setpoint p99 [ms]",
         "p99 vs N=1",
+        "CPU vehicles/ground [cores]",
+        "speed min vs threads",
         "load 1 min",
         "real time",
     ):
         table.add_column(col, justify="right")
+    threads_at = {r["n"]: r for r in rows if r["arch"] == "threads"}
     for r in rows:
         b = base[r["arch"]]["setpoint_p99_ms"]
+        t = threads_at.get(r["n"])
+        vs_threads = (
+            f"{r['speed_min'] / t['speed_min']:.3f}x"
+            if t is not None and t is not r and t["speed_min"] > 0
+            else "-"
+        )
         table.add_row(
             r["arch"],
             str(r["n"]),
@@ -260,6 +341,8 @@ def main() -> None:
             str(r["resyncs"]),
             f"{r['setpoint_p99_ms']:.2f}",
             f"{r['setpoint_p99_ms'] / b:.2f}x" if b > 0 else "-",
+            f"{r['vehicle_cpu_cores']:.2f}/{r['ground_cpu_cores']:.2f}",
+            vs_threads,
             f"{r['load_1min']:.2f}",
             "yes" if r["real_time"] else "NO",
         )
