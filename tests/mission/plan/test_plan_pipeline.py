@@ -63,6 +63,7 @@ def test_shipped_model_plans_the_indoor_room() -> None:
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 999_999), planner=st.sampled_from(["dqn", "astar"]))
 @example(seed=461, planner="astar")  # a midpoint 0.11 mm into a blocked cell's face
+@example(seed=2623, planner="dqn")  # a chord 1-2 mm into a blocked cell between gate samples
 def test_every_returned_plan_is_collision_free(seed: int, planner: str) -> None:
     spec = random_map(seed, 12, (0.1, 0.3))
     r = plan_on_map(spec, spec.start_ned_m, spec.goal_ned_m, planner=planner)
@@ -73,11 +74,11 @@ def test_every_returned_plan_is_collision_free(seed: int, planner: str) -> None:
     pts = np.vstack([p, mid])
     assert independent_clearance_m(spec, pts).min() >= spec.vehicle_radius_m - 1e-9
     assert spec.inside_bounds(pts).all()
-    # Constraint (3): no point deeper than 1 mm inside a blocked cell. The gate samples the path
-    # every tenth of a cell (mission.plan.verify, documented slack in mission.plan.sight), so a
-    # midpoint between its samples may graze a blocked cell's face by a fraction of a millimetre
-    # (seed 461: 0.11 mm, 0.42 m from the nearest obstacle); safety itself is the exact clearance
-    # asserted above.
+    # Constraint (3): no point deeper than 1 mm inside a blocked cell. The gate tests every chord
+    # between samples exactly against the blocked cells (mission.plan.verify); before it did,
+    # midpoints between its samples grazed blocked cells (seed 461: 0.11 mm; seed 2623, DQN:
+    # 1-2 mm). The 1 mm allowance is round-off room, not slack the gate relies on; safety
+    # itself is the exact clearance asserted above.
     blocked = spec.blocked()
     origin = np.array(spec.bounds_min_ned_m)
     free_nearby = np.zeros(len(pts), dtype=bool)
@@ -158,3 +159,38 @@ def test_grid_path_check_catches_what_masks_should_prevent() -> None:
     assert "loop" in str(check_grid_path(p, [north, south]))
     assert "obstacle" in str(check_grid_path(p, [MOVE_INDEX[(0, 0, 1)]] * 3))  # into the floor
     assert check_grid_path(p, [east, north, north, north, MOVE_INDEX[(0, -1, 0)]]) is None
+
+
+def test_dqn_replans_with_larger_margins_when_its_plan_needs_repairs() -> None:
+    # On some of these maps the DQN's plan on the map as given needs repairs (extra waypoints,
+    # about a segment's overhead of F each). The planner's tries include that plan, so what it
+    # returns flies no more F, and it is checked against the map as given.
+    from mission.plan.costs import trajectory_cost
+    from mission.plan.flown import load_segment_costs
+    from mission.plan.pipeline import check_problem, load_planner_model, waypoints_from_dense
+    from mission.plan.policy import dqn_grid_path, dqn_plan
+    from mission.plan.sight import best_waypoints
+    from mission.traj import TrajConfig
+
+    costs, tc = load_segment_costs(), TrajConfig()
+    net, cfg = load_planner_model()
+    repaired = 0
+    for seed in (2, 28, 37):
+        spec = random_map(seed, 16, (0.1, 0.25))
+        s, g = np.asarray(spec.start_ned_m), np.asarray(spec.goal_ned_m)
+        p = check_problem(spec, s, g)
+        path, why = dqn_grid_path(net, cfg, costs, p)
+        assert path is not None, why
+        dense = np.vstack([s, spec.cell_center(path.cells), g])
+        keep = best_waypoints(spec, p.blocked, dense, costs)
+        _, plain, _, plain_repairs = waypoints_from_dense(
+            spec, p.blocked, dense, [float(k) for k in keep], tc
+        )
+        repaired += plain_repairs > 0
+        d = dqn_plan(spec, p, s, g, net, cfg, costs, tc)
+        assert d.repairs <= plain_repairs
+        assert trajectory_cost(d.result.trajectory) <= trajectory_cost(plain.trajectory) + 1e-9
+        assert d.verification.ok
+        clr = independent_clearance_m(spec, d.result.trajectory.position_ned_m)
+        assert clr.min() >= spec.vehicle_radius_m - 1e-9
+    assert repaired  # the re-planning was exercised
