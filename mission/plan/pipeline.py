@@ -4,10 +4,12 @@ Steps (``plan_on_map``):
 
 1. check start and goal (inside the room, clear of obstacles, in a free cell, connected);
 2. waypoints: the exact planner's (``mission.plan.anyangle``: least predicted flown F over
-   in-sight segments between corner cells), or for the DQN its greedy masked rollout's cell
-   path (start point, cell centres, goal point) reduced to its least-F in-sight waypoints
-   (``sight.best_waypoints``); a DQN rollout that dead-ends or runs out of steps falls back to
-   the exact planner and says why (``PlanResult.fallback_reason``);
+   chains of straight segments between free cell centres that touch no blocked cell), or for
+   the DQN its greedy masked rollout's cell path (start point, cell centres, goal point)
+   reduced to its least-F in-sight waypoints (``sight.best_waypoints``); a DQN rollout that
+   dead-ends or runs out of steps falls back to the exact planner and says why
+   (``PlanResult.fallback_reason``); a DQN plan that needs a repair (step 4) is planned again
+   by the DQN with larger margins (``policy.dqn_plan``);
 3. trajectory: ``mission.traj.generate`` through the waypoints;
 4. verification of the *smooth* trajectory (``mission.plan.verify``); a failing segment is
    repaired by putting back the path point farthest from its chord (or its midpoint), and,
@@ -258,23 +260,15 @@ def plan_on_map(
     used = planner
     planned_cost = float("nan")
     if planner == "dqn":
-        from mission.plan.policy import dqn_grid_path
+        from mission.plan.policy import dqn_plan
 
         net, cfg = load_planner_model(model_path)
-        path, why = dqn_grid_path(net, cfg, costs, problem)
-        if why is not None:
-            fallback = f"{why}; fell back to exact search"
-    if path is not None:
-        try:
-            centres = spec.cell_center(path.cells)
-            dense = np.vstack([start, centres, goal])
-            keep = best_waypoints(spec, problem.blocked, dense, costs)
-            planned_cost = costs.path(dense[keep])
-            pts, res, check, repairs = waypoints_from_dense(
-                spec, problem.blocked, dense, [float(k) for k in keep], traj_config
-            )
+        try:  # the DQN's plan, re-planned with larger margins if it needed repairs (policy.py)
+            dq = dqn_plan(spec, problem, start, goal, net, cfg, costs, traj_config)
+            path, pts, res, check = dq.path, dq.points_ned_m, dq.result, dq.verification
+            repairs, planned_cost = dq.repairs, dq.planned_cost
         except PlanningError as err:
-            fallback = f"the DQN plan could not be verified ({err}); fell back to exact search"
+            fallback = f"{err}; fell back to exact search"
             path = None
     if path is None:
         used = "astar"
@@ -313,14 +307,16 @@ def _exact(
     goal: FloatArray,
     traj_config: Any,
 ) -> tuple[FloatArray, Any, Verification, int, float]:
-    """Exact plan, verified; if it needed repairs, also plans with larger grid margins.
+    """Exact plan, verified; larger grid margins only if nothing could be verified.
 
     The grid only guarantees that cell *centres* keep radius + margin; the smooth trajectory
-    through waypoints at corner cells cuts the corners and may need a repair (an extra
+    through waypoints next to obstacles cuts the corners and may need a repair (an extra
     waypoint, about one segment's time overhead of F) that the plan's cost did not include.
-    A larger grid margin keeps the waypoints further from the obstacles. At each margin the
-    optimum and then the search's seed plan (``AnyAnglePath.seed_points_ned_m``) are tried,
-    until one needs no repair; the verified one with the least flown F is returned.
+    When the optimum needs a repair, the search's seed plan (``AnyAnglePath.seed_points_ned_m``)
+    and the previous planner's optimum (corner cells, sampled sight) are flown too, and the
+    verified one with the least flown F is returned. Only when none of them can be verified
+    is the map re-planned with a larger grid margin (waypoints further from the obstacles), up
+    to ``FALLBACK_MARGINS_M``.
     """
     from mission.plan.costs import trajectory_cost
 
@@ -339,11 +335,21 @@ def _exact(
         except PlanningError as err:
             last = err
             continue
-        tries = [plan.points_ned_m]
-        if plan.seed_points_ned_m is not None:
-            tries.append(plan.seed_points_ned_m)
-        for dense in tries:
+        seed_plan = plan.seed_points_ned_m
+
+        def previous_rule(sp: MapSpec = sp, blocked: NDArray[np.bool_] = p.blocked) -> FloatArray:
+            # The previous planner's optimum (corner cells, sampled sight): its segments may
+            # graze a blocked cell's corner, so it is only an alternative to fly and verify.
+            return plan_any_angle(
+                sp, blocked, start, goal, costs, "corners", "sampled"
+            ).points_ned_m
+
+        tries: list[Any] = [plan.points_ned_m, seed_plan, previous_rule]
+        for item in tries:
+            if item is None:
+                continue
             try:
+                dense = item() if callable(item) else item
                 pts, res, _, repairs = waypoints_from_dense(
                     sp, p.blocked, dense, [float(i) for i in range(len(dense))], traj_config
                 )
@@ -357,7 +363,9 @@ def _exact(
                 found.append((f, pts, res, final, repairs, costs.path(dense)))
                 if repairs == 0:
                     break
-        if found and min(x[4] for x in found) == 0:
+        if found:
+            # A verified plan at this margin: larger margins (a re-plan each) only when
+            # nothing here could be verified.
             break
     if found:
         _, pts, res, final, repairs, cost = min(found, key=lambda x: x[0])
