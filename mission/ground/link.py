@@ -82,6 +82,9 @@ class Telemetry:
     reached: set[int] = field(default_factory=set)
     statustext: collections.deque = field(default_factory=lambda: collections.deque(maxlen=50))
     last_rx_mono: float = 0.0
+    # The latest silence longer than half a second, measured at the arrival that ended it
+    # (monotonic start, length s): a poll of silence_s() can miss a gap that ends between polls.
+    last_gap: tuple[float, float] | None = None
     heartbeat_count: int = 0
 
     def copy(self) -> Telemetry:
@@ -292,6 +295,11 @@ class VehicleLink:
             return None
         return (b[0] - a[0]) / (b[1] - a[1])
 
+    def last_gap(self) -> tuple[float, float] | None:
+        """The latest silence over 0.5 s that has ended: (monotonic start, length s), or None."""
+        with self.lock:
+            return self.tel.last_gap
+
     def silence_s(self) -> float:
         """Seconds since anything arrived from the vehicle (inf before the first message)."""
         with self.lock:
@@ -418,7 +426,10 @@ class VehicleLink:
                 tel.heartbeat_count += 1
             elif self._target is None or src[0] != self._target[0]:
                 return
-            tel.last_rx_mono = mono_ns * 1e-9
+            now_mono = mono_ns * 1e-9
+            if tel.last_rx_mono and now_mono - tel.last_rx_mono > 0.5:
+                tel.last_gap = (tel.last_rx_mono, now_mono - tel.last_rx_mono)
+            tel.last_rx_mono = now_mono
             boot_ms = getattr(msg, "time_boot_ms", None)
             if boot_ms is not None:
                 self._clock_anchor = (boot_ms * 1e-3, mono_ns * 1e-9)

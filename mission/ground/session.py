@@ -391,8 +391,8 @@ class Session:
             self.check_armed()
             now = self.link.mode_name()
             if not self.link.dialect.accepts(expected, now):
-                outage = self.last_outage
-                if outage is not None and time.monotonic() - (outage[0] + outage[1]) < 5.0:
+                outage = self._recent_outage()
+                if outage is not None:
                     raise LinkFailsafe(
                         f"link lost for {outage[1]:.1f} s during {outage[2]}; the vehicle's "
                         f"failsafe took over (now {now}" + self._failsafe_params() + ")"
@@ -403,6 +403,28 @@ class Session:
                 )
 
         return check
+
+    def _recent_outage(self) -> tuple[float, float, str] | None:
+        """The link outage (start, length s, phase) that ended in the last 5 s, if any.
+
+        Either the one ``check_link`` declared (silence over ``link_timeout_s`` seen by a
+        poll), or a gap measured at the arrival that ended it that was long enough for the
+        vehicle's own offboard-loss timeout (its COM_OF_LOSS_T when it said it, else
+        ``link_timeout_s``): a blackout about as long as the timeout can end between two
+        polls, and the vehicle's failsafe is then still the link's doing.
+        """
+        now = time.monotonic()
+        outage = self.last_outage
+        if outage is not None and now - (outage[0] + outage[1]) < 5.0:
+            return outage
+        gap = self.link.last_gap()
+        if gap is None or now - (gap[0] + gap[1]) >= 5.0:
+            return None
+        threshold = self.link.params_seen().get("COM_OF_LOSS_T", self.opts.link_timeout_s)
+        if gap[1] < min(threshold, self.opts.link_timeout_s):
+            return None
+        phase = self._outage_phase if self._outage_since is not None else self.phase
+        return (gap[0], gap[1], phase)
 
     def _failsafe_params(self) -> str:
         """``"; COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT 4"``: the vehicle's own, when it said them."""

@@ -144,3 +144,44 @@ def test_commands_are_resent_with_confirmation_incremented() -> None:
     assert result == 0
     assert seen == [0, 1, 2]
     assert not link.command_rtts_s  # a retried command's round trip is not taken (Karn)
+
+
+def test_a_silence_is_measured_at_the_arrival_that_ends_it() -> None:
+    """A pymavlink vehicle on a real socket sends heartbeats, falls silent for 0.8 s, then goes
+    on: the ground keeps that gap (start, length) even though nobody polled during it, which
+    is what lets fly name a blackout as long as its own timeout (issue 12)."""
+    import time
+
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ep = UdpEndpoint.open("udpin://127.0.0.1:0")
+    link = VehicleLink(ep, None)
+    link.start()
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    ground = ("127.0.0.1", ep.local_address[1])
+
+    def beat(n: int) -> float:
+        for _ in range(n):
+            vehicle.sendto(mav.heartbeat_encode(2, 12, 0x81, 0, 4).pack(mav), ground)
+            time.sleep(0.02)
+        return time.monotonic()
+
+    try:
+        last_before = beat(10)
+        assert link.last_gap() is None
+        time.sleep(0.8)
+        first_after = time.monotonic()
+        beat(3)
+        for _ in range(100):
+            if link.last_gap() is not None:
+                break
+            time.sleep(0.01)
+        gap = link.last_gap()
+    finally:
+        link.close()
+        vehicle.close()
+    assert gap is not None
+    start, length = gap
+    # The gap spans the sleep: it starts at (or just before) the last heartbeat before it and
+    # ends at the first after it; the wall clock of this process is the oracle.
+    assert last_before - 0.1 <= start <= last_before + 0.01
+    assert first_after - last_before - 0.01 <= length <= first_after - last_before + 0.3
