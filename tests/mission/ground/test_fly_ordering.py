@@ -162,6 +162,7 @@ def test_a_silence_is_measured_at_the_arrival_that_ends_it() -> None:
     def beat(n: int) -> float:
         for _ in range(n):
             vehicle.sendto(mav.heartbeat_encode(2, 12, 0x81, 0, 4).pack(mav), ground)
+            mav.seq = (mav.seq + 1) % 256  # pack() does not advance it (send() would)
             time.sleep(0.02)
         return time.monotonic()
 
