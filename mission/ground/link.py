@@ -154,6 +154,16 @@ class VehicleLink:
         for t in (self._rx, self._hb):
             if t.is_alive():
                 t.join(timeout=2)
+        if not self._rx.is_alive():
+            # What already arrived on the socket is logged too (nothing that reached this
+            # process is lost); bounded, in case the peer keeps streaming.
+            for _ in range(10_000):
+                got = self.endpoint.recv(timeout_s=0.0)
+                if got is None:
+                    break
+                mono_ns = time.monotonic_ns()
+                for msg in self.endpoint.decode(self.codec, got[0]):
+                    self._handle(msg, mono_ns)
         self.endpoint.close()
 
     # ---- shared views -------------------------------------------------------------------
