@@ -187,15 +187,23 @@ def _search(
                 heapq.heappush(heap, (c + h[w], w))
     if parent[goal] < 0:  # nothing cheaper than ``upper`` exists
         return np.empty(0, dtype=np.int64), g[goal], expanded
-    out = []
+    return _walk_parents(parent, goal), g[goal], expanded
+
+
+@numba.njit(cache=True)
+def _walk_parents(parent: NDArray[np.int64], goal: int) -> NDArray[np.int64]:
+    """The node chain from the search's root to ``goal``, following ``parent`` (-1 ends)."""
+    n = 0
     k = goal
     while k >= 0:
-        out.append(k)
+        n += 1
         k = parent[k]
-    res = np.empty(len(out), dtype=np.int64)
-    for q in range(len(out)):
-        res[q] = out[len(out) - 1 - q]
-    return res, g[goal], expanded
+    res = np.empty(n, dtype=np.int64)
+    k = goal
+    for q in range(n - 1, -1, -1):
+        res[q] = k
+        k = parent[k]
+    return res
 
 
 @numba.njit(cache=True)
@@ -300,15 +308,7 @@ def _exact_search(
                 heapq.heappush(heap, (c + h[w], w))
     if parent[goal] < 0:  # nothing cheaper than ``upper`` exists
         return np.empty(0, dtype=np.int64), g[goal], expanded
-    out = []
-    k = goal
-    while k >= 0:
-        out.append(k)
-        k = parent[k]
-    res = np.empty(len(out), dtype=np.int64)
-    for q in range(len(out)):
-        res[q] = out[len(out) - 1 - q]
-    return res, g[goal], expanded
+    return _walk_parents(parent, goal), g[goal], expanded
 
 
 @numba.njit(cache=True)
