@@ -36,12 +36,21 @@ def _through_relay(tmp_path: Path, plan_path: Path, impair: Impairment, seed: in
     from mission.ground import FlightOptions, fly
 
     ep = UdpEndpoint.open("udpin://127.0.0.1:0")
+    close_socket = ep.close
     log = tmp_path / f"{stem}.mcap"
     summaries: list = []
     on_phase = kw.pop("on_phase", None)
     with ImpairmentRelay(
         "127.0.0.1:0", f"127.0.0.1:{ep.local_address[1]}", impair, seed=seed
     ) as relay:
+
+        def count_then_close() -> None:
+            # What the relay had delivered when fly closed its socket: later datagrams (the
+            # vehicle keeps streaming until it is stopped) cannot be in the ground log.
+            relay.delivered_at_close = relay.counters("to").forwarded  # type: ignore[attr-defined]
+            close_socket()
+
+        ep.close = count_then_close  # type: ignore[method-assign]
         vehicle = BuiltinVehicle(relay.listen_address[1], 1.0, plan_path, tmp_path, stem)
         try:
             result = fly(
@@ -57,7 +66,6 @@ def _through_relay(tmp_path: Path, plan_path: Path, impair: Impairment, seed: in
         except FlightError as err:
             result = err
         finally:
-            relay.delivered_at_close = relay.counters("to").forwarded  # type: ignore[attr-defined]
             vehicle.stop()
     return result, summaries, relay, log
 
