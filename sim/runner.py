@@ -63,7 +63,8 @@ def default_vehicle_factory(
     """
     from sim.airframes import load_airframe
     from sim.control.gains import ControllerGains
-    from sim.vehicle import Disturbances, Vehicle
+    from sim.vehicle import Vehicle
+    from sim.vehicle_types import Disturbances
 
     frame = load_airframe(airframe)
     dist = None

@@ -3,8 +3,9 @@
 ``Vehicle.step(setpoint)`` advances exactly one physics step of ``1 / rate_hz`` seconds and
 returns the new ``TrueState``; ``setpoint=None`` means motors off (disarmed). ``Vehicle.track``
 runs a whole reference trajectory in one compiled loop (offline tracking, ``uavmission
-simulate``). The closed loop of one step is a single numba kernel, ``closed_loop_step``, on a flat
-state vector; this module is the only one in ``sim`` that sees ``links.messages``.
+simulate``). The closed loop of one step is a single numba kernel on a flat state vector
+(``sim.closed_loop.closed_loop_step``); the records going in and out (``Disturbances``,
+``TrueState``, ``TrackResult``) are defined in ``sim.vehicle_types`` and re-exported here.
 
 Setpoint semantics (PX4 TrajectorySetpoint), per axis: finite position -> position control with
 velocity and acceleration as feed-forward (NaN feed-forward = 0); NaN position with finite
@@ -25,405 +26,74 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from links.messages import Setpoint
 from sim.airframes import AirframeParams, load_airframe
-from sim.control.attitude import fts_torque
-from sim.control.gains import ControllerGains
-from sim.control.position import collective_thrust, desired_attitude, position_force
-from sim.dynamics import ground_contact, lgvi_step
-from sim.errors import NumericalError, SetpointError, SimError
-from sim.mixer import lag_coefficient, mix, motor_lag
-from sim.so3 import (
-    exp_so3,
-    log_so3,
-    mm,
-    mv,
-    quat_from_rotation,
-    rotation_angle,
-    rotation_z,
-    yaw_of,
+from sim.closed_loop import (
+    C_ATTERR,
+    C_DOMF,
+    C_OMDP,
+    C_OMF,
+    C_RD,
+    C_RDP,
+    NC,
+    NPRM,
+    NX,
+    PM_ADOWN,
+    PM_AUP,
+    PM_CBD,
+    PM_CRD,
+    PM_DOMDMAX,
+    PM_EPS,
+    PM_EPSPSI,
+    PM_FCOLMAX,
+    PM_FLOOR,
+    PM_FMAX,
+    PM_G,
+    PM_GA,
+    PM_GSTD,
+    PM_H,
+    PM_KAPPA,
+    PM_KP,
+    PM_M,
+    PM_MINV,
+    PM_OMDMAX,
+    PM_P,
+    PM_PEMAX,
+    PM_REFW,
+    PM_TILT,
+    PM_VEMAX,
+    PM_WIND,
+    ST_OK,
+    ST_SETPOINT,
+    STATUS_MESSAGES,
+    X_ACC,
+    X_F,
+    X_LANDED,
+    X_NEWTON,
+    X_OM,
+    X_POS,
+    X_R,
+    X_ROT,
+    X_T,
+    X_VEL,
+    closed_loop_step,
+    track_loop,
 )
+from sim.control.gains import ControllerGains
+from sim.errors import NumericalError, SetpointError, SimError
+from sim.mixer import lag_coefficient, mix
+from sim.so3 import quat_from_rotation, rotation_z
+from sim.vehicle_types import Disturbances, TrackResult, TrueState
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["Disturbances", "TrackResult", "TrueState", "Vehicle"]
-
-# ---- flat state vector x (one per vehicle) ------------------------------------------------
-X_POS, X_VEL, X_R, X_OM, X_ROT, X_ACC, X_GUST = 0, 3, 6, 15, 18, 22, 25
-X_LANDED, X_T, X_F, X_NEWTON, X_PI = 28, 29, 30, 31, 32
-NX = 35
-# ---- controller memory c -------------------------------------------------------------------
-C_RDP, C_OMDP, C_COUNT, C_YAWREF, C_YAWMODE, C_RD, C_ATTERR = 0, 9, 12, 13, 14, 15, 24
-C_OMF, C_DOMF = 25, 28  # reference-rate filter state (Omega_d, Omegadot_d)
-NC = 31
-YAW_NONE, YAW_ABS, YAW_RATE, YAW_HOLD = 0.0, 1.0, 2.0, 3.0
-# ---- parameter vector prm ------------------------------------------------------------------
-PM_M, PM_G, PM_H, PM_FMAX, PM_AUP, PM_ADOWN, PM_FLOOR, PM_CRD, PM_CBD = range(9)
-PM_WIND, PM_GSTD, PM_GA = 9, 12, 13
-PM_P, PM_KAPPA, PM_KP, PM_EPS, PM_TILT, PM_PEMAX, PM_MINV, PM_OMDMAX, PM_DOMDMAX = range(14, 23)
-PM_EPSPSI, PM_FCOLMAX, PM_VEMAX, PM_REFW = 23, 24, 25, 26
-NPRM = 27
-# ---- kernel status codes -------------------------------------------------------------------
-ST_OK, ST_NEWTON, ST_NONFINITE, ST_SETPOINT = 0, 1, 2, 3
-
-
-@njit(cache=True)
-def _clip_norm(v: FloatArray, vmax: float) -> FloatArray:
-    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    if n > vmax:
-        return v * (vmax / n)
-    return v
-
-
-@njit(cache=True)
-def closed_loop_step(
-    x: FloatArray,
-    c: FloatArray,
-    sp: FloatArray,
-    armed: bool,
-    gust_noise: FloatArray,
-    prm: FloatArray,
-    J: FloatArray,
-    Jinv: FloatArray,
-    L: FloatArray,
-    K: FloatArray,
-    P: FloatArray,
-    Lv: FloatArray,
-    A: FloatArray,
-    Ainv: FloatArray,
-) -> int:
-    """One closed-loop step in place: control at k, mixer, motor lag, LGVI to k+1, ground.
-
-    Returns a status code (``ST_*``). Unless it is ``ST_OK`` the rigid-body state (pose,
-    velocities, rotors, time) stays at the last good step; controller memory may have advanced.
-    """
-    m = prm[PM_M]
-    g = prm[PM_G]
-    h = prm[PM_H]
-    pos = x[X_POS : X_POS + 3].copy()
-    vel = x[X_VEL : X_VEL + 3].copy()
-    R = x[X_R : X_R + 9].copy().reshape(3, 3)
-    Om = x[X_OM : X_OM + 3].copy()
-    Pi = x[X_PI : X_PI + 3].copy()
-    rotors = x[X_ROT : X_ROT + 4].copy()
-
-    # ---- control (eq. 25, desired attitude, finite-time attitude law) ----
-    cmd = np.zeros(4)
-    if armed:
-        Fd, ok = position_force(
-            pos, vel, sp, m, g, P, Lv, prm[PM_PEMAX], prm[PM_VEMAX], prm[PM_TILT], prm[PM_MINV]
-        )
-        if not ok:
-            return ST_SETPOINT
-        mode = c[C_YAWMODE]
-        if math.isfinite(sp[9]):
-            c[C_YAWREF] = sp[9]
-            c[C_YAWMODE] = YAW_ABS
-        elif math.isfinite(sp[10]):
-            if mode == YAW_NONE:
-                c[C_YAWREF] = yaw_of(R)
-            c[C_YAWREF] += sp[10] * h
-            c[C_YAWMODE] = YAW_RATE
-        else:
-            if mode != YAW_HOLD:
-                c[C_YAWREF] = yaw_of(R)
-            c[C_YAWMODE] = YAW_HOLD
-        Rdp = c[C_RDP : C_RDP + 9].copy().reshape(3, 3)
-        Rd = desired_attitude(Fd, c[C_YAWREF], Rdp)
-        # Headroom: full collective would leave no differential thrust for roll/pitch.
-        f = min(collective_thrust(R, Fd), prm[PM_FCOLMAX])
-        # Omega_d, Omegadot_d by backward differences of R_d (SIM_NOTES §1.2); the first samples
-        # are 0 (the first Omegadot_d would be Omega_d / h, a spike: pitfall 10).
-        Omd = np.zeros(3)
-        dOmd = np.zeros(3)
-        count = c[C_COUNT]
-        if count >= 1.0:
-            Omd = _clip_norm(log_so3(mm(Rdp.T, Rd)) / h, prm[PM_OMDMAX])
-        if count >= 2.0:
-            dOmd = _clip_norm((Omd - c[C_OMDP : C_OMDP + 3]) / h, prm[PM_DOMDMAX])
-        Omd_raw = Omd.copy()
-        w = prm[PM_REFW]
-        if w > 0.0:
-            # Sampled reference (``Vehicle.reference_period_s``): R_d steps at each sample, so
-            # the one-step differences are spikes. A critically damped second-order filter
-            # (natural frequency w = 1 / period) turns them into the sample period's mean rate
-            # and gives Omegadot_d as its exact derivative (no second differencing).
-            Omf = c[C_OMF : C_OMF + 3].copy()
-            dOmf = c[C_DOMF : C_DOMF + 3].copy()
-            if count < 1.0:
-                Omf[:] = 0.0
-                dOmf[:] = 0.0
-            dOmf += h * (w * w * (Omd_raw - Omf) - 2.0 * w * dOmf)  # semi-implicit Euler
-            Omf += h * dOmf
-            c[C_OMF : C_OMF + 3] = Omf
-            c[C_DOMF : C_DOMF + 3] = dOmf
-            Omd = Omf
-            dOmd = _clip_norm(dOmf, prm[PM_DOMDMAX])
-        tau = fts_torque(
-            R,
-            Om,
-            Rd,
-            Omd,
-            dOmd,
-            J,
-            L,
-            K,
-            prm[PM_P],
-            prm[PM_KAPPA],
-            prm[PM_KP],
-            prm[PM_EPS],
-            prm[PM_EPSPSI],
-        )
-        cmd = mix(f, tau, Ainv, prm[PM_FMAX])
-        c[C_RDP : C_RDP + 9] = Rd.ravel()
-        c[C_RD : C_RD + 9] = Rd.ravel()
-        c[C_OMDP : C_OMDP + 3] = Omd_raw
-        c[C_COUNT] = min(count + 1.0, 2.0)
-        c[C_ATTERR] = rotation_angle(mm(Rd.T, R))
-    else:
-        # Disarmed: rotors spin down; the controller restarts from scratch when re-armed.
-        c[C_COUNT] = 0.0
-        c[C_YAWMODE] = YAW_NONE
-        c[C_ATTERR] = 0.0
-
-    # ---- rotors: first-order lag, then the wrench they actually produce ----
-    rotors = motor_lag(rotors, cmd, prm[PM_AUP], prm[PM_ADOWN])
-    wrench = mv(A, rotors)
-    f_act = wrench[0]
-    M = wrench[1:4].copy()
-
-    # ---- aerodynamic disturbances (only if enabled: coefficients are 0 otherwise) ----
-    F_ext = np.zeros(3)
-    if prm[PM_GSTD] > 0.0:
-        a = prm[PM_GA]
-        b = prm[PM_GSTD] * math.sqrt(1.0 - a * a)
-        for i in range(3):
-            x[X_GUST + i] = a * x[X_GUST + i] + b * gust_noise[i]
-    if prm[PM_CBD] > 0.0 or prm[PM_CRD] > 0.0:
-        vrel = vel - prm[PM_WIND : PM_WIND + 3] - x[X_GUST : X_GUST + 3]
-        r3 = R[:, 2].copy()
-        vpar = r3 * (r3[0] * vrel[0] + r3[1] * vrel[1] + r3[2] * vrel[2])
-        F_ext = -prm[PM_CBD] * vrel - prm[PM_CRD] * (f_act / (m * g)) * (vrel - vpar)
-
-    # ---- LGVI step (eqs. 27-28 + rotational part) and the floor ----
-    pos1, vel1, R1, Pi1, iters = lgvi_step(pos, vel, R, Pi, f_act, M, F_ext, m, g, J, Jinv, h)
-    if iters < 0:
-        return ST_NEWTON
-    landed = ground_contact(pos1, vel1, R1, Pi1, f_act, m, g, prm[PM_FLOOR])
-    Om1 = mv(Jinv, Pi1)
-    acc = (vel1 - vel) / h
-    for arr in (pos1, vel1, Om1, acc, rotors):
-        for i in range(arr.shape[0]):
-            if not math.isfinite(arr[i]):
-                return ST_NONFINITE
-    for i in range(3):
-        for j in range(3):
-            if not math.isfinite(R1[i, j]):
-                return ST_NONFINITE
-    x[X_POS : X_POS + 3] = pos1
-    x[X_VEL : X_VEL + 3] = vel1
-    x[X_R : X_R + 9] = R1.ravel()
-    x[X_OM : X_OM + 3] = Om1
-    x[X_PI : X_PI + 3] = Pi1
-    x[X_ROT : X_ROT + 4] = rotors
-    x[X_ACC : X_ACC + 3] = acc
-    x[X_LANDED] = 1.0 if landed else 0.0
-    x[X_T] += h
-    x[X_F] = f_act
-    x[X_NEWTON] = iters
-    return ST_OK
-
-
-@njit(cache=True)
-def track_loop(
-    x: FloatArray,
-    c: FloatArray,
-    sps: FloatArray,
-    gust_noise: FloatArray,
-    prm: FloatArray,
-    J: FloatArray,
-    Jinv: FloatArray,
-    L: FloatArray,
-    K: FloatArray,
-    P: FloatArray,
-    Lv: FloatArray,
-    A: FloatArray,
-    Ainv: FloatArray,
-    out_x: FloatArray,
-    out_c: FloatArray,
-) -> tuple[int, int]:
-    """Run ``len(sps)`` armed closed-loop steps; record x and c after each. -> (status, step)."""
-    for k in range(sps.shape[0]):
-        st = closed_loop_step(x, c, sps[k], True, gust_noise[k], prm, J, Jinv, L, K, P, Lv, A, Ainv)
-        if st != ST_OK:
-            return st, k
-        out_x[k] = x
-        out_c[k] = c
-    return ST_OK, sps.shape[0]
-
-
-_STATUS_MESSAGES = {
-    ST_NEWTON: "the LGVI Newton solve did not converge (body rate too large for the step?)",
-    ST_NONFINITE: "the simulated state became non-finite",
-}
-
-
-@dataclass(frozen=True, slots=True)
-class Disturbances:
-    """Optional, seeded disturbances (all off by default; ``Vehicle(disturbances=None)`` is the
-    paper's ideal model with no aerodynamics at all).
-
-    Attributes
-    ----------
-    wind_ned_m_s : constant wind velocity [m/s, NED] (acts through the drag terms).
-    gust_std_m_s : standard deviation of the gust velocity per axis [m/s] (first-order
-        Gauss-Markov process around the constant wind).
-    gust_time_constant_s : correlation time of the gusts [s].
-    rotor_drag : in-plane rotor drag ``-c_rd (f / m g) (v_rel - r3 r3^T v_rel)`` using the
-        airframe's ``rotor_drag_coefficient_n_s_m``.
-    body_drag : isotropic body drag ``-c_bd v_rel`` using ``body_drag_coefficient_n_s_m``.
-    position_noise_std_m, velocity_noise_std_m_s, attitude_noise_std_rad, gyro_noise_std_rad_s :
-        white Gaussian noise added to ``TrueState.reported()`` only (the truth is untouched).
-    """
-
-    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_std_m_s: float = 0.0
-    gust_time_constant_s: float = 2.0
-    rotor_drag: bool = True
-    body_drag: bool = True
-    position_noise_std_m: float = 0.0
-    velocity_noise_std_m_s: float = 0.0
-    attitude_noise_std_rad: float = 0.0
-    gyro_noise_std_rad_s: float = 0.0
-
-    def __post_init__(self) -> None:
-        w = np.asarray(self.wind_ned_m_s, dtype=np.float64)
-        if w.shape != (3,) or not np.all(np.isfinite(w)):
-            raise SimError(
-                f"wind must be three finite numbers N,E,D [m/s], got {self.wind_ned_m_s}"
-            )
-        for name in (
-            "gust_std_m_s",
-            "position_noise_std_m",
-            "velocity_noise_std_m_s",
-            "attitude_noise_std_rad",
-            "gyro_noise_std_rad_s",
-        ):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise SimError(f"disturbance {name} must be finite and >= 0, got {v}")
-        if not (math.isfinite(self.gust_time_constant_s) and self.gust_time_constant_s > 0.0):
-            raise SimError("gust_time_constant_s must be > 0")
-
-    @property
-    def has_sensor_noise(self) -> bool:
-        """True if any reported-state noise is on."""
-        return (
-            self.position_noise_std_m
-            + self.velocity_noise_std_m_s
-            + self.attitude_noise_std_rad
-            + self.gyro_noise_std_rad_s
-        ) > 0.0
-
-
-@dataclass(frozen=True, slots=True)
-class TrueState:
-    """The simulated truth after a step (arrays are fresh copies the caller may keep).
-
-    Attributes
-    ----------
-    t_s : simulation time [s] (0 at construction / reset).
-    position_ned_m, velocity_ned_m_s, acceleration_ned_m_s2 : (3,) NED; acceleration is the
-        kinematic ``(v_{k+1} - v_k) / h`` (an accelerometer reads ``R^T (a - g e3)``).
-    attitude_q_wxyz : (4,) body-to-NED unit quaternion, w >= 0.
-    rotation_matrix : (3, 3) body (FRD) to NED.
-    angular_velocity_frd_rad_s : (3,) body rate.
-    thrust_newton : collective thrust f the rotors produced over the last step [N].
-    rotor_thrust_newton : (4,) per-rotor thrust after the motor lag [N].
-    landed : resting on the floor with vertical thrust below the weight.
-    """
-
-    t_s: float
-    position_ned_m: FloatArray
-    velocity_ned_m_s: FloatArray
-    acceleration_ned_m_s2: FloatArray
-    attitude_q_wxyz: FloatArray
-    rotation_matrix: FloatArray
-    angular_velocity_frd_rad_s: FloatArray
-    thrust_newton: float
-    rotor_thrust_newton: FloatArray
-    landed: bool
-    _noise: FloatArray | None = field(default=None, repr=False, compare=False)
-
-    def reported(self) -> TrueState:
-        """What sensors report: the truth plus this step's seeded noise (the truth if none)."""
-        if self._noise is None:
-            return self
-        n = self._noise
-        R = self.rotation_matrix @ exp_so3(n[6:9])
-        return replace(
-            self,
-            position_ned_m=self.position_ned_m + n[0:3],
-            velocity_ned_m_s=self.velocity_ned_m_s + n[3:6],
-            attitude_q_wxyz=quat_from_rotation(R),
-            rotation_matrix=R,
-            angular_velocity_frd_rad_s=self.angular_velocity_frd_rad_s + n[9:12],
-            _noise=None,
-        )
-
-
-@dataclass(frozen=True, slots=True)
-class TrackResult:
-    """Recorded offline tracking run; row k is the state after step k (time ``t_s[k]``).
-
-    Attributes
-    ----------
-    t_s : (N,) [s]; position_ned_m, velocity_ned_m_s : (N, 3) flown;
-    desired_position_ned_m, desired_velocity_ned_m_s : (N, 3) reference at ``t_s``;
-    rotation : (N, 3, 3); angular_velocity_frd_rad_s : (N, 3);
-    thrust_newton : (N,) collective produced; rotor_thrust_newton : (N, 4);
-    attitude_error_rad : (N,) angle of ``R_d^T R`` at the start of each step.
-    """
-
-    t_s: FloatArray
-    position_ned_m: FloatArray
-    velocity_ned_m_s: FloatArray
-    desired_position_ned_m: FloatArray
-    desired_velocity_ned_m_s: FloatArray
-    rotation: FloatArray
-    angular_velocity_frd_rad_s: FloatArray
-    thrust_newton: FloatArray
-    rotor_thrust_newton: FloatArray
-    attitude_error_rad: FloatArray
-
-    @property
-    def position_error_m(self) -> FloatArray:
-        """(N,) Euclidean position error [m]."""
-        return np.linalg.norm(self.position_ned_m - self.desired_position_ned_m, axis=1)
-
-    def metrics(self) -> dict[str, float]:
-        """RMS / max position error, thrust peak / mean, control effort, attitude error."""
-        e = self.position_error_m
-        f = self.thrust_newton
-        dt = np.diff(self.t_s, prepend=self.t_s[0] - (self.t_s[1] - self.t_s[0]))
-        return {
-            "rms_position_error_m": float(np.sqrt(np.mean(e**2))),
-            "max_position_error_m": float(np.max(e)),
-            "final_position_error_m": float(e[-1]),
-            "peak_thrust_newton": float(np.max(f)),
-            "mean_thrust_newton": float(np.mean(f)),
-            "thrust_energy_n2_s": float(np.sum(f**2 * dt)),
-            "thrust_impulse_n_s": float(np.sum(f * dt)),
-            "rms_attitude_error_rad": float(np.sqrt(np.mean(self.attitude_error_rad**2))),
-            "max_attitude_error_rad": float(np.max(self.attitude_error_rad)),
-            "duration_s": float(self.t_s[-1] - self.t_s[0] + dt[0]),
-        }
+# Disturbances, TrueState and TrackResult live in sim.vehicle_types; they are re-exported here
+# because ``sim.vehicle`` is the documented entry point (docs/simulator.md).
+__all__ = ["Disturbances", "TrackResult", "TrueState", "Vehicle", "hover_setpoint"]
 
 
 def _vec3(value: ArrayLike, what: str) -> FloatArray:
@@ -733,7 +403,7 @@ class Vehicle:
         if st == ST_SETPOINT:
             raise SetpointError("setpoint commands nothing on some axis")
         raise NumericalError(
-            f"{_STATUS_MESSAGES.get(st, 'unknown failure')} at t = {self._x[X_T]:.4f} s"
+            f"{STATUS_MESSAGES.get(st, 'unknown failure')} at t = {self._x[X_T]:.4f} s"
         )
 
     def track(
@@ -805,7 +475,7 @@ class Vehicle:
         out_c = np.empty((n, NC))
         st, k = track_loop(self._x, self._c, sps, gust, self._prm, *self._mats, out_x, out_c)
         if st != ST_OK:
-            raise NumericalError(f"{_STATUS_MESSAGES.get(st, 'failure')} at step {k} of tracking")
+            raise NumericalError(f"{STATUS_MESSAGES.get(st, 'failure')} at step {k} of tracking")
         return TrackResult(
             t_s=tk[1:].copy(),
             position_ned_m=out_x[:, X_POS : X_POS + 3].copy(),

@@ -242,7 +242,8 @@ def _offline(
     from mission.errors import InputError, PlanningError
     from mission.types import Waypoints
     from sim.airframes import load_airframe
-    from sim.vehicle import Disturbances, Vehicle
+    from sim.vehicle import Vehicle
+    from sim.vehicle_types import Disturbances
 
     airframe = load_airframe(cond.airframe)
     direction = campaign.wind_direction_deg

@@ -32,7 +32,8 @@ def simulate_plan(
 
     from mission.files.planjson import read_plan
     from sim.airframes import load_airframe
-    from sim.vehicle import Disturbances, Vehicle
+    from sim.vehicle import Vehicle
+    from sim.vehicle_types import Disturbances
 
     if not (math.isfinite(rate_hz) and 20.0 <= rate_hz <= 20000.0):
         raise InputError(f"the simulation rate must be within 20..20000 Hz, got {rate_hz}")

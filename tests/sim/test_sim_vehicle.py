@@ -13,7 +13,8 @@ from links.messages import Setpoint
 from sim.airframes import PRESETS
 from sim.errors import NumericalError, SetpointError, SimError
 from sim.so3 import rotation_z, yaw_of
-from sim.vehicle import Disturbances, TrueState, Vehicle
+from sim.vehicle import Vehicle
+from sim.vehicle_types import Disturbances, TrueState
 
 NAN3 = np.full(3, np.nan)
 
