@@ -7,14 +7,45 @@ T ≈ 20 N in hover, FM = 0.5) this gives ≈ 250 W, ≈ 17 A at 14.8 V, about 1
 the order of magnitude of a real x500. Voltage is a linear open-circuit curve between the
 empty and charged cell voltages minus an internal-resistance drop. Capacity and cell count come
 from the PX4 parameters BAT1_CAPACITY and BAT1_N_CELLS.
+
+A pack that has delivered its capacity is **depleted**: it can no longer power the motors (the
+flight core then stops them, and a vehicle in the air falls). PX4 SITL never gets there (its
+simulated battery stops draining at SIM_BAT_MIN_PCT); this vehicle does, so its battery failsafe
+(``sim.commander``, COM_LOW_BAT_ACT) matters as it does on a real vehicle.
+
+Warning levels follow PX4's ``Battery::determineWarning``: the state of charge *below*
+BAT_EMERGEN_THR is EMERGENCY, below BAT_CRIT_THR CRITICAL, below BAT_LOW_THR LOW.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
 AIR_DENSITY_KG_M3 = 1.225
+
+
+class BatteryWarning(enum.IntEnum):
+    """PX4 ``battery_status.warning`` levels (``WARNING_NONE`` .. ``WARNING_EMERGENCY``)."""
+
+    NONE = 0
+    LOW = 1
+    CRITICAL = 2
+    EMERGENCY = 3
+
+
+def battery_warning(
+    remaining: float, low_thr: float, crit_thr: float, emergen_thr: float
+) -> BatteryWarning:
+    """The warning level of a state of charge ``remaining`` in [0, 1] (PX4: strict ``<``)."""
+    if remaining < emergen_thr:
+        return BatteryWarning.EMERGENCY
+    if remaining < crit_thr:
+        return BatteryWarning.CRITICAL
+    if remaining < low_thr:
+        return BatteryWarning.LOW
+    return BatteryWarning.NONE
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,6 +102,11 @@ class Battery:
     def remaining_fraction(self) -> float:
         """State of charge in [0, 1]."""
         return max(0.0, 1.0 - self.consumed_mah / self.capacity_mah)
+
+    @property
+    def depleted(self) -> bool:
+        """The pack has delivered its whole capacity and can no longer power the motors."""
+        return self.consumed_mah >= self.capacity_mah
 
     def open_circuit_voltage_v(self) -> float:
         """Pack voltage at no load for the current state of charge."""

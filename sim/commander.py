@@ -4,8 +4,18 @@ The transition rules are data: ``MODE_REQUIREMENTS`` says what each mode needs b
 entered, ``ARM_CHECKS`` what arming needs, and ``REQUIREMENT_TEXT`` the reason PX4-style
 STATUSTEXT gives when a request is refused. ``Commander`` applies them, runs the auto-disarm
 timers (``COM_DISARM_LAND``, ``COM_DISARM_PRFLT``) and the failsafes (offboard setpoint loss per
-``COM_OF_LOSS_T`` / ``COM_FAIL_ACT_T`` / ``COM_OBL_RC_ACT``; low battery per ``COM_LOW_BAT_ACT``)
-and the geofence action (``GF_ACTION``, on a breach that ``sim.geofence`` detects).
+``COM_OF_LOSS_T`` / ``COM_FAIL_ACT_T`` / ``COM_OBL_RC_ACT``; the battery failsafe below) and the
+geofence action (``GF_ACTION``, on a breach that ``sim.geofence`` detects).
+
+Battery failsafe (PX4 ``Failsafe::checkStateAndMode`` / ``fromBatteryWarningActParam`` and the
+failsafe framework's delay): the warning level (``sim.battery.battery_warning``) only rises while
+armed. Each rise is announced in STATUSTEXT and takes the action COM_LOW_BAT_ACT gives it: LOW
+always only warns; CRITICAL returns with 1 (deprecated) or 3, lands with 2; EMERGENCY returns
+with 1, lands with 2 or 3; 0 only warns. A level no worse than the one at arming only warns. An
+action first holds for COM_FAIL_ACT_T (> 0.1 s; "Failsafe activated: entering Hold for N
+seconds"), unless a failsafe action already flies; a mode change by the user during or after it
+takes over, until the next level. Already landing, or already returning, is not turned into a
+return.
 
 It is pure logic on the vehicle's clock: no I/O, no threads. Each call returns its outcome; side
 effects other rooms must see (STATUSTEXT, "mode entered") are queued as :class:`Event` s, and
@@ -21,6 +31,7 @@ from dataclasses import dataclass
 from links.codec import mavlink
 from links.messages import FlightMode
 from links.vocab import MavResult
+from sim.battery import BatteryWarning, battery_warning
 from sim.mailbox import Mailbox
 from sim.params import ParamTable
 
@@ -91,13 +102,52 @@ class Conditions:
         if req is Requirement.OFFBOARD_SIGNAL:
             return self.offboard_signal
         if req is Requirement.BATTERY:
-            return self.battery_fraction > params.real("BAT_CRIT_THR")
+            return battery_level(self.battery_fraction, params) < BatteryWarning.CRITICAL
         if req is Requirement.MODE_ARMABLE:
             needs = MODE_REQUIREMENTS.get(mode)
             return needs is not None and all(
                 self.holds(r, mode, params) for r in needs if r is not Requirement.LANDED
             )
         raise AssertionError(req)
+
+
+def battery_level(remaining: float, params: ParamTable) -> BatteryWarning:
+    """The warning level of ``remaining`` under BAT_LOW_THR / BAT_CRIT_THR / BAT_EMERGEN_THR."""
+    return battery_warning(
+        remaining,
+        params.real("BAT_LOW_THR"),
+        params.real("BAT_CRIT_THR"),
+        params.real("BAT_EMERGEN_THR"),
+    )
+
+
+def battery_action(com_low_bat_act: int, level: BatteryWarning) -> FlightMode | None:
+    """The mode PX4's ``fromBatteryWarningActParam`` selects (None: warning only)."""
+    if level is BatteryWarning.CRITICAL:
+        return {1: FlightMode.RTL, 2: FlightMode.LAND, 3: FlightMode.RTL}.get(com_low_bat_act)
+    if level is BatteryWarning.EMERGENCY:
+        return {1: FlightMode.RTL, 2: FlightMode.LAND, 3: FlightMode.LAND}.get(com_low_bat_act)
+    return None
+
+
+#: What PX4 says when a battery level only warns, and its severity.
+BATTERY_WARNING_TEXT: dict[BatteryWarning, tuple[str, Severity]] = {
+    BatteryWarning.LOW: ("Low battery level, return advised", Severity.WARNING),
+    BatteryWarning.CRITICAL: ("Critical battery level, land now", Severity.CRITICAL),
+    BatteryWarning.EMERGENCY: ("Emergency battery level, land immediately", Severity.EMERGENCY),
+}
+#: The failsafe cause of each level, as PX4 names it.
+BATTERY_CAUSE: dict[BatteryWarning, str] = {
+    BatteryWarning.LOW: "Low battery level",
+    BatteryWarning.CRITICAL: "Critical battery level",
+    BatteryWarning.EMERGENCY: "Emergency battery level",
+}
+#: PX4's names of failsafe actions (failsafe_action_t).
+ACTION_NAME: dict[FlightMode, str] = {
+    FlightMode.HOLD: "Hold",
+    FlightMode.RTL: "Return",
+    FlightMode.LAND: "Land",
+}
 
 
 #: Modes a client may select, and what each needs (PX4 commander's mode requirements).
@@ -183,7 +233,11 @@ class Commander:
         self._landed_since_s: float | None = None
         self._failsafe_hold_since_s: float | None = None
         self._failsafe_action: FlightMode | None = None
-        self._battery_warned = 0  # 0 none, 1 low, 2 critical
+        #: The battery warning the failsafe acts on (only rises while armed, as in PX4).
+        self.battery_warning = BatteryWarning.NONE
+        self._battery_warning_at_arming = BatteryWarning.NONE
+        #: The mode a failsafe action put the vehicle in (None once the user takes over).
+        self._failsafe_mode: FlightMode | None = None
 
     # ------------------------------------------------------------------ helpers
     def _say(self, now_s: float, text: str, severity: Severity = Severity.INFO) -> None:
@@ -233,6 +287,7 @@ class Commander:
             )
             return Result.TEMPORARILY_REJECTED
         self._clear_failsafe()
+        self._failsafe_mode = None
         self._enter(mode, now_s)
         return Result.ACCEPTED
 
@@ -252,6 +307,8 @@ class Commander:
                     return Result.TEMPORARILY_REJECTED
         self.armed = True
         self.arm_epoch += 1
+        self.battery_warning = battery_level(cond.battery_fraction, self.params)
+        self._battery_warning_at_arming = self.battery_warning
         self._armed_at_s = now_s
         self._flew_since_arming = not cond.landed
         self._landed_since_s = now_s if cond.landed else None
@@ -272,6 +329,7 @@ class Commander:
     def _disarm(self, now_s: float, why: str) -> None:
         self.armed = False
         self._clear_failsafe()
+        self._failsafe_mode = None
         self.events.append(Event(EventKind.DISARMED, now_s))
         self._say(now_s, why)
 
@@ -315,6 +373,7 @@ class Commander:
         p = self.params
         if not self.armed:
             self._landed_since_s = None
+            self.battery_warning = battery_level(cond.battery_fraction, p)
             return
         # -- takeoff / touchdown bookkeeping
         if not cond.landed:
@@ -353,15 +412,48 @@ class Commander:
                 if action is not FlightMode.HOLD and not cond.landed:
                     self._say(now_s, f"Failsafe: {action.name}", Severity.CRITICAL)
                     self._enter(action, now_s)
-        # -- battery
-        frac = cond.battery_fraction
-        if frac <= p.real("BAT_CRIT_THR") and self._battery_warned < 2:
-            self._battery_warned = 2
-            self._say(now_s, "Critical battery level", Severity.CRITICAL)
-            act = int(p.get("COM_LOW_BAT_ACT"))
-            if not cond.landed and act in (2, 3):
-                target = FlightMode.LAND if act == 2 else FlightMode.RTL
-                self._enter(target, now_s)
-        elif frac <= p.real("BAT_LOW_THR") and self._battery_warned < 1:
-            self._battery_warned = 1
-            self._say(now_s, "Low battery level", Severity.WARNING)
+                    self._failsafe_mode = action
+        # -- battery (the level only rises while armed: PX4 batteryCheck)
+        level = battery_level(cond.battery_fraction, p)
+        if level > self.battery_warning:
+            self.battery_warning = level
+            self._battery_failsafe(level, cond, now_s)
+
+    def _battery_failsafe(self, level: BatteryWarning, cond: Conditions, now_s: float) -> None:
+        """The battery warning rose to ``level``: warn, or take COM_LOW_BAT_ACT's action."""
+        act = int(self.params.get("COM_LOW_BAT_ACT"))
+        if level <= self._battery_warning_at_arming:
+            act = 0  # armed at this level already (PX4: warning_worse_than_at_arming)
+        action = battery_action(act, level)
+        if action is FlightMode.RTL and self.mode in (FlightMode.LAND, FlightMode.RTL):
+            action = None  # already landing or returning: PX4 keeps it
+        if action is self.mode or cond.landed:
+            action = None
+        if action is None:
+            text, severity = BATTERY_WARNING_TEXT[level]
+            self._say(now_s, text, severity)
+            return
+        cause, name = BATTERY_CAUSE[level], ACTION_NAME[action]
+        delay_s = self.params.real("COM_FAIL_ACT_T")
+        if self._failsafe_hold_since_s is not None:
+            # Already holding before a failsafe action: the worse action replaces it, and the
+            # delay runs on (PX4 keeps the running delay).
+            self._failsafe_action = action
+            self._say(now_s, f"{cause}: switching to {name}", Severity.CRITICAL)
+            return
+        in_action = self._failsafe_mode is not None and self._failsafe_mode is self.mode
+        if delay_s > 0.1 and not in_action:
+            n = round(delay_s)
+            self._say(now_s, f"{cause}: switching to {name} in {n} s", Severity.CRITICAL)
+            hold_text = f"Failsafe activated: entering Hold for {n} seconds"
+            self._say(now_s, hold_text, Severity.CRITICAL)
+            if self.mode is not FlightMode.HOLD:
+                self._enter(FlightMode.HOLD, now_s)
+            self._failsafe_hold_since_s = now_s
+            self._failsafe_action = action
+            return
+        self._say(now_s, f"{cause}: switching to {name}", Severity.CRITICAL)
+        self._say(now_s, "Failsafe activated", Severity.CRITICAL)
+        self._clear_failsafe()
+        self._enter(action, now_s)
+        self._failsafe_mode = action

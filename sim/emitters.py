@@ -250,6 +250,15 @@ def home_position(mav: Any, snap: Snapshot) -> Any:
     )
 
 
+#: MAV_BATTERY_CHARGE_STATE of each PX4 battery warning level (PX4's BATTERY_STATUS stream).
+CHARGE_STATE = (
+    M.MAV_BATTERY_CHARGE_STATE_OK,
+    M.MAV_BATTERY_CHARGE_STATE_LOW,
+    M.MAV_BATTERY_CHARGE_STATE_CRITICAL,
+    M.MAV_BATTERY_CHARGE_STATE_EMERGENCY,
+)
+
+
 def battery_status(mav: Any, snap: Snapshot) -> Any:
     n = snap.battery_cells
     cells = [_u16(snap.battery_cell_v * 1000.0)] * min(n, 10) + [65535] * (10 - min(n, 10))
@@ -265,7 +274,7 @@ def battery_status(mav: Any, snap: Snapshot) -> Any:
         -1,
         round(100.0 * snap.battery_fraction),
         _i32(t_rem) if math.isfinite(t_rem) else 0,
-        M.MAV_BATTERY_CHARGE_STATE_OK,
+        CHARGE_STATE[snap.battery_warning],
         [0, 0, 0, 0],
         0,
         0,

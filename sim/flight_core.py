@@ -18,8 +18,8 @@ from numpy.typing import NDArray
 from links.geo import GeoOrigin, ned_to_geodetic
 from links.messages import FlightMode, Setpoint
 from links.vocab import MavMissionType, WireMissionItem
-from sim.battery import Battery
-from sim.commander import Commander, Conditions, LandedState, Severity
+from sim.battery import Battery, BatteryWarning
+from sim.commander import Commander, Conditions, LandedState, Severity, battery_level
 from sim.errors import SimError
 from sim.flight_tasks import NavContext
 from sim.geofence import Zone, breached, zones_from_items
@@ -79,6 +79,7 @@ class FlightCore:
         self.landed_state = LandedState.ON_GROUND
         self._was_landed = True
         self._mission_state_seen = MissionState.NO_MISSION
+        self._depletion_announced = False
 
     # ------------------------------------------------------------------ inputs
     def conditions(self, state: Any, t_s: float) -> Conditions:
@@ -161,6 +162,13 @@ class FlightCore:
             self.reached.append(seq)
         # BAT1_CAPACITY takes effect when set, as in PX4 (a PARAM_SET before a long flight).
         self.battery.capacity_mah = max(self.params.real("BAT1_CAPACITY"), 1.0)
+        if self.battery.depleted and self.track.motors_on:
+            # An empty pack cannot power the motors: they stop, whatever the mode says (the
+            # battery failsafe exists to land before this).
+            self.track = SetpointTrack(None)
+            if not self._depletion_announced:
+                self._depletion_announced = True
+                self.statustext.append((Severity.EMERGENCY, "Battery depleted: motors stopped"))
         self.battery.step(dt_s, state.thrust_newton, self.track.motors_on)
         return rebuild
 
@@ -186,7 +194,8 @@ class FlightCore:
         ex = self.navigator.executor
         vec = self.track.vector
         home_valid = self.navigator.home_valid
-        prearm = b.remaining_fraction > self.params.real("BAT_CRIT_THR") and home_valid
+        level = battery_level(b.remaining_fraction, self.params)
+        prearm = level < BatteryWarning.CRITICAL and home_valid
         return Snapshot(
             t_s=state.t_s,
             position_ned_m=state.position_ned_m,
@@ -211,6 +220,7 @@ class FlightCore:
             battery_consumed_mah=b.consumed_mah,
             battery_fraction=b.remaining_fraction,
             battery_time_remaining_s=b.time_remaining_s,
+            battery_warning=int(level),
             home_ned_m=self.navigator.home_ned_m.copy(),
             setpoint_position_ned_m=None if vec is None else vec[0:3].copy(),
             mission_seq=ex.current_seq,

@@ -75,7 +75,7 @@ DEFAULT_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_OF_LOSS_T", REAL32, 1.0, 0.0, 60.0, "s", "offboard setpoint loss timeout"),
     ParamSpec("COM_OBL_RC_ACT", INT32, 4, 0, 7, "", "offboard-loss action: 3 RTL, 4 land, 5 hold"),
     ParamSpec("COM_FAIL_ACT_T", REAL32, 5.0, 0.0, 25.0, "s", "hold time before failsafe action"),
-    ParamSpec("COM_LOW_BAT_ACT", INT32, 0, 0, 3, "", "battery: 0 warn, 2 land, 3 RTL (crit.)"),
+    ParamSpec("COM_LOW_BAT_ACT", INT32, 0, 0, 3, "", "battery: 0 warn, 2 land, 3 RTL/land"),
     ParamSpec("COM_ARM_WO_GPS", INT32, 0, 0, 1, "", "allow arming without global position"),
     # --- geofence (PX4 navigator geofence)
     ParamSpec("GF_ACTION", INT32, 2, 0, 5, "", "breach: 1 warn, 2 hold, 3 RTL, 4 kill, 5 land"),
@@ -87,7 +87,8 @@ DEFAULT_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("BAT1_V_CHARGED", REAL32, 4.05, 3.0, 5.0, "V", "cell voltage when full"),
     ParamSpec("BAT1_V_EMPTY", REAL32, 3.6, 2.5, 4.0, "V", "cell voltage when empty"),
     ParamSpec("BAT_LOW_THR", REAL32, 0.15, 0.12, 0.5, "", "low battery fraction"),
-    ParamSpec("BAT_CRIT_THR", REAL32, 0.07, 0.05, 0.25, "", "critical battery fraction"),
+    ParamSpec("BAT_CRIT_THR", REAL32, 0.07, 0.05, 0.5, "", "critical battery fraction"),
+    ParamSpec("BAT_EMERGEN_THR", REAL32, 0.05, 0.03, 0.5, "", "emergency battery fraction"),
     # --- identity
     ParamSpec("MAV_SYS_ID", INT32, 1, 1, 250, "", "MAVLink system id (read at start)"),
     ParamSpec("MAV_TYPE", INT32, 2, 0, 30, "", "MAV_TYPE (2 = quadrotor)"),

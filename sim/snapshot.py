@@ -48,6 +48,8 @@ class Snapshot:
     battery_consumed_mah: float
     battery_fraction: float
     battery_time_remaining_s: float
+    #: PX4 battery_status.warning of the pack now (``sim.battery.BatteryWarning``).
+    battery_warning: int
     home_ned_m: FloatArray
     setpoint_position_ned_m: FloatArray | None
     mission_seq: int
