@@ -333,6 +333,11 @@ class Navigator:
         self._offboard: Setpoint | None = None
         self._offboard_times: deque[float] = deque(maxlen=3)
         self._offboard_arrivals: deque[float] = deque(maxlen=3)
+        # Setpoints dated after their arrival (meant for an instant still to come), applied
+        # when it comes: (dated s, arrival s, setpoint), in dated order.
+        self._offboard_pending: deque[tuple[float, float, Setpoint]] = deque(maxlen=64)
+        # Arrivals of every setpoint received, applied or pending (the offboard-signal check).
+        self._offboard_rx: deque[float] = deque(maxlen=2)
         #: Longest age an offboard setpoint is extrapolated over [vehicle s] (the simulator
         #: raises it at a speed factor, ``sim.offboard.OffboardHandlers``).
         self.offboard_age_max_s = OFFBOARD_EXTRAPOLATION_MAX_S
@@ -352,6 +357,39 @@ class Navigator:
         ``now_s`` is the instant the setpoint is dated at (its arrival, or when it was meant
         for, ``sim.offboard.SenderClock``); ``arrival_s`` when it arrived (default ``now_s``),
         which is what the offboard-signal check judges, as PX4 does.
+
+        A setpoint dated after its arrival (a sender on the vehicle's clock that sampled its
+        plan ahead) waits and takes over at the first navigator tick at or after its instant
+        (:meth:`_promote_offboard`): until then the one for now stays in use. Applied at once,
+        it was carried back to now along its velocity and acceleration, clipped at the age
+        cap; at a speed factor, where the ground's clock estimate can run 0.2 s ahead, that
+        put the reference up to 155 mm off the plan.
+        """
+        arrival = now_s if arrival_s is None else arrival_s
+        self._offboard_rx.append(arrival)
+        pending = self._offboard_pending
+        while pending and pending[-1][0] >= now_s:
+            pending.pop()  # a restarted or re-dated sender: its newer word counts
+        if now_s > arrival:
+            pending.append((now_s, arrival, sp))
+            return
+        pending.clear()
+        self._apply_offboard(sp, now_s, arrival)
+
+    def _promote_offboard(self, now_s: float) -> None:
+        """Apply the waiting setpoints whose instant has come; also the next one when the
+        current one is older than the age cap (it would be held: the next is nearer)."""
+        pending = self._offboard_pending
+        while pending:
+            dated, arrival, sp = pending[0]
+            current = self._offboard_times[-1] if self._offboard_times else -math.inf
+            if dated > now_s and now_s - current <= self.offboard_age_max_s:
+                break
+            pending.popleft()
+            self._apply_offboard(sp, dated, arrival)
+
+    def _apply_offboard(self, sp: Setpoint, now_s: float, arrival_s: float) -> None:
+        """Make ``sp`` (dated ``now_s``, arrived ``arrival_s``) the current offboard setpoint.
 
         Also estimates the stream's period (median of the last intervals) and, on axes where
         this and the previous setpoint both give a position and an acceleration, the jerk
@@ -390,13 +428,22 @@ class Navigator:
         self._offboard = sp
         self._offboard_jerk = jerk
         self._offboard_times.append(now_s)
-        self._offboard_arrivals.append(now_s if arrival_s is None else arrival_s)
+        self._offboard_arrivals.append(arrival_s)
 
     @property
     def offboard_last_arrival_s(self) -> float | None:
         """Vehicle time the newest offboard setpoint arrived at (None: none yet)."""
-        arrivals = self._offboard_arrivals
+        arrivals = self._offboard_rx
         return arrivals[-1] if arrivals else None
+
+    @property
+    def offboard_last_dated_s(self) -> float | None:
+        """The latest instant an offboard setpoint received so far is dated at (a waiting one
+        included; None: none yet)."""
+        if self._offboard_pending:
+            return self._offboard_pending[-1][0]
+        times = self._offboard_times
+        return times[-1] if times else None
 
     @property
     def offboard_period_s(self) -> float:
@@ -407,9 +454,20 @@ class Navigator:
 
     @property
     def offboard_jerk_horizon_s(self) -> float:
-        """How long after arrival the jerk estimate acts: ``OFFBOARD_JERK_PERIODS`` stream
-        periods (a late next sample then still finds a moving acceleration), within the cap."""
-        return min(OFFBOARD_JERK_PERIODS * self.offboard_period_s, self.offboard_age_max_s)
+        """How long after its dated instant the current setpoint's jerk estimate acts: until
+        ``OFFBOARD_JERK_PERIODS`` stream periods after it *arrived* (a late next sample then
+        still finds a moving acceleration), within the cap.
+
+        Counted from the arrival, not the dated instant: a sender on the vehicle's clock whose
+        stream runs late (at a speed factor its setpoints come 20-60 ms of vehicle time after
+        the instant they sample) had spent the horizon before its setpoint arrived, and the
+        acceleration feed-forward stayed frozen until the next one: 6-8 mm of tracking error
+        at 10x on the indoor plan where the reference position itself was exact (1x: 1-3 mm).
+        """
+        late = 0.0
+        if self._offboard_times:
+            late = max(0.0, self._offboard_arrivals[-1] - self._offboard_times[-1])
+        return min(late + OFFBOARD_JERK_PERIODS * self.offboard_period_s, self.offboard_age_max_s)
 
     def offboard_extrapolation(self, now_s: float) -> tuple[FloatArray, float, float]:
         """``(jerk, jerk_left_s, left_s)``: the current offboard setpoint's jerk estimate, how
@@ -438,7 +496,7 @@ class Navigator:
     def offboard_signal(self, now_s: float) -> bool:
         """PX4's offboard-signal check: the last setpoint *arrived* less than COM_OF_LOSS_T ago
         and they come at >= 2 Hz (the last interval between arrivals is below 0.5 s)."""
-        arrivals = self._offboard_arrivals
+        arrivals = self._offboard_rx
         if not arrivals:
             return False
         timeout = max(self.params.real("COM_OF_LOSS_T"), 0.05)
@@ -522,6 +580,7 @@ class Navigator:
         cmd = self.commander
         dt = 0.0 if self._last_t_s is None else max(0.0, ctx.t_s - self._last_t_s)
         self._last_t_s = ctx.t_s
+        self._promote_offboard(ctx.t_s)
         mode = cmd.mode
         entered = cmd.mode_epoch != self._mode_epoch
         rearmed = cmd.arm_epoch != self._arm_epoch

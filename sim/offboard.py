@@ -221,6 +221,12 @@ OWN_CLOCK_RATIO_TOL = 0.1
 #: ... and its least delayed setpoint arrives within this of its stamp [wall s; times the
 #: speed factor in vehicle s: a ground station's scheduling jitter is wall time].
 OWN_CLOCK_OFFSET_MAX_S = 0.1
+#: How far ahead of its arrival a recognised own-clock sender's stamp may be (fly samples at most
+#: 0.25 s ahead, LEAD_MAX_S; its clock estimate can overshoot after a stall) [vehicle s].
+OWN_CLOCK_EARLY_MAX_S = 1.0
+#: Sender seconds of stream after which a sender whose stamps kept pace with the vehicle's
+#: clock is taken to be on it, before the clocks' ratio is measured (SenderClock.sent_at).
+OWN_CLOCK_EARLY_SPAN_S = 0.5
 
 
 class SenderClock:
@@ -247,7 +253,9 @@ class SenderClock:
     stall nor the simulator's own handling lag (all of them wall time, multiplied by the speed
     factor) moves them. A wall-clock sender at a speed factor has a ratio of that factor and is
     never taken for one; at speed 1 only one whose clock started within 0.1 s of the vehicle's
-    could.
+    could. Once recognised it stays so while each stamp is at most that bound behind its
+    arrival, or at most ``OWN_CLOCK_EARLY_MAX_S`` ahead (a sender sampling ahead; the navigator
+    applies such a setpoint at its instant).
     """
 
     def __init__(self, speed: float = 1.0) -> None:
@@ -272,7 +280,11 @@ class SenderClock:
             # vehicle's clock whose stream merely paused (a stalled ground station) is still
             # on it if its stamp still matches: it stays dated at its stamps through the gap
             # (re-judged once the ratio is measured again).
-            keep = self.own_clock and last is not None and abs(arrival_s - snd) <= bound
+            keep = (
+                self.own_clock
+                and last is not None
+                and -OWN_CLOCK_EARLY_MAX_S <= arrival_s - snd <= bound
+            )
             self._first = (arrival_s, snd)
             self._anchor = None
             self._ratio = math.nan
@@ -282,9 +294,19 @@ class SenderClock:
         self._last = (arrival_s, snd)
         first = self._first
         assert first is not None
+        if self.own_clock and not -OWN_CLOCK_EARLY_MAX_S <= arrival_s - snd <= bound:
+            self.own_clock = False  # its stamps left this clock (a restarted sender)
         span = snd - first[1]
         if span < 1.0:
-            # Too short to know the ratio of the clocks.
+            # Too short to know the ratio of the clocks; but a sender whose stamps have kept
+            # pace with this clock for OWN_CLOCK_EARLY_SPAN_S, and are within the bound of the
+            # arrivals, is on it (a wall-clock sender at a factor K drifts (K - 1) x span away:
+            # more than the bound for K >= 1.25). fly streams about 1.7 s before a trajectory
+            # starts; recognised only after 2 s, the first 0.3-0.7 s of it were dated at arrival
+            # (15 mm of reference error at 10x).
+            if not self.own_clock and span >= OWN_CLOCK_EARLY_SPAN_S:
+                drift = (arrival_s - first[0]) - span
+                self.own_clock = abs(arrival_s - snd) <= bound and abs(drift) <= bound
             return snd if self.own_clock else arrival_s
         # The ratio of the clocks between two least delayed arrivals (the jitter cancels), the
         # crude first-to-now ratio until they are 1 s apart.
@@ -302,7 +324,11 @@ class SenderClock:
         elif best_snd - self._anchor[1] > 1.0:
             self._ratio = (best_arr - self._anchor[0]) / (best_snd - self._anchor[1])
             ratio = self._ratio
-        if math.isfinite(self._ratio):
+        if math.isfinite(self._ratio) and not self.own_clock:
+            # Once recognised, a sender stays on the vehicle's clock while each stamp is at most
+            # the bound behind its arrival, or up to OWN_CLOCK_EARLY_MAX_S ahead of it (checked
+            # above): after a stall, fly's clock estimate ran 0.14 s ahead at 1x under load and
+            # the dating flipped to arrival and back mid-trajectory (230 mm of reference error).
             self.own_clock = (
                 abs(self._ratio - 1.0) < OWN_CLOCK_RATIO_TOL
                 and abs(best_arr - best_snd) <= bound

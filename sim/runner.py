@@ -249,7 +249,9 @@ class PhysicsRunner:
         if self.speed <= 1.0:
             return False
         core = self.core
-        last = core.navigator.offboard_last_arrival_s
+        # The newest setpoint's dated instant, not its arrival: a setpoint stamped 0.1 s before
+        # it arrived (a ground station that stalled) is as stale as if it had come then.
+        last = core.navigator.offboard_last_dated_s
         fresh = (
             last is None
             or core.commander.mode is not FlightMode.OFFBOARD

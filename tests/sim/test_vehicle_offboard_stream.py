@@ -196,3 +196,67 @@ def test_extrapolation_composes_and_matches_constant_acceleration(
         v = v + a * tau / n
     assert np.allclose(one.position_ned_m, p, atol=1e-9)
     assert np.allclose(one.velocity_ned_m_s, v, atol=1e-9)
+
+
+# ---- a stream on the vehicle's clock that runs early or late (a speed factor, issue 12) ----
+# A quartic path, evaluated exactly here (the oracle): jerk changes, so holding the jerk
+# estimate past its sample shows, and snap is small, so a correct reconstruction is sub-mm.
+_C = np.array(
+    [[0.0, 0.6, 0.5, 0.8, -0.3], [0.0, -0.2, 0.9, -0.5, 0.2], [-1.0, 0.0, 0.1, -0.2, 0.1]]
+)
+
+
+def _quartic(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    p = sum(_C[:, k] * t**k for k in range(5))
+    v = sum(k * _C[:, k] * t ** (k - 1) for k in range(1, 5))
+    a = sum(k * (k - 1) * _C[:, k] * t ** (k - 2) for k in range(2, 5))
+    return p, v, a
+
+
+def _fly_stream(shift_s: float, ticks: np.ndarray) -> tuple[float, float]:
+    """50 Hz samples of the quartic, each dated at its own instant (an own-clock sender) and
+    arriving ``shift_s`` after it (negative: before it); the navigator's output at ``ticks``
+    against the path: (largest position error m, largest acceleration error m/s^2)."""
+    ap = Autopilot(AutopilotConfig(links=("127.0.0.1:1",)))
+    nav = ap.navigator
+    ap.commander.request_arm(Conditions(landed=True), 0.0)
+    stamps = np.arange(0.0, 2.0, 0.02)
+    events = sorted([(s + shift_s, s) for s in stamps] + [(t, None) for t in ticks])
+    started, perr, aerr = False, 0.0, 0.0
+    for when, stamp in events:
+        if stamp is not None:
+            p, v, a = _quartic(stamp)
+            nav.offboard_setpoint(Setpoint(stamp, p, v, a, 0.0), stamp, when)
+            continue
+        if not started:
+            ok = Conditions(landed=True, offboard_signal=True)
+            assert ap.commander.request_mode(FlightMode.OFFBOARD, ok, when) is Result.ACCEPTED
+            started = True
+        out = nav.update(NavContext(when, HOVER_NED_M, np.zeros(3), 0.0, False, True, ap.params))
+        assert out.setpoint is not None
+        p, _v, a = _quartic(when)
+        perr = max(perr, float(np.linalg.norm(out.setpoint.position_ned_m - p)))
+        aerr = max(aerr, float(np.linalg.norm(out.setpoint.acceleration_ned_m_s2 - a)))
+    return perr, aerr
+
+
+@pytest.mark.parametrize("shift_s", [0.004, 0.04, 0.06])
+def test_a_late_own_clock_stream_keeps_its_acceleration_moving(shift_s: float) -> None:
+    """Setpoints dated at their stamps but arriving 4-60 ms later (fly at a speed factor): the
+    jerk estimate acts until 1.5 periods after each *arrival*. Counted from the stamp, the
+    acceleration froze for up to 30 ms per sample (6-8 mm of tracking error at 10x)."""
+    ticks = np.arange(0.5, 1.9, 0.002) + 0.0007
+    perr, aerr = _fly_stream(shift_s, ticks)
+    assert perr < 1e-4
+    assert aerr < 0.06, aerr  # snap x age^2 / 2; frozen (before) 0.2-0.5 m/s^2
+
+
+@pytest.mark.parametrize("lead_s", [0.05, 0.2])
+def test_an_early_own_clock_setpoint_waits_for_its_instant(lead_s: float) -> None:
+    """Setpoints arriving 50-200 ms before the instant they sample (fly's clock estimate ran
+    ahead): each takes over at its instant, the one for now is used until then. Applied on
+    arrival and carried back (clipped at the 0.1 s cap) the reference was up to 155 mm off."""
+    ticks = np.arange(0.5, 1.9, 0.002) + 0.0007
+    perr, aerr = _fly_stream(-lead_s, ticks)
+    assert perr < 1e-4
+    assert aerr < 0.06, aerr
