@@ -146,12 +146,13 @@ def _worker(op: str, path: Path) -> dict[str, float]:
     """Run one operation in this (fresh) process; messages handled, wall, CPU, peak RSS.
 
     Imports come first and are not timed (process start-up is not what is measured)."""
+    # The CSV path imports google.protobuf: import it before the clock starts.
+    from google.protobuf import descriptor_pool, json_format, message_factory  # noqa: F401
     from mcap.reader import make_reader
 
     from links import replay
     from mission import review
 
-    replay._protobuf_decoder()  # imports google.protobuf
     t, c = time.perf_counter(), time.process_time()
     n = 0
     if op == "baseline":

@@ -9,7 +9,7 @@ import json
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from links.replay import _flatten, _JsonRows
+from links.replay.rows import _flatten, _JsonRows
 
 _ENC = json.JSONEncoder(separators=(",", ":")).encode  # as links.log writes json messages
 

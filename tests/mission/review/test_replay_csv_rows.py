@@ -21,6 +21,7 @@ from replay_testlogs import make_plan_bytes
 
 from links import replay
 from links.pbdict import Shape, long_rows_function, row_function
+from links.replay.csvfiles import _safe_name
 
 # --- the oracle ------------------------------------------------------------------------------
 
@@ -150,9 +151,9 @@ def _check_against_oracle(log_path: Path, out: Path, jobs: int) -> None:
     log = replay.open_log(log_path)
     files = {p.name: p for p in replay.write_csv(log, out, jobs=jobs)}
     expected = _expected(log_path)
-    assert {replay._safe_name(t) + ".csv" for t in expected} == set(files)
+    assert {_safe_name(t) + ".csv" for t in expected} == set(files)
     for topic, rows in expected.items():
-        got = _read_csv(files[replay._safe_name(topic) + ".csv"])
+        got = _read_csv(files[_safe_name(topic) + ".csv"])
         cols = list(dict.fromkeys(k for r in rows for k in r))
         # Every column of any row, each row padded with empty cells (the documented header).
         assert list(got[0].keys()) == cols or set(got[0].keys()) == set(cols), topic

@@ -18,7 +18,7 @@ from mcap.writer import Writer
 from replay_testlogs import write_test_flight
 
 from links import replay
-from links.replay import _flatten, _Shape, compile_row
+from links.replay.rows import _flatten, _protobuf_decoder, _Shape, compile_row
 from mission import review
 
 
@@ -156,7 +156,7 @@ def test_protobuf_rows_equal_message_to_dict(tmp_path: Path) -> None:
             )
         lg.log_text(None, "landed")
     log = replay.open_log(path)
-    dec = replay._protobuf_decoder()
+    dec = _protobuf_decoder()
     seen = set()
     for m in log.iter_messages():
         if m.encoding != "protobuf":

@@ -1,0 +1,250 @@
+"""CSV rows of logged messages: the general flatten of a decoded dict, the row function compiled
+from a channel's first message, the protobuf decoder from the embedded FileDescriptorSet, and
+the bulk rows of a json channel's block (:class:`_JsonRows`). Conventions: ``docs/logs.md``."""
+
+from __future__ import annotations
+
+import base64
+import csv
+import io
+import json
+import re
+from collections.abc import Callable
+from typing import Any
+
+from links.errors import LogFormatError
+from links.pbdict import dict_converter
+
+
+def _flatten(prefix: str, v: Any, out: dict[str, Any]) -> None:
+    if isinstance(v, dict):
+        for k, x in v.items():
+            _flatten(f"{prefix}.{k}" if prefix else str(k), x, out)
+    elif isinstance(v, list | tuple):
+        for i, x in enumerate(v):
+            _flatten(f"{prefix}[{i}]", x, out)
+    elif isinstance(v, bytes | bytearray):
+        out[prefix] = base64.b64encode(bytes(v)).decode()
+    else:
+        out[prefix] = v
+
+
+class _Shape(Exception):
+    """A message whose structure differs from the one a row function was compiled for."""
+
+
+_NOT_LEAF = frozenset({dict, list, tuple, bytes, bytearray})
+
+
+def compile_row(sample: dict[str, Any], skip: frozenset[str] = frozenset({"_raw"})) -> Any:
+    """A function d -> [values] that flattens dicts of ``sample``'s exact shape (same keys,
+    same list lengths, scalars where it has scalars) in the column order of :func:`_flatten`,
+    and raises ``_Shape`` for any other (the caller then takes the general path). Generated
+    once per channel: the CSV writer's hot path, where a recursive walk costs most. None when
+    the sample has bytes (the general path base64-encodes them)."""
+    checks: list[str] = []
+    leaves: list[str] = []
+    n = [0]
+
+    def walk(expr: str, v: Any, top: bool = False) -> bool:
+        if isinstance(v, dict | list | tuple):
+            n[0] += 1
+            x = f"v{n[0]}"
+            kind = "dict" if isinstance(v, dict) else type(v).__name__
+            checks.append(f"    {x} = {expr}")
+            checks.append(f"    if type({x}) is not {kind} or len({x}) != {len(v)}: raise _Shape")
+            items = v.items() if isinstance(v, dict) else enumerate(v)
+            return all(walk(f"{x}[{k!r}]", item) for k, item in items if not (top and k in skip))
+        if isinstance(v, bytes | bytearray):
+            return False
+        leaves.append(expr)
+        return True
+
+    if not walk("d", sample, top=True):
+        return None
+    src = "\n".join(
+        [
+            "def row(d):",
+            *checks,
+            f"    out = [{', '.join(leaves)}]",
+            "    if not _NOT_LEAF.isdisjoint(map(type, out)): raise _Shape",
+            "    return out",
+        ]
+    )
+    env: dict[str, Any] = {"_Shape": _Shape, "_NOT_LEAF": _NOT_LEAF}
+    try:
+        exec(compile(src, "<csv row>", "exec"), env)
+    except (SyntaxError, RecursionError, MemoryError):  # absurdly deep or wide: general path
+        return None
+    return env["row"]
+
+
+def _protobuf_decoder() -> Callable[[str, bytes, bytes], dict[str, Any]]:
+    """A protobuf -> dict decoder built from the schema's own FileDescriptorSet (the file is
+    self-describing: no generated classes needed). Raises ``LogFormatError`` on a schema the
+    protobuf runtime cannot load, ``google.protobuf.message.DecodeError`` on a bad message."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, json_format, message_factory
+
+    cache: dict[str, Any] = {}
+
+    def decode(schema_name: str, schema_data: bytes, data: bytes) -> dict[str, Any]:
+        cls = cache.get(schema_name)
+        if cls is None:
+            try:
+                fds = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
+                pool = descriptor_pool.DescriptorPool()
+                for fd in fds.file:
+                    pool.Add(fd)
+                msg_cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+            except (KeyError, TypeError, ValueError) as err:
+                raise LogFormatError(f"protobuf schema {schema_name}: {err}") from None
+            cls = cache[schema_name] = (msg_cls, dict_converter(msg_cls.DESCRIPTOR))
+        msg = cls[0].FromString(data)
+        if cls[1] is not None:
+            try:
+                return cls[1](msg)
+            except KeyError:  # a closed enum with an unknown number: MessageToDict says so
+                pass
+        # Keep zero-valued fields so that every row has every column.
+        return json_format.MessageToDict(
+            msg, preserving_proto_field_name=True, always_print_fields_with_no_presence=True
+        )
+
+    return decode
+
+
+def _csv_bytes(rows: list[list[Any]]) -> bytes:
+    buf = io.StringIO()
+    csv.writer(buf).writerows(rows)
+    return buf.getvalue().encode("utf-8")
+
+
+# The JSON value forms whose text is what ``str()`` of the decoded value writes in a CSV cell,
+# given numbers in Python's repr form (the logger writes them with json.dumps): ints without
+# leading zeros (no "-0"), floats, the three non-finite words, booleans, null and strings of
+# printable ASCII without quotes, backslashes, commas or brackets (csv.writer writes those
+# unquoted, as they are).
+_V = (
+    rb"(?:-?(?:0|[1-9][0-9]*+)\.[0-9]++(?:e[+-][0-9]++)?|0|-?[1-9][0-9]*+(?![.e])"
+    rb"|-?[1-9](?:\.[0-9]++)?e[+-][0-9]++|NaN|-?Infinity|true|false|null"
+    rb'|"[ !#-+\--Z^-z|~]*+")'
+)
+# What csv.writer writes for json's words (in this order: "-Infinity" before "Infinity").
+_WORDS = tuple(
+    (w, re.compile(rb"(?<=,)" + re.escape(w) + rb"(?=[,\n])"), r)
+    for w, r in (
+        (b"true", b"True"),
+        (b"false", b"False"),
+        (b"null", b""),
+        (b"NaN", b"nan"),
+        (b"-Infinity", b"-inf"),
+        (b"Infinity", b"inf"),
+    )
+)
+_TOP_RAW = re.compile(rb',"_raw":"[A-Za-z0-9+/=]*"\}\n')
+_SIMPLE_KEY = re.compile(r"[A-Za-z0-9_ .\-]+")
+
+
+class _JsonRows:
+    """CSV rows of a json channel's messages, many at once. A regular expression compiled from
+    the channel's first message checks that a block of ``time<TAB>{"k":v,"a":[v,v]...}`` lines
+    has that exact shape (keys in order, list lengths, compact separators as the logger writes
+    them, value forms whose text is the CSV cell's); then a few whole-block substitutions with
+    constant replacements (keys, brackets, quotes out; json words to Python's) make the rows,
+    all in C. The per-message path (json.loads, the compiled row, csv.writer) costs ~10x more.
+    A block that does not match is refused (``rows`` returns None) and the caller writes it
+    message by message."""
+
+    def __init__(self, line: bytes, keys: list[bytes]) -> None:
+        self.block = re.compile(b"(?:" + line + rb"\n)*")
+        # '"k":' occurs nowhere else in a matched block (values have no quotes; a quote opens
+        # each key), so each key goes with a plain replace.
+        self.keys = list(dict.fromkeys(keys))
+
+    @staticmethod
+    def compile(sample: dict[str, Any]) -> _JsonRows | None:
+        parts: list[bytes] = [rb"[0-9.\-]+\t"]
+        key_text: list[bytes] = []
+        n = [0]
+        keys = list(sample)
+        if "_raw" in sample and (keys[-1] != "_raw" or not isinstance(sample["_raw"], str)):
+            return None  # the logger writes _raw last; other layouts take the per-message path
+
+        def walk(v: Any, top: bool = False) -> bool:
+            if isinstance(v, dict):
+                if not v:
+                    return False
+                parts.append(rb"\{")
+                for i, (k, x) in enumerate(v.items()):
+                    if not isinstance(k, str) or not _SIMPLE_KEY.fullmatch(k):
+                        return False
+                    if i:
+                        parts.append(b",")
+                    kt = json.dumps(k).encode() + b":"
+                    key_text.append(kt)
+                    parts.append(re.escape(kt))
+                    if top and k == "_raw":
+                        parts.append(rb'"[A-Za-z0-9+/=]*"')
+                    elif not walk(x):
+                        return False
+                parts.append(rb"\}")
+                return True
+            if isinstance(v, list):
+                if not v:
+                    return False
+                parts.append(rb"\[")
+                for i, x in enumerate(v):
+                    if i:
+                        parts.append(b",")
+                    if not walk(x):
+                        return False
+                parts.append(rb"\]")
+                return True
+            if isinstance(v, str | int | float) or v is None:
+                parts.append(_V)
+                n[0] += 1
+                return True
+            return False
+
+        if not walk(sample, top=True) or n[0] == 0:
+            return None
+        try:
+            return _JsonRows(b"".join(parts), key_text)
+        except (re.error, RecursionError, OverflowError):  # huge shapes: per-message path
+            return None
+
+    def rows(self, times: list[str], datas: list[bytes]) -> bytes | None:
+        """The CSV text of these messages, or None if any is not of this shape."""
+        block = b"".join(
+            [t.encode() + b"\t" + d + b"\n" for t, d in zip(times, datas, strict=True)]
+        )
+        if self.block.fullmatch(block) is None:
+            return None
+        out = _TOP_RAW.sub(b"}\n", block)
+        for kt in self.keys:
+            out = out.replace(kt, b"")
+        out = out.replace(b"\t", b",").translate(None, b"{}[]")
+        for word, rx, repl in _WORDS:
+            if word in out:
+                out = rx.sub(repl, out)
+        return out.translate(None, b'"').replace(b"\n", b"\r\n")
+
+
+def _columns(d: dict[str, Any]) -> tuple[str, ...]:
+    flat: dict[str, Any] = {"log_time_s": None}
+    _flatten("", {k: v for k, v in d.items() if k != "_raw"}, flat)
+    return tuple(flat)
+
+
+def _message_class(schema_name: str, schema_data: bytes) -> Any:
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+    from google.protobuf.message import DecodeError
+
+    try:
+        fds = descriptor_pb2.FileDescriptorSet.FromString(schema_data)
+        pool = descriptor_pool.DescriptorPool()
+        for fd in fds.file:
+            pool.Add(fd)
+        return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+    except (KeyError, TypeError, ValueError, DecodeError) as err:
+        raise LogFormatError(f"protobuf schema {schema_name}: {err}") from None
