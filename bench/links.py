@@ -44,7 +44,8 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 sys.path.insert(0, str(REPO))
 
 from links.codec import MavlinkCodec  # noqa: E402
-from links.log import McapLogger, mavlink_payload  # noqa: E402
+from links.log import McapLogger  # noqa: E402
+from links.logjson import mavlink_payload  # noqa: E402
 from mission.ground import SetpointStreamer, period_error_stats  # noqa: E402
 
 
@@ -142,7 +143,7 @@ def bench_mcap(n: int) -> list[tuple[str, float, float]]:
     per CPU second of this process (the latter does not depend on other load)."""
     from mcap.writer import CompressionType, Writer
 
-    from links.log import mavlink_json_schema
+    from links.logjson import mavlink_json_schema
 
     msgs = _sample_messages()
     out = []

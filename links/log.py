@@ -1,31 +1,25 @@
-"""MCAP telemetry logs that Foxglove opens without setup, and their crash-recovery path.
+"""MCAP telemetry logs that Foxglove opens without setup: the writer, ``McapLogger``.
 
-One module writes both the ground station's log (``uavmission fly``) and the vehicle's
+One writer makes both the ground station's log (``uavmission fly``) and the vehicle's
 ground-truth log (``uavmission sim --log``); the conventions are those of ``docs/logs.md`` (and
-``shared/FORMATS.md`` section 4):
+``shared/FORMATS.md`` section 4). The parts live next to it:
 
-* ``/mavlink/<NAME>`` -- every MAVLink message received, decoded by pymavlink to a ``json``
-  message with a ``jsonschema`` schema named ``mavlink.<NAME>`` that is generated from
-  pymavlink's message definition (field names, C types, array lengths, units). The payload also
-  carries ``_src_system`` / ``_src_component`` and ``_raw``: the base64 of the complete raw
-  frame, so the stream can be re-sent byte for byte. NaN/inf floats (legal in MAVLink, illegal in
-  JSON) are written as ``null``; ``_raw`` keeps the exact bits. Messages the ground *sent* go to
-  ``/mavlink_tx/<NAME>`` with the same schema, so a replay of ``/mavlink`` re-emits only what the
-  vehicle said.
-* Foxglove channels, protobuf-encoded by the official ``foxglove-sdk`` message classes with the
-  SDK's embedded FileDescriptorSet as schema (schema encoding ``protobuf``, names
-  ``foxglove.<Type>``): ``/tf`` (FrameTransform ``map`` -> ``base_link``), ``/uav/pose``
-  (PoseInFrame), ``/uav/gps`` (LocationFix), ``/plan/path`` and ``/uav/trail`` (PosesInFrame),
-  ``/world/scene`` (SceneUpdate), ``/log`` (Log). What the scene and the paths show comes from
-  the caller as ``links.scene`` primitives (``mission.review.scene`` draws the plan's waypoints
-  and path and the map's bounds and obstacles): this module does not read plans or maps.
-  Foxglove's 3D panel is ENU/FLU; the vehicle is NED/FRD, so positions map as
-  (x, y, z)_ENU = (E, N, -D) and attitudes as q_ENU<-FLU = q_P * q_NED<-FRD * q_S, where
-  P (NED -> ENU, a 180 deg turn about (1, 1, 0)/sqrt 2) and S = diag(1, -1, -1) (FLU -> FRD,
-  180 deg about x) are both proper rotations.
-* ``/uav/state`` -- json, schema ``uav.State``: the numeric channel for Foxglove's Plot panel.
-* The plan is attached verbatim (``plan.json``, ``application/json``); a metadata record
-  ``uavmission`` holds {"version", "role", "vehicle", "start_time_utc"}.
+* ``links.logjson`` -- the json channels: ``/mavlink/<NAME>`` (every MAVLink message received,
+  decoded by pymavlink, schema ``mavlink.<NAME>`` generated from pymavlink's definition, the raw
+  frame kept as ``_raw``), ``/mavlink_tx/<NAME>`` (what the ground *sent*, so a replay of
+  ``/mavlink`` re-emits only what the vehicle said) and ``/uav/state`` (schema ``uav.State``,
+  the numeric channel for Foxglove's Plot panel);
+* ``links.logscene`` -- the Foxglove channels, protobuf-encoded by the official ``foxglove-sdk``
+  message classes with the SDK's embedded FileDescriptorSet as schema (names
+  ``foxglove.<Type>``): ``/tf``, ``/uav/pose``, ``/uav/gps``, ``/plan/path`` and ``/uav/trail``,
+  ``/world/scene``, ``/log``; and the NED/FRD -> ENU/FLU frames they are drawn in. What the
+  scene and the paths show comes from the caller as ``links.scene`` primitives
+  (``mission.review.scene`` draws the plan and the map): this module does not read plans or maps;
+* ``links.loglive`` -- the live view (``live_port=``): foxglove-sdk's WebSocket server;
+* ``links.logrecover`` -- recovery of a killed writer's file.
+
+The plan is attached verbatim (``plan.json``, ``application/json``); a metadata record
+``uavmission`` holds {"version", "role", "vehicle", "start_time_utc"}.
 
 ``log_time`` (= ``publish_time``) is the vehicle's clock in nanoseconds: ``time_boot_ms * 1e6``
 for MAVLink messages that carry it, and for those that do not, the receive instant mapped onto the
@@ -36,14 +30,13 @@ Crash safety: the file is written by foxglove-sdk's MCAP writer (the Rust ``mcap
 15x faster than the pure-Python writer) chunked (lz4), fully indexed, with chunk, data-section,
 summary and attachment CRCs. A background thread closes the open chunk and flushes the file every
 ``flush_period_s`` (0.5 s by default) whenever something new was logged, so a SIGKILLed process
-loses at most that much. Such a file has no summary section; ``recover_log`` reads it through
-``links.logread`` (the official stream reader, CRCs checked), keeps every complete chunk and
-record, and writes a complete, indexed copy (``python -m links.log recover IN.mcap OUT.mcap``).
+loses at most that much. Such a file has no summary section; ``recover_log`` (``links.logrecover``)
+keeps every complete chunk and record and writes a complete, indexed copy
+(``python -m links.log recover IN.mcap OUT.mcap``).
 """
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import datetime as _dt
 import json
@@ -51,17 +44,34 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
-from importlib import metadata as _metadata
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from mcap.writer import CompressionType, Writer
-
 from links.errors import LogFormatError
-from links.scene import Color, Scene
+from links.logjson import (
+    STATE_SCHEMA,
+    json_bytes,
+    json_float,
+    mavlink_json_schema,
+    mavlink_payload,
+)
+from links.loglive import LiveView
+from links.logrecover import VERSION, RecoveryReport, main, recover_log
+from links.logscene import (
+    enu_from_ned,
+    fg_messages,
+    log_level,
+    pose_messages,
+    q_enu_flu_from_ned_frd,
+    scene_messages,
+    stamp,
+    trail_message,
+)
+from links.scene import Scene
 
+# The schema, frame and recovery names are re-exported: ``links.log`` stays the one entry point
+# of the logs for code written before the split.
 __all__ = [
     "STATE_SCHEMA",
     "McapLogger",
@@ -75,270 +85,7 @@ __all__ = [
 
 Role = Literal["ground", "vehicle"]
 
-try:
-    _VERSION = _metadata.version("uavmission")
-except _metadata.PackageNotFoundError:  # running from a bare checkout
-    _VERSION = "0+unknown"
-
-# --------------------------------------------------------------------------------------------
-# MAVLink -> JSON schema and payload
-# --------------------------------------------------------------------------------------------
-
-_INT_RANGES: dict[str, tuple[int, int]] = {
-    "int8_t": (-(2**7), 2**7 - 1),
-    "uint8_t": (0, 2**8 - 1),
-    "int16_t": (-(2**15), 2**15 - 1),
-    "uint16_t": (0, 2**16 - 1),
-    "int32_t": (-(2**31), 2**31 - 1),
-    "uint32_t": (0, 2**32 - 1),
-    "int64_t": (-(2**63), 2**63 - 1),
-    "uint64_t": (0, 2**64 - 1),
-    "uint8_t_mavlink_version": (0, 2**8 - 1),
-}
-_FLOAT_TYPES = frozenset({"float", "double"})
-
-
-def _field_layout(msg_cls: Any) -> list[tuple[str, str, int]]:
-    """(name, C type, array length) in wire-definition order.
-
-    pymavlink aligns ``fieldtypes`` with ``fieldnames`` (definition order) but ``array_lengths``
-    with ``ordered_fieldnames`` (wire order); joining by name keeps them straight.
-    """
-    types = dict(zip(msg_cls.fieldnames, msg_cls.fieldtypes, strict=True))
-    lengths = dict(zip(msg_cls.ordered_fieldnames, msg_cls.array_lengths, strict=True))
-    return [(name, types[name], int(lengths.get(name, 0))) for name in msg_cls.fieldnames]
-
-
-def mavlink_json_schema(msg_cls: Any) -> dict[str, Any]:
-    """JSON schema of ``/mavlink/<NAME>`` built from a pymavlink message class definition.
-
-    Integers carry their C range, ``char[N]`` becomes a string of at most N characters, other
-    arrays have exactly N items, and floats may be ``null`` (the JSON spelling of NaN/inf).
-    """
-    units = getattr(msg_cls, "fieldunits_by_name", {}) or {}
-    enums = getattr(msg_cls, "fieldenums_by_name", {}) or {}
-    props: dict[str, Any] = {}
-    for name, ctype, length in _field_layout(msg_cls):
-        if ctype in _FLOAT_TYPES:
-            item: dict[str, Any] = {"type": ["number", "null"]}
-        elif ctype == "char":
-            item = {"type": "string"}
-        else:
-            lo, hi = _INT_RANGES[ctype]
-            item = {"type": "integer", "minimum": lo, "maximum": hi}
-        if ctype == "char":
-            prop: dict[str, Any] = dict(item)
-            if length:
-                prop["maxLength"] = length
-        elif length:
-            prop = {"type": "array", "items": item, "minItems": length, "maxItems": length}
-        else:
-            prop = item
-        desc = [f"{ctype}[{length}]" if length else ctype]
-        if name in units:
-            desc.append(f"unit {units[name]}")
-        if name in enums:
-            desc.append(f"enum {enums[name]}")
-        prop["description"] = ", ".join(desc)
-        props[name] = prop
-    props["_src_system"] = {"type": "integer", "minimum": 0, "maximum": 255}
-    props["_src_component"] = {"type": "integer", "minimum": 0, "maximum": 255}
-    props["_raw"] = {
-        "type": "string",
-        "contentEncoding": "base64",
-        "description": "the complete raw MAVLink frame as received",
-    }
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": f"mavlink.{msg_cls.msgname}",
-        "description": f"MAVLink {msg_cls.msgname} (id {msg_cls.id}), decoded by pymavlink",
-        "type": "object",
-        "properties": props,
-        "required": [*msg_cls.fieldnames, "_src_system", "_src_component", "_raw"],
-        "additionalProperties": False,
-    }
-
-
-def _json_float(v: float) -> float | None:
-    return v if math.isfinite(v) else None
-
-
-_JSON = json.JSONEncoder(separators=(",", ":")).encode
-
-
-def _fin(v: float) -> float | None:
-    # NaN and +-inf are legal MAVLink floats but not JSON numbers.
-    return v if v - v == 0.0 else None
-
-
-def _fin_list(vs: Iterable[float]) -> list[float | None]:
-    return [v if v - v == 0.0 else None for v in vs]
-
-
-def _text(v: Any) -> Any:
-    # pymavlink gives str for char[]; bytes only when the text is not valid UTF-8.
-    return v.decode("latin-1") if isinstance(v, bytes | bytearray) else v
-
-
-def _ints(v: Any) -> Any:
-    return list(v) if isinstance(v, bytes | bytearray) else v
-
-
-def _make_payload_fn(msg_cls: Any) -> Any:
-    """A per-message-type function building the payload dict (generated once: one dict
-    literal instead of a loop over fields, the logger's hot path)."""
-    items = []
-    for name, ctype, length in _field_layout(msg_cls):
-        acc = f"m.{name}" if name.isidentifier() else f"getattr(m, {name!r})"
-        if ctype in _FLOAT_TYPES:
-            expr = f"_fin_list({acc})" if length else f"_fin({acc})"
-        elif ctype == "char":
-            expr = f"_text({acc})"
-        elif length:
-            expr = f"_ints({acc})"
-        else:
-            expr = acc
-        items.append(f"{name!r}: {expr}")
-    src = (
-        "def payload(m, raw):\n"
-        f"    return {{{', '.join(items)}{', ' if items else ''}"
-        "'_src_system': m.get_srcSystem(), '_src_component': m.get_srcComponent(), "
-        "'_raw': _b64(raw if raw is not None else bytes(m.get_msgbuf())).decode()}\n"
-    )
-    env: dict[str, Any] = {
-        "_fin": _fin,
-        "_fin_list": _fin_list,
-        "_text": _text,
-        "_ints": _ints,
-        "_b64": base64.b64encode,
-    }
-    exec(compile(src, f"<mavlink payload {msg_cls.msgname}>", "exec"), env)
-    return env["payload"]
-
-
-_PAYLOAD_FNS: dict[type, Any] = {}
-
-
-def mavlink_payload(msg: Any, raw: bytes | None = None) -> dict[str, Any]:
-    """The JSON payload of a decoded pymavlink message (see module docstring)."""
-    fn = _PAYLOAD_FNS.get(type(msg))
-    if fn is None:
-        fn = _PAYLOAD_FNS[type(msg)] = _make_payload_fn(type(msg))
-    return fn(msg, raw)
-
-
-# --------------------------------------------------------------------------------------------
-# uav.State
-# --------------------------------------------------------------------------------------------
-
-
-def _vec(n: int, nullable: bool = False) -> dict[str, Any]:
-    # A null component is a NaN: "not commanded" in a setpoint (PX4 semantics), unknown else.
-    v: dict[str, Any] = {
-        "type": "array",
-        "items": {"type": ["number", "null"]},
-        "minItems": n,
-        "maxItems": n,
-    }
-    if nullable:
-        return {"oneOf": [v, {"type": "null"}]}
-    return v
-
-
-_NUM_OR_NULL = {"type": ["number", "null"]}
-
-#: JSON schema of ``/uav/state`` (schema name ``uav.State``), the channel for plots.
-STATE_SCHEMA: dict[str, Any] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": "uav.State",
-    "description": "Vehicle state in local NED (metres, seconds, SI), one sample per message",
-    "type": "object",
-    "properties": {
-        "t_s": {"type": "number", "description": "vehicle clock, s"},
-        "position_ned_m": _vec(3),
-        "velocity_ned_m_s": _vec(3),
-        "attitude_q_wxyz": _vec(4),
-        "mode": {"type": "string"},
-        "armed": {"type": "boolean"},
-        "thrust_newton": _NUM_OR_NULL,
-        "battery_remaining_pct": _NUM_OR_NULL,
-        "setpoint_position_ned_m": _vec(3, nullable=True),
-        "tracking_error_m": _NUM_OR_NULL,
-        "altitude_m": {"type": "number", "description": "-D, for plots"},
-        "speed_m_s": {"type": "number"},
-        "mission_seq": {"type": ["integer", "null"]},
-    },
-    "required": [
-        "t_s",
-        "position_ned_m",
-        "velocity_ned_m_s",
-        "attitude_q_wxyz",
-        "mode",
-        "armed",
-        "thrust_newton",
-        "battery_remaining_pct",
-        "setpoint_position_ned_m",
-        "tracking_error_m",
-    ],
-}
-
-# --------------------------------------------------------------------------------------------
-# Frames: NED/FRD -> ENU/FLU
-# --------------------------------------------------------------------------------------------
-
-_H = math.sqrt(0.5)
-_Q_P = (0.0, _H, _H, 0.0)  # wxyz: NED -> ENU, 180 deg about (1, 1, 0)/sqrt(2)
-_Q_S = (0.0, 1.0, 0.0, 0.0)  # wxyz: FLU -> FRD, 180 deg about x
-
-
-def _qmul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-def q_enu_flu_from_ned_frd(q_wxyz: Sequence[float]) -> tuple[float, float, float, float]:
-    """Attitude of the FLU body in ENU from the attitude of the FRD body in NED (wxyz)."""
-    return _qmul(_qmul(_Q_P, [float(x) for x in q_wxyz]), _Q_S)
-
-
-def enu_from_ned(p_ned: Sequence[float]) -> tuple[float, float, float]:
-    """(x, y, z)_ENU = (E, N, -D)."""
-    return (float(p_ned[1]), float(p_ned[0]), -float(p_ned[2]))
-
-
-# --------------------------------------------------------------------------------------------
-# The logger
-# --------------------------------------------------------------------------------------------
-
-
-def _fg() -> Any:
-    """foxglove.messages, imported on first use (it loads a compiled extension)."""
-    import foxglove.messages as fg
-
-    return fg
-
-
-_LEVEL_NAMES = ("Unknown", "Debug", "Info", "Warning", "Error", "Fatal")
-
-
-class _Levels:
-    """foxglove LogLevel members by number (the pyo3 enum cannot be built from an int)."""
-
-    def __getitem__(self, level: int) -> Any:
-        return getattr(_fg().LogLevel, _LEVEL_NAMES[level if 0 <= level <= 5 else 0])
-
-
-_LEVELS = _Levels()
-
-
-def _stamp(fg: Any, t_ns: int) -> Any:
-    return fg.Timestamp(sec=int(t_ns // 1_000_000_000), nsec=int(t_ns % 1_000_000_000))
+_SEVERITY_TO_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 
 
 class McapLogger:
@@ -425,7 +172,7 @@ class McapLogger:
         self._mission_seq: int | None = None
 
         meta = {
-            "version": _VERSION,
+            "version": VERSION,
             "role": role,
             "vehicle": vehicle,
             "start_time_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds"),
@@ -449,27 +196,18 @@ class McapLogger:
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
         self._flusher.start()
-        self._server = None
+        self._server: LiveView | None = None
         if live_port is not None:
             try:
-                self._server = foxglove.start_server(
-                    name=f"uavmission {role}",
-                    host="127.0.0.1",
-                    port=int(live_port),
-                    context=self._ctx,
-                    capabilities=[foxglove.Capability.Time],
-                )
-            except RuntimeError as err:  # FoxgloveError ("Failed to bind port ...") is one
+                self._server = LiveView(self._ctx, f"uavmission {role}", live_port)
+            except LogFormatError:
                 self.close()
-                raise LogFormatError(
-                    f"cannot serve the live view on 127.0.0.1:{live_port}: {err}; "
-                    "choose another port (0 = any free one)"
-                ) from None
+                raise
 
     @property
     def live_url(self) -> str | None:
         """``ws://127.0.0.1:PORT`` of the live view (Foxglove: Open connection), or None."""
-        return None if self._server is None else f"ws://127.0.0.1:{self._server.port}"
+        return None if self._server is None else self._server.url
 
     # ---- context manager ----------------------------------------------------------------
     def __enter__(self) -> McapLogger:
@@ -512,7 +250,7 @@ class McapLogger:
         if cid is None:
             data = json.dumps(schema).encode()
             cid = self._channel_id(topic, schema["title"], "jsonschema", data, "json")
-        self._write(cid, topic, t_ns, _JSON(payload).encode())
+        self._write(cid, topic, t_ns, json_bytes(payload))
 
     # ---- MAVLink ------------------------------------------------------------------------
     def log_mavlink(
@@ -571,7 +309,7 @@ class McapLogger:
             )
             self._mav_channels[key] = cid
         payload = mavlink_payload(msg, raw)
-        self._write(cid, topic, t_ns, _JSON(payload).encode())
+        self._write(cid, topic, t_ns, json_bytes(payload))
         if direction != "rx":
             return
         if name == "STATUSTEXT":
@@ -594,8 +332,10 @@ class McapLogger:
             self._log_text_at(t, text, lv, name)
 
     def _log_text_at(self, t_ns: int, text: str, level: int, name: str) -> None:
-        fg = _fg()
-        msg = fg.Log(timestamp=_stamp(fg, t_ns), level=_LEVELS[level], message=str(text), name=name)
+        fg = fg_messages()
+        msg = fg.Log(
+            timestamp=stamp(fg, t_ns), level=log_level(level), message=str(text), name=name
+        )
         self._write_fg("/log", msg, t_ns)
 
     def _now_vehicle_ns(self) -> int:
@@ -616,9 +356,9 @@ class McapLogger:
                 self._log_gps_at(int(log_time_ns), lat_deg, lon_deg, alt_m)
 
     def _log_gps_at(self, t_ns: int, lat: float, lon: float, alt: float) -> None:
-        fg = _fg()
+        fg = fg_messages()
         msg = fg.LocationFix(
-            timestamp=_stamp(fg, t_ns),
+            timestamp=stamp(fg, t_ns),
             frame_id="gps",
             latitude=float(lat),
             longitude=float(lon),
@@ -655,21 +395,21 @@ class McapLogger:
         q = [float(x) for x in attitude_q_wxyz]
         state = {
             "t_s": t * 1e-9,
-            "position_ned_m": [_json_float(x) for x in p],
-            "velocity_ned_m_s": [_json_float(x) for x in v],
-            "attitude_q_wxyz": [_json_float(x) for x in q],
+            "position_ned_m": [json_float(x) for x in p],
+            "velocity_ned_m_s": [json_float(x) for x in v],
+            "attitude_q_wxyz": [json_float(x) for x in q],
             "mode": str(mode),
             "armed": bool(armed),
-            "thrust_newton": None if thrust_newton is None else _json_float(float(thrust_newton)),
+            "thrust_newton": None if thrust_newton is None else json_float(float(thrust_newton)),
             "battery_remaining_pct": None
             if battery_remaining_pct is None
-            else _json_float(float(battery_remaining_pct)),
+            else json_float(float(battery_remaining_pct)),
             "setpoint_position_ned_m": None
             if setpoint_position_ned_m is None
-            else [_json_float(float(x)) for x in setpoint_position_ned_m],
+            else [json_float(float(x)) for x in setpoint_position_ned_m],
             "tracking_error_m": None
             if tracking_error_m is None
-            else _json_float(float(tracking_error_m)),
+            else json_float(float(tracking_error_m)),
             "altitude_m": -p[2],
             "speed_m_s": math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2),
             "mission_seq": self._mission_seq,
@@ -680,22 +420,7 @@ class McapLogger:
                 if not self._closed:
                     self._write_json("/uav/state", STATE_SCHEMA, state, t)
             return
-        fg = _fg()
-        stamp = _stamp(fg, t)
-        x, y, z = enu_from_ned(p)
-        qw, qx, qy, qz = q_enu_flu_from_ned_frd(q)
-        pos = fg.Vector3(x=x, y=y, z=z)
-        rot = fg.Quaternion(x=qx, y=qy, z=qz, w=qw)
-        tf = fg.FrameTransform(
-            timestamp=stamp,
-            parent_frame_id="map",
-            child_frame_id="base_link",
-            translation=pos,
-            rotation=rot,
-        )
-        pose = fg.PoseInFrame(
-            timestamp=stamp, frame_id="map", pose=fg.Pose(position=pos, orientation=rot)
-        )
+        tf, pose, enu = pose_messages(fg_messages(), p, q, t)
         with self._lock:
             if self._closed:
                 return
@@ -707,7 +432,7 @@ class McapLogger:
             if geodetic is not None:
                 self._log_gps_at(t, *geodetic)
             if self._trail_last_ns is None or t - self._trail_last_ns >= self._trail_period_ns:
-                self._trail.append((x, y, z))
+                self._trail.append(enu)
                 self._trail_last_ns = t
             if self._trail_published_ns is None or t - self._trail_published_ns >= 1_000_000_000:
                 self._publish_trail(t)
@@ -717,14 +442,7 @@ class McapLogger:
                 self._publish_scene(t)
 
     def _publish_trail(self, t_ns: int) -> None:
-        fg = _fg()
-        ident = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-        poses = [
-            fg.Pose(position=fg.Vector3(x=a, y=b, z=c), orientation=ident)
-            for a, b, c in self._trail[-5000:]
-        ]
-        msg = fg.PosesInFrame(timestamp=_stamp(fg, t_ns), frame_id="map", poses=poses)
-        self._write_fg("/uav/trail", msg, t_ns)
+        self._write_fg("/uav/trail", trail_message(fg_messages(), self._trail[-5000:], t_ns), t_ns)
         self._trail_published_ns = t_ns
 
     def _publish_scene(self, t_ns: int) -> None:
@@ -733,22 +451,8 @@ class McapLogger:
         scene = self._scene
         assert scene is not None
         self._scene_published_ns = t_ns
-        fg = _fg()
-        stamp = _stamp(fg, t_ns)
-        ident = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-        to_map = enu_from_ned if scene.frame == "ned" else (lambda p: p)
-        for path in scene.paths:
-            poses = [
-                fg.Pose(position=fg.Vector3(**_xyz(to_map(p))), orientation=ident)
-                for p in path.points
-            ]
-            self._write_fg(
-                path.topic, fg.PosesInFrame(timestamp=stamp, frame_id="map", poses=poses), t_ns
-            )
-        if scene.entities:
-            self._write_fg(
-                "/world/scene", fg.SceneUpdate(entities=_scene_entities(fg, scene, stamp)), t_ns
-            )
+        for topic, msg in scene_messages(fg_messages(), scene, t_ns):
+            self._write_fg(topic, msg, t_ns)
 
     def set_scene(self, scene: Scene | None) -> None:
         """Draw ``scene`` from the next state sample on (and every 10 s); None stops drawing.
@@ -829,190 +533,6 @@ class McapLogger:
                 self._server = None
 
 
-def _xyz(p: Sequence[float]) -> dict[str, float]:
-    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
-
-
-_SEVERITY_TO_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
-
-
-def _fg_color(fg: Any, c: Color) -> Any:
-    return fg.Color(r=float(c.r), g=float(c.g), b=float(c.b), a=float(c.a))
-
-
-def _scene_entities(fg: Any, scene: Scene, stamp: Any) -> list[Any]:
-    """foxglove SceneEntities of a :class:`links.scene.Scene` (frame ``map``, ENU)."""
-    to_map = enu_from_ned if scene.frame == "ned" else (lambda p: (p[0], p[1], p[2]))
-    ident = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-
-    def pose(p: Sequence[float]) -> Any:
-        return fg.Pose(position=fg.Vector3(**_xyz(to_map(p))), orientation=ident)
-
-    def extent(size: Sequence[float]) -> Any:
-        # A size is a set of extents, not a point: swap axes, never negate them.
-        x, y, z = size if scene.frame == "enu" else (size[1], size[0], size[2])
-        return fg.Vector3(x=float(x), y=float(y), z=float(z))
-
-    out = []
-    for ent in scene.entities:
-        out.append(
-            fg.SceneEntity(
-                timestamp=stamp,
-                frame_id="map",
-                id=ent.id,
-                cubes=[
-                    fg.CubePrimitive(
-                        pose=pose(b.center), size=extent(b.size), color=_fg_color(fg, b.color)
-                    )
-                    for b in ent.boxes
-                ],
-                cylinders=[
-                    fg.CylinderPrimitive(
-                        pose=pose(c.center),
-                        size=fg.Vector3(x=2 * c.radius, y=2 * c.radius, z=float(c.height)),
-                        bottom_scale=1.0,
-                        top_scale=1.0,
-                        color=_fg_color(fg, c.color),
-                    )
-                    for c in ent.cylinders
-                ],
-                spheres=[
-                    fg.SpherePrimitive(
-                        pose=pose(sp.center),
-                        size=fg.Vector3(x=sp.diameter, y=sp.diameter, z=sp.diameter),
-                        color=_fg_color(fg, sp.color),
-                    )
-                    for sp in ent.spheres
-                ],
-                texts=[
-                    fg.TextPrimitive(
-                        pose=pose(t.position),
-                        billboard=True,
-                        font_size=float(t.font_size),
-                        scale_invariant=True,
-                        color=_fg_color(fg, t.color),
-                        text=t.text,
-                    )
-                    for t in ent.labels
-                ],
-                lines=[
-                    fg.LinePrimitive(
-                        type=fg.LinePrimitiveLineType.LineList
-                        if ln.kind == "list"
-                        else fg.LinePrimitiveLineType.LineStrip,
-                        pose=fg.Pose(position=fg.Vector3(x=0.0, y=0.0, z=0.0), orientation=ident),
-                        thickness=float(ln.thickness),
-                        points=[fg.Point3(**_xyz(to_map(q))) for q in ln.points],
-                        color=_fg_color(fg, ln.color),
-                    )
-                    for ln in ent.lines
-                ],
-            )
-        )
-    return out
-
-
-# --------------------------------------------------------------------------------------------
-# Recovery of a log whose writer was killed
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class RecoveryReport:
-    """What ``recover_log`` kept.
-
-    ``complete`` is True when the source already had its footer (nothing was lost);
-    ``lost_bytes`` is the size of the unreadable tail (a chunk cut by the kill).
-    """
-
-    messages: int
-    channels: int
-    attachments: int
-    metadata: int
-    complete: bool
-    lost_bytes: int
-    last_log_time_ns: int
-    dropped_messages: int = 0  # complete messages whose channel definition was lost
-
-
-def recover_log(src: str | Path, dst: str | Path) -> RecoveryReport:
-    """Rewrite a (possibly truncated) MCAP log into a complete, indexed one.
-
-    The source is read by the one reading path (``links.logread``: the official stream reader
-    with CRC checks for a file without footer); every record up to the first incomplete or
-    corrupt one is kept (a chunk is kept or dropped whole, so no message is half-kept), in file
-    order, and the copy is written with the official writer.
-    Raises ``LogFormatError`` if the source is not an MCAP file at all.
-    """
-    from links.logread import MCAP_MAGIC, open_log
-
-    src = Path(src)
-    dst = Path(dst)
-    if src.resolve() == dst.resolve():
-        raise LogFormatError("recover_log needs a different output path than its input")
-    with open(src, "rb") as f:
-        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise LogFormatError(f"{src} is not an MCAP file (bad magic)")
-    log = open_log(src, allow_empty=True)
-    size = src.stat().st_size
-    n_msgs = 0
-    last_t = 0
-    with open(dst, "wb") as out:
-        w = Writer(out, compression=CompressionType.LZ4, enable_data_crcs=True)
-        w.start(library=f"uavmission {_VERSION} recover_log")
-        schema_map: dict[int, int] = {}
-        channel_map: dict[int, int] = {}
-        for sid, s in log._schema_records.items():
-            schema_map[sid] = w.register_schema(s.name, s.encoding, s.data)
-        for cid, c in log._channel_records.items():
-            channel_map[cid] = w.register_channel(
-                c.topic, c.message_encoding, schema_map.get(c.schema_id, 0), c.metadata
-            )
-        dropped = 0
-        for cid, seq, t, pub, data in log.iter_file_order():
-            if cid not in channel_map:
-                dropped += 1  # a message whose channel record was lost with the tail
-                continue
-            w.add_message(channel_map[cid], log_time=t, publish_time=pub, data=data, sequence=seq)
-            n_msgs += 1
-            last_t = max(last_t, t)
-        for name, data in log.attachments.items():
-            media = log.attachment_types.get(name, "application/octet-stream")
-            w.add_attachment(time.time_ns(), 0, name, media, data)
-        for name, meta in log.metadata.items():
-            w.add_metadata(name, meta)
-        w.finish()
-    return RecoveryReport(
-        messages=n_msgs,
-        channels=len(channel_map),
-        attachments=len(log.attachments),
-        metadata=len(log.metadata),
-        complete=log.complete,
-        lost_bytes=0 if log.complete else max(0, size - log.valid_bytes),
-        last_log_time_ns=last_t,
-        dropped_messages=dropped,
-    )
-
-
-def _main(argv: list[str]) -> int:
-    if len(argv) != 3 or argv[0] != "recover":
-        print("usage: python -m links.log recover IN.mcap OUT.mcap", file=sys.stderr)
-        return 2
-    try:
-        rep = recover_log(argv[1], argv[2])
-    except (OSError, LogFormatError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    state = "complete (nothing lost)" if rep.complete else f"truncated, {rep.lost_bytes} B lost"
-    if rep.dropped_messages:
-        state += f"; {rep.dropped_messages} messages dropped (their channel was not in the file)"
-    print(
-        f"{argv[2]}: {rep.messages} messages on {rep.channels} channels, "
-        f"{rep.attachments} attachments, {rep.metadata} metadata; source {state}"
-    )
-    return 0
-
-
 if __name__ == "__main__":
     with contextlib.suppress(BrokenPipeError):
-        sys.exit(_main(sys.argv[1:]))
+        sys.exit(main(sys.argv[1:]))

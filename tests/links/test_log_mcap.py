@@ -29,15 +29,10 @@ from mcap_protobuf.decoder import DecoderFactory
 from pymavlink.dialects.v20 import common as mavlink
 from scipy.spatial.transform import Rotation
 
-from links.log import (
-    STATE_SCHEMA,
-    McapLogger,
-    enu_from_ned,
-    mavlink_json_schema,
-    mavlink_payload,
-    q_enu_flu_from_ned_frd,
-    recover_log,
-)
+from links.log import McapLogger
+from links.logjson import STATE_SCHEMA, mavlink_json_schema, mavlink_payload
+from links.logrecover import recover_log
+from links.logscene import enu_from_ned, q_enu_flu_from_ned_frd
 from mission.review.scene import scene_from_plan_json
 
 REPO = Path(__file__).resolve().parents[2]

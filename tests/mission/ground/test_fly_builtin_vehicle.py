@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
 
-from links.log import STATE_SCHEMA
+from links.logjson import STATE_SCHEMA
 from links.transport import UdpEndpoint
 
 REPO = Path(__file__).resolve().parents[3]
@@ -510,7 +510,7 @@ def test_sigkill_of_the_ground_mid_flight_leaves_a_recoverable_log(
     second and the recovery path restores a complete file; the vehicle does not outlive it."""
     import os
 
-    from links.log import recover_log
+    from links.logrecover import recover_log
 
     log = tmp_path / "k.mcap"
     proc = subprocess.Popen(
