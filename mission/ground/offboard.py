@@ -133,8 +133,7 @@ def fly_offboard(session: Session) -> None:
     )
     # Play the trajectory on the vehicle's clock.
     session.phase = "trajectory"
-    start = link.vehicle_time_s()
-    session.record.start_playback(start)
+    start = session.record.start_playback(link.vehicle_time_s())
     session.logger.log_text(
         None,
         f"trajectory start ({traj.duration_s:.1f} s; setpoints sampled "

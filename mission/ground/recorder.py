@@ -111,17 +111,29 @@ class FlightRecorder:
             self._miss = np.full(self._waypoints.shape[0], math.inf)
             self._path_distance = None
 
-    def start_playback(self, t0_vehicle_s: float) -> None:
-        """The trajectory (or the mission) starts now on the vehicle's clock."""
+    def start_playback(self, t0_vehicle_s: float) -> float:
+        """The trajectory (or the mission) starts now on the vehicle's clock; returns the start
+        used.
+
+        Offboard, the start is never before the last instant already streamed: those instants
+        were sampled one lead ahead and carry the held setpoint. Started at the clock estimate
+        itself, the first lead of the trajectory (0.3-0.5 s at --speed 100) was flown as a hold
+        at the first waypoint, and the vehicle, applying each setpoint at its instant, lagged
+        the plan by up to 31 mm there (75 mm RMS over the first eighth).
+        """
         # The mission's path index is built here, on the session's thread, not by the rx
         # thread at the first sample (a 360 000-sample path takes ~0.1 s).
         index = None
         if self.mode == "mission" and self._path_distance is None:
             index = PolylineDistance(self.trajectory.position_ned_m)
         with self._lock:
-            self._t0 = t0_vehicle_s
+            t0 = t0_vehicle_s
+            if self.mode == "offboard" and math.isfinite(self._last_instant):
+                t0 = max(t0, self._last_instant)
+            self._t0 = t0
             if index is not None and self._path_distance is None:
                 self._path_distance = index
+        return t0
 
     def set_mission_range(self, first: int, end: int) -> None:
         """Mission seqs [first, end) during which the path deviation is measured."""

@@ -82,6 +82,25 @@ def test_setpoint_instants_need_a_known_clock() -> None:
     assert rec.sample_instant(5.0, PERIOD, 0.0, 0.04) == 5.0
 
 
+def test_playback_starts_after_the_instants_already_streamed_with_the_hold() -> None:
+    """Instants up to one lead ahead of the clock estimate were sent with the held setpoint:
+    the trajectory starts after them, so every instant carries what the plan says for it (at
+    --speed 100 its first 0.45 s used to be flown as a hold: 75 mm RMS over that part)."""
+    rec = _recorder()
+    hold = (np.array([0.0, 0.0, -1.0]), np.zeros(3), np.zeros(3), 0.0)
+    rec.hold_setpoint(hold)
+    sent = []
+    for k in range(30):  # the estimate 10.0 + 0.02 k, sampled 0.45 s ahead
+        t = rec.sample_instant(10.45 + 0.02 * k, 0.02, float(k), 1.0)
+        sent.append((t, rec.next_setpoint(t)))
+    t0 = rec.start_playback(10.0 + 0.02 * 29)
+    assert t0 == pytest.approx(sent[-1][0])
+    for t, sp in sent:  # what was sent agrees with the plan as it is now timed
+        assert sp is not None and np.allclose(sp[0], rec.trajectory.at(max(t - t0, 0.0))[0])
+    later = rec.next_setpoint(t0 + 0.5)
+    assert later is not None and np.allclose(later[0], [0.5, 0.0, -1.0])
+
+
 @pytest.mark.parametrize("speed", [1.0, 20.0])
 def test_a_sender_on_the_vehicle_clock_is_dated_at_its_stamps(speed: float) -> None:
     """A ground station stamping each setpoint with the vehicle-clock instant it samples: once
