@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,6 +88,17 @@ OFFBOARD_JERK_PERIODS = 1.5
 def wrap_pi(angle_rad: float) -> float:
     """Wrap an angle to (-pi, pi]."""
     return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
+
+
+def median_of(values: Iterable[float]) -> float:
+    """The median of a few floats (0.0 for none): ``np.median``'s value (the mean of the two
+    middle ones for an even count, computed as ``(a + b) / 2``) without its per-call cost."""
+    xs = sorted(values)
+    n = len(xs)
+    if n == 0:
+        return 0.0
+    mid = n // 2
+    return float(xs[mid]) if n % 2 else (xs[mid - 1] + xs[mid]) / 2.0
 
 
 def extrapolate_pva(
@@ -168,7 +180,17 @@ class SetpointTrack:
     differenced Omega_d spike (module docstring). ``vector`` None = motors off.
     """
 
-    __slots__ = ("_off", "base_t_s", "jerk", "jerk_s", "max_s", "moving", "vector")
+    __slots__ = (
+        "_axes",
+        "_off",
+        "_tail",
+        "base_t_s",
+        "jerk",
+        "jerk_s",
+        "max_s",
+        "moving",
+        "vector",
+    )
 
     def __init__(
         self,
@@ -183,13 +205,32 @@ class SetpointTrack:
         self.jerk = np.zeros(3) if jerk is None else jerk
         self.jerk_s = jerk_s
         self.max_s = max_s
+        self._off = np.full(11, math.nan)
+        self._axes: tuple[tuple[float, float, float, float, float, float, bool], ...] = ()
+        self._tail: list[float] = []
         moving = False
         if vector is not None:
-            v, a = vector[3:6], vector[6:9]
-            moving_axes = np.isfinite(v) & ((v != 0.0) | (np.isfinite(a) & (a != 0.0)))
-            moving = bool(moving_axes.any() or self.jerk.any())
+            # :meth:`at` runs on every physics step (500 Hz per vehicle): numpy's per-call cost
+            # on 3-element arrays was 16 % of a flying fleet's CPU, so the per-axis rules of
+            # :func:`extrapolate_pva` are resolved here once, into plain floats, and ``at``
+            # does the same float operations in the same order (bit-identical results, pinned
+            # against ``extrapolate_pva`` in tests/sim/test_sim_setpoint_track.py).
+            vals = vector.tolist()
+            jerk_vals = self.jerk.tolist()
+            axes = []
+            for i in range(3):
+                p, v, a = vals[i], vals[3 + i], vals[6 + i]
+                v_fin, a_fin = math.isfinite(v), math.isfinite(a)
+                moving = moving or (v_fin and (v != 0.0 or (a_fin and a != 0.0)))
+                a0 = a if a_fin else 0.0
+                j = jerk_vals[i] if (math.isfinite(jerk_vals[i]) and a_fin) else 0.0
+                v0 = v if v_fin else 0.0
+                axes.append((p, v, a, a0, j, v0, math.isfinite(p) and v_fin))
+            self._axes = tuple(axes)
+            self._tail = vals[9:11]
+            # NaN counts as moving, as numpy's ``any`` counts it.
+            moving = moving or any(x != 0.0 for x in jerk_vals)
         self.moving = moving
-        self._off = np.full(11, math.nan)
 
     @property
     def motors_on(self) -> bool:
@@ -197,18 +238,35 @@ class SetpointTrack:
         return self.vector is not None
 
     def at(self, t_s: float) -> FloatArray:
-        """The setpoint vector for vehicle time ``t_s`` (NaN everywhere when motors are off)."""
+        """The setpoint vector for vehicle time ``t_s`` (NaN everywhere when motors are off).
+
+        Equals ``extrapolate_pva`` of the vector's (p, v, a) with the track's jerk over
+        ``min(t_s - base_t_s, max_s)`` (``jerk_s`` of it with the jerk); yaw and yaw rate kept.
+        """
         vec = self.vector
         if vec is None:
             return self._off
         if not self.moving:
             return vec
-        sp = vec.copy()
-        tau = min(t_s - self.base_t_s, self.max_s)
-        sp[0:3], sp[3:6], sp[6:9] = extrapolate_pva(
-            sp[0:3], sp[3:6], sp[6:9], self.jerk, tau, self.jerk_s
-        )
-        return sp
+        tau = max(min(t_s - self.base_t_s, self.max_s), 0.0)
+        t1 = min(tau, max(self.jerk_s, 0.0))
+        t2 = tau - t1
+        h1 = t1 * t1 / 2.0
+        c1 = t1 * t1 * t1 / 6.0
+        h2 = t2 * t2 / 2.0
+        pos: list[float] = []
+        vel: list[float] = []
+        acc: list[float] = []
+        for p, v, a, a0, j, v0, move in self._axes:
+            dp = v0 * t1 + a0 * h1 + j * c1
+            dv = a0 * t1 + j * h1
+            a1 = a0 + j * t1
+            dp += (v0 + dv) * t2 + a1 * h2
+            dv += a1 * t2
+            pos.append(p + dp if move else p)
+            vel.append(v + dv)
+            acc.append(a + j * t1)
+        return np.array(pos + vel + acc + self._tail)
 
 
 @dataclass(frozen=True, slots=True)
@@ -337,6 +395,9 @@ class Navigator:
         #: raises it at a speed factor, ``sim.offboard.OffboardHandlers``).
         self.offboard_age_max_s = OFFBOARD_EXTRAPOLATION_MAX_S
         self._offboard_intervals: deque[float] = deque(maxlen=9)
+        # The median of those intervals, kept with them: it is read on every navigator tick
+        # (an ``np.median`` there was 9 % of a flying fleet's CPU) but changes only on arrival.
+        self._offboard_period = 0.0
         self._offboard_jerk = np.zeros(3)
         self._reposition: tuple[FloatArray, float, float] | None = None
 
@@ -368,6 +429,7 @@ class Navigator:
             gap = now_s - self._offboard_times[-1]
             if 0.0 < gap <= 0.5:
                 self._offboard_intervals.append(gap)
+                self._offboard_period = median_of(self._offboard_intervals)
                 if prev is not None:
                     # Floor at half the period: two setpoints bunched by the link are not a
                     # sample apart in the sender's time.
@@ -387,6 +449,7 @@ class Navigator:
                     jerk = np.where(both, da / dt, 0.0)
             elif gap > 0.5:
                 self._offboard_intervals.clear()
+                self._offboard_period = 0.0
         self._offboard = sp
         self._offboard_jerk = jerk
         self._offboard_times.append(now_s)
@@ -401,9 +464,7 @@ class Navigator:
     @property
     def offboard_period_s(self) -> float:
         """Median interval of the recent offboard setpoints [s] (0 = unknown)."""
-        if not self._offboard_intervals:
-            return 0.0
-        return float(np.median(np.fromiter(self._offboard_intervals, dtype=np.float64)))
+        return self._offboard_period
 
     @property
     def offboard_jerk_horizon_s(self) -> float:
