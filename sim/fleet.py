@@ -7,11 +7,13 @@ the scheduler, and 10 vehicles stopped keeping real time (``docs/fleets.md``). P
 process per instance, each with its own work queues; here the same effect (a fixed number of
 wake-ups, whatever N) comes from one scheduler per fleet:
 
-* **physics**: one thread calls every vehicle's :meth:`sim.runner.PhysicsRunner.advance` (the
-  same per-vehicle step and pacing as the vehicle's own thread: its own clock, step, navigator
-  tick, resync), then sleeps until the earliest vehicle's next step is due. A runner steps when
-  it is within half a step of its time, so vehicles whose steps fall close together are stepped
-  in one wake-up: about one or two wake-ups per physics period, not N;
+* **physics**: one thread calls every vehicle's :meth:`sim.runner.PhysicsRunner.lockstep_pass`
+  (the same per-vehicle pass as the vehicle's own thread: its own clock, step, navigator tick,
+  resync, and its lockstep: no further than ``IO_LAG_MAX_S`` past its last io pass and, at a
+  speed factor > 1 in OFFBOARD, waiting for the next setpoint, bounded), then sleeps until the
+  earliest vehicle's next step is due. A runner steps when it is within half a step of its
+  time, so vehicles whose steps fall close together are stepped in one wake-up: about one or
+  two wake-ups per physics period, not N;
 * **io**: one thread waits with one ``select`` on every link of every vehicle, hands each
   waiting datagram to its own vehicle (:meth:`sim.autopilot.Autopilot.io_pass`) and runs every
   vehicle's housekeeping (streams, heartbeats, mission timer, truth log) every ``io_period_s``,
@@ -121,14 +123,19 @@ class FleetScheduler:
             delay = MAX_SLEEP_S
             for runner in runners:
                 try:
-                    delay = min(delay, runner.advance())
-                except Exception as err:  # advance counts its own step errors; this is a bug
+                    # The vehicle's own lockstep, as on its own thread: one navigator tick at
+                    # most, none while it waits for its io pass or (speed > 1, OFFBOARD) for
+                    # its offboard stream. A waiting vehicle holds only its own clock.
+                    delay = min(delay, runner.lockstep_pass())
+                except Exception as err:  # the pass counts its own step errors; this is a bug
                     self._count("physics", err)
             t1 = clock()
             self.longest_physics_pass_s = max(self.longest_physics_pass_s, t1 - t0)
             if delay > 0:
                 stop.wait(delay)
                 self.longest_oversleep_s = max(self.longest_oversleep_s, clock() - t1 - delay)
+            else:
+                time.sleep(0)  # behind: let the io thread in between ticks (it waits on the GIL)
 
     # ------------------------------------------------------------------ io thread
     def _io_loop(self) -> None:

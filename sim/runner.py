@@ -42,6 +42,9 @@ STREAM_WAIT_AFTER_S = 0.25
 #: offboard-loss failsafe, COM_OF_LOSS_T, as it would at 1x).
 STREAM_WAIT_MAX_WALL_S = 2.0
 
+#: How often a waiting physics pass looks again [wall s].
+LOCKSTEP_POLL_S = 0.0005
+
 #: Thrust of the x500 (4 × 8.55 N), for a model that does not say its own.
 DEFAULT_THRUST_MAX_N = 4.0 * 8.55
 
@@ -271,30 +274,38 @@ class PhysicsRunner:
     def loop(self, stop: threading.Event) -> None:
         """The physics thread: step to wall time × speed until ``stop``; never dies silently."""
         while not stop.is_set():
-            io_t = self.io_t_s
-            if io_t is not None and self.sim_t_s - io_t > IO_LAG_MAX_S:
-                # Lockstep with the io thread, as a lockstep simulator waits for its autopilot:
-                # at a speed factor on a loaded machine the OS may run this thread alone for
-                # many ticks, and setpoints would go unhandled (the offboard signal "lost").
-                stop.wait(0.0005)
-                continue
-            if self._waiting_for_stream():
-                stop.wait(0.0005)
-                continue
-            # One navigator tick per pass: between passes the io thread gets the interpreter
-            # (below), so a simulator that cannot keep its speed factor still handles every
-            # message within a tick of vehicle time instead of a 200-step burst (0.4 s).
-            delay = self.advance(self._nav_every)
+            delay = self.lockstep_pass()
             if delay > 0:
                 stop.wait(min(delay, 0.01))
             else:
                 time.sleep(0)  # behind: still let the io thread in (it waits on the GIL)
 
+    def lockstep_pass(self) -> float:
+        """One pass of the physics thread, lockstep included; the wall seconds until the next
+        pass is due (0: behind, run again after yielding the interpreter).
+
+        Waits (returns ``LOCKSTEP_POLL_S`` without stepping) while the physics is more than
+        ``IO_LAG_MAX_S`` past the io side's last pass or waits for the offboard stream
+        (:meth:`_waiting_for_stream`); otherwise steps at most one navigator tick
+        (:meth:`advance`). The vehicle's own thread (:meth:`loop`) and the fleet's shared one
+        (``sim.fleet``) both run this, so a fleet vehicle keeps the same lockstep.
+        """
+        io_t = self.io_t_s
+        if io_t is not None and self.sim_t_s - io_t > IO_LAG_MAX_S:
+            # Lockstep with the io thread, as a lockstep simulator waits for its autopilot:
+            # at a speed factor on a loaded machine the OS may run this thread alone for
+            # many ticks, and setpoints would go unhandled (the offboard signal "lost").
+            return LOCKSTEP_POLL_S
+        if self._waiting_for_stream():
+            return LOCKSTEP_POLL_S
+        # One navigator tick per pass: between passes the io thread gets the interpreter, so
+        # a simulator that cannot keep its speed factor still handles every message within a
+        # tick of vehicle time instead of a 200-step burst (0.4 s).
+        return self.advance(self._nav_every)
+
     def advance(self, max_steps: int = 200) -> float:
         """Step to wall time × speed now (at most ``max_steps`` steps); the wall seconds until
-        the next step is due. One pass of :meth:`loop`, for a scheduler that paces several
-        runners on one thread (``sim.fleet``; :meth:`loop`'s lockstep with the io thread and
-        with the offboard stream is not applied there)."""
+        the next step is due. No lockstep: :meth:`lockstep_pass` adds it."""
         h = self.dt_s
         target_t = (time.monotonic() - self._wall0) * self.speed
         n = 0

@@ -13,10 +13,13 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 from vehicle_rig import Gcs, M
 
+from links.messages import FlightMode, Setpoint
 from sim.autopilot import Autopilot, AutopilotConfig
+from sim.commander import Conditions, Result
 from sim.fleet import FleetScheduler
 
 
@@ -111,6 +114,49 @@ def test_physics_wakeups_do_not_grow_with_the_fleet() -> None:
     periods = max(steps)  # physics periods that passed (the busiest vehicle's steps)
     assert wakes <= 3 * periods, (wakes, steps)
     assert wakes < sum(steps) / 2, (wakes, steps)
+
+
+def test_a_fleet_vehicle_waits_for_its_offboard_stream_at_a_speed_factor() -> None:
+    # The lockstep of a vehicle on its own threads (sim.runner.PhysicsRunner.lockstep_pass):
+    # at speed > 1 in OFFBOARD its clock waits for the next setpoint, at most
+    # STREAM_WAIT_MAX_WALL_S per setpoint; a fleet vehicle must keep it, and only its own clock
+    # may stop (vehicle 2, not in OFFBOARD, runs on).
+    speed = 8.0
+    aps, gcss = _fleet(2, speed=speed)
+    ap = aps[0]
+    t_s = ap.vehicle.state.t_s
+    ap.navigator.offboard_setpoint(Setpoint.hold(np.array([0.0, 0.0, -1.0]), 0.0, t_s), t_s)
+    assert ap.commander.request_arm(Conditions(landed=True), t_s) is Result.ACCEPTED
+    ok = Conditions(landed=True, offboard_signal=True)
+    assert ap.commander.request_mode(FlightMode.OFFBOARD, ok, t_s) is Result.ACCEPTED
+    fleet = FleetScheduler(aps)
+    try:
+        fleet.start()
+        time.sleep(1.0)
+        waiting, running = aps[0].runner.sim_t_s, aps[1].runner.sim_t_s
+        # Waiting from half the extrapolation cap (0.05 s) on; the other ran ~8 s.
+        assert waiting < 0.3 < 2.0 < running, (waiting, running)
+        assert ap.commander.mode is FlightMode.OFFBOARD
+        # A setpoint arrives: the clock runs on to the next wait.
+        gcss[0].mav.set_position_target_local_ned_send(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000, 0.0, 0.0, -1.0,
+            0, 0, 0, 0, 0, 0, 0, 0,
+        )
+        deadline = time.monotonic() + 1.5
+        while ap.runner.sim_t_s < waiting + 0.02 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert waiting + 0.02 <= ap.runner.sim_t_s < 0.6, (waiting, ap.runner.sim_t_s)
+        assert ap.commander.mode is FlightMode.OFFBOARD
+        # A sender that stopped: the wait is bounded, then the offboard-loss failsafe acts.
+        deadline = time.monotonic() + 15.0
+        while ap.commander.mode is FlightMode.OFFBOARD and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ap.commander.mode is not FlightMode.OFFBOARD
+    finally:
+        fleet.stop()
+        for gcs in gcss:
+            gcs.close()
+    assert fleet.errors == 0, fleet.last_error
 
 
 def test_fleet_needs_a_vehicle() -> None:
