@@ -9,9 +9,9 @@ an emitter never raises on a strange state. Field meanings follow PX4's streams
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from links.codec import mavlink
@@ -173,12 +173,57 @@ def _hdg_cdeg(snap: Snapshot) -> int:
     return round(math.degrees(snap.yaw_rad) * 100.0) % 36000
 
 
-@functools.lru_cache(maxsize=64)
+#: The streams that carry a geodetic position (``_lla``; HOME_POSITION converts its own).
+GEODETIC_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT")
+#: Conversions kept (each distinct point once); a fleet of 10 prefetches 10 at a time.
+GEODETIC_CACHE_SIZE = 512
+_geo_cache: dict[tuple[GeoOrigin, float, float, float], tuple[float, float, float]] = {}
+_geo_lock = threading.Lock()
+
+
+def _remember(key: tuple[GeoOrigin, float, float, float], lla: tuple[float, float, float]) -> None:
+    with _geo_lock:
+        if len(_geo_cache) >= GEODETIC_CACHE_SIZE:
+            del _geo_cache[next(iter(_geo_cache))]  # the oldest: dicts keep insertion order
+        _geo_cache[key] = lla
+
+
 def _geodetic(origin: GeoOrigin, n: float, e: float, d: float) -> tuple[float, float, float]:
     # pymap3d takes ~0.2 ms a point, and one snapshot's position is converted for every link
     # and for both GLOBAL_POSITION_INT and GPS_RAW_INT: each distinct point once.
-    lat, lon, alt = (float(x) for x in ned_to_geodetic(origin, (n, e, d)))
-    return lat, lon, alt
+    key = (origin, n, e, d)
+    hit = _geo_cache.get(key)
+    if hit is None:
+        lat, lon, alt = (float(x) for x in ned_to_geodetic(origin, (n, e, d)))
+        hit = (lat, lon, alt)
+        _remember(key, hit)
+    return hit
+
+
+def prefetch_geodetic(snaps: Sequence[Snapshot]) -> int:
+    """Convert the positions of several snapshots in one pymap3d call per origin (cached for
+    GLOBAL_POSITION_INT / GPS_RAW_INT); returns how many points were converted.
+
+    pymap3d's cost is per call, not per point (~0.21 ms for one, ~0.24 ms for ten), so a fleet
+    whose vehicles are all due for a position stream at once converts them together
+    (``sim.fleet``). Its array path gives bit for bit the values of its scalar path (tested),
+    so a message is the same whether its point was prefetched or not.
+    """
+    todo: dict[GeoOrigin, list[tuple[float, float, float]]] = {}
+    for snap in snaps:
+        p = snap.position_ned_m
+        pt = (float(p[0]), float(p[1]), float(p[2]))
+        if (snap.origin, *pt) not in _geo_cache:
+            pts = todo.setdefault(snap.origin, [])
+            if pt not in pts:
+                pts.append(pt)
+    done = 0
+    for origin, pts in todo.items():
+        lla = ned_to_geodetic(origin, pts).tolist()
+        for pt, (lat, lon, alt) in zip(pts, lla, strict=True):
+            _remember((origin, *pt), (lat, lon, alt))
+        done += len(pts)
+    return done
 
 
 def _lla(snap: Snapshot) -> tuple[float, float, float]:

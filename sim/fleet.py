@@ -31,6 +31,8 @@ import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+from sim.emitters import GEODETIC_STREAMS, prefetch_geodetic
+
 if TYPE_CHECKING:
     from sim.autopilot import Autopilot
     from sim.link import VehicleLink
@@ -160,6 +162,8 @@ class FleetScheduler:
                 next_housekeeping += period
                 if next_housekeeping < now:  # late (a loaded machine): no burst of passes
                     next_housekeeping = now + period
+            if housekeeping and len(self.vehicles) > 1:
+                self._prefetch_geodetic()
             waiting: dict[Autopilot, list[VehicleLink]] = {}
             for link in ready:
                 waiting.setdefault(owner[link], []).append(link)
@@ -171,3 +175,20 @@ class FleetScheduler:
                     ap.io_pass(links or [], housekeeping=housekeeping)
                 except Exception as err:  # io_pass never raises; a bug must not stop the fleet
                     self._count("io", err)
+
+    def _prefetch_geodetic(self) -> None:
+        # The vehicles of a fleet step together, so their position streams fall due in the
+        # same pass: one pymap3d call for all of them instead of one each (pymap3d costs per
+        # call, ~0.2 ms, and was 14 % of a flying fleet's CPU). Values are unchanged
+        # (``sim.emitters.prefetch_geodetic``); a slot sent late, with an older snapshot,
+        # just converts its own.
+        due = []
+        for ap in self.vehicles:
+            snap = ap.runner.snap
+            if ap.streams.any_due(GEODETIC_STREAMS, snap.t_s):
+                due.append(snap)
+        if len(due) > 1:
+            try:
+                prefetch_geodetic(due)
+            except Exception as err:  # an optimisation: the emitters convert on their own
+                self._count("io", err)

@@ -148,26 +148,62 @@ def extrapolate_setpoint(
     same per-axis rules, no jerk). Yaw is kept.
     """
     tau = min(max(age_s, -max_age_s), max_age_s)
+    # Plain floats, not numpy on 3-element arrays: this runs on every navigator tick of every
+    # vehicle in OFFBOARD (10 % of a flying fleet's CPU as arrays). The same float operations
+    # in the same order as ``extrapolate_pva`` (bit-identical, tests/sim/test_sim_setpoint_track).
+    pos = np.asarray(sp.position_ned_m, dtype=np.float64).tolist()
+    vel = np.asarray(sp.velocity_ned_m_s, dtype=np.float64).tolist()
+    acc = np.asarray(sp.acceleration_ned_m_s2, dtype=np.float64).tolist()
+    t_out = sp.t_s if t_s is None else t_s
     if tau < 0.0:
-        pos = np.asarray(sp.position_ned_m, dtype=np.float64)
-        vel = np.asarray(sp.velocity_ned_m_s, dtype=np.float64)
-        acc = np.asarray(sp.acceleration_ned_m_s2, dtype=np.float64)
-        a = np.where(np.isfinite(acc), acc, 0.0)
-        v0 = np.where(np.isfinite(vel), vel, 0.0)
-        move = np.isfinite(pos) & np.isfinite(vel)
-        pos = np.where(move, pos + v0 * tau + a * (tau * tau / 2.0), pos)
-        t_out = sp.t_s if t_s is None else t_s
-        return Setpoint(t_out, pos, vel + a * tau, acc, sp.yaw_rad, sp.yaw_rate_rad_s)
-    jerk = np.zeros(3) if jerk_ned_m_s3 is None else np.asarray(jerk_ned_m_s3, dtype=np.float64)
-    pos, vel, acc = extrapolate_pva(
-        np.asarray(sp.position_ned_m, dtype=np.float64),
-        np.asarray(sp.velocity_ned_m_s, dtype=np.float64),
-        np.asarray(sp.acceleration_ned_m_s2, dtype=np.float64),
-        jerk,
-        tau,
-        jerk_horizon_s,
-    )
-    return Setpoint(sp.t_s if t_s is None else t_s, pos, vel, acc, sp.yaw_rad, sp.yaw_rate_rad_s)
+        back_p, back_v = [], []
+        half = tau * tau / 2.0
+        for p, v, a in zip(pos, vel, acc, strict=True):
+            a0 = a if math.isfinite(a) else 0.0
+            v0 = v if math.isfinite(v) else 0.0
+            back_p.append(p + v0 * tau + a0 * half if math.isfinite(p) and math.isfinite(v) else p)
+            back_v.append(v + a0 * tau)
+        return Setpoint(
+            t_out, np.array(back_p), np.array(back_v), np.array(acc), sp.yaw_rad, sp.yaw_rate_rad_s
+        )
+    if jerk_ned_m_s3 is None:
+        jerk = [0.0, 0.0, 0.0]
+    else:
+        jerk = np.asarray(jerk_ned_m_s3, dtype=np.float64).tolist()
+    p1, v1, a1 = _carry(pos, vel, acc, jerk, tau, jerk_horizon_s)
+    return Setpoint(t_out, np.array(p1), np.array(v1), np.array(a1), sp.yaw_rad, sp.yaw_rate_rad_s)
+
+
+def _carry(
+    pos: list[float],
+    vel: list[float],
+    acc: list[float],
+    jerk: list[float],
+    tau_s: float,
+    jerk_tau_s: float,
+) -> tuple[list[float], list[float], list[float]]:
+    """:func:`extrapolate_pva` on plain floats: the same operations, in the same order."""
+    tau = max(tau_s, 0.0)
+    t1 = min(tau, max(jerk_tau_s, 0.0))
+    t2 = tau - t1
+    h1 = t1 * t1 / 2.0
+    c1 = t1 * t1 * t1 / 6.0
+    h2 = t2 * t2 / 2.0
+    out_p, out_v, out_a = [], [], []
+    for p, v, a, jk in zip(pos, vel, acc, jerk, strict=True):
+        a_fin = math.isfinite(a)
+        a0 = a if a_fin else 0.0
+        j = jk if (a_fin and math.isfinite(jk)) else 0.0
+        v0 = v if math.isfinite(v) else 0.0
+        dp = v0 * t1 + a0 * h1 + j * c1
+        dv = a0 * t1 + j * h1
+        a1 = a0 + j * t1
+        dp += (v0 + dv) * t2 + a1 * h2
+        dv += a1 * t2
+        out_p.append(p + dp if math.isfinite(p) and math.isfinite(v) else p)
+        out_v.append(v + dv)
+        out_a.append(a + j * t1)
+    return out_p, out_v, out_a
 
 
 class SetpointTrack:
@@ -493,7 +529,10 @@ class Navigator:
         if self.commander.mode is not FlightMode.OFFBOARD:
             return SetpointTrack(vector, t_s)
         jerk, jerk_s, max_s = self.offboard_extrapolation(t_s)
-        jerk = np.where(np.isfinite(vector[6:9]), jerk, 0.0)
+        acc = vector[6:9].tolist()
+        jerk = np.array(
+            [j if math.isfinite(a) else 0.0 for j, a in zip(jerk.tolist(), acc, strict=True)]
+        )
         return SetpointTrack(vector, t_s, jerk, jerk_s, max_s)
 
     def offboard_signal(self, now_s: float) -> bool:

@@ -93,6 +93,17 @@ class StreamScheduler:
         st.interval_s[name] = interval
         st.next_due_s[name] = now_s
 
+    def any_due(self, names: Sequence[str], t_s: float) -> bool:
+        """Whether a slot of one of the streams ``names`` is due by vehicle time ``t_s`` on
+        some link (what :meth:`run` would send now)."""
+        for st in list(self._links.values()):
+            for name in names:
+                if math.isfinite(st.interval_s.get(name, math.inf)) and st.next_due_s.get(
+                    name, 0.0
+                ) <= t_s + 1e-9:
+                    return True
+        return False
+
     def heartbeat_sent(self, link: VehicleLink, now_wall_s: float) -> None:
         """Note a heartbeat sent outside the schedule (a mode change): the wall timer restarts."""
         st = self._links.get(link)

@@ -19,7 +19,13 @@ from hypothesis import strategies as st
 from links.geo import GeoOrigin
 from links.messages import Setpoint
 from sim.commander import Commander
-from sim.navigator import Navigator, SetpointTrack, extrapolate_pva, median_of
+from sim.navigator import (
+    Navigator,
+    SetpointTrack,
+    extrapolate_pva,
+    extrapolate_setpoint,
+    median_of,
+)
 from sim.params import ParamTable
 
 finite = st.floats(-50.0, 50.0, allow_nan=False)
@@ -144,3 +150,34 @@ def test_navigator_period_is_the_median_of_the_last_nine_intervals(gaps: list[fl
         xs, n = sorted(window), len(window)
         expect = 0.0 if n == 0 else (xs[n // 2] if n % 2 else (xs[n // 2 - 1] + xs[n // 2]) / 2)
         assert nav.offboard_period_s == expect
+
+
+def _extrapolate_setpoint_arrays(
+    sp: Setpoint, age: float, jerk: np.ndarray, horizon: float, cap: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The array formula ``extrapolate_setpoint`` used before it went to plain floats."""
+    tau = min(max(age, -cap), cap)
+    pos, vel, acc = sp.position_ned_m, sp.velocity_ned_m_s, sp.acceleration_ned_m_s2
+    if tau < 0.0:
+        a = np.where(np.isfinite(acc), acc, 0.0)
+        v0 = np.where(np.isfinite(vel), vel, 0.0)
+        move = np.isfinite(pos) & np.isfinite(vel)
+        return np.where(move, pos + v0 * tau + a * (tau * tau / 2.0), pos), vel + a * tau, acc
+    return extrapolate_pva(pos, vel, acc, jerk, tau, horizon)
+
+
+@settings(max_examples=300, deadline=None)
+@given(vectors, jerks, st.floats(-0.3, 0.3, allow_nan=False), horizons, caps)
+def test_extrapolate_setpoint_equals_the_array_formula_bit_for_bit(
+    vec: list[float], jerk: list[float], age: float, horizon: float, cap: float
+) -> None:
+    sp = Setpoint(1.5, np.array(vec[0:3]), np.array(vec[3:6]), np.array(vec[6:9]), 0.25, 0.5)
+    out = extrapolate_setpoint(sp, age, 2.0, np.array(jerk), horizon, cap)
+    want = _extrapolate_setpoint_arrays(sp, age, np.array(jerk), horizon, cap)
+    for got, exp in zip(
+        (out.position_ned_m, out.velocity_ned_m_s, out.acceleration_ned_m_s2), want, strict=True
+    ):
+        np.testing.assert_array_equal(got, exp)
+    assert (out.t_s, out.yaw_rad, out.yaw_rate_rad_s) == (2.0, 0.25, 0.5)
+    # The input is never written.
+    np.testing.assert_array_equal(sp.position_ned_m, np.array(vec[0:3]))
