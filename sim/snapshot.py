@@ -77,7 +77,7 @@ class TruthSample:
 
 def euler_from_q(q: FloatArray) -> tuple[float, float, float]:
     """ZYX roll, pitch, yaw of a unit quaternion wxyz (FRD body in NED)."""
-    w, x, y, z = (float(c) for c in q)
+    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else (float(c) for c in q)
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
