@@ -22,7 +22,8 @@ from mission.maps.model import Box, Cylinder, MapSpec
 
 FloatArray = NDArray[np.float64]
 
-_GOLD = (math.sqrt(5.0) - 1.0) / 2.0
+#: Samples per bracket per refinement round of :func:`polyline_min_distance`.
+_SAMPLES = 33
 
 
 def box_signed_distance(points: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
@@ -31,8 +32,12 @@ def box_signed_distance(points: FloatArray, lo: FloatArray, hi: FloatArray) -> F
     centre = 0.5 * (lo + hi)
     half = 0.5 * (hi - lo)
     q = np.abs(p - centre) - half  # per-axis excess over the half extent
-    outside = np.sqrt(np.sum(np.maximum(q, 0.0) ** 2, axis=-1))
-    inside = np.minimum(np.max(q, axis=-1), 0.0)
+    # Axis by axis, not reductions over a last axis of 3 (numpy's slow case on long paths);
+    # the same operations in the same order as sum / max over that axis.
+    qn, qe, qd = q[..., 0], q[..., 1], q[..., 2]
+    mn, me, md = np.maximum(qn, 0.0), np.maximum(qe, 0.0), np.maximum(qd, 0.0)
+    outside = np.sqrt(mn * mn + me * me + md * md)
+    inside = np.minimum(np.maximum(np.maximum(qn, qe), qd), 0.0)
     return np.asarray(outside + inside, dtype=np.float64)
 
 
@@ -52,7 +57,8 @@ def cylinder_signed_distance(
 def wall_distance(points: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
     """Distance (m) from points inside the room to its nearest wall (negative outside)."""
     p = np.asarray(points, dtype=np.float64)
-    return np.asarray(np.min(np.minimum(p - lo, hi - p), axis=-1), dtype=np.float64)
+    m = np.minimum(p - lo, hi - p)
+    return np.asarray(np.minimum(np.minimum(m[..., 0], m[..., 1]), m[..., 2]), dtype=np.float64)
 
 
 def _obstacle_fn(ob: Box | Cylinder):  # type: ignore[no-untyped-def]
@@ -64,15 +70,20 @@ def _obstacle_fn(ob: Box | Cylinder):  # type: ignore[no-untyped-def]
 
 
 def polyline_min_distance(  # type: ignore[no-untyped-def]
-    fn, path: FloatArray, tol_m: float = 1e-9, cutoff: float = math.inf
+    fn,
+    path: FloatArray,
+    tol_m: float = 1e-9,
+    cutoff: float = math.inf,
+    values: FloatArray | None = None,
 ) -> tuple[float, int]:
     """Minimum of a convex 1-Lipschitz ``fn`` over a polyline (K, 3) -> (value, nearest vertex).
 
     Only a minimum below ``cutoff`` is searched for exactly: segments that cannot go below
     ``min(cutoff, best vertex)`` are skipped, so a value >= ``cutoff`` comes back as the best
-    vertex (an upper bound). ``path_clearance`` passes the nearest obstacle found so far.
+    vertex (an upper bound). ``path_clearance`` passes the nearest obstacle found so far, and
+    ``values`` = ``fn(path)`` when it has them already.
     """
-    d = fn(path)
+    d = fn(path) if values is None else values
     k = int(np.argmin(d))
     best = float(d[k])
     if len(path) < 2:
@@ -85,27 +96,31 @@ def polyline_min_distance(  # type: ignore[no-untyped-def]
     if cand.size == 0:
         return best, k
     a, b = a[cand], b[cand]
+    ab = b - a
+    length = seg_len[cand]
     lo = np.zeros(cand.size)
     hi = np.ones(cand.size)
-    # Golden-section on each candidate segment at once; the bracket shrinks by 0.618 per round.
-    rounds = int(np.ceil(np.log(max(float(seg_len[cand].max()), tol_m) / tol_m) / -np.log(_GOLD)))
-    x1 = hi - _GOLD * (hi - lo)
-    x2 = lo + _GOLD * (hi - lo)
-    f1 = fn(a + x1[:, None] * (b - a))
-    f2 = fn(a + x2[:, None] * (b - a))
-    for _ in range(rounds):
-        left = f1 < f2  # minimum lies in [lo, x2]
-        hi = np.where(left, x2, hi)
-        lo = np.where(left, lo, x1)
-        nx1 = hi - _GOLD * (hi - lo)
-        nx2 = lo + _GOLD * (hi - lo)
-        x1n = np.where(left, nx1, x2)
-        x2n = np.where(left, x1, nx2)
-        f_new = fn(a + np.where(left, nx1, nx2)[:, None] * (b - a))
-        f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
-        x1, x2 = x1n, x2n
+    # Bracket refinement on every candidate segment at once: f is convex along a segment, so
+    # its minimiser lies within one sample of the best of _SAMPLES equally spaced samples; each
+    # round shrinks the bracket by (_SAMPLES - 1) / 2 (16x: ~6 rounds from 4 mm to 1e-9 m,
+    # where golden-section search took ~31 rounds of small-array numpy calls, 70 % of a
+    # campaign's clearance time).
+    u = np.linspace(0.0, 1.0, _SAMPLES)
+    rows = np.arange(cand.size)
+    best_t = np.zeros(cand.size)
+    best_f = np.full(cand.size, np.inf)
+    while float(np.max((hi - lo) * length)) > tol_m:
+        t = lo[:, None] + (hi - lo)[:, None] * u[None, :]
+        f = fn(a[:, None, :] + t[..., None] * ab[:, None, :])
+        i = np.argmin(f, axis=1)
+        step = (hi - lo) / (_SAMPLES - 1)
+        tb = t[rows, i]
+        better = f[rows, i] < best_f
+        best_f = np.where(better, f[rows, i], best_f)
+        best_t = np.where(better, tb, best_t)
+        lo, hi = np.maximum(lo, tb - step), np.minimum(hi, tb + step)
     t = 0.5 * (lo + hi)
-    ft = fn(a + t[:, None] * (b - a))
+    ft = np.minimum(fn(a + t[:, None] * ab), best_f)
     j = int(np.argmin(ft))
     if float(ft[j]) < best:
         best = float(ft[j])
@@ -138,12 +153,19 @@ def path_clearance(spec: MapSpec, path_ned_m: FloatArray) -> Clearance:
     wd = wall_distance(path, lo, hi)
     kw = int(np.argmin(wd))
     wall = float(wd[kw])
-    obst, name, ko = math.inf, "", 0
-    for i, ob in enumerate(spec.obstacles):
+    obst, name, ko, first = math.inf, "", 0, len(spec.obstacles)
+    fns = [_obstacle_fn(ob) for ob in spec.obstacles]
+    # Nearest vertex first: its exact minimum is then the cutoff the others are searched below
+    # (most need no search at all). On an exact tie the map's first obstacle is named, as when
+    # they were searched in map order.
+    at_vertices = [fn(path) for fn in fns]
+    order = sorted(range(len(fns)), key=lambda i: float(np.min(at_vertices[i])))
+    for i in order:
+        ob = spec.obstacles[i]
         # Only the nearest obstacle is reported: one that cannot beat it needs no exact search.
-        val, k = polyline_min_distance(_obstacle_fn(ob), path, cutoff=obst)
-        if val < obst:
-            obst, name, ko = val, ob.name or f"obstacle #{i}", k
+        val, k = polyline_min_distance(fns[i], path, cutoff=obst, values=at_vertices[i])
+        if val < obst or (val == obst and i < first):
+            obst, name, ko, first = val, ob.name or f"obstacle #{i}", k, i
     if wall <= obst:
         return Clearance(obst, wall, wall - spec.vehicle_radius_m, "wall", kw)
     return Clearance(obst, wall, obst - spec.vehicle_radius_m, name, ko)

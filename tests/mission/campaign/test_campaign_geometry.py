@@ -182,3 +182,13 @@ def test_path_clearance_over_many_obstacles_matches_dense_sampling(seed: int) ->
     assert best - seg / 20000 - 1e-9 <= clr.obstacle_m <= best + 1e-9
     # The named obstacle (unless a wall is nearer) has (within sampling) the overall minimum.
     assert clr.nearest == "wall" or dense[clr.nearest] <= best + seg / 20000 + 1e-9
+
+
+def test_an_exact_tie_names_the_first_obstacle_of_the_map() -> None:
+    # Obstacles are searched nearest-vertex first; an exact tie must still name the map's first.
+    twins = tuple(Box((2.0, 2.0, -1.0), (3.0, 3.0, 0.0), name=n) for n in ("first", "second"))
+    far = Cylinder((6.0, 4.5), 0.3, -3.0, 0.0, name="far")
+    path = np.array([[1.5, 1.5, -1.5], [4.5, 1.8, -1.5], [4.5, 4.5, -1.5]])
+    for obstacles in ((far, *twins), (*twins, far)):
+        spec = MapSpec((0.0, 0.0, -3.0), (8.0, 6.0, 0.0), 0.5, obstacles, vehicle_radius_m=0.25)
+        assert path_clearance(spec, path).nearest == "first"
