@@ -183,6 +183,19 @@ def main() -> None:
         f"scaling efficiency 1 -> 2 workers: {_spread([100 * e for e in eff], '.0f')} % "
         f"(target >= 85 %: {ok} on the median)"
     )
+    # The same by CPU: how much more CPU a mission costs on 2 workers than on 1. What holds on
+    # a shared machine: the wall figure above is bounded by the CPU the machine gives the
+    # workers (each worker has its own session, so its own autogroup share).
+    cpu_eff = [a["cpu_ms"] / b["cpu_ms"] for a, b in zip(p1, p2, strict=True)]
+    got = [
+        (b["cpu_ms"] * b["rate"] / 1e3, a["cpu_ms"] * a["rate"] / 1e3)
+        for a, b in zip(p1, p2, strict=True)
+    ]
+    console.print(
+        f"scaling by CPU per mission 1 -> 2 workers: {_spread([100 * e for e in cpu_eff], '.0f')} %"
+        f" (CPU per mission on 1 worker / on 2); cores the workers got while steady: 2 workers "
+        f"{_spread([g[0] for g in got], '.2f')}, 1 worker {_spread([g[1] for g in got], '.2f')}"
+    )
     if use_ray:
         rr = res["local Ray, 2 CPUs"]
         over = [1.0 / r["rate"] - 1.0 / p["rate"] for r, p in zip(rr, p2, strict=True)]
@@ -205,11 +218,16 @@ def main() -> None:
             s = run_campaign(big, Path(tmp) / "out", executor="pool", workers=2,
                              progress=False, limit=args.target)
             parent_cpu = time.process_time() - c0
+            from mission.campaign.store import load_results
+
+            mission_cpu = float(sum(load_results(Path(tmp) / "out")["mission_cpu_s"]))
         verdict = "met" if s.elapsed_s <= 90 else "missed"
         console.print(
             f"{s.ran} missions, run_campaign on the 2-worker pool into a store: "
-            f"{s.elapsed_s:.1f} s incl. start-up (target <= 90 s: {verdict}); campaign process "
-            f"CPU {parent_cpu:.1f} s; load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on "
+            f"{s.elapsed_s:.1f} s incl. start-up (target <= 90 s: {verdict}); CPU: missions "
+            f"{mission_cpu:.1f} s ({1e3 * mission_cpu / max(s.ran, 1):.0f} ms each), campaign "
+            f"process "
+            f"{parent_cpu:.1f} s; load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on "
             f"{os.cpu_count()} cores"
         )
 

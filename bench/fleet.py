@@ -243,6 +243,11 @@ def run_row(
         "fleet_wall_s": wall,
         # CPU of the vehicle process(es) while the fleet flew, in cores (1.0 = one core busy).
         "vehicle_cpu_cores": cpu / wall if wall > 0 else float("nan"),
+        # Per vehicle-second of simulated flight [ms]: what holds under load (the cores above
+        # are what the machine gave; a starved fleet also flies fewer vehicle-seconds).
+        "vehicle_cpu_ms_per_vehicle_s": (
+            1e3 * cpu / (n * wall * float(np.mean(speeds))) if wall > 0 and speeds else float("nan")
+        ),
         # The same for the ground (this process: every flight's thread).
         "ground_cpu_cores": ground_cpu / wall if wall > 0 else float("nan"),
         # sim.fleet only: its longest physics pass over all vehicles and its longest oversleep.
@@ -349,7 +354,9 @@ def main() -> None:
                     f"{row['speed_min']:.3f}, missed hb {row['missed_heartbeats']}, resyncs "
                     f"{row['resyncs']}, setpoint p99 {row['setpoint_p99_ms']:.2f} ms, load "
                     f"{row['load_1min']:.2f}, CPU {row['vehicle_cpu_cores']:.2f}/"
-                    f"{row['ground_cpu_cores']:.2f}, fleet longest pass/oversleep "
+                    f"{row['ground_cpu_cores']:.2f} cores ("
+                    f"{row['vehicle_cpu_ms_per_vehicle_s']:.1f} ms per vehicle-s), fleet longest "
+                    "pass/oversleep "
                     f"{row['fleet_longest_pass_ms']:.1f}/{row['fleet_longest_oversleep_ms']:.1f}"
                     " ms[/]"
                 )
@@ -370,6 +377,7 @@ def main() -> None:
         "setpoint p99 [ms]",
         "p99 vs N=1",
         "CPU vehicles/ground [cores]",
+        "vehicle CPU per vehicle-s [ms]",
         "speed min vs threads",
         "load 1 min",
         "real time",
@@ -394,6 +402,7 @@ def main() -> None:
             f"{r['setpoint_p99_ms']:.2f}",
             f"{r['setpoint_p99_ms'] / b:.2f}x" if b > 0 else "-",
             f"{r['vehicle_cpu_cores']:.2f}/{r['ground_cpu_cores']:.2f}",
+            f"{r['vehicle_cpu_ms_per_vehicle_s']:.1f}",
             vs_threads,
             f"{r['load_1min']:.2f}",
             "yes" if r["real_time"] else "NO",

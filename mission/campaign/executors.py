@@ -101,6 +101,9 @@ def run_pool(
     preload = ["mission.campaign.runner", "mission.plan.pipeline", "sim.vehicle", "scipy.signal"]
     if "dqn" in campaign.planners:
         preload.append("torch")  # imported once in the forkserver, not once per worker
+    # Last: loads the compiled kernels once in the forkserver (one untimed A* mission), so no
+    # worker pays ~1.3 s of CPU for them on its first mission (mission.campaign.preload).
+    preload.append("mission.campaign.preload")
     ctx.set_forkserver_preload(preload)
     _start_forkserver_ignoring_sigint()
     parts = _chunks(indices, max(1, chunk))

@@ -440,3 +440,28 @@ def warm_worker(campaign: Campaign | None = None) -> None:
             if cond.mode == "offline" and cond.planner not in seen:
                 seen.add(cond.planner)
                 run_mission(campaign, i)
+
+
+def warm_process() -> None:
+    """Campaign-independent one-offs: the compiled kernels of an offline mission, loaded by
+    flying one untimed A* mission of the shipped example campaign (its row thrown away).
+
+    Run in the pool's forkserver (``mission.campaign.preload``) so forked workers start warm;
+    never raises (a failed warm-up only means each worker warms itself).
+    """
+    import dataclasses
+    from pathlib import Path
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        from mission.campaign.config import load_campaign
+        from mission.traj.riccati import warm_up
+        from sim.vehicle import Vehicle
+
+        warm_up()
+        Vehicle("x500").track([0.0, 0.01], np.zeros((2, 3)) - [0.0, 0.0, 1.0])
+        example = Path(__file__).resolve().parents[1] / "data/campaigns/indoor_wind.toml"
+        campaign = dataclasses.replace(load_campaign(example), planners=("astar",))
+        run_mission(campaign, 0)
+    except Exception:  # an optimisation only: the workers warm themselves
+        return
