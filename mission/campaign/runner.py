@@ -86,17 +86,27 @@ def _map_for(source: MapSource, ss: np.random.SeedSequence) -> tuple[Any, int | 
     return _fixed_map(source), source.random_seed
 
 
-def _draw_start_goal(spec: Any, min_sep_m: float, ss: np.random.SeedSequence) -> tuple[Any, Any]:
-    """Two free, connected cell centres at least ``min_sep_m`` apart (seeded)."""
+@functools.lru_cache(maxsize=8)
+def _free_cells(spec: Any) -> tuple[Any, Any, Any]:
+    """(free cell indices, connected-component labels, free cell centres) of a map: the same
+    for every mission on a fixed map, so computed once per map (a random map per mission is a
+    new key each time)."""
     from mission.maps.grid import connected_components
 
-    rng = np.random.default_rng(ss)
     blocked = spec.blocked()
     free = np.argwhere(~blocked)
+    out = (free, connected_components(blocked), np.asarray(spec.cell_center(free)))
+    for arr in out:
+        arr.flags.writeable = False  # shared by every mission on the map
+    return out
+
+
+def _draw_start_goal(spec: Any, min_sep_m: float, ss: np.random.SeedSequence) -> tuple[Any, Any]:
+    """Two free, connected cell centres at least ``min_sep_m`` apart (seeded)."""
+    rng = np.random.default_rng(ss)
+    free, comp, centres = _free_cells(spec)
     if len(free) < 2:
         raise MissionError("the map has fewer than two free cells")
-    comp = connected_components(blocked)
-    centres = spec.cell_center(free)
     for _ in range(50):
         i = int(rng.integers(len(free)))
         same = comp[tuple(free.T)] == comp[tuple(free[i])]
@@ -104,7 +114,7 @@ def _draw_start_goal(spec: Any, min_sep_m: float, ss: np.random.SeedSequence) ->
         idx = np.flatnonzero(far)
         if idx.size:
             j = int(idx[int(rng.integers(idx.size))])
-            return centres[i], centres[j]
+            return centres[i].copy(), centres[j].copy()
     raise MissionError(
         f"no connected pair of free cells {min_sep_m:g} m apart; lower start_goal.min_separation_m"
     )
