@@ -220,7 +220,8 @@ def main() -> None:
             parent_cpu = time.process_time() - c0
             from mission.campaign.store import load_results
 
-            mission_cpu = float(sum(load_results(Path(tmp) / "out")["mission_cpu_s"]))
+            cpu_col = load_results(Path(tmp) / "out")["mission_cpu_s"].to_pylist()
+            mission_cpu = float(sum(x for x in cpu_col if x is not None))
         verdict = "met" if s.elapsed_s <= 90 else "missed"
         console.print(
             f"{s.ran} missions, run_campaign on the 2-worker pool into a store: "
