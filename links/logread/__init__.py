@@ -19,17 +19,18 @@ of the files are those of ``docs/logs.md``.
 * **tlog** (``links.tlog``): streamed record by record; channels ``/mavlink/<NAME>`` with
   ``log_time`` = the record's Unix µs timestamp, the same shape as an MCAP's MAVLink channels.
 
-Every MCAP record is parsed by the ``mcap`` library: ``Chunk.read``, ``Message.read``,
-``MessageIndex.read`` and, for the recovery scan, ``breakup_chunk`` and ``StreamReader``. Inside
-a decompressed chunk the library's parsers read from ``chunks._MemoryStream``, which serves
-``ReadDataStream``'s interface from memory (no MCAP layout of its own). A chunk is read whole
-(every Message record parsed) when a caller takes every message (``--csv``, ``read``); when it
-filters topics or takes few messages' bytes (``lazy``: ``--summary`` counts every message and
-decodes the state channel), the chunk's message index records give the log times, channels and
-record offsets, and only the records asked for are parsed, each checked against its index
-entry. Chunk CRCs are checked on every chunk read (``zlib.crc32`` of the decompressed records,
-as the spec defines). ``tests/mission/review`` checks the messages against the official
-reader's ``iter_messages``.
+The ``mcap`` library reads the summary, the Chunk records, and for the recovery scan and a
+faithful copy every record (``breakup_chunk``, ``StreamReader``). Inside a decompressed chunk
+the Message and Message Index records are read as arrays over the spec's fixed fields
+(``chunks``: the library's per-record parsers cost about 5 us a message, more than the rest
+of ``--summary``), checked against the library's parsers record by record in
+``tests/mission/review/test_replay_records.py``. A chunk is walked whole (every Message
+record found) when a caller takes every message (``--csv``, ``read``); when it filters topics
+or takes few messages' bytes (``lazy``: ``--summary`` counts every message and decodes the
+state channel), the chunk's message index records give the log times, channels and record
+offsets. Either way a message's bytes are sliced out only when asked for, after its record is
+checked (opcode, length, and channel and log time against the index entry). Chunk CRCs are
+checked on every chunk read (``zlib.crc32`` of the decompressed records, as the spec defines).
 
 Messages come out in ``log_time`` order, ties in file order: a chunk's messages are sorted
 (stable), and chunks whose time ranges overlap are read as one batch and sorted the same way.

@@ -13,14 +13,13 @@ import numpy as np
 
 from links.errors import LogFormatError
 from links.logread.chunks import (
-    _chunk_messages,
     _chunk_record,
     _ChunkRef,
     _Corrupt,
     _decompress,
     _index_entries,
-    _MemoryStream,
-    _message_at,
+    _message_fields,
+    _message_offsets,
 )
 
 
@@ -83,14 +82,16 @@ class LogMessage(NamedTuple):
 class MessageBatch:
     """Messages of one chunk (or a group of overlapping chunks), sorted by log time (stable).
 
-    ``log_time_ns`` (uint64) and ``channel_id`` (uint16) are arrays. The bytes are either the
-    mcap library's parsed ``Message`` data (a chunk read whole: ``_datas``, ``_ref`` indexes
-    it) or still in the decompressed chunk (read through its message indexes: ``_ref`` is the
-    record's offset in ``_buf``, parsed by the library's ``Message.read`` when asked for). In
-    both cases ``_ref`` grows with the position in the file, which sorts ties.
+    ``log_time_ns`` (uint64) and ``channel_id`` (uint16) are arrays. The bytes stay in the
+    decompressed chunk ``_buf`` until asked for: ``_ref`` is each Message record's offset in
+    it (from the walk of a chunk read whole, or from its message index records), and the
+    records asked for are checked (opcode, length, and channel and log time against the
+    arrays) and sliced in one pass (:func:`links.logread.chunks._message_fields`). Unchunked
+    messages have their bytes in ``_datas`` instead (``_ref`` indexes it). Either way ``_ref``
+    grows with the position in the file, which sorts ties.
     """
 
-    __slots__ = ("_bio", "_buf", "_datas", "_ref", "_where", "channel_id", "log_time_ns")
+    __slots__ = ("_buf", "_datas", "_ref", "_where", "channel_id", "log_time_ns")
 
     def __init__(
         self,
@@ -106,7 +107,6 @@ class MessageBatch:
         self._ref = ref
         self._datas = datas
         self._buf = buf
-        self._bio: _MemoryStream | None = None
         self._where = where
 
     def __len__(self) -> int:
@@ -114,27 +114,23 @@ class MessageBatch:
 
     @staticmethod
     def concat(parts: list[MessageBatch]) -> MessageBatch:
-        if any(p._datas is None for p in parts) and any(p._datas is not None for p in parts):
-            parts = [p._parsed() for p in parts]
-        lazy = parts[0]._datas is None
-        sizes = [len(p._buf) if lazy else len(p._datas or ()) for p in parts[:-1]]
-        shift = np.cumsum([0, *sizes])
+        if any(p._datas is not None for p in parts):
+            datas = [d for p in parts for d in p.datas(list(range(len(p))))]
+            return MessageBatch(
+                np.concatenate([p.log_time_ns for p in parts]),
+                np.concatenate([p.channel_id for p in parts]),
+                np.arange(len(datas), dtype=np.int64),
+                datas,
+                where=parts[0]._where,
+            )
+        shift = np.cumsum([0, *(len(p._buf) for p in parts[:-1])])
         return MessageBatch(
             np.concatenate([p.log_time_ns for p in parts]),
             np.concatenate([p.channel_id for p in parts]),
             np.concatenate([p._ref + k for p, k in zip(parts, shift, strict=True)]),
-            None if lazy else [d for p in parts for d in (p._datas or ())],
-            b"".join(p._buf for p in parts) if lazy else b"",
+            None,
+            b"".join(p._buf for p in parts),
             parts[0]._where,
-        )
-
-    def _parsed(self) -> MessageBatch:
-        """The same messages with their bytes parsed (index-read -> whole-read form)."""
-        if self._datas is not None:
-            return self
-        datas = [self.data(i) for i in range(len(self))]
-        return MessageBatch(
-            self.log_time_ns, self.channel_id, np.arange(len(datas), dtype=np.int64), datas
         )
 
     def select(
@@ -157,42 +153,33 @@ class MessageBatch:
 
     def data(self, i: int) -> bytes:
         """The bytes of message i."""
-        ref = int(self._ref[i])
-        if self._datas is not None:
-            return self._datas[ref]
-        stream = self._bio
-        if stream is None:
-            stream = self._bio = _MemoryStream(self._buf)
-        stream.seek(ref)
-        msg = _message_at(stream, self._where)
-        if msg.channel_id != self.channel_id[i] or msg.log_time != self.log_time_ns[i]:
+        return self.datas([i])[0]
+
+    def spans(self, idx: Any) -> tuple[Any, Any]:
+        """(starts, ends) of the bytes of messages ``idx`` in the chunk (``buffer``), checked
+        as :meth:`datas` checks them. Chunked batches only."""
+        idx = np.asarray(idx, dtype=np.int64)
+        refs = self._ref[idx]
+        cids, times, starts, ends = _message_fields(self._buf, refs, self._where)
+        if (cids != self.channel_id[idx]).any() or (times != self.log_time_ns[idx]).any():
             raise LogFormatError(
                 f"{self._where}: a message index does not match its chunk: the file is corrupt"
             )
-        return msg.data
+        return starts, ends
 
-    def datas(self, idx: list[int]) -> list[bytes]:
-        """The bytes of messages ``idx`` (one pass: what :meth:`data` does for each)."""
-        refs = self._ref[idx].tolist()
+    @property
+    def buffer(self) -> bytes:
+        """The decompressed chunk(s) the messages' bytes are in (chunked batches)."""
+        return self._buf
+
+    def datas(self, idx: list[int] | Any) -> list[bytes]:
+        """The bytes of messages ``idx``, in that order."""
         if self._datas is not None:
             datas = self._datas
-            return [datas[r] for r in refs]
-        stream = self._bio
-        if stream is None:
-            stream = self._bio = _MemoryStream(self._buf)
-        seek, where = stream.seek, self._where
-        out = []
-        for r, c, t in zip(
-            refs, self.channel_id[idx].tolist(), self.log_time_ns[idx].tolist(), strict=True
-        ):
-            seek(r)
-            msg = _message_at(stream, where)
-            if msg.channel_id != c or msg.log_time != t:
-                raise LogFormatError(
-                    f"{where}: a message index does not match its chunk: the file is corrupt"
-                )
-            out.append(msg.data)
-        return out
+            return [datas[r] for r in self._ref[idx].tolist()]
+        starts, ends = self.spans(idx)
+        buf = self._buf
+        return [buf[a:b] for a, b in zip(starts.tolist(), ends.tolist(), strict=True)]
 
     def messages(
         self, channels: dict[int, tuple[str, str, str]], dropped: Counter[str] | None = None
@@ -201,22 +188,14 @@ class MessageBatch:
         counted in ``dropped``)."""
         new = tuple.__new__
         cls = LogMessage
-        if self._datas is not None:
-            datas = self._datas
-            rows = zip(
+        rows_l = list(
+            zip(
                 self.log_time_ns.tolist(),
                 self.channel_id.tolist(),
-                [datas[r] for r in self._ref.tolist()],
+                self.datas(np.arange(len(self))),
                 strict=True,
             )
-        else:
-            rows = zip(
-                self.log_time_ns.tolist(),
-                self.channel_id.tolist(),
-                self.datas(list(range(len(self)))),
-                strict=True,
-            )
-        rows_l = list(rows)
+        )
         try:
             # One comprehension per chunk: far cheaper than a generator step per message.
             return [new(cls, (t, *channels[c], d, None)) for t, c, d in rows_l]
@@ -245,19 +224,14 @@ def _loose_batch(loose: list[tuple[int, int, bytes]]) -> MessageBatch:
 def _chunk_batch(
     f: BinaryIO, ref: _ChunkRef, where: Path, by_index: bool, ids: frozenset[int] | None
 ) -> MessageBatch:
-    """One chunk's messages: through its message indexes (records parsed on demand), or every
-    record parsed by the mcap library's ``breakup_chunk``. CRC-checked either way."""
-    if not by_index:
-        msgs = _chunk_messages(f, ref.offset, where)
-        n = len(msgs)
-        return MessageBatch(
-            np.fromiter((m.log_time for m in msgs), dtype=np.uint64, count=n),
-            np.fromiter((m.channel_id for m in msgs), dtype=np.uint16, count=n),
-            np.arange(n, dtype=np.int64),
-            [m.data for m in msgs],
-            where=where,
-        )
+    """One chunk's messages: through its message indexes (only the wanted channels), or every
+    Message record found by walking the chunk's records. CRC-checked either way; the bytes
+    are sliced out when asked for."""
     with _Corrupt(where):
         buf = _decompress(_chunk_record(f, ref.offset), where)
-    t, c, off = _index_entries(f, ref, ids, where)
+    if by_index:
+        t, c, off = _index_entries(f, ref, ids, where)
+        return MessageBatch(t, c, off, None, buf, where)
+    off = _message_offsets(buf, where)
+    c, t, _starts, _ends = _message_fields(buf, off, where)
     return MessageBatch(t, c, off, None, buf, where)

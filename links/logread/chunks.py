@@ -1,10 +1,14 @@
 r"""MCAP chunks and the records in them: where a chunk is, its decompression and CRC check, and
-the mcap library's record parsers over its bytes (whole, or through its message index records).
+the Message records in its bytes (all of them, or those its message index records point at).
 
-Every record is parsed by the ``mcap`` library (``Chunk.read``, ``Message.read``,
-``MessageIndex.read``, ``breakup_chunk``). Inside a decompressed chunk the parsers read from
-:class:`_MemoryStream`, which serves ``ReadDataStream``'s interface from memory. Errors of the
-library and of the decompressors become one-line ``LogFormatError``\ s.
+The mcap library reads the Chunk record (``Chunk.read``), the summary and, for the recovery
+scan and a faithful copy, every record (``breakup_chunk``). Inside a decompressed chunk the
+Message and Message Index records are read as arrays (numpy over the spec's fixed fields: the
+library's per-record parsers cost about 5 us a message, ten times the rest of ``--summary``):
+``tests/mission/review/test_replay_records.py`` checks them against the library's parsers,
+record by record, on varied logs (compressions, chunks of several channels, schema and channel
+records inside chunks, empty and large messages, a killed log). Errors of the library, of the
+decompressors and of the layout become one-line ``LogFormatError``\ s.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Message, MessageIndex, Schema
+from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import CRCValidationError, breakup_chunk
 
 from links.errors import LogFormatError
@@ -93,130 +97,102 @@ def _chunk_records(f: BinaryIO, offset: int, where: Path) -> list[Any]:
         return breakup_chunk(_chunk_record(f, offset), validate_crc=True)
 
 
-class _MemoryStream:
-    """The reading interface of the mcap library's ``ReadDataStream`` (``read``, ``read1`` ..
-    ``read8``, ``count``) over bytes in memory, for the library's record parsers
-    (``Message.read``, ``MessageIndex.read``): the records are parsed by the library, this only
-    hands it the bytes (``ReadDataStream`` over a ``BytesIO`` costs about 1.4x more a message:
-    a CRC test, a length test and a file-like call per field). A read past the end raises
-    ``EndOfFile``, as the library's stream does."""
-
-    __slots__ = ("_b", "_n", "count")
-
-    _u16 = struct.Struct("<H").unpack_from
-    _u32 = struct.Struct("<I").unpack_from
-    _u64 = struct.Struct("<Q").unpack_from
-
-    def __init__(self, data: bytes, pos: int = 0) -> None:
-        self._b = data
-        self._n = len(data)
-        self.count = pos
-
-    def seek(self, pos: int) -> None:
-        self.count = pos
-
-    def read(self, n: int) -> bytes:
-        i = self.count
-        j = i + n
-        if j > self._n:
-            raise EndOfFile()
-        self.count = j
-        return self._b[i:j]
-
-    def read1(self) -> int:
-        i = self.count
-        if i >= self._n:
-            raise EndOfFile()
-        self.count = i + 1
-        return self._b[i]
-
-    def read2(self) -> int:
-        i = self.count
-        self.count = i + 2
-        return int(self._u16(self._b, i)[0])
-
-    def read4(self) -> int:
-        i = self.count
-        self.count = i + 4
-        return int(self._u32(self._b, i)[0])
-
-    def read8(self) -> int:
-        i = self.count
-        self.count = i + 8
-        return int(self._u64(self._b, i)[0])
+# The layout of a Message record (MCAP spec, "Message" op 0x05): opcode u8, record length u64,
+# then channel_id u16, sequence u32, log_time u64, publish_time u64 and the data to the end.
+_MESSAGE = int(Opcode.MESSAGE)
+_MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)
+_CHANNEL_AT, _LOG_TIME_AT, _DATA_AT = 9, 15, 31
+_FIELDS = 22  # channel_id .. publish_time
+_U64 = struct.Struct("<Q").unpack_from
+_U16_U32 = struct.Struct("<HI").unpack_from
+_BYTE8 = np.arange(8)
 
 
-def _chunk_messages(f: BinaryIO, offset: int, where: Path) -> list[Message]:
-    """The Message records of the chunk at ``offset``, parsed by the mcap library's
-    ``Message.read`` (``breakup_chunk`` without its Schema/Channel records, which the summary
-    already gave: about 20 % less work per message)."""
-    with _Corrupt(where):
-        chunk = _chunk_record(f, offset)
-        data = _decompress(chunk, where)
-        stream = _MemoryStream(data)
-        read1, read8, skip, read = stream.read1, stream.read8, stream.read, Message.read
-        end = len(data)
-        out = []
-        while stream.count < end:
-            op = read1()
-            length = read8()
-            stop = stream.count + length
-            if op == Opcode.MESSAGE:
-                out.append(read(stream, length))  # type: ignore[arg-type]
-                if stream.count != stop:  # a length shorter than the record's own fields
-                    raise LogFormatError(f"{where}: a message record is cut: the file is corrupt")
-            else:
-                skip(length)
-        if stream.count != end:
-            raise LogFormatError(f"{where}: a chunk's records are cut: the file is corrupt")
-        return out
+def _gather(u8: Any, at: Any, dtype: str) -> Any:
+    """The little-endian integers of ``dtype`` starting at byte offsets ``at`` of ``u8``."""
+    width = np.dtype(dtype).itemsize
+    return u8[at[:, None] + _BYTE8[:width]].view(dtype).ravel()
 
 
-def _message_at(stream: _MemoryStream, where: Path | None) -> Message:
-    """The Message record at the stream's position (the mcap library's parser)."""
+def _message_offsets(buf: bytes, where: Path | None) -> Any:
+    """The offsets of the Message records of a decompressed chunk, in file order.
+
+    The record framing (opcode, u64 length) is walked once, as ``breakup_chunk`` does; the
+    fields of the messages are then read for all of them at once (:func:`_message_fields`).
+    ``tests/mission/review/test_replay_records.py`` checks this against the mcap library's
+    own parsers record by record. A record that runs past the chunk, or a Message record
+    shorter than its fields, is a one-line ``LogFormatError``."""
+    u64 = _U64
+    offs: list[int] = []
+    add = offs.append
+    pos, end = 0, len(buf)
     try:
-        op = stream.read1()
-        length = stream.read8()
-        end = stream.count + length
-        if op != Opcode.MESSAGE:
-            raise ValueError("not a message record")
-        msg = Message.read(stream, length)  # type: ignore[arg-type]
-    except (EndOfFile, struct.error, ValueError):
+        while pos < end:
+            if buf[pos] == _MESSAGE:
+                add(pos)
+            pos += 9 + u64(buf, pos + 1)[0]
+    except struct.error:  # fewer than 8 bytes left for a length
+        pos = end + 1
+    if pos != end:
+        raise LogFormatError(f"{where}: a chunk's records are cut: the file is corrupt")
+    return np.array(offs, dtype=np.int64)
+
+
+def _message_fields(buf: bytes, offs: Any, where: Path | None) -> tuple[Any, Any, Any, Any]:
+    """(channel ids, log times, data starts, data ends) of the Message records at ``offs``,
+    checked: a Message opcode, a length that holds the fields and stays inside the chunk."""
+    u8 = np.frombuffer(buf, dtype=np.uint8)
+    n = u8.size
+    if offs.size == 0:
+        z = np.zeros(0, np.int64)
+        return np.zeros(0, np.uint16), np.zeros(0, np.uint64), z, z
+    if int(offs.min()) < 0 or int(offs.max()) + _DATA_AT > n or (u8[offs] != _MESSAGE).any():
         raise LogFormatError(
             f"{where}: a message index does not match its chunk: the file is corrupt"
-        ) from None
-    if stream.count != end:  # the record's length and its fields disagree
+        )
+    length = _gather(u8, offs + 1, "<u8")
+    if (length < _FIELDS).any() or (length > n).any():
         raise LogFormatError(f"{where}: a message record is cut: the file is corrupt")
-    return msg
+    ends = offs + 9 + length.astype(np.int64)
+    if int(ends.max()) > n:
+        raise LogFormatError(f"{where}: a message record is cut: the file is corrupt")
+    return (
+        _gather(u8, offs + _CHANNEL_AT, "<u2"),
+        _gather(u8, offs + _LOG_TIME_AT, "<u8"),
+        offs + _DATA_AT,
+        ends,
+    )
 
 
 def _index_entries(
     f: BinaryIO, ref: _ChunkRef, ids: frozenset[int] | None, where: Path
 ) -> tuple[Any, Any, Any]:
     """(log times, channel ids, record offsets) of the chunk's wanted channels, from its
-    message index records (the mcap library's ``MessageIndex.read``), reached through the
-    chunk index's per-channel offsets."""
+    message index records (spec: "Message Index" op 0x07: channel_id u16, then a u32 byte
+    count of (log_time u64, offset u64) pairs), reached through the chunk index's
+    per-channel offsets. Read as arrays; checked against the library's ``MessageIndex.read``
+    in ``tests/mission/review/test_replay_records.py``."""
     f.seek(ref.index_offset)
-    stream = _MemoryStream(f.read(ref.index_length))
+    block = f.read(ref.index_length)
     times, cids, offs = [], [], []
-    try:
-        for cid, off in ref.index_offsets:
-            if ids is not None and cid not in ids:
-                continue
-            stream.seek(off - ref.index_offset)
-            if stream.read1() != Opcode.MESSAGE_INDEX:
+    for cid, off in ref.index_offsets:
+        if ids is not None and cid not in ids:
+            continue
+        p = off - ref.index_offset
+        try:
+            if p < 0 or block[p] != _MESSAGE_INDEX:
                 raise ValueError("not a message index record")
-            stream.read8()
-            mi = MessageIndex.read(stream)  # type: ignore[arg-type]
-            if mi.channel_id != cid:
-                raise ValueError("message index of another channel")
-            if mi.records:
-                a = np.array(mi.records, dtype=np.uint64)
-                times.append(a[:, 0])
-                offs.append(a[:, 1].astype(np.int64))
-                cids.append(np.full(len(a), cid, dtype=np.uint16))
-    except (EndOfFile, struct.error, ValueError, OverflowError):
-        raise LogFormatError(f"{where}: a message index is cut or corrupt") from None
+            length = _U64(block, p + 1)[0]
+            rec_cid, nbytes = _U16_U32(block, p + 9)
+        except (IndexError, struct.error, ValueError):
+            raise LogFormatError(f"{where}: a message index is cut or corrupt") from None
+        if rec_cid != cid or nbytes % 16 or 6 + nbytes > length or p + 15 + nbytes > len(block):
+            raise LogFormatError(f"{where}: a message index is cut or corrupt")
+        if nbytes:
+            a = np.frombuffer(block, dtype="<u8", count=nbytes // 8, offset=p + 15).reshape(-1, 2)
+            times.append(a[:, 0])
+            offs.append(a[:, 1].astype(np.int64))  # an offset >= 2**63 turns negative: refused
+            cids.append(np.full(len(a), cid, dtype=np.uint16))
     if not times:
         return np.zeros(0, np.uint64), np.zeros(0, np.uint16), np.zeros(0, np.int64)
     return np.concatenate(times), np.concatenate(cids), np.concatenate(offs)
