@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import json
+from binascii import a2b_base64
 from collections import Counter
 from pathlib import Path
 from typing import Any, BinaryIO, NamedTuple
@@ -21,6 +22,23 @@ from links.logread.chunks import (
     _message_fields,
     _message_offsets,
 )
+
+
+def raw_json_tail(data: bytes) -> bytes | None:
+    """The ``_raw`` MAVLink frame of a json message whose last member it is (as the logger
+    writes it), without decoding the rest; None for any other layout (a quote inside the
+    tail, no ``_raw`` last, bad base64): then decode the message. ``a2b_base64`` in strict
+    mode is what ``base64.b64decode(validate=True)`` calls for bytes."""
+    i = data.rfind(b'"_raw":"')
+    if i < 0 or not data.endswith(b'"}'):
+        return None
+    tail = data[i + 8 : -2]
+    if b'"' in tail:
+        return None
+    try:
+        return a2b_base64(tail, strict_mode=True)
+    except ValueError:  # binascii.Error
+        return None
 
 
 class LogMessage(NamedTuple):
@@ -56,17 +74,9 @@ class LogMessage(NamedTuple):
         if self.encoding == "mavlink":
             return self.data
         if self.encoding == "json":
-            # The logger writes ``_raw`` last: take it without decoding the whole payload. Any
-            # other layout (a quote inside the tail) takes the JSON path below.
-            data = self.data
-            i = data.rfind(b'"_raw":"')
-            if i >= 0 and data.endswith(b'"}'):
-                tail = data[i + 8 : -2]
-                if b'"' not in tail:
-                    try:
-                        return base64.b64decode(tail, validate=True)
-                    except ValueError:
-                        pass
+            raw = raw_json_tail(self.data)
+            if raw is not None:
+                return raw
         d = self.decoded()
         raw = None if d is None else d.get("_raw")
         if isinstance(raw, bytes):
