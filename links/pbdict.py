@@ -12,6 +12,8 @@ repeated messages, ``google.protobuf.Timestamp`` and ``Duration``. A type with a
 from __future__ import annotations
 
 import base64
+import csv
+import io
 import itertools
 import math
 from collections.abc import Callable, Iterator
@@ -20,7 +22,14 @@ from typing import Any
 from google.protobuf import descriptor as _d
 from google.protobuf.internal import type_checkers
 
-__all__ = ["Shape", "dict_converter", "long_field", "long_rows_function", "row_function"]
+__all__ = [
+    "Shape",
+    "dict_converter",
+    "long_field",
+    "long_rows_function",
+    "long_text_function",
+    "row_function",
+]
 
 _WKT_STRING = frozenset({"google.protobuf.Timestamp", "google.protobuf.Duration"})
 _WKT_TEXT: dict[str, dict[tuple[int, int], str]] = {}  # full name -> (seconds, nanos) -> text
@@ -394,3 +403,70 @@ def long_rows_function(
     ]
     exec(compile("\n".join(src), f"<pb long rows {desc.full_name}>", "exec"), env)
     return [*head.columns, f"{rep.name}.index", *elem.columns, *tail.columns], env["rows"]
+
+
+#: Distinct elements whose CSV text a long-text function keeps (then it starts afresh).
+_ELEMENT_TEXTS = 65536
+
+
+def _cells(values: list[Any]) -> str:
+    """The CSV text of ``values`` as cells in the middle of a row: ``csv.writer``'s row
+    without its line end, written after a dummy first cell so that a lone empty value is
+    written empty (a row of one empty cell alone is written ``""``)."""
+    buf = io.StringIO()
+    csv.writer(buf).writerow(["x", *values])
+    return buf.getvalue()[1:-2]  # ",cell,cell" (the dummy cell and "\r\n" off)
+
+
+def long_text_function(desc: Any) -> tuple[list[str], Callable[[Any, str], tuple[str, int]]] | None:
+    """(columns, fn) of :func:`long_rows_function`'s layout, where ``fn(message, time)`` gives
+    the CSV text of the rows (as ``csv.writer`` writes them) and their number. The cells of an
+    element are written once per distinct element and kept, keyed by the element's own
+    serialized bytes (``SerializePartialToString``: equal bytes are equal field values, bit
+    for bit, -0.0 and NaN payloads included): the logger re-sends the whole trail each
+    second, so each pose appears in thousands of messages. ``tests/mission/review`` checks
+    the text against the csv of the oracle rows."""
+    rep = long_field(desc)
+    if rep is None:
+        return None
+    env = _env()
+    env["_cells"] = _cells
+    env["_texts"] = {}
+    env["_LIMIT"] = _ELEMENT_TEXTS
+    count = itertools.count()
+    head, tail, elem = _RowGen(env, count), _RowGen(env, count), _RowGen(env, count)
+    try:
+        i = [f.name for f in desc.fields].index(rep.name)
+        head.message("m", desc, "", None, "    ", fields=list(desc.fields)[:i])
+        tail.message("m", desc, "", None, "    ", fields=list(desc.fields)[i + 1 :])
+        elem.message("p", rep.message_type, rep.name, None, "            ")
+    except _Unsupported:
+        return None
+    empty = ", ".join(["''"] * (len(elem.values) + 1))
+    src = [
+        "def text(m, t):",
+        *head.lines,
+        *tail.lines,
+        *(f"    {x} = _double({x})" for x in head.floats + tail.floats),
+        f"    pre = t + _cells([{', '.join(head.values)}])",
+        f"    post = _cells([{', '.join(tail.values)}]) + '\\r\\n'",
+        "    texts = _texts",
+        "    out = []",
+        "    add = out.append",
+        f"    for i, p in enumerate(m.{rep.name}):",
+        "        k = p.SerializePartialToString()",
+        "        s = texts.get(k)",
+        "        if s is None:",
+        *elem.lines,
+        *_nonfinite_to_text(elem.floats, "            "),
+        f"            s = _cells([{', '.join(elem.values)}])",
+        "            if len(texts) >= _LIMIT:",
+        "                texts.clear()",
+        "            texts[k] = s",
+        "        add(f'{pre},{i}{s}{post}')",
+        "    if not out:",
+        f"        return pre + _cells([{empty}]) + post, 1",
+        "    return ''.join(out), len(out)",
+    ]
+    exec(compile("\n".join(src), f"<pb long text {desc.full_name}>", "exec"), env)
+    return [*head.columns, f"{rep.name}.index", *elem.columns, *tail.columns], env["text"]

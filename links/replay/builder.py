@@ -13,7 +13,7 @@ import numpy as np
 
 from links.errors import LogFormatError
 from links.logread import LogFile, LogMessage, MessageBatch
-from links.pbdict import Shape, long_rows_function, row_function
+from links.pbdict import Shape, long_text_function, row_function
 from links.replay.rows import (
     _columns,
     _csv_bytes,
@@ -77,7 +77,7 @@ class _Channel:
     cls: Any = None  # protobuf message class
     pb_cols: tuple[str, ...] = ()
     pb_row: Any = None  # links.pbdict.row_function of the first message's shape
-    long_rows: Any = None  # links.pbdict.long_rows_function
+    long_text: Any = None  # links.pbdict.long_text_function
     d_cols: tuple[str, ...] = ()
     d_row: Any = None  # compile_row of the first decoded dict
     fast: _JsonRows | None = None
@@ -155,15 +155,25 @@ class _CsvBuilder:
         parse = ch.cls.FromString
         err = self.decode_error
         if ch.kind == "long":
-            fn, cols = ch.long_rows, ch.pb_cols
+            text, cols = ch.long_text, ch.pb_cols
+            texts: list[str] = []
+            n = 0
             for m, t in zip(ms, ts, strict=True):
                 if m.encoding != "protobuf":
+                    if texts:
+                        rows.text(cols, "".join(texts).encode("utf-8"), n)
+                        texts, n = [], 0
                     self._general(m, t, ch, rows, part)
                     continue
                 try:
-                    rows.extend(cols, fn(parse(m.data), t))
+                    s, k = text(parse(m.data), t)
                 except err:
                     part.dropped[f"{m.topic}: messages that could not be decoded for CSV"] += 1
+                    continue
+                texts.append(s)
+                n += k
+            if texts:
+                rows.text(cols, "".join(texts).encode("utf-8"), n)
             return
         fn, cols = ch.pb_row, ch.pb_cols
         for m, t in zip(ms, ts, strict=True):
@@ -225,9 +235,9 @@ class _CsvBuilder:
             cls = self._class(m, part)
             if cls is None:
                 return None
-            long = long_rows_function(cls.DESCRIPTOR)
+            long = long_text_function(cls.DESCRIPTOR)
             if long is not None:
-                return _Channel("long", cls, ("log_time_s", *long[0]), long_rows=long[1])
+                return _Channel("long", cls, ("log_time_s", *long[0]), long_text=long[1])
             try:
                 sample = cls.FromString(m.data)
             except self.decode_error:

@@ -6,6 +6,7 @@ row functions against ``MessageToDict`` over random messages (hypothesis), and `
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from pathlib import Path
@@ -20,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from replay_testlogs import make_plan_bytes
 
 from links import replay
-from links.pbdict import Shape, long_rows_function, row_function
+from links.pbdict import Shape, long_rows_function, long_text_function, row_function
 from links.replay.csvfiles import _safe_name
 
 # --- the oracle ------------------------------------------------------------------------------
@@ -243,7 +244,32 @@ def test_protobuf_rows_equal_message_to_dict(fg_classes, xs, secs, nanos, frame,
     long = long_rows_function(poses_cls.DESCRIPTOR)
     assert long is not None
     lcols, rows_fn = long
-    d = _to_dict(pm)
+    want = _long_rows(_to_dict(pm))
+    got_rows = [
+        dict(zip(["log_time_s", *lcols], map(_cell, r), strict=True)) for r in rows_fn(pm, "T")
+    ]
+    assert got_rows == [{"log_time_s": "T", **r} for r in want]
+
+    # The CSV text of the same rows, with each element's cells kept: the second call reads
+    # them back, and elements that differ only in a zero's sign (negated copies) are apart.
+    text = long_text_function(poses_cls.DESCRIPTOR)
+    assert text is not None and text[0] == lcols
+    for p in list(pm.poses):
+        q = pm.poses.add()
+        q.CopyFrom(p)
+        for part, keys in (("position", "xyz"), ("orientation", "xyzw")):
+            if p.HasField(part):
+                for k in keys:
+                    setattr(getattr(q, part), k, -getattr(getattr(p, part), k))
+    for msg in (pm, pm):
+        want = _long_rows(_to_dict(msg))
+        buf = io.StringIO()
+        csv.writer(buf).writerows([["T", *(r[c] for c in lcols)] for r in want])
+        assert text[1](msg, "T") == (buf.getvalue(), len(want))
+
+
+def _long_rows(d: dict[str, Any]) -> list[dict[str, str]]:
+    """The long layout's rows of a ``MessageToDict`` of a PosesInFrame (docs/logs.md)."""
     want = []
     for i, p in enumerate(d["poses"] or [None]):
         r = {"timestamp": d.get("timestamp", ""), "frame_id": d["frame_id"]}
@@ -252,10 +278,7 @@ def test_protobuf_rows_equal_message_to_dict(fg_classes, xs, secs, nanos, frame,
             for k in keys:
                 r[f"poses.{part}.{k}"] = _cell(None if p is None else p.get(part, {}).get(k))
         want.append(r)
-    got_rows = [
-        dict(zip(["log_time_s", *lcols], map(_cell, r), strict=True)) for r in rows_fn(pm, "T")
-    ]
-    assert got_rows == [{"log_time_s": "T", **r} for r in want]
+    return want
 
 
 def test_bytes_and_enums_follow_message_to_dict(fg_classes) -> None:
