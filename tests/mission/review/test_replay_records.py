@@ -40,10 +40,15 @@ _COMPRESSION = {
     "zstd": CompressionType.ZSTD,
 }
 
+# Large messages (over a small chunk size) are made from a size and a seed, not drawn byte by
+# byte (hypothesis caps the entropy of one example).
+_big = st.tuples(st.integers(3000, 9000), st.integers(0, 2**32 - 1)).map(
+    lambda a: (a[1].to_bytes(4, "little") * (a[0] // 4 + 1))[: a[0]]
+)
 _message = st.tuples(
     st.integers(0, 4),  # channel number: channels are registered when first used
-    st.integers(0, 2**40),  # log time: any order, ties likely among few values
-    st.one_of(st.binary(max_size=40), st.binary(min_size=3000, max_size=9000)),
+    st.one_of(st.integers(0, 5), st.integers(0, 2**40)),  # log time: any order, some tied
+    st.one_of(st.binary(max_size=40), _big),
     st.integers(0, 2**32 - 1),  # sequence
 )
 
