@@ -21,6 +21,7 @@ from typing import Any
 
 from google.protobuf import descriptor as _d
 from google.protobuf.internal import type_checkers
+from google.protobuf.timestamp_pb2 import Timestamp
 
 __all__ = [
     "Shape",
@@ -304,11 +305,41 @@ def _env() -> dict[str, Any]:
             if s is None:
                 if len(cache) >= 4096:
                     cache.clear()
-                s = cache[k] = m.ToJsonString()
+                s = cache[k] = (
+                    timestamp_text(k[0], k[1])
+                    if m.DESCRIPTOR.full_name == "google.protobuf.Timestamp"
+                    else m.ToJsonString()
+                )
             return s
 
         env["_wkt_" + name.replace(".", "_")] = text
     return env
+
+
+_DATE_TEXT: dict[int, str] = {}  # seconds -> "YYYY-MM-DDTHH:MM:SS"
+_FRACTION_TEXT: dict[int, str] = {}  # nanos -> "", ".123", ".123456" or ".123456789"
+_EPOCH_TEXT = len("1970-01-01T00:00:00")
+
+
+def timestamp_text(seconds: int, nanos: int) -> str:
+    """``Timestamp(seconds=seconds, nanos=nanos).ToJsonString()``, from two kept parts that
+    protobuf's own ``ToJsonString`` writes: the date and time of ``seconds`` (of
+    ``Timestamp(seconds)``) and the fraction of ``nanos`` (of ``Timestamp(nanos=nanos)``).
+    Its text is the one, then the other, then ``Z``; a 50 Hz log repeats 50 fractions, so
+    both parts are nearly always kept and a new stamp costs two lookups, not a datetime.
+    ``tests/mission/review`` checks it against ``ToJsonString`` (hypothesis, whole range and
+    out of it: the same ValueError)."""
+    date = _DATE_TEXT.get(seconds)
+    if date is None:
+        if len(_DATE_TEXT) >= 65536:
+            _DATE_TEXT.clear()
+        date = _DATE_TEXT[seconds] = Timestamp(seconds=seconds).ToJsonString()[:-1]
+    frac = _FRACTION_TEXT.get(nanos)
+    if frac is None:
+        if len(_FRACTION_TEXT) >= 65536:
+            _FRACTION_TEXT.clear()
+        frac = _FRACTION_TEXT[nanos] = Timestamp(nanos=nanos).ToJsonString()[_EPOCH_TEXT:-1]
+    return f"{date}{frac}Z"
 
 
 def row_function(desc: Any, sample: Any) -> tuple[list[str], Callable[[Any], list[Any]]] | None:

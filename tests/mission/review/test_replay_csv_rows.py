@@ -350,3 +350,32 @@ def test_a_message_index_that_lies_is_one_line(tmp_path: Path) -> None:
     log = replay.open_log(p)
     with pytest.raises(LogFormatError, match=r"message index does not match|record is cut"):
         list(log.iter_messages(["/a"]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    seconds=st.one_of(
+        st.integers(-62135596800, 253402300799),  # the Timestamp range: year 1 to 9999
+        st.integers(-(2**40), 2**40),  # and out of it
+        st.integers(0, 10**6),
+    ),
+    nanos=st.one_of(
+        st.integers(0, 999_999_999),
+        st.integers(0, 999).map(lambda k: k * 1_000_000),  # 3 digits
+        st.integers(0, 999_999).map(lambda k: k * 1_000),  # 6 digits
+        st.integers(-5, 2 * 10**9),
+    ),
+)
+def test_timestamp_text_is_to_json_string(seconds: int, nanos: int) -> None:
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    from links.pbdict import timestamp_text
+
+    try:
+        want = Timestamp(seconds=seconds, nanos=nanos).ToJsonString()
+    except ValueError:
+        with pytest.raises(ValueError):
+            timestamp_text(seconds, nanos)
+        return
+    assert timestamp_text(seconds, nanos) == want
+    assert timestamp_text(seconds, nanos) == want  # from the kept parts
