@@ -129,17 +129,16 @@ _V = (
     rb"|-?[1-9](?:\.[0-9]++)?e[+-][0-9]++|NaN|-?Infinity|true|false|null"
     rb'|"[ !#-+\--Z^-z|~]*+")'
 )
-# What csv.writer writes for json's words (in this order: "-Infinity" before "Infinity").
-_WORDS = tuple(
-    (w, re.compile(rb"(?<=,)" + re.escape(w) + rb"(?=[,\n])"), r)
-    for w, r in (
-        (b"true", b"True"),
-        (b"false", b"False"),
-        (b"null", b""),
-        (b"NaN", b"nan"),
-        (b"-Infinity", b"-inf"),
-        (b"Infinity", b"inf"),
-    )
+# What csv.writer writes for json's words, where a word is a whole cell: after a comma, before a
+# comma or the line's end. (Strings are still quoted at that step and hold no comma, and
+# ",Infinity" is not in ",-Infinity", so only values match.)
+_WORDS = (
+    (b"true", b"True"),
+    (b"false", b"False"),
+    (b"null", b""),
+    (b"NaN", b"nan"),
+    (b"-Infinity", b"-inf"),
+    (b"Infinity", b"inf"),
 )
 _TOP_RAW = re.compile(rb',"_raw":"[A-Za-z0-9+/=]*"\}\n')
 _SIMPLE_KEY = re.compile(r"[A-Za-z0-9_ .\-]+")
@@ -224,10 +223,21 @@ class _JsonRows:
         for kt in self.keys:
             out = out.replace(kt, b"")
         out = out.replace(b"\t", b",").translate(None, b"{}[]")
-        for word, rx, repl in _WORDS:
+        for word, repl in _WORDS:
             if word in out:
-                out = rx.sub(repl, out)
+                out = _replace_cells(out, word, repl)
         return out.translate(None, b'"').replace(b"\n", b"\r\n")
+
+
+def _replace_cells(text: bytes, word: bytes, repl: bytes) -> bytes:
+    """``text`` with every cell that is ``word`` (``,word`` then ``,`` or a line end) made
+    ``repl``. A scan resumes after the comma that ends a match, so in a run of such cells it
+    takes every other one: the second pass takes the rest (each of them is then between two
+    cells already replaced). Plain ``bytes.replace``: ~10x cheaper than a regular expression
+    with look-behind over the block."""
+    mid, rep = b"," + word + b",", b"," + repl + b","
+    text = text.replace(mid, rep).replace(mid, rep)
+    return text.replace(b"," + word + b"\n", b"," + repl + b"\n")
 
 
 def _columns(d: dict[str, Any]) -> tuple[str, ...]:

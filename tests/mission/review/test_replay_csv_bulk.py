@@ -82,3 +82,23 @@ def test_bulk_rows_take_the_common_logger_shapes() -> None:
     assert text is not None
     assert text.decode() == _oracle("0.000000000", d) + _oracle("1.000000000", d)
     assert rows.rows(["0.0"], [_ENC({**d, "p": [1.0]}).encode()]) is None  # other shape
+
+
+def test_bulk_rows_of_runs_of_words() -> None:
+    # Cells replaced by plain substitution: runs of the same word, at a line's end too.
+    inf = float("inf")
+    d = {
+        "a": [True] * 5,
+        "b": [None] * 4,
+        "c": [False, True, False, False],
+        "n": [float("nan")] * 3,
+        "i": [inf, -inf, -inf, inf],
+        "s": ["true", "null"],
+        "z": None,
+        "_raw": "AAEC",
+    }
+    rows = _JsonRows.compile(d)
+    assert rows is not None
+    text = rows.rows(["0.5", "1.5"], [_ENC(d).encode()] * 2)
+    assert text is not None
+    assert text.decode() == _oracle("0.5", d) + _oracle("1.5", d)
