@@ -83,6 +83,37 @@ class _Channel:
     fast: _JsonRows | None = None
 
 
+@dataclass(slots=True)
+class _Group:
+    """One topic's messages in a batch: their bytes and time cells, one encoding for all
+    (``enc``; None when they differ) and the message objects made only when a message
+    takes the general path (or given: a tlog's carry their decoded fields)."""
+
+    topic: str
+    enc: str | None
+    datas: list[bytes]
+    times: list[str]
+    t_ns: list[int]
+    schema: str = ""
+    msgs: list[LogMessage] | None = None
+
+    @staticmethod
+    def of(topic: str, msgs: list[LogMessage], times: list[str]) -> _Group:
+        encs = {m.encoding for m in msgs}
+        enc = encs.pop() if len(encs) == 1 else None
+        return _Group(
+            topic, enc, [m.data for m in msgs], times, [m.log_time_ns for m in msgs], msgs=msgs
+        )
+
+    def message(self, j: int) -> LogMessage:
+        if self.msgs is not None:
+            return self.msgs[j]
+        return LogMessage(self.t_ns[j], self.topic, self.schema, self.enc or "", self.datas[j])
+
+    def encoding(self, j: int) -> str:
+        return self.enc if self.enc is not None else self.message(j).encoding
+
+
 class _CsvBuilder:
     """Turns batches of messages into CSV segments per topic. One per process: the compiled
     row functions are kept across batches."""
@@ -100,75 +131,107 @@ class _CsvBuilder:
 
     # ---- per batch ---------------------------------------------------------------------
     def batch(self, batch: MessageBatch) -> _Part:
+        """The segments of one batch: its messages grouped by topic (topics in the order
+        they first occur), each group's bytes sliced out of the chunk at once."""
         part = _Part()
-        msgs = batch.messages(self.log._channels, part.dropped)
+        chans = self.log._channels
+        cid = batch.channel_id
+        if not len(batch):
+            part.bad_schema = set(self.bad_schema)
+            return part
         rel = (batch.log_time_ns.astype(np.int64) - np.int64(self.t0)) * 1e-9
-        if len(msgs) != len(rel):  # messages on undefined channels were left out
-            rel = np.array([(m.log_time_ns - self.t0) * 1e-9 for m in msgs])
-        return self._rows(msgs, [f"{x:.9f}" for x in rel.tolist()], part)
-
-    def messages(self, msgs: list[LogMessage]) -> _Part:
-        t0 = self.t0
-        return self._rows(msgs, [f"{(m.log_time_ns - t0) * 1e-9:.9f}" for m in msgs], _Part())
-
-    def _rows(self, msgs: list[LogMessage], times: list[str], part: _Part) -> _Part:
+        times = [f"{x:.9f}" for x in rel.tolist()]
+        ids, first = np.unique(cid, return_index=True)
         by_topic: dict[str, list[int]] = {}
-        for i, m in enumerate(msgs):
-            lst = by_topic.get(m.topic)
-            if lst is None:
-                lst = by_topic[m.topic] = []
-                part.seen.setdefault(m.topic, m.encoding)
-            lst.append(i)
-        for topic, idx in by_topic.items():
-            out = part.segments.setdefault(topic, [])
-            rows = _Rows(out)
-            self._topic(topic, [msgs[i] for i in idx], [times[i] for i in idx], rows, part)
-            rows.flush()
+        for c, _f in sorted(zip(ids.tolist(), first.tolist(), strict=True), key=lambda x: x[1]):
+            ch = chans.get(c)
+            if ch is None:
+                part.dropped["messages on a channel the file never defines"] += int(
+                    np.count_nonzero(cid == c)
+                )
+                continue
+            by_topic.setdefault(ch[0], []).append(c)
+        tns = batch.log_time_ns
+        for topic, cs in by_topic.items():
+            idx = np.flatnonzero(cid == cs[0] if len(cs) == 1 else np.isin(cid, cs))
+            il = idx.tolist()
+            datas = batch.datas(idx)
+            ts = [times[i] for i in il]
+            t_ns = tns[idx].tolist()
+            if len(cs) == 1:
+                _t, schema, enc = chans[cs[0]]
+                group = _Group(topic, enc, datas, ts, t_ns, schema)
+            else:  # one topic on several channels: each message keeps its own encoding
+                c_l = cid[idx].tolist()
+                msgs = [
+                    LogMessage(t, topic, chans[c][1], chans[c][2], d)
+                    for t, c, d in zip(t_ns, c_l, datas, strict=True)
+                ]
+                group = _Group.of(topic, msgs, ts)
+            self._group(group, part)
         part.bad_schema = set(self.bad_schema)
         return part
 
-    def _topic(
-        self, topic: str, ms: list[LogMessage], ts: list[str], rows: _Rows, part: _Part
-    ) -> None:
-        ch = self.chans.get(topic)
+    def messages(self, msgs: list[LogMessage]) -> _Part:
+        """The segments of messages read one by one (a tlog)."""
+        t0 = self.t0
+        part = _Part()
+        times = [f"{(m.log_time_ns - t0) * 1e-9:.9f}" for m in msgs]
+        by_topic: dict[str, list[int]] = {}
+        for i, m in enumerate(msgs):
+            by_topic.setdefault(m.topic, []).append(i)
+        for topic, idx in by_topic.items():
+            self._group(_Group.of(topic, [msgs[i] for i in idx], [times[i] for i in idx]), part)
+        part.bad_schema = set(self.bad_schema)
+        return part
+
+    def _group(self, g: _Group, part: _Part) -> None:
+        part.seen.setdefault(g.topic, g.message(0).encoding)
+        rows = _Rows(part.segments.setdefault(g.topic, []))
+        self._topic(g, rows, part)
+        rows.flush()
+
+    def _topic(self, g: _Group, rows: _Rows, part: _Part) -> None:
+        ts = g.times
+        ch = self.chans.get(g.topic)
         if ch is None:
-            ch = self._channel(ms[0], part)
+            ch = self._channel(g.message(0), part)
             if ch is None:
-                for m, t in zip(ms, ts, strict=True):
-                    self._general(m, t, None, rows, part)
+                for j, t in enumerate(ts):
+                    self._general(g.message(j), t, None, rows, part)
                 return
-            self.chans[topic] = ch
-        if ch.kind == "json" and ch.fast is not None and len(ms) > 1:
-            text = ch.fast.rows(ts, [m.data for m in ms])
-            if text is not None and _same_as_slow(ch, ms[0], ts[0], text):
-                rows.text(ch.d_cols, text, len(ms))
+            self.chans[g.topic] = ch
+        if ch.kind == "json" and ch.fast is not None and len(ts) > 1:
+            text = ch.fast.rows(ts, g.datas)
+            if text is not None and _same_as_slow(ch, g.message(0), ts[0], text):
+                rows.text(ch.d_cols, text, len(ts))
                 return
         if ch.kind in ("long", "protobuf"):
-            self._protobuf(ch, ms, ts, rows, part)
+            self._protobuf(ch, g, rows, part)
             return
-        for m, t in zip(ms, ts, strict=True):
-            self._general(m, t, ch, rows, part)
+        for j, t in enumerate(ts):
+            self._general(g.message(j), t, ch, rows, part)
 
-    def _protobuf(
-        self, ch: _Channel, ms: list[LogMessage], ts: list[str], rows: _Rows, part: _Part
-    ) -> None:
+    def _protobuf(self, ch: _Channel, g: _Group, rows: _Rows, part: _Part) -> None:
         parse = ch.cls.FromString
         err = self.decode_error
+        ts, datas = g.times, g.datas
+        dropped = f"{g.topic}: messages that could not be decoded for CSV"
         if ch.kind == "long":
             text, cols = ch.long_text, ch.pb_cols
             texts: list[str] = []
             n = 0
-            for m, t in zip(ms, ts, strict=True):
-                if m.encoding != "protobuf":
+            for j, (t, d) in enumerate(zip(ts, datas, strict=True)):
+                if g.encoding(j) != "protobuf":
                     if texts:
                         rows.text(cols, "".join(texts).encode("utf-8"), n)
                         texts, n = [], 0
-                    self._general(m, t, ch, rows, part)
+                    self._general(g.message(j), t, ch, rows, part)
                     continue
                 try:
-                    s, k = text(parse(m.data), t)
+                    s, k = text(parse(d), t)
                 except err:
-                    part.dropped[f"{m.topic}: messages that could not be decoded for CSV"] += 1
+                    part.dropped[dropped] += 1
                     continue
                 texts.append(s)
                 n += k
@@ -176,17 +239,27 @@ class _CsvBuilder:
                 rows.text(cols, "".join(texts).encode("utf-8"), n)
             return
         fn, cols = ch.pb_row, ch.pb_cols
-        for m, t in zip(ms, ts, strict=True):
-            if m.encoding == "protobuf":
+        if g.enc == "protobuf":
+            # Every message of the shape: one comprehension. Any other (a shape the row
+            # function refuses, a message that does not decode): message by message below.
+            try:
+                block = [[t, *fn(parse(d))] for t, d in zip(ts, datas, strict=True)]
+            except (Shape, KeyError, IndexError, TypeError, err):
+                pass
+            else:
+                rows.extend(cols, block)
+                return
+        for j, (t, d) in enumerate(zip(ts, datas, strict=True)):
+            if g.encoding(j) == "protobuf":
                 try:
-                    values = fn(parse(m.data))
+                    values = fn(parse(d))
                 except (Shape, KeyError, IndexError, TypeError, err):
                     pass
                 else:
                     values.insert(0, t)
                     rows.add(cols, values)
                     continue
-            self._general(m, t, ch, rows, part)
+            self._general(g.message(j), t, ch, rows, part)
 
     # ---- the general path: a decoded dict, flattened ----------------------------------------
     def _decoded(self, m: LogMessage, part: _Part) -> dict[str, Any] | None:
