@@ -142,6 +142,10 @@ _WORDS = (
 )
 _TOP_RAW = re.compile(rb',"_raw":"[A-Za-z0-9+/=]*"\}\n')
 _SIMPLE_KEY = re.compile(r"[A-Za-z0-9_ .\-]+")
+# A key in a matched block: each pair of quotes there is a key (followed by ":") or a string
+# value (followed by ",", "}" or "]", and holding no quote), and the time cell has none; so
+# '"..."' then ":" is a key, wherever the scan starts. One pass for every key of the shape.
+_KEY = re.compile(rb'"[^"]*":')
 
 
 class _JsonRows:
@@ -154,16 +158,12 @@ class _JsonRows:
     A block that does not match is refused (``rows`` returns None) and the caller writes it
     message by message."""
 
-    def __init__(self, line: bytes, keys: list[bytes]) -> None:
+    def __init__(self, line: bytes) -> None:
         self.block = re.compile(b"(?:" + line + rb"\n)*")
-        # '"k":' occurs nowhere else in a matched block (values have no quotes; a quote opens
-        # each key), so each key goes with a plain replace.
-        self.keys = list(dict.fromkeys(keys))
 
     @staticmethod
     def compile(sample: dict[str, Any]) -> _JsonRows | None:
         parts: list[bytes] = [rb"[0-9.\-]+\t"]
-        key_text: list[bytes] = []
         n = [0]
         keys = list(sample)
         if "_raw" in sample and (keys[-1] != "_raw" or not isinstance(sample["_raw"], str)):
@@ -180,7 +180,6 @@ class _JsonRows:
                     if i:
                         parts.append(b",")
                     kt = json.dumps(k).encode() + b":"
-                    key_text.append(kt)
                     parts.append(re.escape(kt))
                     if top and k == "_raw":
                         parts.append(rb'"[A-Za-z0-9+/=]*"')
@@ -208,7 +207,7 @@ class _JsonRows:
         if not walk(sample, top=True) or n[0] == 0:
             return None
         try:
-            return _JsonRows(b"".join(parts), key_text)
+            return _JsonRows(b"".join(parts))
         except (re.error, RecursionError, OverflowError):  # huge shapes: per-message path
             return None
 
@@ -219,9 +218,7 @@ class _JsonRows:
         )
         if self.block.fullmatch(block) is None:
             return None
-        out = _TOP_RAW.sub(b"}\n", block)
-        for kt in self.keys:
-            out = out.replace(kt, b"")
+        out = _KEY.sub(b"", _TOP_RAW.sub(b"}\n", block))
         out = out.replace(b"\t", b",").translate(None, b"{}[]")
         for word, repl in _WORDS:
             if word in out:
