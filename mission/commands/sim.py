@@ -28,13 +28,13 @@ uses sim's own jerk-limited straight-line profile instead).
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
 import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Annotated, Any, NamedTuple
@@ -306,48 +306,56 @@ def register(app: typer.Typer) -> None:
         gc.collect()
         gc.freeze()
 
-        stop = threading.Event()
+        # A stop request is a flag the loop below polls. The handler takes no lock: an
+        # Event.set() from a handler that interrupted Event.wait() inside its own critical
+        # section would wait forever for the condition's (non-reentrant) lock.
+        stop_requests: list[int] = []
 
         def _on_signal(signum: int, frame: Any) -> None:
-            stop.set()
+            if not stop_requests:  # one stop may come as a burst of signals: keep the first
+                stop_requests.append(signum)
 
         old_term = signal.signal(signal.SIGTERM, _on_signal)
         old_int = signal.signal(signal.SIGINT, _on_signal)
         started: list[float] = []
         fleet = None
-        if count is not None and scheduler == "fleet":
-            from sim.fleet import FleetScheduler
-
-            fleet = FleetScheduler([ap for ap, _logger, _links in vehicles])
-            started = [time.monotonic()] * len(vehicles)  # each clock starts in fleet.start()
-            fleet.start()
-        else:
-            for ap, _logger, _links in vehicles:
-                ap.start()
-                started.append(time.monotonic())
-        for ap, _logger, links in vehicles:
-            desc = ", ".join(
-                "{} local {}:{} -> {}".format(
-                    lk.name,
-                    *lk.endpoint.local_address,
-                    "{}:{}".format(*lk.endpoint.remote) if lk.endpoint.remote else "first sender",
-                )
-                for lk in links
-            )
-            print(
-                f"{'ready' if count is None or count == 1 else 'vehicle'}: sysid {ap.system_id} "
-                f"{airframe} {rate:g} Hz speed {speed:g}; {desc}",
-                flush=True,
-            )
-        failed = _wait_parts(children, stop) if children else None
-        if part is not None:
-            print(f"ready: {len(vehicles)} vehicles (share {part[0]} of {part[1]})", flush=True)
-        elif count is not None and count > 1 and failed is None:
-            print(f"ready: {count} vehicles (sysid 1..{count})", flush=True)
-        t_end = None if duration is None else time.monotonic() + duration
-        parent = os.getppid()
+        failed: str | None = None
         try:
-            while failed is None and not stop.wait(0.2):
+            if count is not None and scheduler == "fleet":
+                from sim.fleet import FleetScheduler
+
+                fleet = FleetScheduler([ap for ap, _logger, _links in vehicles])
+                started = [time.monotonic()] * len(vehicles)  # each clock starts in fleet.start()
+                fleet.start()
+            else:
+                for ap, _logger, _links in vehicles:
+                    ap.start()
+                    started.append(time.monotonic())
+            for ap, _logger, links in vehicles:
+                desc = ", ".join(
+                    "{} local {}:{} -> {}".format(
+                        lk.name,
+                        *lk.endpoint.local_address,
+                        "{}:{}".format(*lk.endpoint.remote)
+                        if lk.endpoint.remote
+                        else "first sender",
+                    )
+                    for lk in links
+                )
+                print(
+                    f"{'ready' if count is None or count == 1 else 'vehicle'}: sysid "
+                    f"{ap.system_id} {airframe} {rate:g} Hz speed {speed:g}; {desc}",
+                    flush=True,
+                )
+            failed = _wait_parts(children, stop_requests) if children else None
+            if part is not None:
+                print(f"ready: {len(vehicles)} vehicles (share {part[0]} of {part[1]})", flush=True)
+            elif count is not None and count > 1 and failed is None:
+                print(f"ready: {count} vehicles (sysid 1..{count})", flush=True)
+            t_end = None if duration is None else time.monotonic() + duration
+            parent = os.getppid()
+            while failed is None and not stop_requests:
+                time.sleep(0.05)
                 if t_end is not None and time.monotonic() >= t_end:
                     break
                 if part is not None and os.getppid() != parent:
@@ -360,40 +368,25 @@ def register(app: typer.Typer) -> None:
         except KeyboardInterrupt:
             pass
         finally:
-            _stop_parts(children)
-            walls = []
-            if fleet is not None:
-                fleet.stop()
-                walls = [time.monotonic() - t0 for t0 in started]
-                print(
-                    f"fleet: one physics and one io thread for {len(vehicles)} vehicles; "
-                    f"{fleet.physics_wakeups} physics wake-ups, longest pass "
-                    f"{1e3 * fleet.longest_physics_pass_s:.1f} ms, longest oversleep "
-                    f"{1e3 * fleet.longest_oversleep_s:.1f} ms; {fleet.errors} scheduler errors",
-                    file=sys.stderr,
-                    flush=True,
-                )
-            for (ap, _logger, _links), t0 in zip(vehicles, started, strict=True):
-                if fleet is None:
-                    ap.stop()
-                    walls.append(time.monotonic() - t0)
-            signal.signal(signal.SIGTERM, old_term)
-            signal.signal(signal.SIGINT, old_int)
-            for (ap, logger, _links), wall in zip(vehicles, walls, strict=True):
-                if logger is not None:
-                    logger.close()
-                s = ap.stats()
-                rejected = sum(v["rejected"] for v in s["links"].values())
-                # Sim time over the wall time it ran: < --speed when the physics fell behind.
-                achieved = s["sim_time_s"] / wall if wall > 0 else math.nan
-                print(
-                    f"{'' if count is None or count == 1 else f'sysid {ap.system_id}: '}"
-                    f"stopped at sim time {s['sim_time_s']:.1f} s after {wall:.3f} s wall "
-                    f"(achieved speed {achieved:.4f}); {s['handled']} messages "
-                    f"handled, {rejected} frames rejected, {s['physics_resyncs']} physics resyncs",
-                    file=sys.stderr,
-                    flush=True,
-                )
+            try:
+                walls = _shut_down(children, fleet, vehicles, started)
+                for (ap, _logger, _links), wall in zip(vehicles, walls, strict=True):
+                    s = ap.stats()
+                    rejected = sum(v["rejected"] for v in s["links"].values())
+                    # Sim time over the wall time it ran: < --speed when the physics fell behind.
+                    achieved = s["sim_time_s"] / wall if wall > 0 else math.nan
+                    print(
+                        f"{'' if count is None or count == 1 else f'sysid {ap.system_id}: '}"
+                        f"stopped at sim time {s['sim_time_s']:.1f} s after {wall:.3f} s wall "
+                        f"(achieved speed {achieved:.4f}); {s['handled']} messages handled, "
+                        f"{rejected} frames rejected, {s['physics_resyncs']} physics resyncs",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+            finally:
+                # Only now: a SIGTERM of the same stop may still be on its way (_shut_down).
+                signal.signal(signal.SIGTERM, old_term)
+                signal.signal(signal.SIGINT, old_int)
         if failed is not None:
             raise InputError(failed)
 
@@ -598,7 +591,7 @@ def _start_parts(processes: int, **o: Any) -> list[Any]:
     ]
 
 
-def _wait_parts(children: list[Any], stop: threading.Event) -> str | None:
+def _wait_parts(children: list[Any], stop_requests: list[int]) -> str | None:
     """Forward each child's ``vehicle:`` lines until its ``ready`` line; None when all are
     ready, else why not (a child exited, or a stop came first)."""
     for child in children:
@@ -609,7 +602,7 @@ def _wait_parts(children: list[Any], stop: threading.Event) -> str | None:
             if line.startswith("ready"):
                 break
             print(line.rstrip("\n"), flush=True)
-            if stop.is_set():
+            if stop_requests:
                 return None
     return None
 
@@ -625,3 +618,58 @@ def _stop_parts(children: list[Any]) -> None:
         except subprocess.TimeoutExpired:
             child.kill()
             child.wait()
+
+
+def _shut_down(
+    children: list[Any],
+    fleet: Any,
+    vehicles: list[tuple[Any, Any, list[Any]]],
+    started: list[float],
+) -> list[float]:
+    """Stop the fleet's shares and the vehicles, then close every log; returns each vehicle's
+    wall time from its start to its stop.
+
+    Each step runs whatever failed before it (the first error is raised at the end): a log
+    that is not closed has no summary or footer, and the official reader refuses it. The
+    caller keeps the stop signals caught until this has returned and the stop lines are out,
+    because one stop can come as several SIGTERMs. ``uavmission fly`` makes the kernel send
+    its vehicle SIGTERM when it dies (PR_SET_PDEATHSIG), and Linux sends that signal at every
+    reparenting: when a multi-threaded ground station is SIGKILLed, its threads exit one
+    after the other, each in turn the vehicle's parent, so 2 to 4 SIGTERMs arrive over a few
+    milliseconds (more under load). With the default handler back (it was restored right
+    after the vehicles stopped, 0.5 ms after the first SIGTERM), a late one killed the
+    vehicle in the middle of closing its log (a fresh-clone CI run of
+    test_sigkill_of_the_ground_mid_flight_leaves_a_recoverable_log).
+    """
+    walls = [math.nan] * len(vehicles)
+    with contextlib.ExitStack() as stack:
+        # Unwound last in, first out: the shares, the vehicles, then the logs.
+        for _ap, logger, _links in vehicles:
+            if logger is not None:
+                stack.callback(logger.close)
+        if fleet is not None:
+            stack.callback(_stop_fleet, fleet, started, walls)
+        else:
+            for i in reversed(range(len(vehicles))):
+                stack.callback(_stop_vehicle, vehicles[i][0], started, i, walls)
+        stack.callback(_stop_parts, children)
+    return walls
+
+
+def _stop_vehicle(ap: Any, started: list[float], i: int, walls: list[float]) -> None:
+    ap.stop()
+    if i < len(started):
+        walls[i] = time.monotonic() - started[i]
+
+
+def _stop_fleet(fleet: Any, started: list[float], walls: list[float]) -> None:
+    fleet.stop()
+    walls[: len(started)] = [time.monotonic() - t0 for t0 in started]
+    print(
+        f"fleet: one physics and one io thread for {len(walls)} vehicles; "
+        f"{fleet.physics_wakeups} physics wake-ups, longest pass "
+        f"{1e3 * fleet.longest_physics_pass_s:.1f} ms, longest oversleep "
+        f"{1e3 * fleet.longest_oversleep_s:.1f} ms; {fleet.errors} scheduler errors",
+        file=sys.stderr,
+        flush=True,
+    )

@@ -546,6 +546,11 @@ def test_sigkill_of_the_ground_mid_flight_leaves_a_recoverable_log(
     else:
         os.kill(pid, signal.SIGKILL)
         pytest.fail("the built-in vehicle outlived its killed ground station")
+    # Its stop line comes after its log is closed: a vehicle gone without it was killed (or
+    # failed) before that, and its log has no footer. (One SIGKILL of the multi-threaded ground
+    # station reaches it as several SIGTERMs, one per reparenting: see mission.commands.sim.)
+    out = (tmp_path / "k-vehicle.txt").read_text(errors="replace")
+    assert "stopped at sim time" in out, f"the vehicle did not stop in order: {out[-2000:]}"
 
     fixed = tmp_path / "k-fixed.mcap"
     rep = recover_log(log, fixed)
