@@ -37,6 +37,7 @@ keeps every complete chunk and record and writes a complete, indexed copy
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import datetime as _dt
 import json
@@ -84,6 +85,9 @@ __all__ = [
 ]
 
 Role = Literal["ground", "vehicle"]
+
+#: Poses ``/uav/trail`` shows: the latest, at ``trail_period_s`` apart.
+TRAIL_POSES = 5000
 
 _SEVERITY_TO_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 
@@ -163,7 +167,11 @@ class McapLogger:
         self._clock_offset_ns: int | None = None
         self._pending: list[tuple[int, Any, bytes | None, str]] = []
         self._pending_since_ns: int | None = None
-        self._trail: list[tuple[float, float, float]] = []
+        # /uav/trail shows the last TRAIL_POSES poses: only those are kept (a list of every
+        # pose grew with the flight, 18 000 an hour at the default period).
+        self._trail: collections.deque[tuple[float, float, float]] = collections.deque(
+            maxlen=TRAIL_POSES
+        )
         self._trail_last_ns: int | None = None
         self._trail_published_ns: int | None = None
         self._trail_period_ns = int(trail_period_s * 1e9)
@@ -442,7 +450,7 @@ class McapLogger:
                 self._publish_scene(t)
 
     def _publish_trail(self, t_ns: int) -> None:
-        self._write_fg("/uav/trail", trail_message(fg_messages(), self._trail[-5000:], t_ns), t_ns)
+        self._write_fg("/uav/trail", trail_message(fg_messages(), self._trail, t_ns), t_ns)
         self._trail_published_ns = t_ns
 
     def _publish_scene(self, t_ns: int) -> None:

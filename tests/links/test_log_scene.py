@@ -91,3 +91,31 @@ def test_plan_json_v2_encoded_arrays_are_drawn_like_lists() -> None:
     b = scene_from_plan_json(json.dumps(encoded).encode())
     assert not b.notes
     np.testing.assert_allclose(np.array(b.paths[0].points), np.array(a.paths[0].points))
+
+
+def test_the_trail_keeps_the_latest_poses_only(tmp_path: Path) -> None:
+    """``/uav/trail`` is the last TRAIL_POSES poses, in order, and the logger keeps no more
+    than those (a list of every pose grew with the flight)."""
+    from links.log import TRAIL_POSES
+
+    path = tmp_path / "trail.mcap"
+    n = TRAIL_POSES + 700
+    with McapLogger(path, "vehicle", trail_period_s=0.001) as log:
+        for i in range(n):  # one pose per 2 ms of log time; NED north i cm
+            log.log_state(
+                i * 2_000_000,
+                position_ned_m=[0.01 * i, 0.0, -1.0],
+                velocity_ned_m_s=[0.0, 0.0, 0.0],
+                attitude_q_wxyz=[1.0, 0.0, 0.0, 0.0],
+                mode="OFFBOARD",
+                armed=True,
+            )
+        assert len(log._trail) == TRAIL_POSES
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        trails = [m for _s, _c, _m, m in reader.iter_decoded_messages(topics=["/uav/trail"])]
+    last = trails[-1]
+    # ENU y is NED north: the latest TRAIL_POSES samples, oldest first.
+    ys = [p.position.y for p in last.poses]
+    assert ys == pytest.approx([0.01 * i for i in range(n - TRAIL_POSES, n)])
+    assert max(len(t.poses) for t in trails) == TRAIL_POSES
