@@ -1,13 +1,13 @@
 """The setpoint streamer: one thread sending at a fixed rate on absolute deadlines.
 
 Its only shared state is the record of send instants, which it alone appends to; readers take
-:meth:`SetpointStreamer.stats` (a copy) once it has stopped or while it runs (a list append is
-atomic in CPython, and the copy is taken before any arithmetic).
+:meth:`SetpointStreamer.stats` (a copy) once it has stopped or while it runs (the thread writes
+an instant into its slot before it counts it, and a copy leaves out the slot it may overwrite
+next).
 """
 
 from __future__ import annotations
 
-import collections
 import math
 import threading
 import time
@@ -48,9 +48,10 @@ class SetpointStreamer:
         self.sample = sample
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="setpoints", daemon=True)
-        #: The most recent send instants (at most SEND_TIMES_KEPT: an hour's stream is not
-        #: kept whole); the count and the first instant of the whole stream are kept apart.
-        self.send_times: collections.deque[float] = collections.deque(maxlen=SEND_TIMES_KEPT)
+        # The most recent send instants, in a ring allocated once (an hour's stream is not kept
+        # whole, and a deque of floats grew by 3 MB over the first 100 000 sends of a long
+        # flight); the count and the first instant of the whole stream are kept apart.
+        self._ring = np.empty(SEND_TIMES_KEPT, dtype=np.float64)
         self.sent = 0
         self._first_send: float | None = None
         self.errors: list[BaseException] = []
@@ -81,7 +82,7 @@ class SetpointStreamer:
                 msg = self.sample()
                 if msg is not None:
                     self._send(msg)
-                    self.send_times.append(t_send)
+                    self._ring[self.sent % SEND_TIMES_KEPT] = t_send
                     self.sent += 1
                     if self._first_send is None:
                         self._first_send = t_send
@@ -97,9 +98,20 @@ class SetpointStreamer:
             if time.monotonic() - next_t > slack:
                 next_t = time.monotonic()
 
+    @property
+    def send_times(self) -> np.ndarray:
+        """The most recent send instants (monotonic s, at most SEND_TIMES_KEPT), oldest first
+        (a copy; once the ring has wrapped, its oldest slot is left out)."""
+        n = self.sent  # read once: the streaming thread may send meanwhile
+        if n <= SEND_TIMES_KEPT:
+            return self._ring[:n].copy()
+        k = n % SEND_TIMES_KEPT
+        # Slot k (the oldest) is the next one written: left out, it cannot come back newer.
+        return np.concatenate((self._ring[k + 1 :], self._ring[:k]))
+
     def stats(self) -> tuple[int, float, float]:
         """(count, mean rate in Hz, p99 of |period - nominal| in ms) of the sends so far."""
-        t = np.asarray(list(self.send_times))
+        t = self.send_times
         n, first = self.sent, self._first_send
         if t.size < 3 or first is None:
             return int(n), math.nan, math.nan
