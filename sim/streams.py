@@ -114,12 +114,16 @@ class StreamScheduler:
                 due = st.next_due_s.get(name, 0.0)
                 if name == "HEARTBEAT":
                     # Heartbeats: 1 Hz of vehicle time, and never more than 1 s of wall time
-                    # apart (a slow vehicle clock must not look like a lost link).
-                    wall_due = now_wall_s - st.last_heartbeat_wall_s >= 1.0
-                    if t + 1e-9 >= due or wall_due:
-                        st.next_due_s[name] = (
-                            due + interval if t - due < 5 * interval else t + interval
-                        )
+                    # apart (a slow vehicle clock must not look like a lost link). One sent for
+                    # the wall's second keeps the vehicle-time slot: it used to take the next
+                    # slot, so a stall of the clock (a speed factor waiting for the ground's
+                    # setpoints) left a gap of two slots in vehicle time once it ran again.
+                    slot_due = t + 1e-9 >= due
+                    if slot_due or now_wall_s - st.last_heartbeat_wall_s >= 1.0:
+                        if slot_due:
+                            st.next_due_s[name] = (
+                                due + interval if t - due < 5 * interval else t + interval
+                            )
                         send(link, build(name, mav, snap))
                         st.last_heartbeat_wall_s = now_wall_s
                     continue
