@@ -7,11 +7,13 @@ the scheduler, and 10 vehicles stopped keeping real time (``docs/fleets.md``). P
 process per instance, each with its own work queues; here the same effect (a fixed number of
 wake-ups, whatever N) comes from one scheduler per fleet:
 
-* **physics**: one thread calls every vehicle's :meth:`sim.runner.PhysicsRunner.advance` (the
-  same per-vehicle step and pacing as the vehicle's own thread: its own clock, step, navigator
-  tick, resync), then sleeps until the earliest vehicle's next step is due. A runner steps when
-  it is within half a step of its time, so vehicles whose steps fall close together are stepped
-  in one wake-up: about one or two wake-ups per physics period, not N;
+* **physics**: one thread calls every vehicle's :meth:`sim.runner.PhysicsRunner.lockstep_pass`
+  (the same per-vehicle pass as the vehicle's own thread: its own clock, step, navigator tick,
+  resync, and its lockstep: no further than ``IO_LAG_MAX_S`` past its last io pass and, at a
+  speed factor > 1 in OFFBOARD, waiting for the next setpoint, bounded), then sleeps until the
+  earliest vehicle's next step is due. A runner steps when it is within half a step of its
+  time, so vehicles whose steps fall close together are stepped in one wake-up: about one or
+  two wake-ups per physics period, not N;
 * **io**: one thread waits with one ``select`` on every link of every vehicle, hands each
   waiting datagram to its own vehicle (:meth:`sim.autopilot.Autopilot.io_pass`) and runs every
   vehicle's housekeeping (streams, heartbeats, mission timer, truth log) every ``io_period_s``,
@@ -28,6 +30,8 @@ import threading
 import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
+
+from sim.emitters import GEODETIC_STREAMS, prefetch_geodetic
 
 if TYPE_CHECKING:
     from sim.autopilot import Autopilot
@@ -121,14 +125,19 @@ class FleetScheduler:
             delay = MAX_SLEEP_S
             for runner in runners:
                 try:
-                    delay = min(delay, runner.advance())
-                except Exception as err:  # advance counts its own step errors; this is a bug
+                    # The vehicle's own lockstep, as on its own thread: one navigator tick at
+                    # most, none while it waits for its io pass or (speed > 1, OFFBOARD) for
+                    # its offboard stream. A waiting vehicle holds only its own clock.
+                    delay = min(delay, runner.lockstep_pass())
+                except Exception as err:  # the pass counts its own step errors; this is a bug
                     self._count("physics", err)
             t1 = clock()
             self.longest_physics_pass_s = max(self.longest_physics_pass_s, t1 - t0)
             if delay > 0:
                 stop.wait(delay)
                 self.longest_oversleep_s = max(self.longest_oversleep_s, clock() - t1 - delay)
+            else:
+                time.sleep(0)  # behind: let the io thread in between ticks (it waits on the GIL)
 
     # ------------------------------------------------------------------ io thread
     def _io_loop(self) -> None:
@@ -153,6 +162,8 @@ class FleetScheduler:
                 next_housekeeping += period
                 if next_housekeeping < now:  # late (a loaded machine): no burst of passes
                     next_housekeeping = now + period
+            if housekeeping and len(self.vehicles) > 1:
+                self._prefetch_geodetic()
             waiting: dict[Autopilot, list[VehicleLink]] = {}
             for link in ready:
                 waiting.setdefault(owner[link], []).append(link)
@@ -164,3 +175,20 @@ class FleetScheduler:
                     ap.io_pass(links or [], housekeeping=housekeeping)
                 except Exception as err:  # io_pass never raises; a bug must not stop the fleet
                     self._count("io", err)
+
+    def _prefetch_geodetic(self) -> None:
+        # The vehicles of a fleet step together, so their position streams fall due in the
+        # same pass: one pymap3d call for all of them instead of one each (pymap3d costs per
+        # call, ~0.2 ms, and was 14 % of a flying fleet's CPU). Values are unchanged
+        # (``sim.emitters.prefetch_geodetic``); a slot sent late, with an older snapshot,
+        # just converts its own.
+        due = []
+        for ap in self.vehicles:
+            snap = ap.runner.snap
+            if ap.streams.any_due(GEODETIC_STREAMS, snap.t_s):
+                due.append(snap)
+        if len(due) > 1:
+            try:
+                prefetch_geodetic(due)
+            except Exception as err:  # an optimisation: the emitters convert on their own
+                self._count("io", err)

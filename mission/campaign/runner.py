@@ -86,17 +86,27 @@ def _map_for(source: MapSource, ss: np.random.SeedSequence) -> tuple[Any, int | 
     return _fixed_map(source), source.random_seed
 
 
-def _draw_start_goal(spec: Any, min_sep_m: float, ss: np.random.SeedSequence) -> tuple[Any, Any]:
-    """Two free, connected cell centres at least ``min_sep_m`` apart (seeded)."""
+@functools.lru_cache(maxsize=8)
+def _free_cells(spec: Any) -> tuple[Any, Any, Any]:
+    """(free cell indices, connected-component labels, free cell centres) of a map: the same
+    for every mission on a fixed map, so computed once per map (a random map per mission is a
+    new key each time)."""
     from mission.maps.grid import connected_components
 
-    rng = np.random.default_rng(ss)
     blocked = spec.blocked()
     free = np.argwhere(~blocked)
+    out = (free, connected_components(blocked), np.asarray(spec.cell_center(free)))
+    for arr in out:
+        arr.flags.writeable = False  # shared by every mission on the map
+    return out
+
+
+def _draw_start_goal(spec: Any, min_sep_m: float, ss: np.random.SeedSequence) -> tuple[Any, Any]:
+    """Two free, connected cell centres at least ``min_sep_m`` apart (seeded)."""
+    rng = np.random.default_rng(ss)
+    free, comp, centres = _free_cells(spec)
     if len(free) < 2:
         raise MissionError("the map has fewer than two free cells")
-    comp = connected_components(blocked)
-    centres = spec.cell_center(free)
     for _ in range(50):
         i = int(rng.integers(len(free)))
         same = comp[tuple(free.T)] == comp[tuple(free[i])]
@@ -104,7 +114,7 @@ def _draw_start_goal(spec: Any, min_sep_m: float, ss: np.random.SeedSequence) ->
         idx = np.flatnonzero(far)
         if idx.size:
             j = int(idx[int(rng.integers(idx.size))])
-            return centres[i], centres[j]
+            return centres[i].copy(), centres[j].copy()
     raise MissionError(
         f"no connected pair of free cells {min_sep_m:g} m apart; lower start_goal.min_separation_m"
     )
@@ -441,3 +451,28 @@ def warm_worker(campaign: Campaign | None = None) -> None:
             if cond.mode == "offline" and cond.planner not in seen:
                 seen.add(cond.planner)
                 run_mission(campaign, i)
+
+
+def warm_process() -> None:
+    """Campaign-independent one-offs: the compiled kernels of an offline mission, loaded by
+    flying one untimed A* mission of the shipped example campaign (its row thrown away).
+
+    Run in the pool's forkserver (``mission.campaign.preload``) so forked workers start warm;
+    never raises (a failed warm-up only means each worker warms itself).
+    """
+    import dataclasses
+    from pathlib import Path
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        from mission.campaign.config import load_campaign
+        from mission.traj.riccati import warm_up
+        from sim.vehicle import Vehicle
+
+        warm_up()
+        Vehicle("x500").track([0.0, 0.01], np.zeros((2, 3)) - [0.0, 0.0, 1.0])
+        example = Path(__file__).resolve().parents[1] / "data/campaigns/indoor_wind.toml"
+        campaign = dataclasses.replace(load_campaign(example), planners=("astar",))
+        run_mission(campaign, 0)
+    except Exception:  # an optimisation only: the workers warm themselves
+        return
