@@ -38,8 +38,8 @@ YAW_NONE, YAW_ABS, YAW_RATE, YAW_HOLD = 0.0, 1.0, 2.0, 3.0
 PM_M, PM_G, PM_H, PM_FMAX, PM_AUP, PM_ADOWN, PM_FLOOR, PM_CRD, PM_CBD = range(9)
 PM_WIND, PM_GSTD, PM_GA = 9, 12, 13
 PM_P, PM_KAPPA, PM_KP, PM_EPS, PM_TILT, PM_PEMAX, PM_MINV, PM_OMDMAX, PM_DOMDMAX = range(14, 23)
-PM_EPSPSI, PM_FCOLMAX, PM_VEMAX, PM_REFW = 23, 24, 25, 26
-NPRM = 27
+PM_EPSPSI, PM_FCOLMAX, PM_VEMAX, PM_REFW, PM_FCOLMIN = 23, 24, 25, 26, 27
+NPRM = 28
 # ---- kernel status codes -------------------------------------------------------------------
 ST_OK, ST_NEWTON, ST_NONFINITE, ST_SETPOINT = 0, 1, 2, 3
 
@@ -108,7 +108,9 @@ def closed_loop_step(
         Rdp = c[C_RDP : C_RDP + 9].copy().reshape(3, 3)
         Rd = desired_attitude(Fd, c[C_YAWREF], Rdp)
         # Headroom: full collective would leave no differential thrust for roll/pitch.
-        f = min(collective_thrust(R, Fd), prm[PM_FCOLMAX])
+        # Floor (ControllerGains.collective_min_fraction): tilted away from F_d the projection
+        # is 0 and the mixer would have no differential thrust left to right the vehicle.
+        f = min(max(collective_thrust(R, Fd), prm[PM_FCOLMIN]), prm[PM_FCOLMAX])
         # Omega_d, Omegadot_d by backward differences of R_d (SIM_NOTES §1.2); the first samples
         # are 0 (the first Omegadot_d would be Omega_d / h, a spike: pitfall 10).
         Omd = np.zeros(3)

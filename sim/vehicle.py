@@ -50,6 +50,7 @@ from sim.closed_loop import (
     PM_EPS,
     PM_EPSPSI,
     PM_FCOLMAX,
+    PM_FCOLMIN,
     PM_FLOOR,
     PM_FMAX,
     PM_G,
@@ -86,7 +87,7 @@ from sim.closed_loop import (
 from sim.control.gains import ControllerGains
 from sim.errors import NumericalError, SetpointError, SimError
 from sim.mixer import lag_coefficient, mix
-from sim.so3 import quat_from_rotation, rotation_z
+from sim.so3 import quat_from_rotation, rotation_from_quat, rotation_z
 from sim.vehicle_types import Disturbances, TrackResult, TrueState
 
 FloatArray = NDArray[np.float64]
@@ -184,6 +185,8 @@ class Vehicle:
         prm[PM_EPSPSI] = gn.eps_psi
         ainv0 = np.linalg.inv(a.allocation)[:, 0]
         prm[PM_FCOLMAX] = gn.collective_max_fraction * a.rotor_thrust_max_newton / ainv0.max()
+        total_max = a.rotor_thrust_max_newton / ainv0.max()
+        prm[PM_FCOLMIN] = min(gn.collective_min_fraction * total_max, 0.5 * a.mass_kg * self._g)
         prm[PM_TILT] = gn.tilt_max_rad
         prm[PM_PEMAX] = gn.position_error_max_m
         prm[PM_VEMAX] = gn.vertical_error_max_m
@@ -206,9 +209,16 @@ class Vehicle:
         self._nan_sp = np.full(11, np.nan)
         self._zero3 = np.zeros(3)
 
-    def reset(self, position_ned_m: ArrayLike = (0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> TrueState:
+    def reset(
+        self,
+        position_ned_m: ArrayLike = (0.0, 0.0, 0.0),
+        yaw_rad: float = 0.0,
+        attitude_q_wxyz: ArrayLike | None = None,
+    ) -> TrueState:
         """Place the vehicle at rest, level, at ``position_ned_m`` with heading ``yaw_rad``.
 
+        ``attitude_q_wxyz`` (a unit quaternion, FRD body to NED) starts it at that attitude
+        instead of level (upset-recovery studies); ``yaw_rad`` is then ignored.
         Re-seeds the random streams (so a reset vehicle repeats itself exactly).
         """
         pos = np.asarray(position_ned_m, dtype=np.float64)
@@ -216,11 +226,19 @@ class Vehicle:
             raise SimError(f"initial position must be three finite numbers, got {position_ned_m!r}")
         if not math.isfinite(yaw_rad):
             raise SimError(f"initial yaw must be finite, got {yaw_rad}")
+        R0 = rotation_z(float(yaw_rad))
+        if attitude_q_wxyz is not None:
+            q = np.asarray(attitude_q_wxyz, dtype=np.float64)
+            if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1) > 1e-6:
+                raise SimError(
+                    f"initial attitude must be a unit quaternion, got {attitude_q_wxyz!r}"
+                )
+            R0 = rotation_from_quat(q / np.linalg.norm(q))
         pos = pos.copy()
         pos[2] = min(pos[2], self._floor)  # never start below the floor
         x = np.zeros(NX)
         x[X_POS : X_POS + 3] = pos
-        x[X_R : X_R + 9] = rotation_z(float(yaw_rad)).ravel()
+        x[X_R : X_R + 9] = R0.ravel()
         airborne = pos[2] < self._floor
         if airborne:
             x[X_ROT : X_ROT + 4] = mix(

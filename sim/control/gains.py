@@ -46,6 +46,13 @@ class ControllerGains:
     collective_max_fraction : the commanded collective is capped at this fraction of the rotors'
         total so roll/pitch keep authority at full throttle (the mixer gives thrust priority;
         at 100 % it would have no differential thrust left; PX4 caps with MPC_THR_MAX).
+    collective_min_fraction : the commanded collective is kept >= this fraction of the rotors'
+        total (PX4 MPC_THR_MIN, default 0.12), at most half the weight. The collective of
+        eq. 25 is F_d's projection on the body axis: tilted more than 90 degrees from F_d it is
+        0, the mixer (thrust priority, rotors >= 0) then has no differential thrust either, and
+        the vehicle tumbles with no torque to right itself (an x500 started at 100 degrees of
+        pitch fell 28 m from 30 m). The floor binds only then (level, F_d's down part is
+        >= ``min_vertical_thrust_fraction`` m g, above it).
     desired_rate_max_rad_s, desired_rate_dot_max_rad_s2 : norms that clip the differenced
         Omega_d and its derivative (setpoint jumps would otherwise spike them).
     """
@@ -64,6 +71,7 @@ class ControllerGains:
     vertical_error_max_m: float = 1.0
     min_vertical_thrust_fraction: float = 0.3
     collective_max_fraction: float = 0.9
+    collective_min_fraction: float = 0.12
     desired_rate_max_rad_s: float = 20.0
     desired_rate_dot_max_rad_s2: float = 400.0
 
@@ -77,6 +85,8 @@ class ControllerGains:
             raise SimError("position and velocity gains must be positive")
         if not 0.0 < self.collective_max_fraction <= 1.0:
             raise SimError("collective_max_fraction must be in (0, 1]")
+        if not 0.0 <= self.collective_min_fraction < self.collective_max_fraction:
+            raise SimError("collective_min_fraction must be in [0, collective_max_fraction)")
         if self.kappa <= 0 or self.k_p <= 0 or self.eps_s <= 0:
             raise SimError("kappa, k_p and eps_s must be positive")
 
