@@ -126,15 +126,6 @@ def _parallel_parts(log: LogFile, plans: list[BatchPlan], jobs: int) -> Iterator
         _WORKER.clear()
 
 
-def default_jobs() -> int:
-    """Worker processes for ``write_csv``: the CPUs this process may use, at most 4."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        n = os.cpu_count() or 1
-    return max(1, min(4, n))
-
-
 def write_csv(
     log: LogFile,
     out_dir: str | Path,
