@@ -394,6 +394,26 @@ def long_field(desc: Any) -> Any:
     return rep
 
 
+def _long_parts(desc: Any, env: dict[str, Any], elem_indent: str) -> tuple[Any, ...] | None:
+    """The shared front of the long layout's two generators: (F, head, tail, elem, empty), the
+    row code of the fields before F, after F and of one element (at ``elem_indent``), and the
+    empty index-and-element cells; None when the type has no long field or is unsupported."""
+    rep = long_field(desc)
+    if rep is None:
+        return None
+    count = itertools.count()
+    head, tail, elem = _RowGen(env, count), _RowGen(env, count), _RowGen(env, count)
+    try:
+        i = [f.name for f in desc.fields].index(rep.name)
+        head.message("m", desc, "", None, "    ", fields=list(desc.fields)[:i])
+        tail.message("m", desc, "", None, "    ", fields=list(desc.fields)[i + 1 :])
+        elem.message("p", rep.message_type, rep.name, None, elem_indent)
+    except _Unsupported:
+        return None
+    empty = ", ".join(["''"] * (len(elem.values) + 1))
+    return rep, head, tail, elem, empty
+
+
 def long_rows_function(
     desc: Any,
 ) -> tuple[list[str], Callable[[Any, str], list[list[Any]]]] | None:
@@ -403,20 +423,11 @@ def long_rows_function(
     message with no element. The columns come from the type alone (every singular sub-message
     expanded, cells empty when it is unset), so they are the same for every message: the file
     never needs a wider header, whatever the list's length."""
-    rep = long_field(desc)
-    if rep is None:
-        return None
     env = _env()
-    count = itertools.count()
-    head, tail, elem = _RowGen(env, count), _RowGen(env, count), _RowGen(env, count)
-    try:
-        i = [f.name for f in desc.fields].index(rep.name)
-        head.message("m", desc, "", None, "    ", fields=list(desc.fields)[:i])
-        tail.message("m", desc, "", None, "    ", fields=list(desc.fields)[i + 1 :])
-        elem.message("p", rep.message_type, rep.name, None, "        ")
-    except _Unsupported:
+    parts = _long_parts(desc, env, "        ")
+    if parts is None:
         return None
-    empty = ", ".join(["''"] * (len(elem.values) + 1))
+    rep, head, tail, elem, empty = parts
     src = [
         "def rows(m, t):",
         *head.lines,
@@ -457,23 +468,14 @@ def long_text_function(desc: Any) -> tuple[list[str], Callable[[Any, str], tuple
     for bit, -0.0 and NaN payloads included): the logger re-sends the whole trail each
     second, so each pose appears in thousands of messages. ``tests/mission/review`` checks
     the text against the csv of the oracle rows."""
-    rep = long_field(desc)
-    if rep is None:
-        return None
     env = _env()
     env["_cells"] = _cells
     env["_texts"] = {}
     env["_LIMIT"] = _ELEMENT_TEXTS
-    count = itertools.count()
-    head, tail, elem = _RowGen(env, count), _RowGen(env, count), _RowGen(env, count)
-    try:
-        i = [f.name for f in desc.fields].index(rep.name)
-        head.message("m", desc, "", None, "    ", fields=list(desc.fields)[:i])
-        tail.message("m", desc, "", None, "    ", fields=list(desc.fields)[i + 1 :])
-        elem.message("p", rep.message_type, rep.name, None, "            ")
-    except _Unsupported:
+    parts = _long_parts(desc, env, "            ")
+    if parts is None:
         return None
-    empty = ", ".join(["''"] * (len(elem.values) + 1))
+    rep, head, tail, elem, empty = parts
     src = [
         "def text(m, t):",
         *head.lines,
