@@ -79,10 +79,29 @@ def default_plan(out_path: Path) -> tuple[Path, str]:
 
 
 def _load_plan(path: Path) -> Any:
-    from mission.files.planjson import read_plan
+    """The plan to fly: a version 3 file streamed (its header read, its trajectory served
+    block by block during the flight: ``mission.ground.plansource``, the attachment read when
+    the log opens), an older one read whole (the decoded document dropped for a float32
+    flight copy)."""
+    from mission.files.planjson import open_plan_stream, read_plan
     from mission.ground import FlightPlan
+    from mission.ground.plansource import StreamedTrajectory
     from mission.ground.types import flight_trajectory
+    from mission.review.scene import scene_from_plan_parts
 
+    stream = open_plan_stream(path)
+    if stream is not None:
+        head = stream.header
+        traj = StreamedTrajectory(stream)
+        return FlightPlan(
+            trajectory=traj,
+            waypoints_ned_m=head.waypoints_ned_m,
+            origin=head.origin,
+            plan_json_path=path,
+            name=path.stem,
+            cruise_speed_m_s=_positive(head.generator.get("speed_m_s")),
+            scene=scene_from_plan_parts(head.waypoints_ned_m, traj.path_ned_m(), head.map),
+        )
     doc = read_plan(path, baselines=False)
     return FlightPlan(
         trajectory=flight_trajectory(doc.trajectory),  # the decoded document is dropped here

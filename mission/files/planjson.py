@@ -54,9 +54,17 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 
 FORMAT = "uavmission.plan"
-VERSION = 2
-#: Versions :func:`plan_from_dict` reads (1: JSON lists only).
-READABLE_VERSIONS = (1, 2)
+VERSION = 3
+#: Versions :func:`plan_from_dict` reads (1: JSON lists only; 2: one encoded array a series;
+#: 3: the series in time blocks, the trajectory last).
+READABLE_VERSIONS = (1, 2, 3)
+#: Samples per block of a version 3 trajectory (41 s at h = 0.01 s; ~150 kB decoded as fly keeps
+#: it, ~100 kB of text): the unit a streaming reader holds and decodes at once.
+BLOCK_SAMPLES = 4096
+#: Tolerance of the simplified path stored beside the blocks (``trajectory.path``): every sample
+#: lies within it of the stored polyline (Douglas-Peucker), which the scene and mission mode's
+#: path deviation use instead of every sample.
+PATH_TOLERANCE_M = 0.01
 FRAME = "local_ned"
 #: ``precision`` of the written series: None keeps JSON lists (in-memory use, small plans).
 PRECISIONS = {"float32": "<f4", "float64": "<f8"}
@@ -143,17 +151,85 @@ def _series(values: FloatArray, precision: str | None, key: str) -> Any:
     return dense.encode(values, "<f8" if key == "t" else PRECISIONS[precision])
 
 
-def trajectory_to_dict(traj: Trajectory, precision: str | None = None) -> dict[str, Any]:
+def _all_series(traj: Trajectory) -> list[tuple[str, FloatArray]]:
+    out = [(key, np.asarray(getattr(traj, attr))) for key, attr, _ in _TRAJ_KEYS]
+    out.append(("yaw", np.asarray(traj.yaw_rad)))
+    return out
+
+
+def simplified_path(points_ned_m: FloatArray, tolerance_m: float = PATH_TOLERANCE_M) -> FloatArray:
+    """The vertices of ``points_ned_m`` (K, 3) Douglas-Peucker keeps at ``tolerance_m``: every
+    point lies within ``tolerance_m`` of the polyline through the kept ones (first and last
+    always kept). Run per :data:`BLOCK_SAMPLES` stretch (the block ends are kept), so the cost
+    is bounded per block; a survey's straight legs keep a few points each."""
+    pts = np.asarray(points_ned_m, dtype=np.float64).reshape(-1, 3)
+    n = pts.shape[0]
+    if n <= 2:
+        return pts.copy()
+    keep = np.zeros(n, dtype=bool)
+    keep[0] = keep[-1] = True
+    for lo in range(0, n - 1, BLOCK_SAMPLES):
+        hi = min(lo + BLOCK_SAMPLES, n - 1)
+        keep[lo] = keep[hi] = True
+        stack = [(lo, hi)]
+        while stack:
+            a, b = stack.pop()
+            if b - a < 2:
+                continue
+            seg = pts[b] - pts[a]
+            q = pts[a + 1 : b] - pts[a]
+            ll = float(seg @ seg)
+            if ll > 0.0:
+                s = np.clip(q @ seg / ll, 0.0, 1.0)
+                d = np.linalg.norm(q - s[:, None] * seg, axis=1)
+            else:
+                d = np.linalg.norm(q, axis=1)
+            k = int(np.argmax(d))
+            if d[k] > tolerance_m:
+                m = a + 1 + k
+                keep[m] = True
+                stack.append((a, m))
+                stack.append((m, b))
+    return pts[keep]
+
+
+def trajectory_to_dict(
+    traj: Trajectory, precision: str | None = None, *, block_samples: int | None = None
+) -> dict[str, Any]:
     """The ``trajectory`` object of plan.json (keys t, position, ..., thrust_direction, yaw).
 
     ``precision`` None: JSON lists; "float32"/"float64": encoded arrays (module docstring).
+    ``block_samples``: the version 3 layout: the series in blocks of that many samples, after a
+    summary a streaming reader needs before the first block (samples, end time, peak thrust,
+    peak speed, the simplified path); requires a ``precision``.
     """
-    out: dict[str, Any] = {
-        key: _series(getattr(traj, attr), precision, key) for key, attr, _ in _TRAJ_KEYS
+    if block_samples is None:
+        out: dict[str, Any] = {key: _series(v, precision, key) for key, v in _all_series(traj)}
+        out["waypoint_indices"] = traj.waypoint_indices.tolist()
+        return out
+    if precision is None or block_samples < 1:
+        raise InputError("a blocked trajectory needs a precision and block_samples >= 1")
+    n = int(traj.t_s.size)
+    thrust = np.asarray(traj.thrust_newton)
+    speed = np.linalg.norm(np.asarray(traj.velocity_ned_m_s, dtype=np.float64), axis=1)
+    series = _all_series(traj)
+    return {
+        "layout": "blocks",
+        "samples": n,
+        "block_samples": int(block_samples),
+        "t_end_s": float(traj.t_s[-1]) if n else None,
+        "peak_thrust_newton": float(np.max(thrust)) if thrust.size else None,
+        "max_speed_m_s": float(np.max(speed)) if speed.size else None,
+        "waypoint_indices": traj.waypoint_indices.tolist(),
+        "path": {
+            "tolerance_m": PATH_TOLERANCE_M,
+            "position": dense.encode(simplified_path(traj.position_ned_m), "<f8"),
+        },
+        "blocks": [
+            {key: _series(v[lo : lo + block_samples], precision, key) for key, v in series}
+            for lo in range(0, max(n, 1), block_samples)
+        ],
     }
-    out["yaw"] = _series(traj.yaw_rad, precision, "yaw")
-    out["waypoint_indices"] = traj.waypoint_indices.tolist()
-    return out
 
 
 def _array(obj: dict[str, Any], key: str, where: str, tail: int | None) -> FloatArray:
@@ -176,12 +252,47 @@ def _array(obj: dict[str, Any], key: str, where: str, tail: int | None) -> Float
     return arr
 
 
+def block_arrays(block: Any, where: str) -> dict[str, FloatArray]:
+    """The series of one block of a version 3 trajectory, validated (shapes, one length,
+    finite, t strictly increasing within the block), keyed by their JSON names."""
+    if not isinstance(block, dict):
+        raise InputError(f"plan.json: {where} must be an object")
+    out = {key: _array(block, key, where, tail) for key, _attr, tail in _TRAJ_KEYS}
+    out["yaw"] = _array(block, "yaw", where, None)
+    n = out["t"].shape[0]
+    for key, arr in out.items():
+        if arr.shape[0] != n:
+            raise InputError(f"plan.json: {where}.{key} has {arr.shape[0]} rows, t has {n}")
+    if n > 1 and np.any(np.diff(out["t"]) <= 0.0):
+        raise InputError(f"plan.json: {where}.t must be strictly increasing")
+    return out
+
+
+def _joined_blocks(obj: dict[str, Any], where: str) -> dict[str, Any]:
+    blocks = obj.get("blocks")
+    if not isinstance(blocks, list) or not blocks:
+        raise InputError(f"plan.json: {where}.blocks must be a non-empty list")
+    parts = [block_arrays(b, f"{where}.blocks[{i}]") for i, b in enumerate(blocks)]
+    joined: dict[str, Any] = {
+        key: np.concatenate([p[key] for p in parts]) for key in parts[0]
+    }
+    n = obj.get("samples")
+    if joined["t"].shape[0] != n:
+        raise InputError(
+            f"plan.json: {where} has {joined['t'].shape[0]} samples in its blocks, says {n!r}"
+        )
+    joined["waypoint_indices"] = obj.get("waypoint_indices")
+    return joined
+
+
 def trajectory_from_dict(
     obj: Any, where: str, mass_kg: float, gravity_m_s2: float, indices: NDArray[np.int64]
 ) -> Trajectory:
     """Parse and validate a ``trajectory`` object (all arrays of one length, t increasing)."""
     if not isinstance(obj, dict):
         raise InputError(f"plan.json: {where} must be an object")
+    if obj.get("layout") == "blocks":
+        obj = _joined_blocks(obj, where)
     arrays = {attr: _array(obj, key, where, tail) for key, attr, tail in _TRAJ_KEYS}
     n = arrays["t_s"].shape[0]
     if n < 1:
@@ -192,7 +303,8 @@ def trajectory_from_dict(
             raise InputError(f"plan.json: {where}.{key} has {rows} rows, t has {n}")
     if n > 1 and np.any(np.diff(arrays["t_s"]) <= 0.0):
         raise InputError(f"plan.json: {where}.t must be strictly increasing")
-    yaw = _array(obj, "yaw", where, None) if obj.get("yaw") else np.zeros(n)
+    has_yaw = obj.get("yaw") is not None and not (isinstance(obj["yaw"], list) and not obj["yaw"])
+    yaw = _array(obj, "yaw", where, None) if has_yaw else np.zeros(n)
     if yaw.shape != (n,) or not np.all(np.isfinite(yaw)):
         raise InputError(f"plan.json: {where}.yaw must be {n} finite numbers")
     wpi = obj.get("waypoint_indices")
@@ -208,8 +320,16 @@ def trajectory_from_dict(
     )
 
 
-def plan_to_dict(doc: PlanDocument, *, precision: str | None = None) -> dict[str, Any]:
-    """The JSON object of a plan document (series as lists, or encoded with ``precision``)."""
+def plan_to_dict(
+    doc: PlanDocument, *, precision: str | None = None, block_samples: int | None = None
+) -> dict[str, Any]:
+    """The JSON object of a plan document (series as lists, or encoded with ``precision``; in
+    blocks of ``block_samples``, version 3, see :func:`trajectory_to_dict`).
+
+    The trajectory is the last key (after the baselines, the generator, the map and the
+    planner): a forward streaming reader (:func:`open_plan_stream`) has the whole header when
+    it reaches the first block.
+    """
     out: dict[str, Any] = {
         "format": FORMAT,
         "version": VERSION,
@@ -235,26 +355,43 @@ def plan_to_dict(doc: PlanDocument, *, precision: str | None = None) -> dict[str
             "jerk_ned_m_s3": doc.initial_state_ned[3].tolist(),
         },
         "terminal_rest": bool(doc.terminal_rest),
-        "trajectory": trajectory_to_dict(doc.trajectory, precision),
         "metrics": doc.metrics,
         "baselines": {
-            name: {"trajectory": trajectory_to_dict(b.trajectory, precision), "metrics": b.metrics}
+            name: {
+                "trajectory": trajectory_to_dict(
+                    b.trajectory, precision, block_samples=block_samples
+                ),
+                "metrics": b.metrics,
+            }
             for name, b in doc.baselines.items()
         },
         "generator": doc.generator,
     }
+    if block_samples is None:
+        out["version"] = 2
     if doc.map is not None:
         out["map"] = doc.map
     if doc.planner is not None:
         out["planner"] = doc.planner
-    return _finite_or_none(out)
+    out = _finite_or_none(out)
+    # The blocks hold only encoded arrays (no non-finite number to map): not walked again.
+    traj = trajectory_to_dict(doc.trajectory, precision, block_samples=block_samples)
+    out["trajectory"] = traj if block_samples is not None else _finite_or_none(traj)
+    return out
 
 
-def write_plan(path: str | Path, doc: PlanDocument, *, precision: str = "float32") -> Path:
-    """Write ``doc`` as plan.json version 2 (UTF-8, strict JSON: non-finite numbers become null;
-    series encoded at ``precision``, see the module docstring)."""
+def write_plan(
+    path: str | Path,
+    doc: PlanDocument,
+    *,
+    precision: str = "float32",
+    block_samples: int = BLOCK_SAMPLES,
+) -> Path:
+    """Write ``doc`` as plan.json version 3 (UTF-8, strict JSON: non-finite numbers become null;
+    series encoded at ``precision`` in blocks of ``block_samples``, the trajectory last; see
+    the module docstring)."""
     p = Path(path)
-    obj = plan_to_dict(doc, precision=precision)
+    obj = plan_to_dict(doc, precision=precision, block_samples=block_samples)
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text(json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n", "utf-8")
@@ -272,21 +409,37 @@ def _number(obj: dict[str, Any], key: str, positive: bool = True) -> float:
     return float(val)
 
 
-def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
-    """Validate and parse a plan.json object (the inverse of :func:`plan_to_dict`).
+@dataclass(frozen=True, slots=True)
+class PlanHeader:
+    """Everything of a plan.json but its dense series: what a streaming reader has before the
+    first block (:func:`open_plan_stream`). Fields as in :class:`PlanDocument`; ``version`` is
+    the file's."""
 
-    ``baselines=False`` leaves the baselines out (not decoded, not validated): what a reader
-    that only flies or shows the optimal trajectory needs.
-    """
+    version: int
+    waypoints_ned_m: FloatArray
+    waypoint_times_s: FloatArray
+    waypoint_indices: NDArray[np.int64]
+    h_s: float
+    mass_kg: float
+    gravity_m_s2: float
+    weights: dict[str, Any]
+    initial_state_ned: FloatArray
+    terminal_rest: bool
+    metrics: dict[str, Any] = field(default_factory=dict)
+    origin: GeoOrigin | None = None
+    generator: dict[str, Any] = field(default_factory=dict)
+    map: dict[str, Any] | None = None
+    planner: dict[str, Any] | None = None
+
+
+def header_from_dict(obj: Any) -> PlanHeader:
+    """Validate and parse every key of a plan.json object but ``trajectory`` and
+    ``baselines``."""
     if not isinstance(obj, dict):
         raise InputError("plan.json: top level must be a JSON object")
     if obj.get("format") != FORMAT:
         raise InputError(f"plan.json: 'format' must be {FORMAT!r}, got {obj.get('format')!r}")
-    if obj.get("version") not in READABLE_VERSIONS or isinstance(obj.get("version"), bool):
-        raise InputError(
-            f"plan.json: version {obj.get('version')!r} is not supported (this reader: "
-            f"{', '.join(map(str, READABLE_VERSIONS))}); upgrade uavmission"
-        )
+    _check_version(obj.get("version"))
     if obj.get("frame") != FRAME:
         raise InputError(f"plan.json: 'frame' must be {FRAME!r}, got {obj.get('frame')!r}")
     h = _number(obj, "h_s")
@@ -322,16 +475,6 @@ def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
     )
     if not isinstance(obj.get("terminal_rest"), bool):
         raise InputError("plan.json: 'terminal_rest' must be true or false")
-    traj = trajectory_from_dict(obj.get("trajectory"), "trajectory", mass, g, idx)
-    base_obj = (obj.get("baselines") or {}) if baselines else {}
-    if not isinstance(base_obj, dict):
-        raise InputError("plan.json: 'baselines' must be an object")
-    parsed_baselines: dict[str, PlanBaseline] = {}
-    for name, b in base_obj.items():
-        if not isinstance(b, dict):
-            raise InputError(f"plan.json: baselines.{name} must be an object")
-        bt = trajectory_from_dict(b.get("trajectory"), f"baselines.{name}.trajectory", mass, g, idx)
-        parsed_baselines[name] = PlanBaseline(bt, dict(b.get("metrics") or {}))
     origin = None
     if obj.get("origin") is not None:
         o = obj["origin"]
@@ -342,7 +485,8 @@ def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
     for opt in ("map", "planner"):
         if obj.get(opt) is not None and not isinstance(obj[opt], dict):
             raise InputError(f"plan.json: {opt!r} must be an object")
-    return PlanDocument(
+    return PlanHeader(
+        version=int(obj["version"]),
         waypoints_ned_m=wps,
         waypoint_times_s=times,
         waypoint_indices=idx,
@@ -352,13 +496,57 @@ def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
         weights=weights,
         initial_state_ned=x0,
         terminal_rest=obj["terminal_rest"],
-        trajectory=traj,
         metrics=dict(obj.get("metrics") or {}),
-        baselines=parsed_baselines,
         origin=origin,
         generator=dict(obj.get("generator") or {}),
         map=obj.get("map"),
         planner=obj.get("planner"),
+    )
+
+
+def _check_version(version: Any) -> None:
+    if version not in READABLE_VERSIONS or isinstance(version, bool):
+        raise InputError(
+            f"plan.json: version {version!r} is not supported (this reader: "
+            f"{', '.join(map(str, READABLE_VERSIONS))}); upgrade uavmission"
+        )
+
+
+def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
+    """Validate and parse a plan.json object (the inverse of :func:`plan_to_dict`).
+
+    ``baselines=False`` leaves the baselines out (not decoded, not validated): what a reader
+    that only flies or shows the optimal trajectory needs.
+    """
+    head = header_from_dict(obj)
+    mass, g, idx = head.mass_kg, head.gravity_m_s2, head.waypoint_indices
+    traj = trajectory_from_dict(obj.get("trajectory"), "trajectory", mass, g, idx)
+    base_obj = (obj.get("baselines") or {}) if baselines else {}
+    if not isinstance(base_obj, dict):
+        raise InputError("plan.json: 'baselines' must be an object")
+    parsed_baselines: dict[str, PlanBaseline] = {}
+    for name, b in base_obj.items():
+        if not isinstance(b, dict):
+            raise InputError(f"plan.json: baselines.{name} must be an object")
+        bt = trajectory_from_dict(b.get("trajectory"), f"baselines.{name}.trajectory", mass, g, idx)
+        parsed_baselines[name] = PlanBaseline(bt, dict(b.get("metrics") or {}))
+    return PlanDocument(
+        waypoints_ned_m=head.waypoints_ned_m,
+        waypoint_times_s=head.waypoint_times_s,
+        waypoint_indices=idx,
+        h_s=head.h_s,
+        mass_kg=mass,
+        gravity_m_s2=g,
+        weights=head.weights,
+        initial_state_ned=head.initial_state_ned,
+        terminal_rest=head.terminal_rest,
+        trajectory=traj,
+        metrics=head.metrics,
+        baselines=parsed_baselines,
+        origin=head.origin,
+        generator=head.generator,
+        map=head.map,
+        planner=head.planner,
     )
 
 
@@ -379,6 +567,241 @@ def read_plan(path: str | Path, *, baselines: bool = True) -> PlanDocument:
     except json.JSONDecodeError as err:
         raise InputError(f"{p} is not JSON: {err.msg} at line {err.lineno}") from None
     return plan_from_dict(obj, baselines=baselines)
+
+
+@dataclass(frozen=True, slots=True)
+class TrajectorySummary:
+    """What a version 3 trajectory says before its first block (:func:`trajectory_to_dict`)."""
+
+    samples: int
+    block_samples: int
+    t_end_s: float
+    peak_thrust_newton: float
+    max_speed_m_s: float
+    waypoint_indices: NDArray[np.int64]
+    path_ned_m: FloatArray
+    path_tolerance_m: float
+
+
+class PlanStream:
+    """A version 3 plan.json read forwards: the header and the trajectory's summary at once,
+    then the trajectory's blocks one at a time (:meth:`blocks`), each validated and decoded
+    when it is reached; nothing before it is kept. Made by :func:`open_plan_stream`.
+
+    The file stays open until the last block has been read or :meth:`close`; parsing is
+    ijson's (yajl's C backend), which reads it in 64 kB pieces. A file that breaks after the
+    header (truncated, malformed, a block out of order) raises :class:`InputError` from
+    :meth:`blocks` when the reader gets there.
+    """
+
+    def __init__(self, path: Path, fh: Any, events: Any, header: PlanHeader,
+                 summary: TrajectorySummary) -> None:  # fmt: skip
+        self.path = path
+        self.header = header
+        self.summary = summary
+        self._fh = fh
+        self._events = events
+        self._started = False
+
+    def close(self) -> None:
+        """Close the file (idempotent)."""
+        self._fh.close()
+
+    def blocks(self) -> Any:
+        """Yield each block as ``{"t", "position", ..., "yaw"}`` arrays (float64 ``t``, the
+        stored precision for the rest), in order; once only."""
+        if self._started:
+            raise RuntimeError("the blocks of a PlanStream are read once")
+        self._started = True
+        where = f"{self.path}: trajectory.blocks"
+        seen, last_t, i = 0, -math.inf, 0
+        try:
+            for ev, val in self._events:
+                if ev == "end_array":
+                    break
+                block = block_arrays(_build(ev, val, self._events), f"trajectory.blocks[{i}]")
+                t = block["t"]
+                if t.size and t[0] <= last_t:
+                    raise InputError(
+                        f"plan.json: trajectory.blocks[{i}].t does not follow block {i - 1}"
+                    )
+                seen += t.size
+                if seen > self.summary.samples:
+                    raise InputError(
+                        f"plan.json: trajectory has more than {self.summary.samples} samples"
+                    )
+                last_t = float(t[-1]) if t.size else last_t
+                i += 1
+                yield block
+            else:
+                raise InputError("plan.json: the file ends inside trajectory.blocks")
+            if seen != self.summary.samples:
+                raise InputError(
+                    f"plan.json: trajectory has {seen} samples in its blocks, says "
+                    f"{self.summary.samples}"
+                )
+        except _json_errors() as err:
+            raise InputError(
+                f"{where}: {_json_reason(err)}; re-write the plan with uavmission plan"
+            ) from None
+        finally:
+            self.close()
+
+
+def _json_errors() -> tuple[type[BaseException], ...]:
+    import ijson
+
+    return (ijson.JSONError, OSError, UnicodeDecodeError)
+
+
+def _json_reason(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    reason = text[0] if text else type(err).__name__
+    if "incomplete" in reason.lower() or "premature" in reason.lower():
+        return f"the file is truncated ({reason})"
+    return f"not valid JSON ({reason})"
+
+
+def _build(event: str, value: Any, events: Any) -> Any:
+    """One JSON value from its first event and the rest of the event stream."""
+    if event not in ("start_map", "start_array"):
+        if event in ("end_map", "end_array", "map_key"):
+            raise InputError(f"plan.json: unexpected {event} where a value belongs")
+        return value
+    import ijson
+
+    builder = ijson.ObjectBuilder()
+    builder.event(event, value)
+    depth = 1
+    for ev, val in events:
+        builder.event(ev, val)
+        if ev in ("start_map", "start_array"):
+            depth += 1
+        elif ev in ("end_map", "end_array"):
+            depth -= 1
+            if depth == 0:
+                return builder.value
+    raise InputError("plan.json: the file ends inside a value")
+
+
+def _skip(event: str, events: Any) -> None:
+    if event not in ("start_map", "start_array"):
+        return
+    depth = 1
+    for ev, _val in events:
+        if ev in ("start_map", "start_array"):
+            depth += 1
+        elif ev in ("end_map", "end_array"):
+            depth -= 1
+            if depth == 0:
+                return
+    raise InputError("plan.json: the file ends inside a value")
+
+
+def open_plan_stream(path: str | Path) -> PlanStream | None:
+    """Open a plan.json for forward streaming; None if it is version 1 or 2 (whose trajectory
+    need not come last: read it with :func:`read_plan`).
+
+    Reads the header keys (validated as :func:`read_plan` does, the baselines skipped unread)
+    and the trajectory's summary up to its ``blocks``; :class:`InputError` (one line) if the
+    file is missing, malformed or truncated before the first block.
+    """
+    import ijson
+
+    p = Path(path)
+    try:
+        fh = open(p, "rb")
+    except FileNotFoundError:
+        raise InputError(f"plan file not found: {p}") from None
+    except OSError as err:
+        raise InputError(f"cannot read plan file {p}: {err.strerror or err}") from None
+    ok = False
+    try:
+        events = iter(ijson.basic_parse(fh, use_float=True))
+        obj: dict[str, Any] = {}
+        traj: dict[str, Any] = {}
+        first = next(events, (None, None))
+        if first[0] != "start_map":
+            raise InputError(f"{p}: plan.json's top level must be a JSON object")
+        for ev, key in events:
+            if ev == "end_map":
+                raise InputError(f"{p}: plan.json has no trajectory (version 3 keeps it last)")
+            ev, val = next(events)
+            if key == "trajectory":
+                break
+            if key == "baselines":
+                _skip(ev, events)
+                continue
+            obj[key] = _build(ev, val, events)
+            if key == "version" and obj[key] != VERSION:
+                _check_version(obj[key])
+                return None
+        else:
+            raise InputError(f"{p}: plan.json ends before its trajectory")
+        if ev != "start_map":
+            raise InputError(f"{p}: plan.json trajectory must be an object")
+        header = header_from_dict(obj)
+        for ev, key in events:
+            if ev != "map_key":
+                raise InputError(f"{p}: plan.json trajectory has no blocks")
+            ev, val = next(events)
+            if key == "blocks":
+                if ev != "start_array":
+                    raise InputError(f"{p}: plan.json trajectory.blocks must be a list")
+                break
+            traj[key] = _build(ev, val, events)
+        else:
+            raise InputError(f"{p}: plan.json ends inside its trajectory")
+        summary = _summary_from_dict(traj, header)
+        ok = True
+        return PlanStream(p, fh, events, header, summary)
+    except StopIteration:
+        raise InputError(f"{p}: plan.json is truncated; re-write it with uavmission plan") from None
+    except _json_errors() as err:
+        raise InputError(f"{p}: {_json_reason(err)}; re-write it with uavmission plan") from None
+    finally:
+        if not ok:
+            fh.close()
+
+
+def _summary_from_dict(traj: dict[str, Any], header: PlanHeader) -> TrajectorySummary:
+    if traj.get("layout") != "blocks":
+        raise InputError("plan.json: a version 3 trajectory has layout 'blocks'")
+    for key in ("samples", "block_samples"):
+        v = traj.get(key)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise InputError(f"plan.json: trajectory.{key} must be a positive integer")
+    vals = {}
+    for key in ("t_end_s", "peak_thrust_newton", "max_speed_m_s"):
+        v = traj.get(key)
+        if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+            raise InputError(f"plan.json: trajectory.{key} must be a finite number")
+        vals[key] = float(v)
+    path_obj = traj.get("path")
+    if not isinstance(path_obj, dict):
+        raise InputError("plan.json: trajectory.path must be an object")
+    path = _array(path_obj, "position", "trajectory.path", 3)
+    if path.shape[0] < 1:
+        raise InputError("plan.json: trajectory.path.position is empty")
+    tol = _number(path_obj, "tolerance_m", positive=False)
+    wpi = traj.get("waypoint_indices")
+    try:
+        idx = header.waypoint_indices if wpi is None else np.asarray(wpi, dtype=np.int64)
+    except (TypeError, ValueError):
+        raise InputError("plan.json: trajectory.waypoint_indices must be integers") from None
+    n = int(traj["samples"])
+    if idx.size and (idx.min() < 0 or idx.max() >= n):
+        raise InputError(f"plan.json: trajectory.waypoint_indices outside the {n} samples")
+    return TrajectorySummary(
+        samples=n,
+        block_samples=int(traj["block_samples"]),
+        t_end_s=vals["t_end_s"],
+        peak_thrust_newton=vals["peak_thrust_newton"],
+        max_speed_m_s=vals["max_speed_m_s"],
+        waypoint_indices=idx,
+        path_ned_m=path,
+        path_tolerance_m=tol,
+    )
 
 
 def weights_document(config: TrajConfig, result: TrajectoryResult | None = None) -> dict[str, Any]:

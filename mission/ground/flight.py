@@ -25,6 +25,7 @@ from mission.errors import FlightError, InputError
 from mission.ground.link import VehicleLink
 from mission.ground.mission import fly_mission
 from mission.ground.offboard import fly_offboard
+from mission.ground.plansource import as_plan_trajectory
 from mission.ground.session import LinkFailsafe, Session
 from mission.ground.types import FlightInterrupted, FlightOptions, FlightPlan, FlightSummary
 from mission.review.scene import scene_from_plan_json
@@ -57,19 +58,29 @@ def fly(
     """
     opts = options or FlightOptions()
     opts.validate()
-    traj = plan.trajectory
-    if traj.t_s.size < 2:
+    if as_plan_trajectory(plan.trajectory).samples < 2:
         raise InputError("the plan's trajectory has fewer than 2 samples; re-run uavmission plan")
+    attached = plan.plan_json_bytes
+    if attached is None and plan.plan_json_path is not None:
+        # Read for the attachment only and released once the logger has written it.
+        try:
+            attached = plan.plan_json_path.read_bytes()
+        except OSError as err:
+            raise InputError(f"cannot read plan file {plan.plan_json_path}: {err}") from None
+    scene = plan.scene
+    if scene is None and attached:
+        scene = scene_from_plan_json(attached)
     ep = endpoint if endpoint is not None else open_endpoint(url)
     logger = McapLogger(
         log_path,
         "ground",
-        plan.plan_json_bytes,
+        attached,
         vehicle=vehicle_description or url,
         metadata={"mode": opts.mode, "url": url},
         live_port=opts.live_port,
-        scene=scene_from_plan_json(plan.plan_json_bytes) if plan.plan_json_bytes else None,
+        scene=scene,
     )
+    del attached
     if logger.live_url is not None:
         print(
             f"note: Foxglove live view at {logger.live_url} (Open connection > Foxglove WebSocket)",

@@ -17,8 +17,6 @@ import time
 from collections.abc import Sequence
 from dataclasses import replace
 
-import numpy as np
-
 from links.geo import GeoOrigin
 from links.vocab import MavCmd, MavFrame, MavMissionResult, MavResult, enum_name
 from mission.errors import FlightError, InputError
@@ -46,9 +44,7 @@ def build_mission_items(session: Session) -> list[MissionItem]:
     items = list(m.items)
     speed = session.opts.mission_speed_m_s or session.plan.cruise_speed_m_s
     if speed is None:
-        traj = session.record.trajectory
-        vmax = float(np.max(np.linalg.norm(traj.velocity_ned_m_s, axis=1)))
-        speed = max(0.5, vmax)
+        speed = max(0.5, session.record.trajectory.max_speed_m_s)
     radius = session.opts.acceptance_radius_m
     items = [
         replace(it, param2=radius) if it.command == MavCmd.NAV_WAYPOINT else it for it in items

@@ -20,6 +20,7 @@ each where it belongs. PX4 ignores the field (it dates at arrival), so nothing c
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from typing import Any
@@ -41,6 +42,10 @@ MAX_WALL_RATE_HZ = 1000.0
 TICKS_PER_SETPOINT = 4
 #: Vehicle seconds without a grid instant due after which the next one is sent anyway.
 STALL_VEHICLE_S = 0.25
+
+
+class _PlanBroken(FlightError):
+    """The streamed plan could not be read further (``PlanTrajectory.error``)."""
 
 
 def setpoint_message(session: Session) -> Any:
@@ -86,8 +91,7 @@ def fly_offboard(session: Session) -> None:
     """Fly the trajectory offboard (see the module docstring); raises FlightError on failure."""
     link = session.link
     traj = session.record.trajectory
-    p0 = traj.position_ned_m[0]
-    yaw0 = float(traj.yaw_rad[0]) if traj.yaw_rad.size else 0.0
+    p0, yaw0 = traj.start
     zero = np.zeros(3)
     tel = session.tel()
     home_d = float(tel.home_ned_m[2]) if tel.home_ned_m is not None else 0.0
@@ -131,36 +135,56 @@ def fly_offboard(session: Session) -> None:
         "the vehicle to reach the first waypoint",
         check=session.check_mode("OFFBOARD"),
     )
-    # Play the trajectory on the vehicle's clock.
-    session.phase = "trajectory"
-    start = session.record.start_playback(link.vehicle_time_s())
-    session.logger.log_text(
-        None,
-        f"trajectory start ({traj.duration_s:.1f} s; setpoints sampled "
-        f"{link.one_way_lead_s() * 1e3:.0f} ms ahead of the vehicle clock estimate)",
-    )
-    end_s = start + traj.duration_s
-    session.wait_until(
-        lambda: link.vehicle_time_s() >= end_s,
-        traj.duration_s + 30.0,
-        "the end of the trajectory",
-        check=session.check_mode("OFFBOARD"),
-    )
-    covered = session.record.tracking_span_s()
-    if covered is None:
-        # Never a success over nothing: the vehicle reported no position inside the trajectory.
-        raise FlightError(
-            f"no position report from the vehicle during the {traj.duration_s:.1f} s trajectory "
-            "(LOCAL_POSITION_NED); nothing was measured, check the vehicle's streams and the link"
+    # Play the trajectory on the vehicle's clock. A streamed plan that breaks on the way (a
+    # block unreadable: the file truncated or damaged after its header) is held at its last
+    # sample by the source; here the vehicle is then put in HOLD and landed (one line).
+    in_offboard = session.check_mode("OFFBOARD")
+
+    def check() -> None:
+        in_offboard()
+        broken = traj.error
+        if broken is not None:
+            raise _PlanBroken(broken)
+
+    try:
+        session.phase = "trajectory"
+        start = session.record.start_playback(link.vehicle_time_s())
+        session.logger.log_text(
+            None,
+            f"trajectory start ({traj.duration_s:.1f} s; setpoints sampled "
+            f"{link.one_way_lead_s() * 1e3:.0f} ms ahead of the vehicle clock estimate)",
         )
-    session.phase = "hold"
-    hold_end = end_s + session.opts.final_hold_s
-    session.wait_until(
-        lambda: link.vehicle_time_s() >= hold_end,
-        session.opts.final_hold_s + 30.0,
-        "the final hold",
-        check=session.check_mode("OFFBOARD"),
-    )
+        end_s = start + traj.duration_s
+        session.wait_until(
+            lambda: link.vehicle_time_s() >= end_s,
+            traj.duration_s + 30.0,
+            "the end of the trajectory",
+            check=check,
+        )
+        covered = session.record.tracking_span_s()
+        if covered is None:
+            # Never a success over nothing: no position reported inside the trajectory.
+            raise FlightError(
+                f"no position report from the vehicle during the {traj.duration_s:.1f} s "
+                "trajectory (LOCAL_POSITION_NED); nothing was measured, check the vehicle's "
+                "streams and the link"
+            )
+        session.phase = "hold"
+        hold_end = end_s + session.opts.final_hold_s
+        session.wait_until(
+            lambda: link.vehicle_time_s() >= hold_end,
+            session.opts.final_hold_s + 30.0,
+            "the final hold",
+            check=check,
+        )
+    except _PlanBroken as err:
+        session.logger.log_text(None, f"plan unreadable mid-flight: {err}", "error")
+        with contextlib.suppress(FlightError):
+            session.set_mode("HOLD")
+        session.land_and_wait()
+        raise FlightError(
+            f"{err} (the vehicle held at the last sample read, landed and disarmed)"
+        ) from None
     session.logger.log_text(None, "trajectory done")
     session.land_and_wait()
     session.streamer.stop()

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from links.log import McapLogger
 from mission.ground.dialect import dialect_for
 from mission.ground.metrics import PolylineDistance, path_deviation_m
+from mission.ground.plansource import PlanTrajectory, as_plan_trajectory
 from mission.ground.types import FlightSummary
 from mission.types import Trajectory
 
@@ -51,13 +52,13 @@ class RecorderView:
 class FlightRecorder:
     """The record of one flight (thread-safe; see the module docstring)."""
 
-    def __init__(self, trajectory: Trajectory, waypoints_ned_m: FloatArray, mode: str,
-                 logger: McapLogger) -> None:  # fmt: skip
+    def __init__(self, trajectory: Trajectory | PlanTrajectory, waypoints_ned_m: FloatArray,
+                 mode: str, logger: McapLogger) -> None:  # fmt: skip
         self._lock = threading.Lock()
         self.mode = mode
         self.logger = logger
         self._phase = "connecting"
-        self._traj = trajectory
+        self._traj = as_plan_trajectory(trajectory)
         self._waypoints = np.asarray(waypoints_ned_m, dtype=np.float64)
         self._t0: float | None = None  # playback start on the vehicle's clock
         self._mission_range: tuple[int, int] | None = None
@@ -94,7 +95,7 @@ class FlightRecorder:
             self._phase = value
 
     @property
-    def trajectory(self) -> Trajectory:
+    def trajectory(self) -> PlanTrajectory:
         with self._lock:
             return self._traj
 
@@ -103,7 +104,7 @@ class FlightRecorder:
         with self._lock:
             return self._waypoints
 
-    def move_plan(self, trajectory: Trajectory, waypoints_ned_m: FloatArray) -> None:
+    def move_plan(self, trajectory: PlanTrajectory, waypoints_ned_m: FloatArray) -> None:
         """The plan expressed in the vehicle's frame (before anything is flown)."""
         with self._lock:
             self._traj = trajectory
@@ -125,7 +126,7 @@ class FlightRecorder:
         # thread at the first sample (a 360 000-sample path takes ~0.1 s).
         index = None
         if self.mode == "mission" and self._path_distance is None:
-            index = PolylineDistance(self.trajectory.position_ned_m)
+            index = PolylineDistance(self.trajectory.path_ned_m())
         with self._lock:
             t0 = t0_vehicle_s
             if self.mode == "offboard" and math.isfinite(self._last_instant):
@@ -195,10 +196,12 @@ class FlightRecorder:
         with self._lock:
             t0, traj = self._t0, self._traj
             if self.mode == "offboard" and t0 is not None and math.isfinite(t_vehicle_s):
-                p, v, a, yaw = traj.at(t_vehicle_s - t0)
-                if t_vehicle_s - t0 > traj.duration_s:
-                    v = a = np.zeros(3)
-                self._setpoint = (p, v, a, yaw)
+                sample = traj.at(t_vehicle_s - t0)
+                if sample is not None:
+                    p, v, a, yaw = sample
+                    if t_vehicle_s - t0 > traj.duration_s:
+                        v = a = np.zeros(3)
+                    self._setpoint = (p, v, a, yaw)
             return self._setpoint
 
     # ---- the rx thread -------------------------------------------------------------------
@@ -212,8 +215,9 @@ class FlightRecorder:
             phase, traj = self._phase, self._traj
             if self._t0 is not None and self.mode == "offboard":
                 tt = t_s - self._t0
-                if 0.0 <= tt <= traj.duration_s:
-                    ref, _v, _a, _y = traj.at(tt)
+                sample = traj.at(tt) if 0.0 <= tt <= traj.duration_s else None
+                if sample is not None:
+                    ref = sample[0]
                     err = float(np.linalg.norm(p - ref))
                     self._fold_error(err)
                     if self._track_first_s is None:
@@ -231,7 +235,7 @@ class FlightRecorder:
                     self._legs_max = legs if not legs <= self._legs_max else self._legs_max
                 if self.mode == "mission":
                     if self._path_distance is None:
-                        self._path_distance = PolylineDistance(traj.position_ned_m)
+                        self._path_distance = PolylineDistance(traj.path_ned_m())
                     err = self._path_distance(p)
                     self._fold_error(err)
             if tel.armed and phase in ("trajectory", "hold", "mission", "landing"):
@@ -290,7 +294,7 @@ class FlightRecorder:
         outcome: str,
         tel: Telemetry,
         *,
-        planned_trajectory: Trajectory,
+        planned_trajectory: Trajectory | PlanTrajectory,
         autopilot: str,
         streamer_stats: tuple[int, float, float],
         log_path: str,
@@ -312,7 +316,7 @@ class FlightRecorder:
         if math.isfinite(peak):
             thrust, source = peak, "reported by the vehicle"
         else:
-            thrust = float(np.max(planned_trajectory.thrust_newton))
+            thrust = as_plan_trajectory(planned_trajectory).peak_thrust_newton
             source = "planned; the vehicle reports no thrust"
         sent, rate, p99 = streamer_stats
         return FlightSummary(

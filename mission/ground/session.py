@@ -18,7 +18,6 @@ import contextlib
 import math
 import time
 from collections.abc import Callable
-from dataclasses import replace
 
 import numpy as np
 
@@ -291,15 +290,13 @@ class Session:
         if self.plan.origin is None:
             return
         vehicle_origin = self.vehicle_origin()
-        t = self.plan.trajectory
-        lla = ned_to_geodetic(self.plan.origin, t.position_ned_m)
-        shift = geodetic_to_ned(vehicle_origin, lla[:1])[0] - t.position_ned_m[0]
+        t = self.record.trajectory
+        p0 = t.start[0]
+        lla = ned_to_geodetic(self.plan.origin, p0[None, :])
+        shift = geodetic_to_ned(vehicle_origin, lla[:1])[0] - p0
         # A pure translation (the two tangent planes are parallel to < 1e-6 rad over a room or a
         # field): shift every trajectory quantity that is a position.
-        self.record.move_plan(
-            replace(t, position_ned_m=(t.position_ned_m + shift).astype(t.position_ned_m.dtype)),
-            self.plan.waypoints_ned_m + shift,
-        )
+        self.record.move_plan(t.shifted(shift), self.plan.waypoints_ned_m + shift)
 
     def vehicle_origin(self) -> GeoOrigin:
         """The WGS-84 origin of the vehicle's local NED frame (from HOME_POSITION)."""

@@ -8,14 +8,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from links.geo import GeoOrigin
+from links.scene import Scene
 from mission.errors import FlightError, InputError
 from mission.types import Trajectory
+
+if TYPE_CHECKING:
+    from mission.ground.plansource import PlanTrajectory
 
 FloatArray = NDArray[np.float64]
 
@@ -66,15 +71,23 @@ class FlightPlan:
     """What to fly: the trajectory (local NED of the plan) and its waypoints.
 
     ``origin`` anchors the plan's local frame on WGS-84 (None: the plan's frame is taken to be
-    the vehicle's local NED frame). ``plan_json_bytes`` is attached to the log.
+    the vehicle's local NED frame). ``trajectory`` is a Trajectory held whole or a
+    :class:`mission.ground.plansource.PlanTrajectory` (a plan.json version 3 streamed).
+
+    The log's ``plan.json`` attachment: ``plan_json_bytes`` as given, or else the file at
+    ``plan_json_path``, read when the log is opened, attached and released (the MCAP writer
+    takes bytes: a plan file, at most ~10 MB for an hour, is held for that moment only).
+    ``scene`` is what the log draws (None: built from the attached bytes).
     """
 
-    trajectory: Trajectory
+    trajectory: Trajectory | PlanTrajectory
     waypoints_ned_m: FloatArray
     origin: GeoOrigin | None = None
     plan_json_bytes: bytes | None = None
     name: str = "plan"
     cruise_speed_m_s: float | None = None
+    plan_json_path: Path | None = None
+    scene: Scene | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -31,7 +31,7 @@ from mission.maps.io import map_from_dict
 from mission.maps.model import Box as MapBox
 from mission.maps.model import MapSpec
 
-__all__ = ["MAX_PATH_POINTS", "plan_scene", "scene_from_plan_json"]
+__all__ = ["MAX_PATH_POINTS", "plan_scene", "scene_from_plan_json", "scene_from_plan_parts"]
 
 #: The planned path is decimated to at most this many poses (Foxglove draws it every 10 s).
 MAX_PATH_POINTS = 2000
@@ -112,6 +112,21 @@ def scene_from_plan_json(data: bytes) -> Scene:
         except InputError as err:
             notes.append(f"the plan's map is not drawn: {err}")
     return plan_scene(wps if wps is not None else np.zeros((0, 3)), path, spec, notes)
+
+
+def scene_from_plan_parts(
+    waypoints_ned_m: np.ndarray, path_ned_m: np.ndarray, map_doc: dict[str, Any] | None
+) -> Scene:
+    """The same scene from what a streaming reader has (``planjson.open_plan_stream``): the
+    waypoints, the (simplified) path and the map object."""
+    notes: list[str] = []
+    spec = None
+    if map_doc is not None:
+        try:
+            spec = map_from_dict(map_doc)
+        except InputError as err:
+            notes.append(f"the plan's map is not drawn: {err}")
+    return plan_scene(waypoints_ned_m, path_ned_m, spec, notes)
 
 
 def _points(v: Any, what: str, notes: list[str]) -> np.ndarray | None:
