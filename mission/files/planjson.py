@@ -58,9 +58,11 @@ VERSION = 3
 #: Versions :func:`plan_from_dict` reads (1: JSON lists only; 2: one encoded array a series;
 #: 3: the series in time blocks, the trajectory last).
 READABLE_VERSIONS = (1, 2, 3)
-#: Samples per block of a version 3 trajectory (41 s at h = 0.01 s; ~150 kB decoded as fly keeps
-#: it, ~100 kB of text): the unit a streaming reader holds and decodes at once.
-BLOCK_SAMPLES = 4096
+#: Samples per block of a version 3 trajectory (328 s at h = 0.01 s; 1.6 MB as fly keeps it,
+#: ~0.9 MB of text): the unit a streaming reader holds and decodes at once. Smaller blocks
+#: compress worse (a survey's repeated legs stop falling in one zlib stream): the one-hour
+#: survey's file is 18.4 MB at 4 096, 13.4 MB at 16 384, 10.0 MB at 32 768 (v2: 7.6 MB).
+BLOCK_SAMPLES = 32768
 #: Tolerance of the simplified path stored beside the blocks (``trajectory.path``): every sample
 #: lies within it of the stored polyline (Douglas-Peucker), which the scene and mission mode's
 #: path deviation use instead of every sample.
@@ -252,13 +254,23 @@ def _array(obj: dict[str, Any], key: str, where: str, tail: int | None) -> Float
     return arr
 
 
-def block_arrays(block: Any, where: str) -> dict[str, FloatArray]:
+_TAILS = {key: tail for key, _attr, tail in _TRAJ_KEYS} | {"yaw": None}
+
+
+def block_arrays(
+    block: Any, where: str, keys: Sequence[str] | None = None
+) -> dict[str, FloatArray]:
     """The series of one block of a version 3 trajectory, validated (shapes, one length,
-    finite, t strictly increasing within the block), keyed by their JSON names."""
+    finite, t strictly increasing within the block), keyed by their JSON names; only ``t``
+    and ``keys`` if given (the others are neither decoded nor checked)."""
     if not isinstance(block, dict):
         raise InputError(f"plan.json: {where} must be an object")
-    out = {key: _array(block, key, where, tail) for key, _attr, tail in _TRAJ_KEYS}
-    out["yaw"] = _array(block, "yaw", where, None)
+    want = list(_TAILS) if keys is None else ["t", *(k for k in keys if k != "t")]
+    out = {}
+    for key in want:
+        if key not in _TAILS:
+            raise ValueError(f"unknown trajectory series {key!r}")
+        out[key] = _array(block, key, where, _TAILS[key])
     n = out["t"].shape[0]
     for key, arr in out.items():
         if arr.shape[0] != n:
@@ -607,9 +619,9 @@ class PlanStream:
         """Close the file (idempotent)."""
         self._fh.close()
 
-    def blocks(self) -> Any:
-        """Yield each block as ``{"t", "position", ..., "yaw"}`` arrays (float64 ``t``, the
-        stored precision for the rest), in order; once only."""
+    def blocks(self, keys: Sequence[str] | None = None) -> Any:
+        """Yield each block as ``{"t", "position", ..., "yaw"}`` float64 arrays, in order;
+        once only. ``keys``: decode only ``t`` and these series (see :func:`block_arrays`)."""
         if self._started:
             raise RuntimeError("the blocks of a PlanStream are read once")
         self._started = True
@@ -619,7 +631,9 @@ class PlanStream:
             for ev, val in self._events:
                 if ev == "end_array":
                     break
-                block = block_arrays(_build(ev, val, self._events), f"trajectory.blocks[{i}]")
+                raw = _build(ev, val, self._events)
+                block = block_arrays(raw, f"trajectory.blocks[{i}]", keys)
+                del raw
                 t = block["t"]
                 if t.size and t[0] <= last_t:
                     raise InputError(

@@ -148,6 +148,9 @@ def fly(
     finally:
         if session.streamer is not None:
             session.streamer.stop()
+        close_plan = getattr(plan.trajectory, "close", None)
+        if close_plan is not None:
+            close_plan()  # a streamed plan: its loader thread and file
         session.status.close()
         link.close()
         logger.close()

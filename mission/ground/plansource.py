@@ -12,16 +12,17 @@ alignment) goes through :class:`PlanTrajectory`:
 
 The streamed window. The streamer samples ahead of the vehicle's clock (one uplink delay) and
 the recorder measures each LOCAL_POSITION_NED at its own, older, ``time_boot_ms``; both ask
-forwards in time. A block is decoded when a request reaches past the window's end (about
-1 ms for 4096 samples, once per 41 s of trajectory, inside the source's lock) and blocks that
-end more than ``history_s`` of trajectory time before the newest request are dropped. The
+forwards in time. A loader thread decodes the next block while the flight is in the last one
+read (~15 ms for 32 768 samples, once per 328 s of trajectory; never on the streamer's or the
+rx thread), and blocks that end more than ``history_s`` of trajectory time before the newest
+request are dropped. The
 recorder's lag behind the streamer is wall latency times the speed factor in trajectory
 seconds (``bench/fly_memory.py`` measures it: well under a second at --speed 100); the
 default ``history_s`` of 60 s covers a 0.6 s wall lag at --speed 100. A request older than
 the window is answered None and counted (:attr:`StreamedTrajectory.misses`): the recorder
 skips that sample rather than compare it with the wrong setpoint. So the source holds at
-most ``ceil(history_s / block) + 2`` blocks (4 blocks, ~0.6 MB as float32) whatever the
-plan's duration.
+most three blocks (the one behind within ``history_s``, the current one and the next; 1.6 MB
+each, as float64 times and float32 series) whatever the plan's duration.
 
 A block that cannot be read (the file truncated or corrupted after the header, which is only
 found when the flight gets there) does not stop the setpoints: from then on the source answers
@@ -52,6 +53,8 @@ __all__ = ["PlanTrajectory", "StreamedTrajectory", "WholeTrajectory", "as_plan_t
 
 #: Trajectory seconds of decoded blocks kept behind the newest request (the recorder's lag).
 HISTORY_S = 60.0
+#: The series a flight reads (the others of a block are not decoded).
+_KEYS = ("position", "velocity", "acceleration", "yaw")
 
 
 class PlanTrajectory(Protocol):
@@ -136,53 +139,98 @@ class _Block:
 
 
 class _Window:
-    """The decoded blocks of one stream (shared by a source and its shifted copies)."""
+    """The decoded blocks of one stream (shared by a source and its shifted copies).
+
+    A loader thread reads and decodes the next block while the flight is still in the last
+    one (once a request reaches that block's first sample), so neither the streamer nor the
+    rx thread decodes: a 32 768-sample block takes ~15 ms, which at --speed 100 would be
+    1.5 s of the vehicle's clock without a setpoint. Only appending a decoded block, and
+    dropping old ones, happen under the lock.
+    """
 
     def __init__(self, blocks: Iterator[dict[str, Any]], history_s: float) -> None:
         self.lock = threading.Lock()
+        self._cond = threading.Condition(self.lock)
         self.iter = blocks
         self.history_s = history_s
         self.blocks: deque[_Block] = deque()
         self.done = False
+        self.closed = False
         self.error: str | None = None
         self.newest = -math.inf
         self.misses = 0
         self.loaded = 0
         self.peak_blocks = 0
         self.last: _Block | None = None
+        self._want = 1  # blocks the loader is asked to have read in all
+        self._thread = threading.Thread(target=self._loader, name="plan-blocks", daemon=True)
+        self._thread.start()
 
-    def _load_one(self) -> bool:
-        try:
-            raw = next(self.iter)
-        except StopIteration:
+    def close(self) -> None:
+        """Stop the loader and close the file (the flight is over)."""
+        with self._cond:
+            self.closed = True
             self.done = True
-            return False
-        except InputError as err:
-            self.done = True
-            self.error = str(err)
-            return False
-        b = _Block(
-            np.asarray(raw["t"], dtype=np.float64),
-            np.asarray(raw["position"], dtype=np.float32),
-            np.asarray(raw["velocity"], dtype=np.float32),
-            np.asarray(raw["acceleration"], dtype=np.float32),
-            np.asarray(raw["yaw"], dtype=np.float32),
-        )
-        if b.t.size == 0:
-            return True
-        self.blocks.append(b)
-        self.last = b
-        self.loaded += 1
-        return True
+            self._cond.notify_all()
+        self._thread.join(timeout=2.0)
+        if not self._thread.is_alive():
+            close = getattr(self.iter, "close", None)
+            if close is not None:
+                close()
+
+    def _loader(self) -> None:
+        while True:
+            with self._cond:
+                while self.loaded >= self._want and not self.closed:
+                    self._cond.wait()
+                if self.closed:
+                    return
+            try:
+                raw = next(self.iter)
+                b = _Block(
+                    np.asarray(raw["t"], dtype=np.float64),
+                    np.asarray(raw["position"], dtype=np.float32),
+                    np.asarray(raw["velocity"], dtype=np.float32),
+                    np.asarray(raw["acceleration"], dtype=np.float32),
+                    np.asarray(raw["yaw"], dtype=np.float32),
+                )
+                del raw
+            except StopIteration:
+                with self._cond:
+                    self.done = True
+                    self._cond.notify_all()
+                return
+            except InputError as err:
+                with self._cond:
+                    self.done = True
+                    self.error = str(err)
+                    self._cond.notify_all()
+                return
+            with self._cond:
+                if b.t.size:
+                    self.blocks.append(b)
+                    self.last = b
+                self.loaded += 1
+                self._cond.notify_all()
+
+    def _ask(self, count: int) -> None:
+        if count > self._want:
+            self._want = count
+            self._cond.notify_all()
 
     def covering(self, t: float) -> tuple[_Block, int, _Block, int] | None:
         """(block, i, block, j) of the samples around ``t`` (j = i + 1 across blocks too);
         loads forwards as needed; None if ``t`` is older than the window."""
         if t > self.newest:
             self.newest = t
-        # One sample beyond t is needed to interpolate up to it (the next block's first).
+        # One sample beyond t is needed to interpolate up to it (the next block's first): wait
+        # for the loader only if it has not read that far yet (it normally has).
         while not self.done and (not self.blocks or self.blocks[-1].t[-1] <= t):
-            self._load_one()
+            self._ask(self.loaded + 1)
+            self._cond.wait()
+        # In the last block read: have the loader read the next one meanwhile.
+        if not self.done and self.blocks and t >= self.blocks[-1].t[0]:
+            self._ask(self.loaded + 1)
         # Drop what lies wholly before the history kept (never the last block).
         horizon = self.newest - self.history_s
         while len(self.blocks) > 1 and self.blocks[1].t[-1] < horizon:
@@ -223,9 +271,10 @@ class StreamedTrajectory:
                  _window: _Window | None = None,
                  _shift: FloatArray | None = None) -> None:  # fmt: skip
         self._stream = stream
-        s = stream.summary
-        self._summary = s
-        self._window = _window if _window is not None else _Window(stream.blocks(), history_s)
+        self._summary = stream.summary
+        self._window = (
+            _window if _window is not None else _Window(stream.blocks(_KEYS), history_s)
+        )
         self._shift = np.zeros(3) if _shift is None else np.asarray(_shift, dtype=np.float64)
         with self._window.lock:
             cov = self._window.covering(-math.inf)
@@ -273,6 +322,10 @@ class StreamedTrajectory:
         """The most blocks held at once."""
         with self._window.lock:
             return self._window.peak_blocks
+
+    def close(self) -> None:
+        """Stop reading the file (the flight is over; idempotent)."""
+        self._window.close()
 
     def path_ned_m(self) -> FloatArray:
         """The simplified path (within ``trajectory.path.tolerance_m`` of every sample)."""
