@@ -4,6 +4,7 @@ distance of flown points to the planned path (``replay --summary`` and ``--plot`
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,9 +48,11 @@ def planned_trajectory_from_plan_json(
     if not isinstance(doc, dict):
         return None
     traj = doc.get("trajectory")
+    if isinstance(traj, dict) and traj.get("layout") == "blocks":
+        traj = _joined(traj)  # version 3: the series in time blocks
     pts = traj.get("position") if isinstance(traj, dict) else None
     t = traj.get("t") if isinstance(traj, dict) else None
-    if not pts:
+    if pts is None or (isinstance(pts, list) and not pts):
         pts, t = doc.get("waypoints"), None
     try:  # JSON lists (plan.json v1) or encoded arrays (v2, links.dense)
         a = dense.as_array(pts)
@@ -61,6 +64,17 @@ def planned_trajectory_from_plan_json(
     if ta is not None and (ta.shape != (a.shape[0],) or np.any(np.diff(ta) <= 0)):
         ta = None
     return ta, a
+
+
+def _joined(traj: dict[str, Any]) -> dict[str, Any] | None:
+    """``t`` and ``position`` of a version 3 trajectory, its blocks joined (None if broken)."""
+    blocks = traj.get("blocks")
+    try:
+        t = np.concatenate([dense.as_array(b["t"]) for b in blocks])
+        pos = np.concatenate([dense.as_array(b["position"]) for b in blocks])
+    except (TypeError, ValueError, KeyError):
+        return None
+    return {"t": t, "position": pos}
 
 
 def planned_path_from_plan_json(data: bytes) -> FloatArray | None:

@@ -102,6 +102,8 @@ def scene_from_plan_json(data: bytes) -> Scene:
         return Scene(notes=("plan.json is not a JSON object: nothing drawn",))
     wps = _points(doc.get("waypoints"), "waypoints", notes)
     traj = doc.get("trajectory")
+    if isinstance(traj, dict) and isinstance(traj.get("path"), dict):
+        traj = traj["path"]  # version 3: the simplified path (blocks are not decoded)
     path = _points(traj.get("position") if isinstance(traj, dict) else None, "trajectory", notes)
     if path is None:
         path = wps

@@ -89,33 +89,47 @@ def _independent_decode(obj: dict) -> np.ndarray:
 def test_document_is_self_describing(tmp_path: Path, document) -> None:
     doc, _ = document
     obj = json.loads(write_plan(tmp_path / "p.json", doc).read_text())
-    assert obj["format"] == "uavmission.plan" and obj["version"] == 2
+    assert obj["format"] == "uavmission.plan" and obj["version"] == 3
+    assert list(obj)[-1] == "trajectory"  # last: a streaming reader has the header first
     assert obj["frame"] == "local_ned"
     w = obj["weights"]
     assert np.array(w["Q"]).shape == (12, 12) and np.array(w["R"]).shape == (3, 3)
     assert np.array(w["S"]).shape == (3, 3) and np.array(w["terminal"]).shape == (12, 12)
-    assert set(obj["trajectory"]) >= {"t", "position", "velocity", "acceleration", "jerk", "snap"}
+    assert obj["trajectory"]["layout"] == "blocks"
+    assert set(obj["trajectory"]["blocks"][0]) >= {
+        "t", "position", "velocity", "acceleration", "jerk", "snap"
+    }
     assert obj["initial_state"]["position_ned_m"] == list(INDOOR[0])
     idx = obj["waypoint_indices"]
     assert obj["waypoint_times_s"] == pytest.approx([i * obj["h_s"] for i in idx])
-    tr = obj["trajectory"]
-    assert tr["t"]["dtype"] == "<f8" and tr["position"]["dtype"] == "<f4"
-    t = _independent_decode(tr["t"])
+    first = obj["trajectory"]["blocks"][0]
+    assert first["t"]["dtype"] == "<f8" and first["position"]["dtype"] == "<f4"
+    tr = _joined(obj["trajectory"])
+    t = tr["t"]
     np.testing.assert_array_equal(t, doc.trajectory.t_s)
     np.testing.assert_allclose(
-        _independent_decode(tr["position"]), doc.trajectory.position_ned_m, rtol=0, atol=1e-6
+        tr["position"], doc.trajectory.position_ned_m, rtol=0, atol=1e-6
     )
     # re-derive the thrust from the stored samples (eq. 22), to float32 precision
-    a = _independent_decode(tr["acceleration"])
+    a = tr["acceleration"].copy()
     a[:, 2] -= obj["gravity_m_s2"]
     f = obj["mass_kg"] * np.linalg.norm(a, axis=1)
-    np.testing.assert_allclose(f, _independent_decode(tr["thrust"]), rtol=1e-6)
+    np.testing.assert_allclose(f, tr["thrust"], rtol=1e-6)
     # float64 storage keeps eq. 22 to rounding
     obj64 = json.loads(write_plan(tmp_path / "p64.json", doc, precision="float64").read_text())
-    a = _independent_decode(obj64["trajectory"]["acceleration"])
+    tr64 = _joined(obj64["trajectory"])
+    a = tr64["acceleration"].copy()
     a[:, 2] -= obj64["gravity_m_s2"]
     f = obj64["mass_kg"] * np.linalg.norm(a, axis=1)
-    np.testing.assert_allclose(f, _independent_decode(obj64["trajectory"]["thrust"]), rtol=1e-12)
+    np.testing.assert_allclose(f, tr64["thrust"], rtol=1e-12)
+
+
+def _joined(traj: dict) -> dict[str, np.ndarray]:
+    """A version 3 trajectory's series, its blocks decoded independently and joined."""
+    return {
+        key: np.concatenate([_independent_decode(b[key]) for b in traj["blocks"]])
+        for key in traj["blocks"][0]
+    }
 
 
 def _mutate(tmp_path: Path, document, fn) -> Path:
@@ -131,7 +145,7 @@ def _mutate(tmp_path: Path, document, fn) -> Path:
     ("mutation", "match"),
     [
         (lambda o: o.update(format="other"), "format"),
-        (lambda o: o.update(version=3), "version"),
+        (lambda o: o.update(version=4), "version"),
         (lambda o: o.update(frame="enu"), "frame"),
         (lambda o: o.pop("waypoints"), "waypoints"),
         (lambda o: o.update(h_s=-1), "h_s"),
