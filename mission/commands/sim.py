@@ -251,9 +251,10 @@ def register(app: typer.Typer) -> None:
             starts.append((0.0, 0.0, 0.0))
             plan_docs.append(None)
             if spec.plan is not None:
-                from mission.files.planjson import read_plan
+                from mission.files.planjson import read_plan_header
 
-                doc = read_plan(spec.plan)
+                # Where to start and the home: the header is enough (not the whole series).
+                doc = read_plan_header(spec.plan)
                 plan_docs[i] = spec.plan.read_bytes()
                 first = doc.waypoints_ned_m[0]
                 starts[i] = (float(first[0]), float(first[1]), 0.0)

@@ -424,8 +424,8 @@ def _number(obj: dict[str, Any], key: str, positive: bool = True) -> float:
 @dataclass(frozen=True, slots=True)
 class PlanHeader:
     """Everything of a plan.json but its dense series: what a streaming reader has before the
-    first block (:func:`open_plan_stream`). Fields as in :class:`PlanDocument`; ``version`` is
-    the file's."""
+    first block (:func:`open_plan_stream`). Fields as in :class:`PlanDocument`; ``version``:
+    3 for a streamed file, 2 for an older one read whole (:func:`read_plan_header`)."""
 
     version: int
     waypoints_ned_m: FloatArray
@@ -776,6 +776,33 @@ def open_plan_stream(path: str | Path) -> PlanStream | None:
     finally:
         if not ok:
             fh.close()
+
+
+def read_plan_header(path: str | Path) -> PlanHeader:
+    """The header of a plan.json (everything but its dense series): version 3 read up to its
+    first block (the rest of the file is not read), older versions read whole."""
+    stream = open_plan_stream(path)
+    if stream is not None:
+        stream.close()
+        return stream.header
+    doc = read_plan(path, baselines=False)
+    return PlanHeader(
+        version=2,
+        waypoints_ned_m=doc.waypoints_ned_m,
+        waypoint_times_s=doc.waypoint_times_s,
+        waypoint_indices=doc.waypoint_indices,
+        h_s=doc.h_s,
+        mass_kg=doc.mass_kg,
+        gravity_m_s2=doc.gravity_m_s2,
+        weights=doc.weights,
+        initial_state_ned=doc.initial_state_ned,
+        terminal_rest=doc.terminal_rest,
+        metrics=doc.metrics,
+        origin=doc.origin,
+        generator=doc.generator,
+        map=doc.map,
+        planner=doc.planner,
+    )
 
 
 def _summary_from_dict(traj: dict[str, Any], header: PlanHeader) -> TrajectorySummary:
