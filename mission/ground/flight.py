@@ -151,6 +151,7 @@ def fly(
         close_plan = getattr(plan.trajectory, "close", None)
         if close_plan is not None:
             close_plan()  # a streamed plan: its loader thread and file
+            logger.log_text(None, plan.trajectory.stats_line())  # type: ignore[union-attr]
         session.status.close()
         link.close()
         logger.close()

@@ -161,6 +161,7 @@ class _Window:
         self.misses = 0
         self.loaded = 0
         self.peak_blocks = 0
+        self.max_lag_s = 0.0  # the furthest a request fell behind the newest (trajectory s)
         self.last: _Block | None = None
         self._want = 1  # blocks the loader is asked to have read in all
         self._thread = threading.Thread(target=self._loader, name="plan-blocks", daemon=True)
@@ -223,6 +224,8 @@ class _Window:
         loads forwards as needed; None if ``t`` is older than the window."""
         if t > self.newest:
             self.newest = t
+        elif self.newest - t > self.max_lag_s:
+            self.max_lag_s = self.newest - t
         # One sample beyond t is needed to interpolate up to it (the next block's first): wait
         # for the loader only if it has not read that far yet (it normally has).
         while not self.done and (not self.blocks or self.blocks[-1].t[-1] <= t):
@@ -326,6 +329,19 @@ class StreamedTrajectory:
     def close(self) -> None:
         """Stop reading the file (the flight is over; idempotent)."""
         self._window.close()
+
+    def stats_line(self) -> str:
+        """What the window did, for the flight's log: blocks read and held, the furthest a
+        request fell behind the newest one (the recorder behind the streamer, in trajectory
+        seconds) and the requests older than the window."""
+        w = self._window
+        with w.lock:
+            return (
+                f"plan streamed: {w.loaded} blocks read of {self._summary.block_samples} "
+                f"samples, at most {w.peak_blocks} held; requests up to {w.max_lag_s:.2f} s "
+                f"behind the newest (history kept {w.history_s:g} s); {w.misses} older than "
+                "the window"
+            )
 
     def path_ned_m(self) -> FloatArray:
         """The simplified path (within ``trajectory.path.tolerance_m`` of every sample)."""

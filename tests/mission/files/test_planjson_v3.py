@@ -85,7 +85,10 @@ def _write_v2(path: Path, doc: PlanDocument, precision: str) -> Path:
     return path
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+_FIXTURE_OK = [HealthCheck.function_scoped_fixture]
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=_FIXTURE_OK)
 @given(
     block=st.integers(1, 40),
     shape=st.sampled_from(["one", "block", "block+1", "any"]),
@@ -131,7 +134,7 @@ def _oracle(traj: Trajectory, t: float):
     return (*cols, float(np.float32(traj.yaw_rad[max(i, 0)])))
 
 
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=20, deadline=None, suppress_health_check=_FIXTURE_OK)
 @given(
     n=st.integers(2, 300),
     block=st.integers(1, 50),
@@ -187,7 +190,7 @@ def _truncated(tmp_path: Path, fraction: float, block: int = 50) -> Path:
 
 def test_truncated_before_the_blocks_is_one_line_error(tmp_path: Path) -> None:
     bad = _truncated(tmp_path, 0.01)
-    with pytest.raises(InputError, match="truncated|JSON"):
+    with pytest.raises(InputError, match=r"truncated|JSON"):
         open_plan_stream(bad)
     with pytest.raises(InputError, match="not JSON"):
         read_plan(bad)
