@@ -40,7 +40,7 @@ from rich.console import Console
 from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from plan_scale import _extract_main, _rss_kb, run_plan, survey_waypoints  # noqa: E402
+from plan_scale import _extract_main, _rss_kb, run_plan, survey_waypoints
 
 REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -228,8 +228,10 @@ def main() -> None:
                     plan = _plan(code, label, args.flight, tmpd)
                     f = flight(code, plan, args.speed, args.wall, tmpd)
                     frows.append({"survey": args.flight, "code": label, **f})
-    t = Table(title=f"fly's plan load step (baseline: {rev}, same run; load {os.getloadavg()[0]:.1f})")
-    for col in ("survey", "code", "plan file MB", "held", "load s", "held MB", "peak MB", "vs base"):
+    load = os.getloadavg()[0]
+    t = Table(title=f"fly's plan load step (baseline: {rev}, same run; load {load:.1f})")
+    cols = ("survey", "code", "plan file MB", "held", "load s", "held MB", "peak MB", "vs base")
+    for col in cols:
         t.add_column(col, justify="right")
     for r in rows:
         b = next((x for x in rows if x["survey"] == r["survey"] and x["code"] == "base"), None)
@@ -248,8 +250,15 @@ def main() -> None:
                     "peak MB", "trajectory s flown"):  # fmt: skip
             ft.add_column(col, justify="right")
         for r in frows:
-            ft.add_row(r["survey"], r["code"], f"{r['rss_start_mb']:.1f}", f"{r['rss_end_mb']:.1f}",
-                       f"{r['growth_mb']:+.1f}", f"{r['peak_mb']:.1f}", f"{r['flown_s']:.0f}")  # fmt: skip
+            ft.add_row(
+                r["survey"],
+                r["code"],
+                f"{r['rss_start_mb']:.1f}",
+                f"{r['rss_end_mb']:.1f}",
+                f"{r['growth_mb']:+.1f}",
+                f"{r['peak_mb']:.1f}",
+                f"{r['flown_s']:.0f}",
+            )
         console.print(ft)
         for r in frows:
             if r["stream"]:
