@@ -1,6 +1,6 @@
 """plan.json: the project's versioned, self-describing exchange format for a planned trajectory.
 
-Layout (version 2; all positions local NED in metres, SI units, ``null`` for absent values)::
+Layout (versions 1 and 2; all positions local NED in metres, SI units, ``null`` for absent values)::
 
     {"format": "uavmission.plan", "version": 1, "frame": "local_ned",
      "origin": null | {"lat_deg", "lon_deg", "alt_amsl_m"},
@@ -18,17 +18,28 @@ Layout (version 2; all positions local NED in metres, SI units, ``null`` for abs
      "generator": {...}, "map": {...} (optional), "planner": {...} (optional)}
 
 Every dense series of a ``trajectory`` (t, position, ..., yaw) is either a JSON list (version 1,
-and allowed in version 2) or, as :func:`write_plan` writes it in version 2, an encoded array
-object (``links.dense``: base64 of little-endian float32 or float64, with dtype, shape, byte
-shuffle and zlib): ``t`` always float64, the other series float32 by default -- the precision
-of the MAVLink setpoints that carry them (SET_POSITION_TARGET_LOCAL_NED fields are float),
-0.06 mm at 1 km -- or float64 with ``precision="float64"`` (exact round trip). A one-hour survey
-is ~10 MB instead of ~500 MB of text. Baselines are stored only when the plan has them
-(``plan --baselines``). See docs/plan-format.md.
+and allowed in version 2) or an encoded array object (``links.dense``: base64 of little-endian
+float32 or float64, with dtype, shape, byte shuffle and zlib): ``t`` always float64, the other
+series float32 by default -- the precision of the MAVLink setpoints that carry them
+(SET_POSITION_TARGET_LOCAL_NED fields are float), 0.06 mm at 1 km -- or float64 with
+``precision="float64"`` (exact round trip). A one-hour survey is ~10 MB instead of ~500 MB of
+text. Baselines are stored only when the plan has them (``plan --baselines``).
+
+Version 3 (what :func:`write_plan` writes): the same keys, ``trajectory`` **last**, and each
+trajectory ``{"layout": "blocks", "samples", "block_samples", "t_end_s",
+"peak_thrust_newton", "max_speed_m_s", "waypoint_indices", "path": {"tolerance_m",
+"position"}, "blocks": [{"t": ..., "position": ..., ..., "yaw": ...}, ...]}``: the series in
+blocks of :data:`BLOCK_SAMPLES` samples, after what a reader needs before the first block
+(the duration, the peaks, and a Douglas-Peucker simplified path within
+:data:`PATH_TOLERANCE_M` of every sample). So a forward reader (:func:`open_plan_stream`,
+ijson) has the whole header before the first block and then decodes one block at a time:
+``fly`` flies a plan holding a few blocks, not the plan (``mission.ground.plansource``).
+See docs/plan-format.md.
 
 :func:`write_plan` and :func:`read_plan` are symmetric; ``read_plan`` validates everything it
 reads and raises :class:`mission.errors.InputError` with a one-line message otherwise; it reads
-version 1 and 2 files, and skips decoding the baselines with ``baselines=False``.
+versions 1, 2 and 3 into the same in-memory types, and skips decoding the baselines with
+``baselines=False``.
 """
 
 from __future__ import annotations
