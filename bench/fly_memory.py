@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.util
 import json
 import os
 import re
@@ -39,8 +40,15 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from plan_scale import _extract_main, _rss_kb, run_plan, survey_waypoints
+# plan_scale by its path: bench/ on sys.path would shadow the ``links`` package (bench/links.py)
+_spec = importlib.util.spec_from_file_location(
+    "plan_scale", Path(__file__).resolve().parent / "plan_scale.py"
+)
+assert _spec is not None and _spec.loader is not None
+plan_scale = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(plan_scale)
+_extract_main, _rss_kb = plan_scale._extract_main, plan_scale._rss_kb
+run_plan, survey_waypoints = plan_scale.run_plan, plan_scale.survey_waypoints
 
 REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -149,22 +157,23 @@ def flight(code: Path, plan: Path, speed: float, wall_s: float, tmp: Path) -> di
 
     reader = threading.Thread(target=read_status, daemon=True)
     reader.start()
-    samples: list[tuple[float, float]] = []
     t0 = time.monotonic()
-    rss_at_start = float("nan")
+    rss_at_start = rss_end = hwm = float("nan")
     while proc.poll() is None:
         now = time.monotonic()
-        rss = _rss_kb(proc.pid) / 1024
-        samples.append((now, rss))
-        if state["t_traj"] is not None and rss_at_start != rss_at_start:
-            rss_at_start = rss
+        rss, peak = _rss_kb(proc.pid) / 1024, _hwm_mb(proc.pid)
+        if rss > 0 and peak == peak:
+            hwm = peak
+            if state["t_traj"] is not None:
+                # From the trajectory's start to the end of the window (or of the plan).
+                if rss_at_start != rss_at_start:
+                    rss_at_start = rss
+                rss_end = rss
         if state["t_traj"] is not None and now - state["t_traj"] >= wall_s:
             break
         if now - t0 > wall_s + 300:
             break
         time.sleep(0.25)
-    hwm = _hwm_mb(proc.pid)
-    rss_end = _rss_kb(proc.pid) / 1024
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)  # fly holds, lands and closes its log
         try:
@@ -196,7 +205,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="the 1-minute survey's load step only")
     ap.add_argument("--base", default="main", help="git ref of the baseline")
-    ap.add_argument("--flight", default="60 min", help="survey to fly ('' = none)")
+    ap.add_argument(
+        "--flight", default="60 min", help="surveys to fly, comma-separated ('' = none)"
+    )
     ap.add_argument("--speed", type=float, default=50.0, help="fly --speed (built-in vehicle)")
     ap.add_argument("--wall", type=float, default=60.0, help="wall seconds of trajectory flown")
     ap.add_argument("--json", type=Path, default=None)
@@ -222,12 +233,13 @@ def main() -> None:
                     r = load_step(code, plan)
                     rows.append({"survey": name, "code": label, "file_mb":
                                  plan.stat().st_size / 1e6, **r})  # fmt: skip
-            if not args.smoke and args.flight:
+            flights = [s.strip() for s in args.flight.split(",") if s.strip()]
+            for name in flights if not args.smoke else ():
                 for label, code in codes:
-                    st.update(f"{args.flight}: flight ({label}, --speed {args.speed:g})")
-                    plan = _plan(code, label, args.flight, tmpd)
+                    st.update(f"{name}: flight ({label}, --speed {args.speed:g})")
+                    plan = _plan(code, label, name, tmpd)
                     f = flight(code, plan, args.speed, args.wall, tmpd)
-                    frows.append({"survey": args.flight, "code": label, **f})
+                    frows.append({"survey": name, "code": label, **f})
     load = os.getloadavg()[0]
     t = Table(title=f"fly's plan load step (baseline: {rev}, same run; load {load:.1f})")
     cols = ("survey", "code", "plan file MB", "held", "load s", "held MB", "peak MB", "vs base")
@@ -244,8 +256,10 @@ def main() -> None:
                   f"{r['held_mb']:.1f}", f"{r['peak_mb']:.1f}", ratio)  # fmt: skip
     console.print(t)
     if frows:
-        ft = Table(title=f"fly --udp --speed {args.speed:g}: the ground's RSS, {args.wall:g} s "
-                   f"of wall time into the trajectory (load {os.getloadavg()[0]:.1f})")  # fmt: skip
+        ft = Table(
+            title=f"fly --udp --speed {args.speed:g}: the ground's RSS over (at most) "
+            f"{args.wall:g} s of wall time of trajectory (load {os.getloadavg()[0]:.1f})"
+        )
         for col in ("survey", "code", "RSS at start MB", "RSS end MB", "growth MB",
                     "peak MB", "trajectory s flown"):  # fmt: skip
             ft.add_column(col, justify="right")
