@@ -261,3 +261,23 @@ def test_baselines_are_skipped_by_the_stream_and_read_by_read_plan(tmp_path: Pat
         np.testing.assert_allclose(got[0], _oracle(back.trajectory, 0.5)[0], atol=1e-9)
     finally:
         src.close()
+
+
+def test_replay_readers_of_an_attached_v3_plan(tmp_path: Path) -> None:
+    """What replay reads of a log's attached plan.json: the planned t and positions (blocks
+    joined) and the scene's path (the simplified one, within its tolerance of every sample)."""
+    from mission.ground.metrics import path_deviation_m
+    from mission.review.compare import planned_trajectory_from_plan_json
+    from mission.review.scene import scene_from_plan_json
+
+    doc = _document(500, 11)
+    path = write_plan(tmp_path / "r.json", doc, block_samples=64)
+    whole = read_plan(path).trajectory
+    got = planned_trajectory_from_plan_json(path.read_bytes())
+    assert got is not None and got[0] is not None
+    assert np.array_equal(got[0], whole.t_s) and np.array_equal(got[1], whole.position_ned_m)
+    scene = scene_from_plan_json(path.read_bytes())
+    (plan_path,) = [p for p in scene.paths if p.topic == "/plan/path"]
+    pts = np.array(plan_path.points)  # 500 points: under the scene's decimation limit
+    assert pts.shape[1] == 3 and not scene.notes
+    assert np.max(path_deviation_m(whole.position_ned_m, pts)) <= 0.01 + 1e-6
