@@ -89,6 +89,16 @@ print(json.dumps({"load_s": dt, "held_mb": after["VmRSS"] - before,
 """
 
 
+_READ_LOG = r"""
+import re, sys
+from links.logread import open_log
+for m in open_log(sys.argv[1]).iter_messages(topics=["/log"]):
+    hit = re.search(r"plan streamed: [^\x00-\x1f\"]*", m.data.decode(errors="replace"))
+    if hit:
+        print(hit.group(0))
+"""
+
+
 def _plan(code: Path, label: str, name: str, tmp: Path) -> Path:
     """The survey planned by ``code``'s ``plan`` (cached by its writer and the waypoints)."""
     wps = survey_waypoints(*SURVEYS[name])
@@ -181,16 +191,15 @@ def flight(code: Path, plan: Path, speed: float, wall_s: float, tmp: Path) -> di
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-    lag = ""
-    try:
-        from links.logread import open_log
-
-        for m in open_log(log).iter_messages(topics=["/log"]):
-            text = m.data.decode(errors="replace")
-            if "plan streamed:" in text:
-                lag = text[text.index("plan streamed:") :].strip()
-    except Exception as err:  # the figure is optional; say why it is missing
-        lag = f"(log not read: {err})"
+    # The log's "plan streamed: ..." line (this branch writes it), read by this repository's
+    # reader in a child (bench/ on sys.path shadows the ``links`` package: bench/links.py).
+    got = subprocess.run(
+        [PY, "-c", _READ_LOG, str(log)], cwd=REPO, capture_output=True, text=True, timeout=120,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )  # fmt: skip
+    lag = got.stdout.strip()
+    if not lag and got.stderr:
+        lag = f"(log not read: {got.stderr.strip()[-200:]})"
     return {
         "rss_start_mb": rss_at_start,
         "rss_end_mb": rss_end,
@@ -210,6 +219,7 @@ def main() -> None:
     )
     ap.add_argument("--speed", type=float, default=50.0, help="fly --speed (built-in vehicle)")
     ap.add_argument("--wall", type=float, default=60.0, help="wall seconds of trajectory flown")
+    ap.add_argument("--no-base", action="store_true", help="this branch only (no baseline rows)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     console = Console(width=160)
@@ -218,7 +228,7 @@ def main() -> None:
     frows: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="fly_memory_") as tmp:
         tmpd = Path(tmp)
-        rev = _extract_main(tmpd, args.base)
+        rev = None if args.no_base else _extract_main(tmpd, args.base)
         codes = [("this branch", REPO)]
         if rev is None:
             console.print("no main branch in this clone: no baseline rows")
