@@ -186,11 +186,12 @@ def flight(code: Path, plan: Path, speed: float, wall_s: float, tmp: Path) -> di
         time.sleep(0.25)
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)  # fly holds, lands and closes its log
-        try:
-            proc.wait(timeout=120)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    try:
+        out, _ = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    outcome = next((ln for ln in (out or "").splitlines() if ln.startswith("outcome:")), "")
     # The log's "plan streamed: ..." line (this branch writes it), read by this repository's
     # reader in a child (bench/ on sys.path shadows the ``links`` package: bench/links.py).
     got = subprocess.run(
@@ -207,6 +208,7 @@ def flight(code: Path, plan: Path, speed: float, wall_s: float, tmp: Path) -> di
         "peak_mb": hwm,
         "flown_s": state["flown"],
         "stream": lag,  # type: ignore[dict-item]
+        "outcome": f"exit {proc.returncode}: {outcome}",  # type: ignore[dict-item]
     }
 
 
@@ -285,8 +287,7 @@ def main() -> None:
             )
         console.print(ft)
         for r in frows:
-            if r["stream"]:
-                console.print(f"  {r['code']}: {r['stream']}")
+            console.print(f"  {r['survey']} {r['code']}: {r['outcome']}; {r['stream']}")
     if args.json:
         args.json.write_text(json.dumps({"load": rows, "flight": frows}, indent=2))
 

@@ -234,9 +234,10 @@ class _Window:
         # In the last block read: have the loader read the next one meanwhile.
         if not self.done and self.blocks and t >= self.blocks[-1].t[0]:
             self._ask(self.loaded + 1)
-        # Drop what lies wholly before the history kept (never the last block).
+        # Drop a block once its successor starts at or before the history kept: no request
+        # within the history needs its samples (never the last block).
         horizon = self.newest - self.history_s
-        while len(self.blocks) > 1 and self.blocks[1].t[-1] < horizon:
+        while len(self.blocks) > 1 and self.blocks[1].t[0] <= horizon:
             self.blocks.popleft()
         self.peak_blocks = max(self.peak_blocks, len(self.blocks))
         if not self.blocks:
