@@ -173,37 +173,21 @@ def _all_series(traj: Trajectory) -> list[tuple[str, FloatArray]]:
 def simplified_path(points_ned_m: FloatArray, tolerance_m: float = PATH_TOLERANCE_M) -> FloatArray:
     """The vertices of ``points_ned_m`` (K, 3) Douglas-Peucker keeps at ``tolerance_m``: every
     point lies within ``tolerance_m`` of the polyline through the kept ones (first and last
-    always kept). Run per :data:`BLOCK_SAMPLES` stretch (the block ends are kept), so the cost
-    is bounded per block; a survey's straight legs keep a few points each."""
-    pts = np.asarray(points_ned_m, dtype=np.float64).reshape(-1, 3)
-    n = pts.shape[0]
-    if n <= 2:
+    always kept, and every :data:`BLOCK_SAMPLES`-th, so each block's stretch stands alone).
+
+    Compiled (numba, cached): in numpy the recursion's ~13 000 small segment evaluations of the
+    one-hour survey cost 0.7 s of call overhead; compiled, a few milliseconds.
+    """
+    pts = np.ascontiguousarray(points_ned_m, dtype=np.float64).reshape(-1, 3)
+    if pts.shape[0] <= 2:
         return pts.copy()
-    keep = np.zeros(n, dtype=bool)
-    keep[0] = keep[-1] = True
-    for lo in range(0, n - 1, BLOCK_SAMPLES):
-        hi = min(lo + BLOCK_SAMPLES, n - 1)
-        keep[lo] = keep[hi] = True
-        stack = [(lo, hi)]
-        while stack:
-            a, b = stack.pop()
-            if b - a < 2:
-                continue
-            seg = pts[b] - pts[a]
-            q = pts[a + 1 : b] - pts[a]
-            ll = float(seg @ seg)
-            if ll > 0.0:
-                s = np.clip(q @ seg / ll, 0.0, 1.0)
-                d = np.linalg.norm(q - s[:, None] * seg, axis=1)
-            else:
-                d = np.linalg.norm(q, axis=1)
-            k = int(np.argmax(d))
-            if d[k] > tolerance_m:
-                m = a + 1 + k
-                keep[m] = True
-                stack.append((a, m))
-                stack.append((m, b))
-    return pts[keep]
+    return pts[_douglas_peucker(pts, float(tolerance_m), BLOCK_SAMPLES)]
+
+
+def _douglas_peucker(pts: FloatArray, tol: float, block: int) -> NDArray[np.bool_]:
+    from mission.files._dp import douglas_peucker_keep
+
+    return douglas_peucker_keep(pts, tol, block)  # type: ignore[no-any-return]
 
 
 def trajectory_to_dict(

@@ -281,3 +281,18 @@ def test_replay_readers_of_an_attached_v3_plan(tmp_path: Path) -> None:
     pts = np.array(plan_path.points)  # 500 points: under the scene's decimation limit
     assert pts.shape[1] == 3 and not scene.notes
     assert np.max(path_deviation_m(whole.position_ned_m, pts)) <= 0.01 + 1e-6
+
+
+@settings(max_examples=30, deadline=None)
+@given(n=st.integers(1, 400), seed=st.integers(0, 2**16), tol=st.sampled_from([1e-3, 1e-2, 0.1]))
+def test_simplified_path_keeps_every_sample_within_its_tolerance(n, seed, tol) -> None:
+    """Oracle: the exact point-to-polyline distance of mission.ground.metrics (brute force over
+    every segment), not the simplification's own arithmetic."""
+    from mission.files.planjson import simplified_path
+    from mission.ground.metrics import path_deviation_m
+
+    pts = np.cumsum(np.random.default_rng(seed).normal(scale=0.02, size=(n, 3)), axis=0)
+    kept = simplified_path(pts, tol)
+    assert np.array_equal(kept[0], pts[0]) and np.array_equal(kept[-1], pts[-1])
+    assert all(np.any(np.all(pts == k, axis=1)) for k in kept)  # vertices of the input
+    assert np.max(path_deviation_m(pts, kept)) <= tol * (1 + 1e-9)
