@@ -187,7 +187,7 @@ def simplified_path(points_ned_m: FloatArray, tolerance_m: float = PATH_TOLERANC
 def _douglas_peucker(pts: FloatArray, tol: float, block: int) -> NDArray[np.bool_]:
     from mission.files._dp import douglas_peucker_keep
 
-    return douglas_peucker_keep(pts, tol, block)  # type: ignore[no-any-return]
+    return douglas_peucker_keep(pts, tol, block)
 
 
 def trajectory_to_dict(
