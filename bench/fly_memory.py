@@ -151,12 +151,15 @@ def flight(code: Path, plan: Path, speed: float, wall_s: float, tmp: Path) -> di
         cmd, cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     state = {"t_traj": None, "flown": 0.0}
+    tail: list[str] = []
     pat = re.compile(r"\] (\w+)\s.*?$")
     tplus = re.compile(r"t\+\s*([0-9.]+)s")
 
     def read_status() -> None:
         assert proc.stderr is not None
         for line in proc.stderr:
+            tail.append(line.rstrip())
+            del tail[:-4]
             m = pat.search(line)
             if m and m.group(1) == "trajectory":
                 if state["t_traj"] is None:
@@ -208,7 +211,7 @@ def flight(code: Path, plan: Path, speed: float, wall_s: float, tmp: Path) -> di
         "peak_mb": hwm,
         "flown_s": state["flown"],
         "stream": lag,  # type: ignore[dict-item]
-        "outcome": f"exit {proc.returncode}: {outcome}",  # type: ignore[dict-item]
+        "outcome": f"exit {proc.returncode}: {outcome or ' | '.join(tail)}",  # type: ignore[dict-item]
     }
 
 

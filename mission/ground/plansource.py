@@ -312,8 +312,10 @@ class StreamedTrajectory:
 
     @property
     def error(self) -> str | None:
-        with self._window.lock:
-            return self._window.error
+        # Read without the lock (one attribute read is atomic): the session's thread polls this
+        # in every wait loop, and a Ctrl-C landing between a lock's acquire and its ``with``
+        # would leave the lock held and the streamer stopped (CPython, bpo-29988).
+        return self._window.error
 
     @property
     def misses(self) -> int:
@@ -335,14 +337,13 @@ class StreamedTrajectory:
         """What the window did, for the flight's log: blocks read and held, the furthest a
         request fell behind the newest one (the recorder behind the streamer, in trajectory
         seconds) and the requests older than the window."""
-        w = self._window
-        with w.lock:
-            return (
-                f"plan streamed: {w.loaded} blocks read of {self._summary.block_samples} "
-                f"samples, at most {w.peak_blocks} held; requests up to {w.max_lag_s:.2f} s "
-                f"behind the newest (history kept {w.history_s:g} s); {w.misses} older than "
-                "the window"
-            )
+        w = self._window  # plain reads, no lock: called at the end, also after a Ctrl-C
+        return (
+            f"plan streamed: {w.loaded} blocks read of {self._summary.block_samples} "
+            f"samples, at most {w.peak_blocks} held; requests up to {w.max_lag_s:.2f} s "
+            f"behind the newest (history kept {w.history_s:g} s); {w.misses} older than "
+            "the window"
+        )
 
     def path_ned_m(self) -> FloatArray:
         """The simplified path (within ``trajectory.path.tolerance_m`` of every sample)."""
