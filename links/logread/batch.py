@@ -178,6 +178,11 @@ class MessageBatch:
         return starts, ends
 
     @property
+    def chunked(self) -> bool:
+        """Whether the messages' bytes are in the chunk (``buffer``, :meth:`spans`)."""
+        return self._datas is None
+
+    @property
     def buffer(self) -> bytes:
         """The decompressed chunk(s) the messages' bytes are in (chunked batches)."""
         return self._buf

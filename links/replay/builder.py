@@ -6,7 +6,7 @@ from __future__ import annotations
 import csv
 import io
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -14,6 +14,7 @@ import numpy as np
 from links.errors import LogFormatError
 from links.logread import LogFile, LogMessage, MessageBatch
 from links.pbdict import Shape, long_text_function, row_function
+from links.replay.pbfixed import FixedRows, Reference, fixed_type
 from links.replay.rows import (
     _columns,
     _csv_bytes,
@@ -81,21 +82,56 @@ class _Channel:
     d_cols: tuple[str, ...] = ()
     d_row: Any = None  # compile_row of the first decoded dict
     fast: _JsonRows | None = None
+    fixed: FixedRows | None = None  # protobuf messages of fixed wire layouts, many at once
 
 
-@dataclass(slots=True)
 class _Group:
-    """One topic's messages in a batch: their bytes and time cells, one encoding for all
+    """One topic's messages in a batch: their time cells and bytes, one encoding for all
     (``enc``; None when they differ) and the message objects made only when a message
-    takes the general path (or given: a tlog's carry their decoded fields)."""
+    takes the general path (or given: a tlog's carry their decoded fields). The bytes of a
+    chunk's messages are ``buf[starts[j]:ends[j]]``, sliced out only when asked for."""
 
-    topic: str
-    enc: str | None
-    datas: list[bytes]
-    times: list[str]
-    t_ns: list[int]
-    schema: str = ""
-    msgs: list[LogMessage] | None = None
+    __slots__ = (
+        "_datas",
+        "buf",
+        "enc",
+        "ends",
+        "msgs",
+        "schema",
+        "starts",
+        "t_ns",
+        "times",
+        "topic",
+    )
+
+    def __init__(
+        self,
+        topic: str,
+        enc: str | None,
+        datas: list[bytes] | None,
+        times: list[str],
+        t_ns: list[int],
+        schema: str = "",
+        msgs: list[LogMessage] | None = None,
+        spans: tuple[bytes, Any, Any] | None = None,
+    ) -> None:
+        self.topic = topic
+        self.enc = enc
+        self._datas = datas
+        self.times = times
+        self.t_ns = t_ns
+        self.schema = schema
+        self.msgs = msgs
+        self.buf, self.starts, self.ends = spans if spans is not None else (b"", None, None)
+
+    @property
+    def datas(self) -> list[bytes]:
+        if self._datas is None:
+            buf = self.buf
+            self._datas = [
+                buf[a:b] for a, b in zip(self.starts.tolist(), self.ends.tolist(), strict=True)
+            ]
+        return self._datas
 
     @staticmethod
     def of(topic: str, msgs: list[LogMessage], times: list[str]) -> _Group:
@@ -152,16 +188,21 @@ class _CsvBuilder:
                 continue
             by_topic.setdefault(ch[0], []).append(c)
         tns = batch.log_time_ns
+        buf = batch.buffer
         for topic, cs in by_topic.items():
             idx = np.flatnonzero(cid == cs[0] if len(cs) == 1 else np.isin(cid, cs))
             il = idx.tolist()
-            datas = batch.datas(idx)
             ts = [times[i] for i in il]
             t_ns = tns[idx].tolist()
             if len(cs) == 1:
                 _t, schema, enc = chans[cs[0]]
-                group = _Group(topic, enc, datas, ts, t_ns, schema)
+                if batch.chunked:
+                    starts, ends = batch.spans(idx)
+                    group = _Group(topic, enc, None, ts, t_ns, schema, spans=(buf, starts, ends))
+                else:
+                    group = _Group(topic, enc, batch.datas(idx), ts, t_ns, schema)
             else:  # one topic on several channels: each message keeps its own encoding
+                datas = batch.datas(idx)
                 c_l = cid[idx].tolist()
                 msgs = [
                     LogMessage(t, topic, chans[c][1], chans[c][2], d)
@@ -213,6 +254,10 @@ class _CsvBuilder:
             self._general(g.message(j), t, ch, rows, part)
 
     def _protobuf(self, ch: _Channel, g: _Group, rows: _Rows, part: _Part) -> None:
+        if ch.kind == "protobuf" and g.enc == "protobuf" and ch.fixed is not None:
+            if g.starts is not None:
+                self._fixed(ch, ch.fixed, g, rows, part)
+                return
         parse = ch.cls.FromString
         err = self.decode_error
         ts, datas = g.times, g.datas
@@ -249,17 +294,62 @@ class _CsvBuilder:
             else:
                 rows.extend(cols, block)
                 return
-        for j, (t, d) in enumerate(zip(ts, datas, strict=True)):
-            if g.encoding(j) == "protobuf":
-                try:
-                    values = fn(parse(d))
-                except (Shape, KeyError, IndexError, TypeError, err):
-                    pass
-                else:
-                    values.insert(0, t)
-                    rows.add(cols, values)
-                    continue
-            self._general(g.message(j), t, ch, rows, part)
+        for j in range(len(ts)):
+            self._pb_one(ch, g, j, rows, part)
+
+    def _pb_one(self, ch: _Channel, g: _Group, j: int, rows: _Rows, part: _Part) -> None:
+        """Message ``j`` of a protobuf channel's group, by the per-message path."""
+        t = g.times[j]
+        if g.encoding(j) == "protobuf":
+            try:
+                values = ch.pb_row(ch.cls.FromString(g.datas[j]))
+            except (Shape, KeyError, IndexError, TypeError, self.decode_error):
+                pass
+            else:
+                values.insert(0, t)
+                rows.add(ch.pb_cols, values)
+                return
+        self._general(g.message(j), t, ch, rows, part)
+
+    def _fixed(self, ch: _Channel, fx: FixedRows, g: _Group, rows: _Rows, part: _Part) -> None:
+        """Rows of fixed-layout messages as text, many at once (:mod:`.pbfixed`); any other
+        message by the per-message path, in its place."""
+        texts, cols = fx.rows(g.buf, g.starts, g.ends, g.times)
+        if None not in texts and len({id(c) for c in cols}) == 1:
+            rows.text(cols[0], "".join(texts).encode("utf-8"), len(texts))  # type: ignore[arg-type]
+            return
+        run: list[str] = []
+        run_cols: tuple[str, ...] | None = None
+        for j, (s, c) in enumerate(zip(texts, cols, strict=True)):
+            if s is None or c is not run_cols:
+                if run and run_cols is not None:
+                    rows.text(run_cols, "".join(run).encode("utf-8"), len(run))
+                run, run_cols = [], c
+            if s is None:
+                self._pb_one(ch, g, j, rows, part)
+            else:
+                run.append(s)
+        if run and run_cols is not None:
+            rows.text(run_cols, "".join(run).encode("utf-8"), len(run))
+
+    def _reference(self, ch: _Channel, topic: str, schema: str) -> Reference:
+        """The per-message path's (columns, CSV text) of one message of this channel (for
+        :class:`.pbfixed.FixedRows` to check a layout against), or None if not one row."""
+
+        def ref(data: bytes, t: str) -> tuple[tuple[str, ...], str] | None:
+            out: list[tuple[tuple[str, ...], bytes, int]] = []
+            rows = _Rows(out)
+            part = _Part()
+            # A copy: the general path compiles its row function from the first dict it sees.
+            self._pb_one(
+                replace(ch), _Group(topic, "protobuf", [data], [t], [0], schema), 0, rows, part
+            )
+            rows.flush()
+            if len(out) != 1 or out[0][2] != 1 or part.dropped or part.notes:
+                return None
+            return out[0][0], out[0][1].decode("utf-8")
+
+        return ref
 
     # ---- the general path: a decoded dict, flattened ----------------------------------------
     def _decoded(self, m: LogMessage, part: _Part) -> dict[str, Any] | None:
@@ -318,7 +408,10 @@ class _CsvBuilder:
             got = row_function(cls.DESCRIPTOR, sample)
             if got is None:
                 return _Channel("other")
-            return _Channel("protobuf", cls, ("log_time_s", *got[0]), got[1])
+            ch = _Channel("protobuf", cls, ("log_time_s", *got[0]), got[1])
+            if fixed_type(cls.DESCRIPTOR):
+                ch.fixed = FixedRows(cls, self._reference(ch, m.topic, m.schema_name))
+            return ch
         d = m.decoded()
         if d is None:
             return _Channel("other")
