@@ -24,6 +24,7 @@ from links.replay.rows import (
     _protobuf_decoder,
     _Shape,
     compile_row,
+    time_cells,
 )
 
 
@@ -93,6 +94,7 @@ class _Group:
 
     __slots__ = (
         "_datas",
+        "_times",
         "buf",
         "enc",
         "ends",
@@ -100,7 +102,7 @@ class _Group:
         "schema",
         "starts",
         "t_ns",
-        "times",
+        "times_b",
         "topic",
     )
 
@@ -109,20 +111,35 @@ class _Group:
         topic: str,
         enc: str | None,
         datas: list[bytes] | None,
-        times: list[str],
+        times: list[str] | None,
         t_ns: list[int],
         schema: str = "",
         msgs: list[LogMessage] | None = None,
         spans: tuple[bytes, Any, Any] | None = None,
+        times_b: list[bytes] | None = None,
     ) -> None:
         self.topic = topic
         self.enc = enc
         self._datas = datas
-        self.times = times
+        self._times = times
+        self.times_b = times_b  # the time cells as bytes (one of the two is given)
         self.t_ns = t_ns
         self.schema = schema
         self.msgs = msgs
         self.buf, self.starts, self.ends = spans if spans is not None else (b"", None, None)
+
+    @property
+    def times(self) -> list[str]:
+        """The ``log_time_s`` cells."""
+        if self._times is None:
+            assert self.times_b is not None
+            self._times = b"\n".join(self.times_b).decode("ascii").split("\n")
+        return self._times
+
+    def time_bytes(self) -> list[bytes]:
+        if self.times_b is None:
+            self.times_b = [t.encode() for t in self.times]
+        return self.times_b
 
     @property
     def datas(self) -> list[bytes]:
@@ -175,8 +192,7 @@ class _CsvBuilder:
         if not len(batch):
             part.bad_schema = set(self.bad_schema)
             return part
-        rel = (batch.log_time_ns.astype(np.int64) - np.int64(self.t0)) * 1e-9
-        times = [f"{x:.9f}" for x in rel.tolist()]
+        cells = time_cells(batch.log_time_ns.astype(np.int64) - np.int64(self.t0))
         ids, first = np.unique(cid, return_index=True)
         by_topic: dict[str, list[int]] = {}
         for c, _f in sorted(zip(ids.tolist(), first.tolist(), strict=True), key=lambda x: x[1]):
@@ -191,16 +207,16 @@ class _CsvBuilder:
         buf = batch.buffer
         for topic, cs in by_topic.items():
             idx = np.flatnonzero(cid == cs[0] if len(cs) == 1 else np.isin(cid, cs))
-            il = idx.tolist()
-            ts = [times[i] for i in il]
+            tb = cells[idx].tolist()
             t_ns = tns[idx].tolist()
             if len(cs) == 1:
                 _t, schema, enc = chans[cs[0]]
                 if batch.chunked:
                     starts, ends = batch.spans(idx)
-                    group = _Group(topic, enc, None, ts, t_ns, schema, spans=(buf, starts, ends))
+                    spans = (buf, starts, ends)
+                    group = _Group(topic, enc, None, None, t_ns, schema, spans=spans, times_b=tb)
                 else:
-                    group = _Group(topic, enc, batch.datas(idx), ts, t_ns, schema)
+                    group = _Group(topic, enc, batch.datas(idx), None, t_ns, schema, times_b=tb)
             else:  # one topic on several channels: each message keeps its own encoding
                 datas = batch.datas(idx)
                 c_l = cid[idx].tolist()
@@ -208,7 +224,7 @@ class _CsvBuilder:
                     LogMessage(t, topic, chans[c][1], chans[c][2], d)
                     for t, c, d in zip(t_ns, c_l, datas, strict=True)
                 ]
-                group = _Group.of(topic, msgs, ts)
+                group = _Group.of(topic, msgs, b"\n".join(tb).decode("ascii").split("\n"))
             self._group(group, part)
         part.bad_schema = set(self.bad_schema)
         return part
@@ -242,8 +258,8 @@ class _CsvBuilder:
                     self._general(g.message(j), t, None, rows, part)
                 return
             self.chans[g.topic] = ch
-        if ch.kind == "json" and ch.fast is not None and len(ts) > 1:
-            text = ch.fast.rows(ts, g.datas)
+        if ch.kind == "json" and ch.fast is not None and len(g.t_ns) > 1:
+            text = ch.fast.rows_b(g.time_bytes(), g.datas)
             if text is not None and _same_as_slow(ch, g.message(0), ts[0], text):
                 rows.text(ch.d_cols, text, len(ts))
                 return

@@ -175,9 +175,10 @@ _EPOCH = len("1970-01-01T00:00:00")
 
 class _Layout:
     """One learned layout: the byte mask that identifies it, where its values are, the row
-    text template (``{0}`` the time, then the doubles, then the stamps) and the columns."""
+    text function (arguments: the time, the doubles' texts, the stamps' texts) and the
+    columns."""
 
-    __slots__ = ("care", "cols", "doubles", "fmt", "stamps", "want")
+    __slots__ = ("care", "cols", "doubles", "is_double", "row", "stamps", "want")
 
     def __init__(
         self,
@@ -185,14 +186,16 @@ class _Layout:
         wire: _Wire,
         doubles: list[int],
         stamps: list[tuple[tuple[int, int] | None, tuple[int, int] | None]],
-        fmt: str,
+        is_double: list[bool],
+        row: Callable[..., str],
         cols: tuple[str, ...],
     ) -> None:
+        self.is_double = is_double  # per value argument (column order): a double, or a stamp
         self.care = np.frombuffer(bytes(wire.care), dtype=np.uint8)
         self.want = np.frombuffer(data, dtype=np.uint8) & self.care
         self.doubles = doubles
         self.stamps = stamps
-        self.fmt = fmt.format
+        self.row = row
         self.cols = cols
 
     def matches(self, m: Any) -> Any:
@@ -204,18 +207,78 @@ class _Layout:
         stamps in range; the other messages' texts are meaningless (the caller drops them)."""
         n = len(m)
         good = np.ones(n, dtype=bool)
-        args: list[list[Any]] = [times]
+        doubles: list[list[str]] = []
+        stamps: list[list[str]] = []
         if self.doubles:
             at = (np.asarray(self.doubles)[:, None] + _BYTE8).ravel()
-            vals = np.ascontiguousarray(m[:, at]).view("<f8")
-            good &= np.isfinite(vals).all(axis=1)
-            args.extend(vals.T.tolist())
+            bits = np.ascontiguousarray(m[:, at]).view("<u8")
+            good &= np.isfinite(bits.view("<f8")).all(axis=1)
+            doubles = _repr_texts(bits).T.tolist()
         for sec, nanos in self.stamps:
             s = _varints(m, sec).view(np.int64)
             ns = _varints(m, nanos)
             good &= (s >= _MIN_SECONDS) & (s <= _MAX_SECONDS) & (ns <= _MAX_NANOS)
-            args.append(_stamp_texts(np.where(good, s, 0), np.where(good, ns, 0)))
-        return list(map(self.fmt, *args)), good
+            stamps.append(_stamp_texts(np.where(good, s, 0), np.where(good, ns, 0)))
+        di, si = iter(doubles), iter(stamps)
+        args = [times, *(next(di) if d else next(si) for d in self.is_double)]
+        return list(map(self.row, *args)), good
+
+
+#: ``repr`` of doubles seen lately, keyed by their bits (not the float: 0.0 == -0.0). A pose
+#: is logged twice a tick (``/tf``, ``/uav/pose``) and slow values repeat, while ``repr``
+#: costs about 0.8 us a full-precision double; a lookup is a tenth of that.
+_REPRS: dict[int, str] = {}
+_REPRS_MAX = 1 << 16
+
+
+def _repr_texts(bits: Any) -> Any:
+    """An object array of ``repr`` of the doubles whose bits (uint64) are ``bits``, each
+    distinct value formatted once."""
+    u, inv = np.unique(bits, return_inverse=True)
+    cache = _REPRS
+    if len(cache) + len(u) > _REPRS_MAX:
+        cache.clear()
+    keys = u.tolist()
+    missing = [k for k in keys if k not in cache]
+    if missing:
+        floats = np.array(missing, dtype=np.uint64).view("<f8").tolist()
+        cache.update(zip(missing, map(repr, floats), strict=True))
+    texts = np.array([cache[k] for k in keys], dtype=object)
+    return texts[inv.reshape(bits.shape)]
+
+
+def _row_function(pieces: list[str | None]) -> Callable[..., str]:
+    """A function of the value cells' texts (``None`` pieces, in order) that gives the row's
+    CSV text: the cells joined by commas, ``\r\n`` at the end (``csv.writer``'s), with the
+    other pieces as constant cells. An f-string: ~0.4 us a row, a third of ``str.format``."""
+    args: list[str] = []
+    consts: list[str] = []
+    body: list[str] = []
+    text = ""
+    for i, p in enumerate(pieces):
+        sep = "," if i else ""
+        if p is None:
+            if text or sep:
+                consts.append(text + sep)
+                body.append(f"{{k{len(consts) - 1}}}")
+                text = ""
+            args.append(f"a{len(args)}")
+            body.append(f"{{{args[-1]}}}")
+        else:
+            text += sep + p
+    consts.append(text + "\r\n")
+    body.append(f"{{k{len(consts) - 1}}}")
+    ks = [f"k{i}" for i in range(len(consts))]
+    src = (
+        f"def make({', '.join(ks)}):\n"
+        f"    def row({', '.join(args)}):\n"
+        f'        return f"{"".join(body)}"\n'
+        f"    return row\n"
+    )
+    env: dict[str, Any] = {}
+    exec(compile(src, "<csv fixed row>", "exec"), env)
+    row: Callable[..., str] = env["make"](*consts)
+    return row
 
 
 def _varints(m: Any, slot: tuple[int, int] | None) -> Any:
@@ -315,17 +378,17 @@ class FixedRows:
             return None
         doubles = [wire.doubles[c] for c in cols if c in wire.doubles]
         stamps = [(wire.stamps[c][0], wire.stamps[c][1]) for c in cols if c in wire.stamps]
-        parts, d, s = ["{0}"], 0, len(doubles)
+        # The row's arguments: the time, then the values in column order. Every other cell
+        # depends on structure bytes only: the same in every message of the layout.
+        pieces: list[str | None] = [None]
+        is_double: list[bool] = []
         for c, cell in zip(cols[1:], cells[1:], strict=True):
-            if c in wire.doubles:
-                d += 1
-                parts.append(f"{{{d}!r}}")
-            elif c in wire.stamps:
-                s += 1
-                parts.append(f"{{{s}}}")
-            else:  # structure only: the same cell in every message of the layout
-                parts.append(cell.replace("{", "{{").replace("}", "}}"))
-        lay = _Layout(data, wire, doubles, stamps, ",".join(parts) + "\r\n", cols)
+            if c in wire.doubles or c in wire.stamps:
+                pieces.append(None)
+                is_double.append(c in wire.doubles)
+            else:
+                pieces.append(cell)
+        lay = _Layout(data, wire, doubles, stamps, is_double, _row_function(pieces), cols)
         for p, ref in zip(probes, refs, strict=True):
             got, good = lay.texts(np.frombuffer(p, dtype=np.uint8)[None, :], [t])
             if not good[0] or got[0] != ref[1]:

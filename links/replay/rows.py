@@ -12,6 +12,8 @@ import re
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from links.errors import LogFormatError
 from links.pbdict import dict_converter
 
@@ -213,9 +215,11 @@ class _JsonRows:
 
     def rows(self, times: list[str], datas: list[bytes]) -> bytes | None:
         """The CSV text of these messages, or None if any is not of this shape."""
-        block = b"".join(
-            [t.encode() + b"\t" + d + b"\n" for t, d in zip(times, datas, strict=True)]
-        )
+        return self.rows_b([t.encode() for t in times], datas)
+
+    def rows_b(self, times: list[bytes], datas: list[bytes]) -> bytes | None:
+        """:meth:`rows` with the time cells as bytes."""
+        block = b"\n".join(map(b"\t".join, zip(times, datas, strict=True))) + b"\n"
         if self.block.fullmatch(block) is None:
             return None
         out = _KEY.sub(b"", _TOP_RAW.sub(b"}\n", block))
@@ -235,6 +239,54 @@ def _replace_cells(text: bytes, word: bytes, repl: bytes) -> bytes:
     mid, rep = b"," + word + b",", b"," + repl + b","
     text = text.replace(mid, rep).replace(mid, rep)
     return text.replace(b"," + word + b"\n", b"," + repl + b"\n")
+
+
+#: Below this many nanoseconds, ``f"{ns * 1e-9:.9f}"`` (a float64 product) is the decimal of
+#: ``ns`` itself. The product is within 2**-52 (relative) of ns / 1e9, i.e. within
+#: 2e15 * 2.3e-16 * 1e-9 < 0.5e-9 of it: nearer to it than to any other 9-decimal value, so
+#: correct rounding to 9 decimals gives it back (tested in test_replay_pbfixed.py).
+_EXACT_NS = 2 * 10**15
+_POW10 = 10 ** np.arange(8, dtype=np.int64)
+# The ASCII digits of 0..9999, zero-padded to 4, one uint32 each (little-endian byte order):
+# numpy's int64 division and row gathers are the slow part, a uint32 gather is not.
+_DIGITS4 = np.array([list(f"{i:04d}".encode()) for i in range(10000)], dtype=np.uint8)
+_DIGITS4 = _DIGITS4.view("<u4").ravel()
+
+
+def time_cells(rel_ns: Any) -> Any:
+    """The ``log_time_s`` cells ``f"{x:.9f}"`` of ``x = rel_ns * 1e-9`` (int64 nanoseconds
+    after the first message; float64, as the per-message path computes it), as an array of
+    bytes (numpy ``S``). Made from the integer digits for the usual 0 <= ns < 23 days, all
+    at once; any other through the float."""
+    ns = np.asarray(rel_ns, dtype=np.int64)
+    n = len(ns)
+    ok = (ns >= 0) & (ns < _EXACT_NS)
+    sel = np.flatnonzero(ok) if not ok.all() else slice(None)
+    q, r = np.divmod(ns[sel], 10**9)
+    k = len(q)
+    # Bytes 0-7: the seconds, zero-padded (q < 2e6), 8: ".", 9-16: the nanoseconds' last 8
+    # digits, their first at 8 with the point before it: "SSSSSSSS" ".D" "DDDD" "DDDD".
+    text = np.empty((k, 20), dtype=np.uint8)
+    text[:, 0:4].view("<u4")[:, 0] = _DIGITS4[q // 10000]
+    text[:, 4:8].view("<u4")[:, 0] = _DIGITS4[q % 10000]
+    text[:, 8] = 46
+    text[:, 9] = (r // 10**8).astype(np.uint8) + 48
+    text[:, 10:14].view("<u4")[:, 0] = _DIGITS4[r // 10000 % 10000]
+    text[:, 14:18].view("<u4")[:, 0] = _DIGITS4[r % 10000]
+    width = np.searchsorted(_POW10, q, side="right").clip(1)  # digits of the seconds
+    widths = np.unique(width).tolist()
+    if len(widths) == 1 and ok.all():
+        w = widths[0]
+        return np.ascontiguousarray(text[:, 8 - w : 18]).view(f"S{w + 10}").ravel()
+    out = np.empty(n, dtype="S32")
+    at_all = np.flatnonzero(ok)
+    for w in widths:
+        at = np.flatnonzero(width == w)
+        out[at_all[at]] = np.ascontiguousarray(text[at, 8 - w : 18]).view(f"S{w + 10}").ravel()
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        out[bad] = [f"{x:.9f}".encode() for x in (ns[bad] * 1e-9).tolist()]
+    return out
 
 
 def _columns(d: dict[str, Any]) -> tuple[str, ...]:
