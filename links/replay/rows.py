@@ -142,30 +142,30 @@ _WORDS = (
     (b"-Infinity", b"-inf"),
     (b"Infinity", b"inf"),
 )
-_TOP_RAW = re.compile(rb',"_raw":"[A-Za-z0-9+/=]*"\}\n')
 _SIMPLE_KEY = re.compile(r"[A-Za-z0-9_ .\-]+")
-# A key in a matched block: each pair of quotes there is a key (followed by ":") or a string
-# value (followed by ",", "}" or "]", and holding no quote), and the time cell has none; so
-# '"..."' then ":" is a key, wherever the scan starts. One pass for every key of the shape.
-_KEY = re.compile(rb'"[^"]*":')
 
 
 class _JsonRows:
     """CSV rows of a json channel's messages, many at once. A regular expression compiled from
-    the channel's first message checks that a block of ``time<TAB>{"k":v,"a":[v,v]...}`` lines
-    has that exact shape (keys in order, list lengths, compact separators as the logger writes
-    them, value forms whose text is the CSV cell's); then a few whole-block substitutions with
-    constant replacements (keys, brackets, quotes out; json words to Python's) make the rows,
-    all in C. The per-message path (json.loads, the compiled row, csv.writer) costs ~10x more.
-    A block that does not match is refused (``rows`` returns None) and the caller writes it
-    message by message."""
+    the channel's first message matches a ``time<TAB>{"k":v,"a":[v,v]...}`` line of that exact
+    shape (keys in order, list lengths, compact separators as the logger writes them, value
+    forms whose text is the CSV cell's) and captures the time and each value. ``findall``
+    over a block of lines (one line per message, ``^...$``: a match is a whole line, as no
+    value holds a line break) gives every line's cells when it finds as many matches as
+    there are lines; the cells joined by commas, json's words made Python's and the string
+    values' quotes removed (whole-block replacements) are the rows, all in C. The
+    per-message path (json.loads, the compiled row, csv.writer) costs ~10x more. A block
+    with any line of another shape is refused (``rows`` returns None) and the caller writes
+    it message by message."""
 
     def __init__(self, line: bytes) -> None:
-        self.block = re.compile(b"(?:" + line + rb"\n)*")
+        self.line = re.compile(b"^" + line + b"$", re.MULTILINE)
+        if self.line.groups < 2:
+            raise re.error("a time and at least one value")
 
     @staticmethod
     def compile(sample: dict[str, Any]) -> _JsonRows | None:
-        parts: list[bytes] = [rb"[0-9.\-]+\t"]
+        parts: list[bytes] = [rb"([0-9.\-]+)\t"]
         n = [0]
         keys = list(sample)
         if "_raw" in sample and (keys[-1] != "_raw" or not isinstance(sample["_raw"], str)):
@@ -201,7 +201,7 @@ class _JsonRows:
                 parts.append(rb"\]")
                 return True
             if isinstance(v, str | int | float) or v is None:
-                parts.append(_V)
+                parts.append(b"(" + _V + b")")
                 n[0] += 1
                 return True
             return False
@@ -219,11 +219,11 @@ class _JsonRows:
 
     def rows_b(self, times: list[bytes], datas: list[bytes]) -> bytes | None:
         """:meth:`rows` with the time cells as bytes."""
-        block = b"\n".join(map(b"\t".join, zip(times, datas, strict=True))) + b"\n"
-        if self.block.fullmatch(block) is None:
+        block = b"\n".join(map(b"\t".join, zip(times, datas, strict=True)))
+        cells = self.line.findall(block)
+        if len(cells) != len(datas):
             return None
-        out = _KEY.sub(b"", _TOP_RAW.sub(b"}\n", block))
-        out = out.replace(b"\t", b",").translate(None, b"{}[]")
+        out = b"\n".join(map(b",".join, cells)) + b"\n"
         for word, repl in _WORDS:
             if word in out:
                 out = _replace_cells(out, word, repl)
