@@ -330,23 +330,21 @@ class _CsvBuilder:
     def _fixed(self, ch: _Channel, fx: FixedRows, g: _Group, rows: _Rows, part: _Part) -> None:
         """Rows of fixed-layout messages as text, many at once (:mod:`.pbfixed`); any other
         message by the per-message path, in its place."""
-        texts, cols = fx.rows(g.buf, g.starts, g.ends, g.times)
-        if None not in texts and len({id(c) for c in cols}) == 1:
-            rows.text(cols[0], "".join(texts).encode("utf-8"), len(texts))  # type: ignore[arg-type]
+        texts, which = fx.rows(g.buf, g.starts, g.ends, g.times)
+        first = int(which[0]) if len(which) else -1
+        if first >= 0 and (which == first).all():
+            rows.text(fx.kept[first].cols, "".join(texts.tolist()).encode("utf-8"), len(texts))
             return
-        run: list[str] = []
-        run_cols: tuple[str, ...] | None = None
-        for j, (s, c) in enumerate(zip(texts, cols, strict=True)):
-            if s is None or c is not run_cols:
-                if run and run_cols is not None:
-                    rows.text(run_cols, "".join(run).encode("utf-8"), len(run))
-                run, run_cols = [], c
-            if s is None:
-                self._pb_one(ch, g, j, rows, part)
+        # Runs of rows of one layout's columns, in order; the others message by message.
+        cols = [None if w < 0 else fx.kept[w].cols for w in which.tolist()]
+        cut = np.flatnonzero(np.diff(which) != 0) + 1
+        for a, b in zip([0, *cut.tolist()], [*cut.tolist(), len(which)], strict=True):
+            c = cols[a]
+            if c is None:
+                for j in range(a, b):
+                    self._pb_one(ch, g, j, rows, part)
             else:
-                run.append(s)
-        if run and run_cols is not None:
-            rows.text(run_cols, "".join(run).encode("utf-8"), len(run))
+                rows.text(c, "".join(texts[a:b].tolist()).encode("utf-8"), b - a)
 
     def _reference(self, ch: _Channel, topic: str, schema: str) -> Reference:
         """The per-message path's (columns, CSV text) of one message of this channel (for

@@ -178,7 +178,7 @@ class _Layout:
     text function (arguments: the time, the doubles' texts, the stamps' texts) and the
     columns."""
 
-    __slots__ = ("care", "cols", "doubles", "is_double", "row", "stamps", "want")
+    __slots__ = ("care", "cols", "doubles", "index", "is_double", "row", "stamps", "want")
 
     def __init__(
         self,
@@ -197,6 +197,7 @@ class _Layout:
         self.stamps = stamps
         self.row = row
         self.cols = cols
+        self.index = -1  # in FixedRows.kept
 
     def matches(self, m: Any) -> Any:
         """Which rows of the byte matrix ``m`` (messages of this length) have this layout."""
@@ -311,21 +312,20 @@ class FixedRows:
         self.cls = cls
         self.reference = reference
         self.layouts: dict[int, list[_Layout]] = {}  # by message length
+        self.kept: list[_Layout] = []  # every layout, in the order learned
         self.tries = 0
 
-    def rows(
-        self, buf: bytes, starts: Any, ends: Any, times: list[str]
-    ) -> tuple[list[str | None], list[tuple[str, ...] | None]]:
-        """(texts, columns) of the messages at ``buf[starts:ends]`` (``times``: their time
-        cells): a row's CSV text and columns, or None for a message the per-message path
-        must write."""
+    def rows(self, buf: bytes, starts: Any, ends: Any, times: list[str]) -> tuple[Any, Any]:
+        """(texts, layout) of the messages at ``buf[starts:ends]`` (``times``: their time
+        cells): object array of each row's CSV text, and the index in :attr:`kept` of the
+        layout whose columns it has, -1 for a message the per-message path must write."""
         n = len(starts)
-        texts: list[str | None] = [None] * n
-        cols: list[tuple[str, ...] | None] = [None] * n
+        texts = np.empty(n, dtype=object)
+        which = np.full(n, -1, dtype=np.int64)
         u8 = np.frombuffer(buf, dtype=np.uint8)
         lengths = ends - starts
         for length in np.unique(lengths).tolist():
-            sel = np.flatnonzero(lengths == length)
+            sel = np.flatnonzero(lengths == length) if n else lengths
             m = u8[starts[sel][:, None] + np.arange(length)]
             todo = np.ones(len(sel), dtype=bool)
             known = self.layouts.setdefault(length, [])
@@ -345,21 +345,19 @@ class FixedRows:
                             break
                         continue
                     known.append(got)
+                    self.kept.append(got)
                     lay = got
                 k += 1
                 hit = todo & lay.matches(m)
                 if hit.any():
                     todo &= ~hit
-                    where = sel[hit].tolist()
-                    row_texts, good = lay.texts(m[hit], [times[i] for i in where])
-                    c = lay.cols
-                    for i, s, g in zip(where, row_texts, good.tolist(), strict=True):
-                        if g:
-                            texts[i] = s
-                            cols[i] = c
+                    where = sel[hit]
+                    row_texts, good = lay.texts(m[hit], [times[i] for i in where.tolist()])
+                    texts[where] = row_texts
+                    which[where[good]] = lay.index
                     if not todo.any():
                         break
-        return texts, cols
+        return texts, which
 
     def _learn(self, data: bytes, t: str) -> _Layout | None:
         """The layout of ``data``, checked on two probes (module docstring), or None."""
@@ -389,6 +387,7 @@ class FixedRows:
             else:
                 pieces.append(cell)
         lay = _Layout(data, wire, doubles, stamps, is_double, _row_function(pieces), cols)
+        lay.index = len(self.kept)
         for p, ref in zip(probes, refs, strict=True):
             got, good = lay.texts(np.frombuffer(p, dtype=np.uint8)[None, :], [t])
             if not good[0] or got[0] != ref[1]:
