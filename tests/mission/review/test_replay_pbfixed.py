@@ -133,7 +133,13 @@ def _expected_files(path: Path) -> dict[str, bytes]:
 _DOUBLE = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.floats(-30.0, 30.0),  # the common case
-    st.sampled_from([0.0, -0.0, 5e-324, 1e-5, 1.5e-7, 1e16, 1e22, 1.7976931348623157e308, 0.1]),
+    st.sampled_from([math.nan, math.inf, -math.inf, -0.0, 0.0, 5e-324, 1e-5, 1.5e-7, 1e16, 1e22]),
+)
+# (seconds, nanos) whose varints take 2 + 4, 3 + 3 and 1 + 5 bytes: messages of one length
+# with different layouts. 262787's varint ends in 0x10, the nanos' tag: its message has the
+# first one's structure bytes, and only the continuation bits tell them apart.
+_STAMPS = st.sampled_from(
+    [(1770, 220_000_000), (300_000, 2_000_000), (262787, 2_000_000), (5, 999_999_999)]
 )
 _FRAME = st.sampled_from(["map", "base_link", "", "a,b", 'say "hi"', "two\nlines", "grün", "{x}"])
 
@@ -207,7 +213,7 @@ def _check(tmp: Path, msgs: list[tuple[str, bytes]], schemas: Any, chunk: int, z
 
 
 @settings(
-    max_examples=40,
+    max_examples=50,
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
@@ -220,13 +226,12 @@ def test_csv_of_protobuf_channels_equals_the_independent_reading(
     # learns; the drawn messages around them vary everything.
     msgs = data.draw(st.lists(_message(classes), min_size=1, max_size=25))
     base = classes["/tf"](parent_frame_id="map", child_frame_id="base_link")
-    base.timestamp.seconds, base.timestamp.nanos = 1770, 220_000_000
     for i in range(data.draw(st.integers(0, 40))):
+        base.timestamp.seconds, base.timestamp.nanos = data.draw(_STAMPS)
         base.translation.x = data.draw(_DOUBLE) if i % 5 == 0 else -9.7 + i / 7
         base.translation.y = 17.4 - i / 3
         base.translation.z = 10.0
         base.rotation.w = math.cos(i / 9)
-        base.timestamp.nanos = (base.timestamp.nanos + 20_000_000 * i) % 1_000_000_000
         msgs.insert(data.draw(st.integers(0, len(msgs))), ("/tf", base.SerializeToString()))
     _check(tmp_path_factory.mktemp("pb"), msgs, schemas, chunk, zstd)
 
