@@ -126,11 +126,29 @@ def _csv_bytes(rows: list[list[Any]]) -> bytes:
 # leading zeros (no "-0"), floats, the three non-finite words, booleans, null and strings of
 # printable ASCII without quotes, backslashes, commas or brackets (csv.writer writes those
 # unquoted, as they are).
-_V = (
-    rb"(?:-?(?:0|[1-9][0-9]*+)\.[0-9]++(?:e[+-][0-9]++)?|0|-?[1-9][0-9]*+(?![.e])"
-    rb"|-?[1-9](?:\.[0-9]++)?e[+-][0-9]++|NaN|-?Infinity|true|false|null"
-    rb'|"[ !#-+\--Z^-z|~]*+")'
-)
+_V_FORMS = {
+    "float": rb"-?(?:0|[1-9][0-9]*+)\.[0-9]++(?:e[+-][0-9]++)?",
+    "zero": rb"0",
+    "int": rb"-?[1-9][0-9]*+(?![.e])",
+    "exp": rb"-?[1-9](?:\.[0-9]++)?e[+-][0-9]++",
+    "nan": rb"NaN",
+    "inf": rb"-?Infinity",
+    "true": rb"true",
+    "false": rb"false",
+    "null": rb"null",
+    "str": rb'"[ !#-+\--Z^-z|~]*+"',
+}
+_V = b"(?:" + b"|".join(_V_FORMS.values()) + b")"
+# The same forms, the sample value's kind tried first: the same language (alternatives are
+# tried until one fits), fewer failed tries for values of the sample's kind.
+_FIRST = {bool: ("true", "false"), int: ("int", "zero"), float: ("float",), str: ("str",)}
+
+
+def _value_pattern(sample: Any) -> bytes:
+    first = _FIRST.get(type(sample), ("null",))
+    rest = [k for k in _V_FORMS if k not in first]
+    return b"(?:" + b"|".join(_V_FORMS[k] for k in (*first, *rest)) + b")"
+
 # What csv.writer writes for json's words, where a word is a whole cell: after a comma, before a
 # comma or the line's end. (Strings are still quoted at that step and hold no comma, and
 # ",Infinity" is not in ",-Infinity", so only values match.)
@@ -192,6 +210,12 @@ class _JsonRows:
             if isinstance(v, list):
                 if not v:
                     return False
+                if all(isinstance(x, str | int | float) or x is None for x in v):
+                    # A list of values is one capture: its text is the cells and commas.
+                    n[0] += len(v)
+                    vs = b",".join(_value_pattern(x) for x in v)
+                    parts.append(rb"\[(" + vs + rb")\]")
+                    return True
                 parts.append(rb"\[")
                 for i, x in enumerate(v):
                     if i:
@@ -201,7 +225,7 @@ class _JsonRows:
                 parts.append(rb"\]")
                 return True
             if isinstance(v, str | int | float) or v is None:
-                parts.append(b"(" + _V + b")")
+                parts.append(b"(" + _value_pattern(v) + b")")
                 n[0] += 1
                 return True
             return False
