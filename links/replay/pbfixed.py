@@ -209,7 +209,7 @@ class _Layout:
         n = len(m)
         good = np.ones(n, dtype=bool)
         doubles: list[list[str]] = []
-        stamps: list[list[str]] = []
+        stamps: list[tuple[list[str], list[str]]] = []
         if self.doubles:
             at = (np.asarray(self.doubles)[:, None] + _BYTE8).ravel()
             bits = np.ascontiguousarray(m[:, at]).view("<u8")
@@ -221,7 +221,12 @@ class _Layout:
             good &= (s >= _MIN_SECONDS) & (s <= _MAX_SECONDS) & (ns <= _MAX_NANOS)
             stamps.append(_stamp_texts(np.where(good, s, 0), np.where(good, ns, 0)))
         di, si = iter(doubles), iter(stamps)
-        args = [times, *(next(di) if d else next(si) for d in self.is_double)]
+        args: list[list[str]] = [times]
+        for d in self.is_double:
+            if d:
+                args.append(next(di))
+            else:
+                args.extend(next(si))  # the date, the fraction
         return list(map(self.row, *args)), good
 
 
@@ -248,24 +253,32 @@ def _repr_texts(bits: Any) -> Any:
     return texts[inv.reshape(bits.shape)]
 
 
-def _row_function(pieces: list[str | None]) -> Callable[..., str]:
-    """A function of the value cells' texts (``None`` pieces, in order) that gives the row's
-    CSV text: the cells joined by commas, ``\r\n`` at the end (``csv.writer``'s), with the
-    other pieces as constant cells. An f-string: ~0.4 us a row, a third of ``str.format``."""
+_STAMP = 2  # a piece of _row_function: a Timestamp's cell, given as its date and fraction
+
+
+def _row_function(pieces: list[str | int | None]) -> Callable[..., str]:
+    """A function of the value cells' texts (``None`` pieces, in order; ``_STAMP``: two
+    texts, a Timestamp's date and fraction, then ``Z``) that gives the row's CSV text: the
+    cells joined by commas, ``\r\n`` at the end (``csv.writer``'s), with the other pieces as
+    constant cells. An f-string: ~0.4 us a row, a third of ``str.format``."""
     args: list[str] = []
     consts: list[str] = []
     body: list[str] = []
     text = ""
     for i, p in enumerate(pieces):
         sep = "," if i else ""
-        if p is None:
+        if p is None or p == _STAMP:
             if text or sep:
                 consts.append(text + sep)
                 body.append(f"{{k{len(consts) - 1}}}")
-                text = ""
-            args.append(f"a{len(args)}")
-            body.append(f"{{{args[-1]}}}")
+            text = ""
+            for _ in range(1 if p is None else 2):
+                args.append(f"a{len(args)}")
+                body.append(f"{{{args[-1]}}}")
+            if p == _STAMP:
+                text = "Z"
         else:
+            assert isinstance(p, str)
             text += sep + p
     consts.append(text + "\r\n")
     body.append(f"{{k{len(consts) - 1}}}")
@@ -293,15 +306,15 @@ def _varints(m: Any, slot: tuple[int, int] | None) -> Any:
     return v
 
 
-def _stamp_texts(s: Any, ns: Any) -> list[str]:
-    """``timestamp_text(s, ns)`` of each pair. That text is the date of the seconds, then the
-    fraction of the nanos, then ``Z`` (``links.pbdict.timestamp_text``); a batch holds few
-    distinct values of either, so each part is made once."""
+def _stamp_texts(s: Any, ns: Any) -> tuple[list[str], list[str]]:
+    """The two parts of ``timestamp_text(s, ns)`` of each pair: that text is the date of the
+    seconds, then the fraction of the nanos, then ``Z`` (``links.pbdict.timestamp_text``).
+    A batch holds few distinct values of either, so each part is made once."""
     us, si = np.unique(s, return_inverse=True)
     un, ni = np.unique(ns.astype(np.int64), return_inverse=True)
     dates = np.array([timestamp_text(x, 0)[:-1] for x in us.tolist()], dtype=object)
     fracs = np.array([timestamp_text(0, x)[_EPOCH:-1] for x in un.tolist()], dtype=object)
-    return [f"{a}{b}Z" for a, b in zip(dates[si].tolist(), fracs[ni].tolist(), strict=True)]
+    return dates[si].tolist(), fracs[ni].tolist()
 
 
 class FixedRows:
@@ -378,11 +391,11 @@ class FixedRows:
         stamps = [(wire.stamps[c][0], wire.stamps[c][1]) for c in cols if c in wire.stamps]
         # The row's arguments: the time, then the values in column order. Every other cell
         # depends on structure bytes only: the same in every message of the layout.
-        pieces: list[str | None] = [None]
+        pieces: list[str | int | None] = [None]
         is_double: list[bool] = []
         for c, cell in zip(cols[1:], cells[1:], strict=True):
             if c in wire.doubles or c in wire.stamps:
-                pieces.append(None)
+                pieces.append(None if c in wire.doubles else _STAMP)
                 is_double.append(c in wire.doubles)
             else:
                 pieces.append(cell)

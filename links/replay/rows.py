@@ -149,6 +149,7 @@ def _value_pattern(sample: Any) -> bytes:
     rest = [k for k in _V_FORMS if k not in first]
     return b"(?:" + b"|".join(_V_FORMS[k] for k in (*first, *rest)) + b")"
 
+
 # What csv.writer writes for json's words, where a word is a whole cell: after a comma, before a
 # comma or the line's end. (Strings are still quoted at that step and hold no comma, and
 # ",Infinity" is not in ",-Infinity", so only values match.)
