@@ -126,7 +126,11 @@ class _Group:
         self.t_ns = t_ns
         self.schema = schema
         self.msgs = msgs
-        self.buf, self.starts, self.ends = spans if spans is not None else (b"", None, None)
+        self.buf: bytes = b""
+        self.starts: Any = None
+        self.ends: Any = None
+        if spans is not None:
+            self.buf, self.starts, self.ends = spans
 
     @property
     def times(self) -> list[str]:

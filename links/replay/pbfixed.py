@@ -338,7 +338,7 @@ class FixedRows:
         u8 = np.frombuffer(buf, dtype=np.uint8)
         lengths = ends - starts
         for length in np.unique(lengths).tolist():
-            sel = np.flatnonzero(lengths == length) if n else lengths
+            sel = np.flatnonzero(lengths == length)
             m = u8[starts[sel][:, None] + np.arange(length)]
             todo = np.ones(len(sel), dtype=bool)
             known = self.layouts.setdefault(length, [])
@@ -403,7 +403,7 @@ class FixedRows:
         lay.index = len(self.kept)
         for p, ref in zip(probes, refs, strict=True):
             got, good = lay.texts(np.frombuffer(p, dtype=np.uint8)[None, :], [t])
-            if not good[0] or got[0] != ref[1]:
+            if ref is None or not good[0] or got[0] != ref[1]:
                 return None
         return lay
 

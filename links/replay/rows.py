@@ -169,9 +169,9 @@ class _JsonRows:
     the channel's first message matches a ``time<TAB>{"k":v,"a":[v,v]...}`` line of that exact
     shape (keys in order, list lengths, compact separators as the logger writes them, value
     forms whose text is the CSV cell's) and captures the time and each value. ``findall``
-    over a block of lines (one line per message, ``^...$``: a match is a whole line, as no
-    value holds a line break) gives every line's cells when it finds as many matches as
-    there are lines; the cells joined by commas, json's words made Python's and the string
+    over a block of lines (one line per message, none holding a line break; ``^...$``: a
+    match is a whole line) gives every line's cells when it finds as many matches as there
+    are lines; the cells joined by commas, json's words made Python's and the string
     values' quotes removed (whole-block replacements) are the rows, all in C. The
     per-message path (json.loads, the compiled row, csv.writer) costs ~10x more. A block
     with any line of another shape is refused (``rows`` returns None) and the caller writes
@@ -245,6 +245,8 @@ class _JsonRows:
     def rows_b(self, times: list[bytes], datas: list[bytes]) -> bytes | None:
         """:meth:`rows` with the time cells as bytes."""
         block = b"\n".join(map(b"\t".join, zip(times, datas, strict=True)))
+        if block.count(b"\n") != len(datas) - 1:
+            return None  # a line break inside a message (not json.dumps text): one line each
         cells = self.line.findall(block)
         if len(cells) != len(datas):
             return None
