@@ -6,7 +6,7 @@ from __future__ import annotations
 import csv
 import io
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -14,6 +14,7 @@ import numpy as np
 from links.errors import LogFormatError
 from links.logread import LogFile, LogMessage, MessageBatch
 from links.pbdict import Shape, long_text_function, row_function
+from links.replay.pbfixed import FixedRows, Reference, fixed_type
 from links.replay.rows import (
     _columns,
     _csv_bytes,
@@ -23,6 +24,7 @@ from links.replay.rows import (
     _protobuf_decoder,
     _Shape,
     compile_row,
+    time_cells,
 )
 
 
@@ -81,21 +83,76 @@ class _Channel:
     d_cols: tuple[str, ...] = ()
     d_row: Any = None  # compile_row of the first decoded dict
     fast: _JsonRows | None = None
+    fixed: FixedRows | None = None  # protobuf messages of fixed wire layouts, many at once
 
 
-@dataclass(slots=True)
 class _Group:
-    """One topic's messages in a batch: their bytes and time cells, one encoding for all
+    """One topic's messages in a batch: their time cells and bytes, one encoding for all
     (``enc``; None when they differ) and the message objects made only when a message
-    takes the general path (or given: a tlog's carry their decoded fields)."""
+    takes the general path (or given: a tlog's carry their decoded fields). The bytes of a
+    chunk's messages are ``buf[starts[j]:ends[j]]``, sliced out only when asked for."""
 
-    topic: str
-    enc: str | None
-    datas: list[bytes]
-    times: list[str]
-    t_ns: list[int]
-    schema: str = ""
-    msgs: list[LogMessage] | None = None
+    __slots__ = (
+        "_datas",
+        "_times",
+        "buf",
+        "enc",
+        "ends",
+        "msgs",
+        "schema",
+        "starts",
+        "t_ns",
+        "times_b",
+        "topic",
+    )
+
+    def __init__(
+        self,
+        topic: str,
+        enc: str | None,
+        datas: list[bytes] | None,
+        times: list[str] | None,
+        t_ns: list[int],
+        schema: str = "",
+        msgs: list[LogMessage] | None = None,
+        spans: tuple[bytes, Any, Any] | None = None,
+        times_b: list[bytes] | None = None,
+    ) -> None:
+        self.topic = topic
+        self.enc = enc
+        self._datas = datas
+        self._times = times
+        self.times_b = times_b  # the time cells as bytes (one of the two is given)
+        self.t_ns = t_ns
+        self.schema = schema
+        self.msgs = msgs
+        self.buf: bytes = b""
+        self.starts: Any = None
+        self.ends: Any = None
+        if spans is not None:
+            self.buf, self.starts, self.ends = spans
+
+    @property
+    def times(self) -> list[str]:
+        """The ``log_time_s`` cells."""
+        if self._times is None:
+            assert self.times_b is not None
+            self._times = b"\n".join(self.times_b).decode("ascii").split("\n")
+        return self._times
+
+    def time_bytes(self) -> list[bytes]:
+        if self.times_b is None:
+            self.times_b = [t.encode() for t in self.times]
+        return self.times_b
+
+    @property
+    def datas(self) -> list[bytes]:
+        if self._datas is None:
+            buf = self.buf
+            self._datas = [
+                buf[a:b] for a, b in zip(self.starts.tolist(), self.ends.tolist(), strict=True)
+            ]
+        return self._datas
 
     @staticmethod
     def of(topic: str, msgs: list[LogMessage], times: list[str]) -> _Group:
@@ -139,8 +196,7 @@ class _CsvBuilder:
         if not len(batch):
             part.bad_schema = set(self.bad_schema)
             return part
-        rel = (batch.log_time_ns.astype(np.int64) - np.int64(self.t0)) * 1e-9
-        times = [f"{x:.9f}" for x in rel.tolist()]
+        cells = time_cells(batch.log_time_ns.astype(np.int64) - np.int64(self.t0))
         ids, first = np.unique(cid, return_index=True)
         by_topic: dict[str, list[int]] = {}
         for c, _f in sorted(zip(ids.tolist(), first.tolist(), strict=True), key=lambda x: x[1]):
@@ -152,22 +208,27 @@ class _CsvBuilder:
                 continue
             by_topic.setdefault(ch[0], []).append(c)
         tns = batch.log_time_ns
+        buf = batch.buffer
         for topic, cs in by_topic.items():
             idx = np.flatnonzero(cid == cs[0] if len(cs) == 1 else np.isin(cid, cs))
-            il = idx.tolist()
-            datas = batch.datas(idx)
-            ts = [times[i] for i in il]
+            tb = cells[idx].tolist()
             t_ns = tns[idx].tolist()
             if len(cs) == 1:
                 _t, schema, enc = chans[cs[0]]
-                group = _Group(topic, enc, datas, ts, t_ns, schema)
+                if batch.chunked:
+                    starts, ends = batch.spans(idx)
+                    spans = (buf, starts, ends)
+                    group = _Group(topic, enc, None, None, t_ns, schema, spans=spans, times_b=tb)
+                else:
+                    group = _Group(topic, enc, batch.datas(idx), None, t_ns, schema, times_b=tb)
             else:  # one topic on several channels: each message keeps its own encoding
+                datas = batch.datas(idx)
                 c_l = cid[idx].tolist()
                 msgs = [
                     LogMessage(t, topic, chans[c][1], chans[c][2], d)
                     for t, c, d in zip(t_ns, c_l, datas, strict=True)
                 ]
-                group = _Group.of(topic, msgs, ts)
+                group = _Group.of(topic, msgs, b"\n".join(tb).decode("ascii").split("\n"))
             self._group(group, part)
         part.bad_schema = set(self.bad_schema)
         return part
@@ -201,8 +262,8 @@ class _CsvBuilder:
                     self._general(g.message(j), t, None, rows, part)
                 return
             self.chans[g.topic] = ch
-        if ch.kind == "json" and ch.fast is not None and len(ts) > 1:
-            text = ch.fast.rows(ts, g.datas)
+        if ch.kind == "json" and ch.fast is not None and len(g.t_ns) > 1:
+            text = ch.fast.rows_b(g.time_bytes(), g.datas)
             if text is not None and _same_as_slow(ch, g.message(0), ts[0], text):
                 rows.text(ch.d_cols, text, len(ts))
                 return
@@ -213,6 +274,10 @@ class _CsvBuilder:
             self._general(g.message(j), t, ch, rows, part)
 
     def _protobuf(self, ch: _Channel, g: _Group, rows: _Rows, part: _Part) -> None:
+        if ch.kind == "protobuf" and g.enc == "protobuf" and ch.fixed is not None:
+            if g.starts is not None:
+                self._fixed(ch, ch.fixed, g, rows, part)
+                return
         parse = ch.cls.FromString
         err = self.decode_error
         ts, datas = g.times, g.datas
@@ -249,17 +314,60 @@ class _CsvBuilder:
             else:
                 rows.extend(cols, block)
                 return
-        for j, (t, d) in enumerate(zip(ts, datas, strict=True)):
-            if g.encoding(j) == "protobuf":
-                try:
-                    values = fn(parse(d))
-                except (Shape, KeyError, IndexError, TypeError, err):
-                    pass
-                else:
-                    values.insert(0, t)
-                    rows.add(cols, values)
-                    continue
-            self._general(g.message(j), t, ch, rows, part)
+        for j in range(len(ts)):
+            self._pb_one(ch, g, j, rows, part)
+
+    def _pb_one(self, ch: _Channel, g: _Group, j: int, rows: _Rows, part: _Part) -> None:
+        """Message ``j`` of a protobuf channel's group, by the per-message path."""
+        t = g.times[j]
+        if g.encoding(j) == "protobuf":
+            try:
+                values = ch.pb_row(ch.cls.FromString(g.datas[j]))
+            except (Shape, KeyError, IndexError, TypeError, self.decode_error):
+                pass
+            else:
+                values.insert(0, t)
+                rows.add(ch.pb_cols, values)
+                return
+        self._general(g.message(j), t, ch, rows, part)
+
+    def _fixed(self, ch: _Channel, fx: FixedRows, g: _Group, rows: _Rows, part: _Part) -> None:
+        """Rows of fixed-layout messages as text, many at once (:mod:`.pbfixed`); any other
+        message by the per-message path, in its place."""
+        texts, which = fx.rows(g.buf, g.starts, g.ends, g.times)
+        first = int(which[0]) if len(which) else -1
+        if first >= 0 and (which == first).all():
+            rows.text(fx.kept[first].cols, "".join(texts.tolist()).encode("utf-8"), len(texts))
+            return
+        # Runs of rows of one layout's columns, in order; the others message by message.
+        cols = [None if w < 0 else fx.kept[w].cols for w in which.tolist()]
+        cut = np.flatnonzero(np.diff(which) != 0) + 1
+        for a, b in zip([0, *cut.tolist()], [*cut.tolist(), len(which)], strict=True):
+            c = cols[a]
+            if c is None:
+                for j in range(a, b):
+                    self._pb_one(ch, g, j, rows, part)
+            else:
+                rows.text(c, "".join(texts[a:b].tolist()).encode("utf-8"), b - a)
+
+    def _reference(self, ch: _Channel, topic: str, schema: str) -> Reference:
+        """The per-message path's (columns, CSV text) of one message of this channel (for
+        :class:`.pbfixed.FixedRows` to check a layout against), or None if not one row."""
+
+        def ref(data: bytes, t: str) -> tuple[tuple[str, ...], str] | None:
+            out: list[tuple[tuple[str, ...], bytes, int]] = []
+            rows = _Rows(out)
+            part = _Part()
+            # A copy: the general path compiles its row function from the first dict it sees.
+            self._pb_one(
+                replace(ch), _Group(topic, "protobuf", [data], [t], [0], schema), 0, rows, part
+            )
+            rows.flush()
+            if len(out) != 1 or out[0][2] != 1 or part.dropped or part.notes:
+                return None
+            return out[0][0], out[0][1].decode("utf-8")
+
+        return ref
 
     # ---- the general path: a decoded dict, flattened ----------------------------------------
     def _decoded(self, m: LogMessage, part: _Part) -> dict[str, Any] | None:
@@ -318,7 +426,10 @@ class _CsvBuilder:
             got = row_function(cls.DESCRIPTOR, sample)
             if got is None:
                 return _Channel("other")
-            return _Channel("protobuf", cls, ("log_time_s", *got[0]), got[1])
+            ch = _Channel("protobuf", cls, ("log_time_s", *got[0]), got[1])
+            if fixed_type(cls.DESCRIPTOR):
+                ch.fixed = FixedRows(cls, self._reference(ch, m.topic, m.schema_name))
+            return ch
         d = m.decoded()
         if d is None:
             return _Channel("other")

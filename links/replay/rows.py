@@ -12,6 +12,8 @@ import re
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from links.errors import LogFormatError
 from links.pbdict import dict_converter
 
@@ -124,11 +126,30 @@ def _csv_bytes(rows: list[list[Any]]) -> bytes:
 # leading zeros (no "-0"), floats, the three non-finite words, booleans, null and strings of
 # printable ASCII without quotes, backslashes, commas or brackets (csv.writer writes those
 # unquoted, as they are).
-_V = (
-    rb"(?:-?(?:0|[1-9][0-9]*+)\.[0-9]++(?:e[+-][0-9]++)?|0|-?[1-9][0-9]*+(?![.e])"
-    rb"|-?[1-9](?:\.[0-9]++)?e[+-][0-9]++|NaN|-?Infinity|true|false|null"
-    rb'|"[ !#-+\--Z^-z|~]*+")'
-)
+_V_FORMS = {
+    "float": rb"-?(?:0|[1-9][0-9]*+)\.[0-9]++(?:e[+-][0-9]++)?",
+    "zero": rb"0",
+    "int": rb"-?[1-9][0-9]*+(?![.e])",
+    "exp": rb"-?[1-9](?:\.[0-9]++)?e[+-][0-9]++",
+    "nan": rb"NaN",
+    "inf": rb"-?Infinity",
+    "true": rb"true",
+    "false": rb"false",
+    "null": rb"null",
+    "str": rb'"[ !#-+\--Z^-z|~]*+"',
+}
+_V = b"(?:" + b"|".join(_V_FORMS.values()) + b")"
+# The same forms, the sample value's kind tried first: the same language (alternatives are
+# tried until one fits), fewer failed tries for values of the sample's kind.
+_FIRST = {bool: ("true", "false"), int: ("int", "zero"), float: ("float",), str: ("str",)}
+
+
+def _value_pattern(sample: Any) -> bytes:
+    first = _FIRST.get(type(sample), ("null",))
+    rest = [k for k in _V_FORMS if k not in first]
+    return b"(?:" + b"|".join(_V_FORMS[k] for k in (*first, *rest)) + b")"
+
+
 # What csv.writer writes for json's words, where a word is a whole cell: after a comma, before a
 # comma or the line's end. (Strings are still quoted at that step and hold no comma, and
 # ",Infinity" is not in ",-Infinity", so only values match.)
@@ -140,30 +161,30 @@ _WORDS = (
     (b"-Infinity", b"-inf"),
     (b"Infinity", b"inf"),
 )
-_TOP_RAW = re.compile(rb',"_raw":"[A-Za-z0-9+/=]*"\}\n')
 _SIMPLE_KEY = re.compile(r"[A-Za-z0-9_ .\-]+")
-# A key in a matched block: each pair of quotes there is a key (followed by ":") or a string
-# value (followed by ",", "}" or "]", and holding no quote), and the time cell has none; so
-# '"..."' then ":" is a key, wherever the scan starts. One pass for every key of the shape.
-_KEY = re.compile(rb'"[^"]*":')
 
 
 class _JsonRows:
     """CSV rows of a json channel's messages, many at once. A regular expression compiled from
-    the channel's first message checks that a block of ``time<TAB>{"k":v,"a":[v,v]...}`` lines
-    has that exact shape (keys in order, list lengths, compact separators as the logger writes
-    them, value forms whose text is the CSV cell's); then a few whole-block substitutions with
-    constant replacements (keys, brackets, quotes out; json words to Python's) make the rows,
-    all in C. The per-message path (json.loads, the compiled row, csv.writer) costs ~10x more.
-    A block that does not match is refused (``rows`` returns None) and the caller writes it
-    message by message."""
+    the channel's first message matches a ``time<TAB>{"k":v,"a":[v,v]...}`` line of that exact
+    shape (keys in order, list lengths, compact separators as the logger writes them, value
+    forms whose text is the CSV cell's) and captures the time and each value. ``findall``
+    over a block of lines (one line per message, none holding a line break; ``^...$``: a
+    match is a whole line) gives every line's cells when it finds as many matches as there
+    are lines; the cells joined by commas, json's words made Python's and the string
+    values' quotes removed (whole-block replacements) are the rows, all in C. The
+    per-message path (json.loads, the compiled row, csv.writer) costs ~10x more. A block
+    with any line of another shape is refused (``rows`` returns None) and the caller writes
+    it message by message."""
 
     def __init__(self, line: bytes) -> None:
-        self.block = re.compile(b"(?:" + line + rb"\n)*")
+        self.line = re.compile(b"^" + line + b"$", re.MULTILINE)
+        if self.line.groups < 2:
+            raise re.error("a time and at least one value")
 
     @staticmethod
     def compile(sample: dict[str, Any]) -> _JsonRows | None:
-        parts: list[bytes] = [rb"[0-9.\-]+\t"]
+        parts: list[bytes] = [rb"([0-9.\-]+)\t"]
         n = [0]
         keys = list(sample)
         if "_raw" in sample and (keys[-1] != "_raw" or not isinstance(sample["_raw"], str)):
@@ -190,6 +211,12 @@ class _JsonRows:
             if isinstance(v, list):
                 if not v:
                     return False
+                if all(isinstance(x, str | int | float) or x is None for x in v):
+                    # A list of values is one capture: its text is the cells and commas.
+                    n[0] += len(v)
+                    vs = b",".join(_value_pattern(x) for x in v)
+                    parts.append(rb"\[(" + vs + rb")\]")
+                    return True
                 parts.append(rb"\[")
                 for i, x in enumerate(v):
                     if i:
@@ -199,7 +226,7 @@ class _JsonRows:
                 parts.append(rb"\]")
                 return True
             if isinstance(v, str | int | float) or v is None:
-                parts.append(_V)
+                parts.append(b"(" + _value_pattern(v) + b")")
                 n[0] += 1
                 return True
             return False
@@ -213,13 +240,17 @@ class _JsonRows:
 
     def rows(self, times: list[str], datas: list[bytes]) -> bytes | None:
         """The CSV text of these messages, or None if any is not of this shape."""
-        block = b"".join(
-            [t.encode() + b"\t" + d + b"\n" for t, d in zip(times, datas, strict=True)]
-        )
-        if self.block.fullmatch(block) is None:
+        return self.rows_b([t.encode() for t in times], datas)
+
+    def rows_b(self, times: list[bytes], datas: list[bytes]) -> bytes | None:
+        """:meth:`rows` with the time cells as bytes."""
+        block = b"\n".join(map(b"\t".join, zip(times, datas, strict=True)))
+        if block.count(b"\n") != len(datas) - 1:
+            return None  # a line break inside a message (not json.dumps text): one line each
+        cells = self.line.findall(block)
+        if len(cells) != len(datas):
             return None
-        out = _KEY.sub(b"", _TOP_RAW.sub(b"}\n", block))
-        out = out.replace(b"\t", b",").translate(None, b"{}[]")
+        out = b"\n".join(map(b",".join, cells)) + b"\n"
         for word, repl in _WORDS:
             if word in out:
                 out = _replace_cells(out, word, repl)
@@ -235,6 +266,54 @@ def _replace_cells(text: bytes, word: bytes, repl: bytes) -> bytes:
     mid, rep = b"," + word + b",", b"," + repl + b","
     text = text.replace(mid, rep).replace(mid, rep)
     return text.replace(b"," + word + b"\n", b"," + repl + b"\n")
+
+
+#: Below this many nanoseconds, ``f"{ns * 1e-9:.9f}"`` (a float64 product) is the decimal of
+#: ``ns`` itself. The product is within 2**-52 (relative) of ns / 1e9, i.e. within
+#: 2e15 * 2.3e-16 * 1e-9 < 0.5e-9 of it: nearer to it than to any other 9-decimal value, so
+#: correct rounding to 9 decimals gives it back (tested in test_replay_pbfixed.py).
+_EXACT_NS = 2 * 10**15
+_POW10 = 10 ** np.arange(8, dtype=np.int64)
+# The ASCII digits of 0..9999, zero-padded to 4, one uint32 each (little-endian byte order):
+# numpy's int64 division and row gathers are the slow part, a uint32 gather is not.
+_DIGITS4 = np.array([list(f"{i:04d}".encode()) for i in range(10000)], dtype=np.uint8)
+_DIGITS4 = _DIGITS4.view("<u4").ravel()
+
+
+def time_cells(rel_ns: Any) -> Any:
+    """The ``log_time_s`` cells ``f"{x:.9f}"`` of ``x = rel_ns * 1e-9`` (int64 nanoseconds
+    after the first message; float64, as the per-message path computes it), as an array of
+    bytes (numpy ``S``). Made from the integer digits for the usual 0 <= ns < 23 days, all
+    at once; any other through the float."""
+    ns = np.asarray(rel_ns, dtype=np.int64)
+    n = len(ns)
+    ok = (ns >= 0) & (ns < _EXACT_NS)
+    sel = np.flatnonzero(ok) if not ok.all() else slice(None)
+    q, r = np.divmod(ns[sel], 10**9)
+    k = len(q)
+    # Bytes 0-7: the seconds, zero-padded (q < 2e6), 8: ".", 9-16: the nanoseconds' last 8
+    # digits, their first at 8 with the point before it: "SSSSSSSS" ".D" "DDDD" "DDDD".
+    text = np.empty((k, 20), dtype=np.uint8)
+    text[:, 0:4].view("<u4")[:, 0] = _DIGITS4[q // 10000]
+    text[:, 4:8].view("<u4")[:, 0] = _DIGITS4[q % 10000]
+    text[:, 8] = 46
+    text[:, 9] = (r // 10**8).astype(np.uint8) + 48
+    text[:, 10:14].view("<u4")[:, 0] = _DIGITS4[r // 10000 % 10000]
+    text[:, 14:18].view("<u4")[:, 0] = _DIGITS4[r % 10000]
+    width = np.searchsorted(_POW10, q, side="right").clip(1)  # digits of the seconds
+    widths = np.unique(width).tolist()
+    if len(widths) == 1 and ok.all():
+        w = widths[0]
+        return np.ascontiguousarray(text[:, 8 - w : 18]).view(f"S{w + 10}").ravel()
+    out = np.empty(n, dtype="S32")
+    at_all = np.flatnonzero(ok)
+    for w in widths:
+        at = np.flatnonzero(width == w)
+        out[at_all[at]] = np.ascontiguousarray(text[at, 8 - w : 18]).view(f"S{w + 10}").ravel()
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        out[bad] = [f"{x:.9f}".encode() for x in (ns[bad] * 1e-9).tolist()]
+    return out
 
 
 def _columns(d: dict[str, Any]) -> tuple[str, ...]:
