@@ -1,6 +1,6 @@
 """plan.json: the project's versioned, self-describing exchange format for a planned trajectory.
 
-Layout (version 2; all positions local NED in metres, SI units, ``null`` for absent values)::
+Layout (versions 1 and 2; all positions local NED in metres, SI units, ``null`` for absent values)::
 
     {"format": "uavmission.plan", "version": 1, "frame": "local_ned",
      "origin": null | {"lat_deg", "lon_deg", "alt_amsl_m"},
@@ -18,17 +18,28 @@ Layout (version 2; all positions local NED in metres, SI units, ``null`` for abs
      "generator": {...}, "map": {...} (optional), "planner": {...} (optional)}
 
 Every dense series of a ``trajectory`` (t, position, ..., yaw) is either a JSON list (version 1,
-and allowed in version 2) or, as :func:`write_plan` writes it in version 2, an encoded array
-object (``links.dense``: base64 of little-endian float32 or float64, with dtype, shape, byte
-shuffle and zlib): ``t`` always float64, the other series float32 by default -- the precision
-of the MAVLink setpoints that carry them (SET_POSITION_TARGET_LOCAL_NED fields are float),
-0.06 mm at 1 km -- or float64 with ``precision="float64"`` (exact round trip). A one-hour survey
-is ~10 MB instead of ~500 MB of text. Baselines are stored only when the plan has them
-(``plan --baselines``). See docs/plan-format.md.
+and allowed in version 2) or an encoded array object (``links.dense``: base64 of little-endian
+float32 or float64, with dtype, shape, byte shuffle and zlib): ``t`` always float64, the other
+series float32 by default -- the precision of the MAVLink setpoints that carry them
+(SET_POSITION_TARGET_LOCAL_NED fields are float), 0.06 mm at 1 km -- or float64 with
+``precision="float64"`` (exact round trip). A one-hour survey is ~10 MB instead of ~500 MB of
+text. Baselines are stored only when the plan has them (``plan --baselines``).
+
+Version 3 (what :func:`write_plan` writes): the same keys, ``trajectory`` **last**, and each
+trajectory ``{"layout": "blocks", "samples", "block_samples", "t_end_s",
+"peak_thrust_newton", "max_speed_m_s", "waypoint_indices", "path": {"tolerance_m",
+"position"}, "blocks": [{"t": ..., "position": ..., ..., "yaw": ...}, ...]}``: the series in
+blocks of :data:`BLOCK_SAMPLES` samples, after what a reader needs before the first block
+(the duration, the peaks, and a Douglas-Peucker simplified path within
+:data:`PATH_TOLERANCE_M` of every sample). So a forward reader (:func:`open_plan_stream`,
+ijson) has the whole header before the first block and then decodes one block at a time:
+``fly`` flies a plan holding a few blocks, not the plan (``mission.ground.plansource``).
+See docs/plan-format.md.
 
 :func:`write_plan` and :func:`read_plan` are symmetric; ``read_plan`` validates everything it
 reads and raises :class:`mission.errors.InputError` with a one-line message otherwise; it reads
-version 1 and 2 files, and skips decoding the baselines with ``baselines=False``.
+versions 1, 2 and 3 into the same in-memory types, and skips decoding the baselines with
+``baselines=False``.
 """
 
 from __future__ import annotations
@@ -54,9 +65,19 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 
 FORMAT = "uavmission.plan"
-VERSION = 2
-#: Versions :func:`plan_from_dict` reads (1: JSON lists only).
-READABLE_VERSIONS = (1, 2)
+VERSION = 3
+#: Versions :func:`plan_from_dict` reads (1: JSON lists only; 2: one encoded array a series;
+#: 3: the series in time blocks, the trajectory last).
+READABLE_VERSIONS = (1, 2, 3)
+#: Samples per block of a version 3 trajectory (328 s at h = 0.01 s; 1.6 MB as fly keeps it,
+#: ~0.9 MB of text): the unit a streaming reader holds and decodes at once. Smaller blocks
+#: compress worse (a survey's repeated legs stop falling in one zlib stream): the one-hour
+#: survey's file is 18.4 MB at 4 096, 13.4 MB at 16 384, 10.0 MB at 32 768 (v2: 7.6 MB).
+BLOCK_SAMPLES = 32768
+#: Tolerance of the simplified path stored beside the blocks (``trajectory.path``): every sample
+#: lies within it of the stored polyline (Douglas-Peucker), which the scene and mission mode's
+#: path deviation use instead of every sample.
+PATH_TOLERANCE_M = 0.01
 FRAME = "local_ned"
 #: ``precision`` of the written series: None keeps JSON lists (in-memory use, small plans).
 PRECISIONS = {"float32": "<f4", "float64": "<f8"}
@@ -143,17 +164,69 @@ def _series(values: FloatArray, precision: str | None, key: str) -> Any:
     return dense.encode(values, "<f8" if key == "t" else PRECISIONS[precision])
 
 
-def trajectory_to_dict(traj: Trajectory, precision: str | None = None) -> dict[str, Any]:
+def _all_series(traj: Trajectory) -> list[tuple[str, FloatArray]]:
+    out = [(key, np.asarray(getattr(traj, attr))) for key, attr, _ in _TRAJ_KEYS]
+    out.append(("yaw", np.asarray(traj.yaw_rad)))
+    return out
+
+
+def simplified_path(points_ned_m: FloatArray, tolerance_m: float = PATH_TOLERANCE_M) -> FloatArray:
+    """The vertices of ``points_ned_m`` (K, 3) Douglas-Peucker keeps at ``tolerance_m``: every
+    point lies within ``tolerance_m`` of the polyline through the kept ones (first and last
+    always kept, and every :data:`BLOCK_SAMPLES`-th, so each block's stretch stands alone).
+
+    Compiled (numba, cached): in numpy the recursion's ~13 000 small segment evaluations of the
+    one-hour survey cost 0.7 s of call overhead; compiled, a few milliseconds.
+    """
+    pts = np.ascontiguousarray(points_ned_m, dtype=np.float64).reshape(-1, 3)
+    if pts.shape[0] <= 2:
+        return pts.copy()
+    return pts[_douglas_peucker(pts, float(tolerance_m), BLOCK_SAMPLES)]
+
+
+def _douglas_peucker(pts: FloatArray, tol: float, block: int) -> NDArray[np.bool_]:
+    from mission.files._dp import douglas_peucker_keep
+
+    return douglas_peucker_keep(pts, tol, block)
+
+
+def trajectory_to_dict(
+    traj: Trajectory, precision: str | None = None, *, block_samples: int | None = None
+) -> dict[str, Any]:
     """The ``trajectory`` object of plan.json (keys t, position, ..., thrust_direction, yaw).
 
     ``precision`` None: JSON lists; "float32"/"float64": encoded arrays (module docstring).
+    ``block_samples``: the version 3 layout: the series in blocks of that many samples, after a
+    summary a streaming reader needs before the first block (samples, end time, peak thrust,
+    peak speed, the simplified path); requires a ``precision``.
     """
-    out: dict[str, Any] = {
-        key: _series(getattr(traj, attr), precision, key) for key, attr, _ in _TRAJ_KEYS
+    if block_samples is None:
+        out: dict[str, Any] = {key: _series(v, precision, key) for key, v in _all_series(traj)}
+        out["waypoint_indices"] = traj.waypoint_indices.tolist()
+        return out
+    if precision is None or block_samples < 1:
+        raise InputError("a blocked trajectory needs a precision and block_samples >= 1")
+    n = int(traj.t_s.size)
+    thrust = np.asarray(traj.thrust_newton)
+    speed = np.linalg.norm(np.asarray(traj.velocity_ned_m_s, dtype=np.float64), axis=1)
+    series = _all_series(traj)
+    return {
+        "layout": "blocks",
+        "samples": n,
+        "block_samples": int(block_samples),
+        "t_end_s": float(traj.t_s[-1]) if n else None,
+        "peak_thrust_newton": float(np.max(thrust)) if thrust.size else None,
+        "max_speed_m_s": float(np.max(speed)) if speed.size else None,
+        "waypoint_indices": traj.waypoint_indices.tolist(),
+        "path": {
+            "tolerance_m": PATH_TOLERANCE_M,
+            "position": dense.encode(simplified_path(traj.position_ned_m), "<f8"),
+        },
+        "blocks": [
+            {key: _series(v[lo : lo + block_samples], precision, key) for key, v in series}
+            for lo in range(0, max(n, 1), block_samples)
+        ],
     }
-    out["yaw"] = _series(traj.yaw_rad, precision, "yaw")
-    out["waypoint_indices"] = traj.waypoint_indices.tolist()
-    return out
 
 
 def _array(obj: dict[str, Any], key: str, where: str, tail: int | None) -> FloatArray:
@@ -176,12 +249,57 @@ def _array(obj: dict[str, Any], key: str, where: str, tail: int | None) -> Float
     return arr
 
 
+_TAILS = {key: tail for key, _attr, tail in _TRAJ_KEYS} | {"yaw": None}
+
+
+def block_arrays(
+    block: Any, where: str, keys: Sequence[str] | None = None
+) -> dict[str, FloatArray]:
+    """The series of one block of a version 3 trajectory, validated (shapes, one length,
+    finite, t strictly increasing within the block), keyed by their JSON names; only ``t``
+    and ``keys`` if given (the others are neither decoded nor checked)."""
+    if not isinstance(block, dict):
+        raise InputError(f"plan.json: {where} must be an object")
+    want = list(_TAILS) if keys is None else ["t", *(k for k in keys if k != "t")]
+    out = {}
+    for key in want:
+        if key not in _TAILS:
+            raise ValueError(f"unknown trajectory series {key!r}")
+        out[key] = _array(block, key, where, _TAILS[key])
+    n = out["t"].shape[0]
+    for key, arr in out.items():
+        if arr.shape[0] != n:
+            raise InputError(f"plan.json: {where}.{key} has {arr.shape[0]} rows, t has {n}")
+    if n > 1 and np.any(np.diff(out["t"]) <= 0.0):
+        raise InputError(f"plan.json: {where}.t must be strictly increasing")
+    return out
+
+
+def _joined_blocks(obj: dict[str, Any], where: str) -> dict[str, Any]:
+    blocks = obj.get("blocks")
+    if not isinstance(blocks, list) or not blocks:
+        raise InputError(f"plan.json: {where}.blocks must be a non-empty list")
+    parts = [block_arrays(b, f"{where}.blocks[{i}]") for i, b in enumerate(blocks)]
+    joined: dict[str, Any] = {
+        key: np.concatenate([p[key] for p in parts]) for key in parts[0]
+    }
+    n = obj.get("samples")
+    if joined["t"].shape[0] != n:
+        raise InputError(
+            f"plan.json: {where} has {joined['t'].shape[0]} samples in its blocks, says {n!r}"
+        )
+    joined["waypoint_indices"] = obj.get("waypoint_indices")
+    return joined
+
+
 def trajectory_from_dict(
     obj: Any, where: str, mass_kg: float, gravity_m_s2: float, indices: NDArray[np.int64]
 ) -> Trajectory:
     """Parse and validate a ``trajectory`` object (all arrays of one length, t increasing)."""
     if not isinstance(obj, dict):
         raise InputError(f"plan.json: {where} must be an object")
+    if obj.get("layout") == "blocks":
+        obj = _joined_blocks(obj, where)
     arrays = {attr: _array(obj, key, where, tail) for key, attr, tail in _TRAJ_KEYS}
     n = arrays["t_s"].shape[0]
     if n < 1:
@@ -192,7 +310,8 @@ def trajectory_from_dict(
             raise InputError(f"plan.json: {where}.{key} has {rows} rows, t has {n}")
     if n > 1 and np.any(np.diff(arrays["t_s"]) <= 0.0):
         raise InputError(f"plan.json: {where}.t must be strictly increasing")
-    yaw = _array(obj, "yaw", where, None) if obj.get("yaw") else np.zeros(n)
+    has_yaw = obj.get("yaw") is not None and not (isinstance(obj["yaw"], list) and not obj["yaw"])
+    yaw = _array(obj, "yaw", where, None) if has_yaw else np.zeros(n)
     if yaw.shape != (n,) or not np.all(np.isfinite(yaw)):
         raise InputError(f"plan.json: {where}.yaw must be {n} finite numbers")
     wpi = obj.get("waypoint_indices")
@@ -208,8 +327,16 @@ def trajectory_from_dict(
     )
 
 
-def plan_to_dict(doc: PlanDocument, *, precision: str | None = None) -> dict[str, Any]:
-    """The JSON object of a plan document (series as lists, or encoded with ``precision``)."""
+def plan_to_dict(
+    doc: PlanDocument, *, precision: str | None = None, block_samples: int | None = None
+) -> dict[str, Any]:
+    """The JSON object of a plan document (series as lists, or encoded with ``precision``; in
+    blocks of ``block_samples``, version 3, see :func:`trajectory_to_dict`).
+
+    The trajectory is the last key (after the baselines, the generator, the map and the
+    planner): a forward streaming reader (:func:`open_plan_stream`) has the whole header when
+    it reaches the first block.
+    """
     out: dict[str, Any] = {
         "format": FORMAT,
         "version": VERSION,
@@ -235,26 +362,43 @@ def plan_to_dict(doc: PlanDocument, *, precision: str | None = None) -> dict[str
             "jerk_ned_m_s3": doc.initial_state_ned[3].tolist(),
         },
         "terminal_rest": bool(doc.terminal_rest),
-        "trajectory": trajectory_to_dict(doc.trajectory, precision),
         "metrics": doc.metrics,
         "baselines": {
-            name: {"trajectory": trajectory_to_dict(b.trajectory, precision), "metrics": b.metrics}
+            name: {
+                "trajectory": trajectory_to_dict(
+                    b.trajectory, precision, block_samples=block_samples
+                ),
+                "metrics": b.metrics,
+            }
             for name, b in doc.baselines.items()
         },
         "generator": doc.generator,
     }
+    if block_samples is None:
+        out["version"] = 2
     if doc.map is not None:
         out["map"] = doc.map
     if doc.planner is not None:
         out["planner"] = doc.planner
-    return _finite_or_none(out)
+    out = _finite_or_none(out)
+    # The blocks hold only encoded arrays (no non-finite number to map): not walked again.
+    traj = trajectory_to_dict(doc.trajectory, precision, block_samples=block_samples)
+    out["trajectory"] = traj if block_samples is not None else _finite_or_none(traj)
+    return out
 
 
-def write_plan(path: str | Path, doc: PlanDocument, *, precision: str = "float32") -> Path:
-    """Write ``doc`` as plan.json version 2 (UTF-8, strict JSON: non-finite numbers become null;
-    series encoded at ``precision``, see the module docstring)."""
+def write_plan(
+    path: str | Path,
+    doc: PlanDocument,
+    *,
+    precision: str = "float32",
+    block_samples: int = BLOCK_SAMPLES,
+) -> Path:
+    """Write ``doc`` as plan.json version 3 (UTF-8, strict JSON: non-finite numbers become null;
+    series encoded at ``precision`` in blocks of ``block_samples``, the trajectory last; see
+    the module docstring)."""
     p = Path(path)
-    obj = plan_to_dict(doc, precision=precision)
+    obj = plan_to_dict(doc, precision=precision, block_samples=block_samples)
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text(json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n", "utf-8")
@@ -272,21 +416,37 @@ def _number(obj: dict[str, Any], key: str, positive: bool = True) -> float:
     return float(val)
 
 
-def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
-    """Validate and parse a plan.json object (the inverse of :func:`plan_to_dict`).
+@dataclass(frozen=True, slots=True)
+class PlanHeader:
+    """Everything of a plan.json but its dense series: what a streaming reader has before the
+    first block (:func:`open_plan_stream`). Fields as in :class:`PlanDocument`; ``version``:
+    3 for a streamed file, 2 for an older one read whole (:func:`read_plan_header`)."""
 
-    ``baselines=False`` leaves the baselines out (not decoded, not validated): what a reader
-    that only flies or shows the optimal trajectory needs.
-    """
+    version: int
+    waypoints_ned_m: FloatArray
+    waypoint_times_s: FloatArray
+    waypoint_indices: NDArray[np.int64]
+    h_s: float
+    mass_kg: float
+    gravity_m_s2: float
+    weights: dict[str, Any]
+    initial_state_ned: FloatArray
+    terminal_rest: bool
+    metrics: dict[str, Any] = field(default_factory=dict)
+    origin: GeoOrigin | None = None
+    generator: dict[str, Any] = field(default_factory=dict)
+    map: dict[str, Any] | None = None
+    planner: dict[str, Any] | None = None
+
+
+def header_from_dict(obj: Any) -> PlanHeader:
+    """Validate and parse every key of a plan.json object but ``trajectory`` and
+    ``baselines``."""
     if not isinstance(obj, dict):
         raise InputError("plan.json: top level must be a JSON object")
     if obj.get("format") != FORMAT:
         raise InputError(f"plan.json: 'format' must be {FORMAT!r}, got {obj.get('format')!r}")
-    if obj.get("version") not in READABLE_VERSIONS or isinstance(obj.get("version"), bool):
-        raise InputError(
-            f"plan.json: version {obj.get('version')!r} is not supported (this reader: "
-            f"{', '.join(map(str, READABLE_VERSIONS))}); upgrade uavmission"
-        )
+    _check_version(obj.get("version"))
     if obj.get("frame") != FRAME:
         raise InputError(f"plan.json: 'frame' must be {FRAME!r}, got {obj.get('frame')!r}")
     h = _number(obj, "h_s")
@@ -322,16 +482,6 @@ def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
     )
     if not isinstance(obj.get("terminal_rest"), bool):
         raise InputError("plan.json: 'terminal_rest' must be true or false")
-    traj = trajectory_from_dict(obj.get("trajectory"), "trajectory", mass, g, idx)
-    base_obj = (obj.get("baselines") or {}) if baselines else {}
-    if not isinstance(base_obj, dict):
-        raise InputError("plan.json: 'baselines' must be an object")
-    parsed_baselines: dict[str, PlanBaseline] = {}
-    for name, b in base_obj.items():
-        if not isinstance(b, dict):
-            raise InputError(f"plan.json: baselines.{name} must be an object")
-        bt = trajectory_from_dict(b.get("trajectory"), f"baselines.{name}.trajectory", mass, g, idx)
-        parsed_baselines[name] = PlanBaseline(bt, dict(b.get("metrics") or {}))
     origin = None
     if obj.get("origin") is not None:
         o = obj["origin"]
@@ -342,7 +492,8 @@ def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
     for opt in ("map", "planner"):
         if obj.get(opt) is not None and not isinstance(obj[opt], dict):
             raise InputError(f"plan.json: {opt!r} must be an object")
-    return PlanDocument(
+    return PlanHeader(
+        version=int(obj["version"]),
         waypoints_ned_m=wps,
         waypoint_times_s=times,
         waypoint_indices=idx,
@@ -352,13 +503,57 @@ def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
         weights=weights,
         initial_state_ned=x0,
         terminal_rest=obj["terminal_rest"],
-        trajectory=traj,
         metrics=dict(obj.get("metrics") or {}),
-        baselines=parsed_baselines,
         origin=origin,
         generator=dict(obj.get("generator") or {}),
         map=obj.get("map"),
         planner=obj.get("planner"),
+    )
+
+
+def _check_version(version: Any) -> None:
+    if version not in READABLE_VERSIONS or isinstance(version, bool):
+        raise InputError(
+            f"plan.json: version {version!r} is not supported (this reader: "
+            f"{', '.join(map(str, READABLE_VERSIONS))}); upgrade uavmission"
+        )
+
+
+def plan_from_dict(obj: Any, *, baselines: bool = True) -> PlanDocument:
+    """Validate and parse a plan.json object (the inverse of :func:`plan_to_dict`).
+
+    ``baselines=False`` leaves the baselines out (not decoded, not validated): what a reader
+    that only flies or shows the optimal trajectory needs.
+    """
+    head = header_from_dict(obj)
+    mass, g, idx = head.mass_kg, head.gravity_m_s2, head.waypoint_indices
+    traj = trajectory_from_dict(obj.get("trajectory"), "trajectory", mass, g, idx)
+    base_obj = (obj.get("baselines") or {}) if baselines else {}
+    if not isinstance(base_obj, dict):
+        raise InputError("plan.json: 'baselines' must be an object")
+    parsed_baselines: dict[str, PlanBaseline] = {}
+    for name, b in base_obj.items():
+        if not isinstance(b, dict):
+            raise InputError(f"plan.json: baselines.{name} must be an object")
+        bt = trajectory_from_dict(b.get("trajectory"), f"baselines.{name}.trajectory", mass, g, idx)
+        parsed_baselines[name] = PlanBaseline(bt, dict(b.get("metrics") or {}))
+    return PlanDocument(
+        waypoints_ned_m=head.waypoints_ned_m,
+        waypoint_times_s=head.waypoint_times_s,
+        waypoint_indices=idx,
+        h_s=head.h_s,
+        mass_kg=mass,
+        gravity_m_s2=g,
+        weights=head.weights,
+        initial_state_ned=head.initial_state_ned,
+        terminal_rest=head.terminal_rest,
+        trajectory=traj,
+        metrics=head.metrics,
+        baselines=parsed_baselines,
+        origin=head.origin,
+        generator=head.generator,
+        map=head.map,
+        planner=head.planner,
     )
 
 
@@ -379,6 +574,270 @@ def read_plan(path: str | Path, *, baselines: bool = True) -> PlanDocument:
     except json.JSONDecodeError as err:
         raise InputError(f"{p} is not JSON: {err.msg} at line {err.lineno}") from None
     return plan_from_dict(obj, baselines=baselines)
+
+
+@dataclass(frozen=True, slots=True)
+class TrajectorySummary:
+    """What a version 3 trajectory says before its first block (:func:`trajectory_to_dict`)."""
+
+    samples: int
+    block_samples: int
+    t_end_s: float
+    peak_thrust_newton: float
+    max_speed_m_s: float
+    waypoint_indices: NDArray[np.int64]
+    path_ned_m: FloatArray
+    path_tolerance_m: float
+
+
+class PlanStream:
+    """A version 3 plan.json read forwards: the header and the trajectory's summary at once,
+    then the trajectory's blocks one at a time (:meth:`blocks`), each validated and decoded
+    when it is reached; nothing before it is kept. Made by :func:`open_plan_stream`.
+
+    The file stays open until the last block has been read or :meth:`close`; parsing is
+    ijson's (yajl's C backend), which reads it in 64 kB pieces. A file that breaks after the
+    header (truncated, malformed, a block out of order) raises :class:`InputError` from
+    :meth:`blocks` when the reader gets there.
+    """
+
+    def __init__(self, path: Path, fh: Any, events: Any, header: PlanHeader,
+                 summary: TrajectorySummary) -> None:  # fmt: skip
+        self.path = path
+        self.header = header
+        self.summary = summary
+        self._fh = fh
+        self._events = events
+        self._started = False
+
+    def close(self) -> None:
+        """Close the file (idempotent)."""
+        self._fh.close()
+
+    def blocks(self, keys: Sequence[str] | None = None) -> Any:
+        """Yield each block as ``{"t", "position", ..., "yaw"}`` float64 arrays, in order;
+        once only. ``keys``: decode only ``t`` and these series (see :func:`block_arrays`)."""
+        if self._started:
+            raise RuntimeError("the blocks of a PlanStream are read once")
+        self._started = True
+        where = f"{self.path}: trajectory.blocks"
+        seen, last_t, i = 0, -math.inf, 0
+        try:
+            for ev, val in self._events:
+                if ev == "end_array":
+                    break
+                raw = _build(ev, val, self._events)
+                block = block_arrays(raw, f"trajectory.blocks[{i}]", keys)
+                del raw
+                t = block["t"]
+                if t.size and t[0] <= last_t:
+                    raise InputError(
+                        f"plan.json: trajectory.blocks[{i}].t does not follow block {i - 1}"
+                    )
+                seen += t.size
+                if seen > self.summary.samples:
+                    raise InputError(
+                        f"plan.json: trajectory has more than {self.summary.samples} samples"
+                    )
+                last_t = float(t[-1]) if t.size else last_t
+                i += 1
+                yield block
+            else:
+                raise InputError("plan.json: the file ends inside trajectory.blocks")
+            if seen != self.summary.samples:
+                raise InputError(
+                    f"plan.json: trajectory has {seen} samples in its blocks, says "
+                    f"{self.summary.samples}"
+                )
+        except _json_errors() as err:
+            raise InputError(
+                f"{where}: {_json_reason(err)}; re-write the plan with uavmission plan"
+            ) from None
+        finally:
+            self.close()
+
+
+def _json_errors() -> tuple[type[BaseException], ...]:
+    import ijson
+
+    return (ijson.JSONError, OSError, UnicodeDecodeError)
+
+
+def _json_reason(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    reason = text[0] if text else type(err).__name__
+    if "incomplete" in reason.lower() or "premature" in reason.lower():
+        return f"the file is truncated ({reason})"
+    return f"not valid JSON ({reason})"
+
+
+def _build(event: str, value: Any, events: Any) -> Any:
+    """One JSON value from its first event and the rest of the event stream."""
+    if event not in ("start_map", "start_array"):
+        if event in ("end_map", "end_array", "map_key"):
+            raise InputError(f"plan.json: unexpected {event} where a value belongs")
+        return value
+    import ijson
+
+    builder = ijson.ObjectBuilder()
+    builder.event(event, value)
+    depth = 1
+    for ev, val in events:
+        builder.event(ev, val)
+        if ev in ("start_map", "start_array"):
+            depth += 1
+        elif ev in ("end_map", "end_array"):
+            depth -= 1
+            if depth == 0:
+                return builder.value
+    raise InputError("plan.json: the file ends inside a value")
+
+
+def _skip(event: str, events: Any) -> None:
+    if event not in ("start_map", "start_array"):
+        return
+    depth = 1
+    for ev, _val in events:
+        if ev in ("start_map", "start_array"):
+            depth += 1
+        elif ev in ("end_map", "end_array"):
+            depth -= 1
+            if depth == 0:
+                return
+    raise InputError("plan.json: the file ends inside a value")
+
+
+def open_plan_stream(path: str | Path) -> PlanStream | None:
+    """Open a plan.json for forward streaming; None if it is version 1 or 2 (whose trajectory
+    need not come last: read it with :func:`read_plan`).
+
+    Reads the header keys (validated as :func:`read_plan` does, the baselines skipped unread)
+    and the trajectory's summary up to its ``blocks``; :class:`InputError` (one line) if the
+    file is missing, malformed or truncated before the first block.
+    """
+    import ijson
+
+    p = Path(path)
+    try:
+        fh = open(p, "rb")
+    except FileNotFoundError:
+        raise InputError(f"plan file not found: {p}") from None
+    except OSError as err:
+        raise InputError(f"cannot read plan file {p}: {err.strerror or err}") from None
+    ok = False
+    try:
+        events = iter(ijson.basic_parse(fh, use_float=True))
+        obj: dict[str, Any] = {}
+        traj: dict[str, Any] = {}
+        first = next(events, (None, None))
+        if first[0] != "start_map":
+            raise InputError(f"{p}: plan.json's top level must be a JSON object")
+        for ev, key in events:
+            if ev == "end_map":
+                raise InputError(f"{p}: plan.json has no trajectory (version 3 keeps it last)")
+            ev, val = next(events)
+            if key == "trajectory":
+                break
+            if key == "baselines":
+                _skip(ev, events)
+                continue
+            obj[key] = _build(ev, val, events)
+            if key == "version" and obj[key] != VERSION:
+                _check_version(obj[key])
+                return None
+        else:
+            raise InputError(f"{p}: plan.json ends before its trajectory")
+        if ev != "start_map":
+            raise InputError(f"{p}: plan.json trajectory must be an object")
+        header = header_from_dict(obj)
+        for ev, key in events:
+            if ev != "map_key":
+                raise InputError(f"{p}: plan.json trajectory has no blocks")
+            ev, val = next(events)
+            if key == "blocks":
+                if ev != "start_array":
+                    raise InputError(f"{p}: plan.json trajectory.blocks must be a list")
+                break
+            traj[key] = _build(ev, val, events)
+        else:
+            raise InputError(f"{p}: plan.json ends inside its trajectory")
+        summary = _summary_from_dict(traj, header)
+        ok = True
+        return PlanStream(p, fh, events, header, summary)
+    except StopIteration:
+        raise InputError(f"{p}: plan.json is truncated; re-write it with uavmission plan") from None
+    except _json_errors() as err:
+        raise InputError(f"{p}: {_json_reason(err)}; re-write it with uavmission plan") from None
+    finally:
+        if not ok:
+            fh.close()
+
+
+def read_plan_header(path: str | Path) -> PlanHeader:
+    """The header of a plan.json (everything but its dense series): version 3 read up to its
+    first block (the rest of the file is not read), older versions read whole."""
+    stream = open_plan_stream(path)
+    if stream is not None:
+        stream.close()
+        return stream.header
+    doc = read_plan(path, baselines=False)
+    return PlanHeader(
+        version=2,
+        waypoints_ned_m=doc.waypoints_ned_m,
+        waypoint_times_s=doc.waypoint_times_s,
+        waypoint_indices=doc.waypoint_indices,
+        h_s=doc.h_s,
+        mass_kg=doc.mass_kg,
+        gravity_m_s2=doc.gravity_m_s2,
+        weights=doc.weights,
+        initial_state_ned=doc.initial_state_ned,
+        terminal_rest=doc.terminal_rest,
+        metrics=doc.metrics,
+        origin=doc.origin,
+        generator=doc.generator,
+        map=doc.map,
+        planner=doc.planner,
+    )
+
+
+def _summary_from_dict(traj: dict[str, Any], header: PlanHeader) -> TrajectorySummary:
+    if traj.get("layout") != "blocks":
+        raise InputError("plan.json: a version 3 trajectory has layout 'blocks'")
+    for key in ("samples", "block_samples"):
+        v = traj.get(key)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise InputError(f"plan.json: trajectory.{key} must be a positive integer")
+    vals = {}
+    for key in ("t_end_s", "peak_thrust_newton", "max_speed_m_s"):
+        v = traj.get(key)
+        if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+            raise InputError(f"plan.json: trajectory.{key} must be a finite number")
+        vals[key] = float(v)
+    path_obj = traj.get("path")
+    if not isinstance(path_obj, dict):
+        raise InputError("plan.json: trajectory.path must be an object")
+    path = _array(path_obj, "position", "trajectory.path", 3)
+    if path.shape[0] < 1:
+        raise InputError("plan.json: trajectory.path.position is empty")
+    tol = _number(path_obj, "tolerance_m", positive=False)
+    wpi = traj.get("waypoint_indices")
+    try:
+        idx = header.waypoint_indices if wpi is None else np.asarray(wpi, dtype=np.int64)
+    except (TypeError, ValueError):
+        raise InputError("plan.json: trajectory.waypoint_indices must be integers") from None
+    n = int(traj["samples"])
+    if idx.size and (idx.min() < 0 or idx.max() >= n):
+        raise InputError(f"plan.json: trajectory.waypoint_indices outside the {n} samples")
+    return TrajectorySummary(
+        samples=n,
+        block_samples=int(traj["block_samples"]),
+        t_end_s=vals["t_end_s"],
+        peak_thrust_newton=vals["peak_thrust_newton"],
+        max_speed_m_s=vals["max_speed_m_s"],
+        waypoint_indices=idx,
+        path_ned_m=path,
+        path_tolerance_m=tol,
+    )
 
 
 def weights_document(config: TrajConfig, result: TrajectoryResult | None = None) -> dict[str, Any]:
