@@ -429,7 +429,9 @@ class Navigator:
         self._offboard_arrivals: deque[float] = deque(maxlen=3)
         # Setpoints dated after their arrival (meant for an instant still to come), applied
         # when it comes: (dated s, arrival s, setpoint), in dated order.
-        self._offboard_pending: deque[tuple[float, float, Setpoint]] = deque(maxlen=64)
+        # Up to 20 s of a 50 Hz stream: a simulator frozen for a few wall seconds at a speed
+        # factor finds seconds of setpoints stamped ahead (sim.offboard.OWN_CLOCK_AHEAD_MAX_S).
+        self._offboard_pending: deque[tuple[float, float, Setpoint]] = deque(maxlen=1024)
         # Arrivals of every setpoint received, applied or pending (the offboard-signal check).
         self._offboard_rx: deque[float] = deque(maxlen=2)
         #: Longest age an offboard setpoint is extrapolated over [vehicle s] (the simulator
@@ -528,6 +530,11 @@ class Navigator:
         self._offboard_jerk = jerk
         self._offboard_times.append(now_s)
         self._offboard_arrivals.append(arrival_s)
+
+    def offboard_heard(self, arrival_s: float) -> None:
+        """A setpoint arrived and was not used (a repeat or a reordered one): the sender is
+        alive, which is all the offboard-signal check asks (PX4 counts every arrival)."""
+        self._offboard_rx.append(arrival_s)
 
     @property
     def offboard_last_arrival_s(self) -> float | None:

@@ -224,6 +224,14 @@ OWN_CLOCK_OFFSET_MAX_S = 0.1
 #: How far ahead of its arrival a recognised own-clock sender's stamp may be (fly samples at most
 #: 0.25 s ahead, LEAD_MAX_S; its clock estimate can overshoot after a stall) [vehicle s].
 OWN_CLOCK_EARLY_MAX_S = 1.0
+#: How far ahead of its arrival a recognised own-clock sender's stamp may run *within one
+#: continuing stream* (consecutive stamps at most 0.5 s apart) [vehicle s]. A simulator frozen
+#: for a few wall seconds (its own log flush blocked on the disk, a SIGSTOP) while the ground
+#: station streamed on receives, when it runs again, a queue of setpoints stamped up to a few
+#: seconds ahead of its clock: each is meant for its instant and waits for it. Dated at their
+#: arrival instead, the newest (1.35 s ahead) moved the reference 9 m ahead of the plan
+#: (issue 12's one-hour flight at 10x, two episodes).
+OWN_CLOCK_AHEAD_MAX_S = 10.0
 #: Sender seconds of stream after which a sender whose stamps kept pace with the vehicle's
 #: clock is taken to be on it, before the clocks' ratio is measured (SenderClock.sent_at).
 OWN_CLOCK_EARLY_SPAN_S = 0.5
@@ -255,7 +263,11 @@ class SenderClock:
     never taken for one; at speed 1 only one whose clock started within 0.1 s of the vehicle's
     could. Once recognised it stays so while each stamp is at most that bound behind its
     arrival, or at most ``OWN_CLOCK_EARLY_MAX_S`` ahead (a sender sampling ahead; the navigator
-    applies such a setpoint at its instant).
+    applies such a setpoint at its instant), or, within one continuing stream, at most
+    ``OWN_CLOCK_AHEAD_MAX_S`` ahead: a vehicle frozen for a few wall seconds while its ground
+    station streamed on finds the setpoints for its next instants queued, and flies each at its
+    instant (PX4 in lockstep SITL could not: it dates at arrival; ``fly`` therefore never
+    streams more than 0.5 s past the vehicle time it last heard, ``mission.ground.recorder``).
     """
 
     def __init__(self, speed: float = 1.0) -> None:
@@ -291,10 +303,14 @@ class SenderClock:
             self._window.clear()
             self._mean_excess = math.nan
             self.own_clock = keep
+        continuing = self._first != (arrival_s, snd)
         self._last = (arrival_s, snd)
         first = self._first
         assert first is not None
-        if self.own_clock and not -OWN_CLOCK_EARLY_MAX_S <= arrival_s - snd <= bound:
+        # Ahead of the arrival: within a continuing stream by up to OWN_CLOCK_AHEAD_MAX_S (a
+        # frozen vehicle catching up with a sender that streamed on), else OWN_CLOCK_EARLY_MAX_S.
+        ahead_max = OWN_CLOCK_AHEAD_MAX_S if continuing else OWN_CLOCK_EARLY_MAX_S
+        if self.own_clock and not -ahead_max <= arrival_s - snd <= bound:
             self.own_clock = False  # its stamps left this clock (a restarted sender)
         span = snd - first[1]
         if span < 1.0:
@@ -367,16 +383,26 @@ class OffboardHandlers:
         at = clock.sent_at(int(msg.time_boot_ms), ctx.now_s)
         self.core.navigator.offboard_setpoint(sp, at, ctx.now_s)
 
+    def _stale(self, msg: Any, ctx: Context) -> bool:
+        """True (and dropped) if ``msg`` is older than, or repeats, the newest setpoint from its
+        sender; its arrival still counts for the offboard-signal check, as every arrival does in
+        PX4 (a sender repeating its last setpoint while it hears nothing from the vehicle keeps
+        the stream alive without moving the reference)."""
+        if self.order.fresh(msg):
+            return False
+        self.core.navigator.offboard_heard(ctx.now_s)
+        return True
+
     def on_local_ned(self, msg: Any, ctx: Context) -> None:
         """SET_POSITION_TARGET_LOCAL_NED."""
-        if not self.order.fresh(msg):
+        if self._stale(msg, ctx):
             return
         here = self.runner.state.position_ned_m
         self._use(local_ned_setpoint(msg, here, self.runner.snap.yaw_rad, ctx.now_s), ctx, msg)
 
     def on_global_int(self, msg: Any, ctx: Context) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT."""
-        if not self.order.fresh(msg):
+        if self._stale(msg, ctx):
             return
         core = self.core
         home_amsl = core.origin.alt_amsl_m - float(core.navigator.home_ned_m[2])
@@ -384,7 +410,7 @@ class OffboardHandlers:
 
     def on_attitude_target(self, msg: Any, ctx: Context) -> None:
         """SET_ATTITUDE_TARGET."""
-        if not self.order.fresh(msg):
+        if self._stale(msg, ctx):
             return
         airframe = self.runner.vehicle.airframe
         self._use(attitude_target_setpoint(msg, airframe, ctx.now_s), ctx, msg)
