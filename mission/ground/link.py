@@ -236,6 +236,12 @@ class VehicleLink:
             return latest
         return max(latest, min(best[1] + (now - best[2]) * rate, boot_s + EXTRAPOLATE_MAX_S))
 
+    def heard_vehicle_s(self) -> float:
+        """The latest ``time_boot_ms`` heard from the vehicle [s] (NaN before any)."""
+        with self.lock:
+            anchor = self._clock_anchor
+        return math.nan if anchor is None else anchor[0]
+
     def _clock_sample(self, boot_s: float, mono_s: float) -> None:
         """Note a timed message (rx thread, under the lock): the sliding max of the offset."""
         win = self._clock_window

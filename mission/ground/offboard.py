@@ -11,9 +11,12 @@ clock (ROS ``use_sim_time`` with PX4 lockstep SITL) would have it: the setpoints
 on a grid of ``1 / setpoint_rate_hz`` of vehicle time (the streamer ticks on the wall clock at
 ``TICKS_PER_SETPOINT`` times the rate the vehicle really keeps, at most ``MAX_WALL_RATE_HZ``, and
 sends each grid instant when it is due; when the clock estimate stops, the next instant still
-goes after ``STALL_VEHICLE_S``), and each setpoint's ``time_boot_ms`` is the vehicle-clock
-instant it samples the plan at. A ground stall, a late clock estimate or a vehicle that
-cannot keep its speed factor then misplaces no setpoint: the content and its stamp agree, and a
+goes after ``STALL_VEHICLE_S``, up to 0.5 s past the vehicle time last heard, then the newest
+one again), and each setpoint's ``time_boot_ms`` is the vehicle-clock instant it samples the
+plan at. A vehicle heard running more than a quarter second past the stream (a downlink gap
+ended, a stall of this process at 1x) re-times the plan rather than jumping to the current
+instant (``FlightRecorder.sample_instant``). A ground stall, a late clock estimate or a vehicle
+that cannot keep its speed factor then misplaces no setpoint: the content and its stamp agree, and a
 vehicle that dates setpoints by their stamp (the built-in one, ``sim.offboard.SenderClock``) puts
 each where it belongs. PX4 ignores the field (it dates at arrival), so nothing changes there.
 """
@@ -54,7 +57,9 @@ def setpoint_message(session: Session) -> Any:
     # No grid instant for STALL_VEHICLE_S (the clock estimate stopped: nothing heard): send
     # the next anyway, well before the vehicle's offboard-loss timeout (COM_OF_LOSS_T, 1 s).
     max_gap = STALL_VEHICLE_S / max(link.vehicle_rate(), 1e-3)
-    t = session.record.sample_instant(now, period, time.monotonic(), max_gap)
+    t = session.record.sample_instant(
+        now, period, time.monotonic(), max_gap, link.heard_vehicle_s()
+    )
     if not math.isfinite(t):
         return None
     sp = session.record.next_setpoint(t)
@@ -139,9 +144,14 @@ def fly_offboard(session: Session) -> None:
         f"trajectory start ({traj.duration_s:.1f} s; setpoints sampled "
         f"{link.one_way_lead_s() * 1e3:.0f} ms ahead of the vehicle clock estimate)",
     )
-    end_s = start + traj.duration_s
+
+    def end_s() -> float:
+        # The playback start moves when the stream was held and the plan re-timed.
+        t0 = session.record.playback_start_s
+        return (start if t0 is None else t0) + traj.duration_s
+
     session.wait_until(
-        lambda: link.vehicle_time_s() >= end_s,
+        lambda: link.vehicle_time_s() >= end_s(),
         traj.duration_s + 30.0,
         "the end of the trajectory",
         check=session.check_mode("OFFBOARD"),
@@ -154,7 +164,7 @@ def fly_offboard(session: Session) -> None:
             "(LOCAL_POSITION_NED); nothing was measured, check the vehicle's streams and the link"
         )
     session.phase = "hold"
-    hold_end = end_s + session.opts.final_hold_s
+    hold_end = end_s() + session.opts.final_hold_s
     session.wait_until(
         lambda: link.vehicle_time_s() >= hold_end,
         session.opts.final_hold_s + 30.0,

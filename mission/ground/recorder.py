@@ -48,6 +48,15 @@ class RecorderView:
     last_error_m: float
 
 
+#: Farthest the stream runs past the latest vehicle time heard when nothing more is heard
+#: [vehicle s]: the clock estimate's own extrapolation (``link.EXTRAPOLATE_MAX_S``) plus the
+#: largest sampling lead (``link.LEAD_MAX_S``), as far as a normal setpoint ever goes.
+FALLBACK_AHEAD_MAX_S = 0.5
+#: A jump of the clock estimate past the stream by more than this re-times the plan
+#: (``FlightRecorder.sample_instant``) [vehicle s].
+RETIME_AFTER_S = 0.25
+
+
 class FlightRecorder:
     """The record of one flight (thread-safe; see the module docstring)."""
 
@@ -157,19 +166,46 @@ class FlightRecorder:
 
     # ---- the streamer's thread -----------------------------------------------------------
     def sample_instant(
-        self, t_vehicle_s: float, period_s: float, now_wall_s: float, max_gap_wall_s: float
+        self,
+        t_vehicle_s: float,
+        period_s: float,
+        now_wall_s: float,
+        max_gap_wall_s: float,
+        heard_vehicle_s: float = math.nan,
     ) -> float:
         """The vehicle-clock instant the next setpoint samples, on a grid of ``period_s``.
 
         The stream is at ``1 / period_s`` of vehicle time exactly: the first instant is
         ``t_vehicle_s``, then each one ``period_s`` after the previous (several periods at once
-        when the clock estimate jumped, never backwards); NaN when none is due yet, so the
-        streamer, ticking faster on the wall clock, sends nothing. The stream never pauses for
-        more than ``max_gap_wall_s`` of wall time: a clock estimate that stopped (nothing
+        when the clock estimate jumped a little, never backwards); NaN when none is due yet, so
+        the streamer, ticking faster on the wall clock, sends nothing. The stream never pauses
+        for more than ``max_gap_wall_s`` of wall time: a clock estimate that stopped (nothing
         heard from the vehicle for a moment) must not stop the setpoints, or the vehicle's
         offboard-loss failsafe would act on a downlink gap; the next instant is then sent
-        anyway (MAVSDK keeps streaming whatever it hears). NaN while the clock is not known.
+        anyway, but never more than ``FALLBACK_AHEAD_MAX_S`` past ``heard_vehicle_s`` (the
+        latest vehicle time heard): past that the newest instant is sent again (the same
+        stamp and content, as MAVSDK's offboard plugin repeats its last setpoint). A vehicle
+        that is silent because it stopped (a simulator frozen for seconds at a speed factor)
+        must not find the plan played seconds ahead of its clock when it runs again: PX4
+        dates setpoints at arrival, and in issue 12's hour the built-in vehicle did the same
+        with setpoints 1.35 s ahead, 9 m of reference error.
+
+        Offboard, during the trajectory, a vehicle heard more than ``RETIME_AFTER_S`` past the
+        newest instant streamed (the stream was held while the vehicle flew on: a downlink gap
+        ended, or this process stalled at 1x; at a speed factor the built-in vehicle waits for
+        the stream instead, ``sim.runner``) re-times the plan instead of skipping it: the
+        playback start moves by the instants not streamed, so the stream goes on from the
+        instant it had reached. Judged on the vehicle time heard, not the estimate: right after
+        a stall of this process the estimate is extrapolated 0.25 s ahead of what was heard,
+        and re-timing on it moved the plan under a vehicle that had waited. The
+        vehicle held that setpoint meanwhile (PX4 holds its last setpoint; so does the
+        built-in vehicle past its extrapolation cap); jumping to the current instant would
+        command a step of the whole gap's path (at 10x a 0.3 s gap of 7 m/s is 20 m), which
+        the vehicle would chase at full tilt, outside the plan's MPC_* limits. The flight
+        takes that much longer; the tracking figures follow the re-timed plan. NaN while the
+        clock is not known.
         """
+        retimed = 0.0
         with self._lock:
             last = self._last_instant
             if not math.isfinite(last):
@@ -185,9 +221,44 @@ class FlightRecorder:
                 if now_wall_s - self._last_sent_wall_s <= max_gap_wall_s:
                     return math.nan
                 due = 1
+                if math.isfinite(heard_vehicle_s) and (
+                    self._last_instant + period_s > heard_vehicle_s + FALLBACK_AHEAD_MAX_S
+                ):
+                    due = 0  # the newest instant again: the stream lives, the plan waits
+            elif (
+                heard_vehicle_s - self._last_instant > RETIME_AFTER_S
+                and self._playing(self._last_instant)
+            ):
+                assert self._t0 is not None
+                retimed = (due - 1) * period_s
+                self._t0 += retimed
+                due = 1
             self._last_instant += due * period_s
             self._last_sent_wall_s = now_wall_s
-            return self._last_instant
+            out = self._last_instant
+        if retimed:
+            self.logger.log_text(
+                None,
+                f"setpoint stream held {retimed:.2f} s of vehicle time (the clock estimate "
+                "jumped): the plan is re-timed and goes on from the instant it had reached",
+                "warning",
+            )
+        return out
+
+    def _playing(self, t_vehicle_s: float) -> bool:
+        """Offboard, inside the trajectory at ``t_vehicle_s`` (lock held)."""
+        t0 = self._t0
+        return (
+            self.mode == "offboard"
+            and t0 is not None
+            and 0.0 <= t_vehicle_s - t0 < self._traj.duration_s
+        )
+
+    @property
+    def playback_start_s(self) -> float | None:
+        """The playback start on the vehicle's clock (moved by re-timing), None before it."""
+        with self._lock:
+            return self._t0
 
     def next_setpoint(self, t_vehicle_s: float) -> Setpoint | None:
         """The setpoint for vehicle time ``t_vehicle_s``: the plan once playing (zero velocity
