@@ -30,9 +30,20 @@ Crash safety: the file is written by foxglove-sdk's MCAP writer (the Rust ``mcap
 15x faster than the pure-Python writer) chunked (lz4), fully indexed, with chunk, data-section,
 summary and attachment CRCs. A background thread closes the open chunk and flushes the file every
 ``flush_period_s`` (0.5 s by default) whenever something new was logged, so a SIGKILLed process
-loses at most that much. Such a file has no summary section; ``recover_log`` (``links.logrecover``)
-keeps every complete chunk and record and writes a complete, indexed copy
-(``python -m links.log recover IN.mcap OUT.mcap``).
+loses at most that much (and what is still queued, below). Such a file has no summary section;
+``recover_log`` (``links.logrecover``) keeps every complete chunk and record and writes a
+complete, indexed copy (``python -m links.log recover IN.mcap OUT.mcap``).
+
+Off the caller's thread: every call into the writer (a message, a flush, an attachment) is made
+by that one background thread, from a queue; the ``log_*`` methods only build the record and
+queue it (the trail and the scene, a 200 KB message each, are even built there). A flush waits
+for the disk, and foxglove-sdk's writer serialises every message behind it: in issue 12's
+one-hour flight at 10x a flush of the vehicle's ground-truth log took 3.2 and 3.5 wall s, the
+vehicle's io thread, logging a state sample, waited behind it, the physics waited for the io
+thread, and the whole simulator stood still while ``fly`` streamed on. PX4's logger does the
+same (a writer thread behind a buffer, "dropouts" when it is full): here at most
+``QUEUE_MAX_BYTES`` wait; past that a record is dropped and counted (``dropped``), and the
+count is written to ``/log`` at the close.
 """
 
 from __future__ import annotations
@@ -42,6 +53,7 @@ import contextlib
 import datetime as _dt
 import json
 import math
+import queue
 import sys
 import threading
 import time
@@ -90,6 +102,12 @@ Role = Literal["ground", "vehicle"]
 TRAIL_POSES = 5000
 
 _SEVERITY_TO_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
+
+#: Bytes of records that may wait for the writer thread (a disk that stalls for seconds); past
+#: this a record is dropped and counted rather than blocking the caller.
+QUEUE_MAX_BYTES = 256 * 1024 * 1024
+#: The size a record built on the writer thread (trail, scene) is counted as [bytes].
+_DEFERRED_BYTES = 256 * 1024
 
 
 class McapLogger:
@@ -156,6 +174,12 @@ class McapLogger:
         except OSError as err:
             raise LogFormatError(f"cannot write log {self.path}: {err}") from None
         self._lock = threading.RLock()
+        # (channel, bytes or a callable building them, log time), or (None, request, 0): what
+        # the writer thread does next, in the order the callers asked (under self._lock).
+        self._queue: queue.SimpleQueue[tuple[Any, Any, int]] = queue.SimpleQueue()
+        self._queued_bytes = 0
+        #: Records dropped because QUEUE_MAX_BYTES were waiting for the disk.
+        self.dropped = 0
         self._channels: dict[str, Any] = {}
         self._mav_channels: dict[tuple[str, type], Any] = {}
         self._counts: dict[str, int] = {}
@@ -202,7 +226,7 @@ class McapLogger:
             self.set_scene(scene)
         self._flush_period_s = float(flush_period_s)
         self._stop = threading.Event()
-        self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
+        self._flusher = threading.Thread(target=self._flush_loop, name="mcap-writer", daemon=True)
         self._flusher.start()
         self._server: LiveView | None = None
         if live_port is not None:
@@ -236,9 +260,15 @@ class McapLogger:
             self._channels[topic] = ch
         return ch
 
-    def _write(self, cid: Any, topic: str, t_ns: int, data: bytes) -> None:
-        # foxglove-sdk writes publish_time = log_time, as the log conventions want.
-        cid.log(data, log_time=t_ns)
+    def _write(self, cid: Any, topic: str, t_ns: int, data: Any) -> None:
+        """Queue one message for the writer thread (lock held); ``data`` is its bytes or a
+        callable that builds them there."""
+        size = len(data) if isinstance(data, bytes) else _DEFERRED_BYTES
+        if self._queued_bytes + size > QUEUE_MAX_BYTES:
+            self.dropped += 1
+            return
+        self._queued_bytes += size
+        self._queue.put((cid, data, t_ns))
         self._counts[topic] = self._counts.get(topic, 0) + 1
         self._dirty = True
         if self._first_log_time_ns is None:
@@ -252,6 +282,15 @@ class McapLogger:
             schema = type(msg).get_schema()
             cid = self._channel_id(topic, schema.name, schema.encoding, schema.data, "protobuf")
         self._write(cid, topic, t_ns, msg.encode())
+
+    def _write_fg_later(self, topic: str, kind: Any, build: Any, t_ns: int) -> None:
+        """Queue a foxglove message of class ``kind`` that ``build()`` makes on the writer
+        thread (a trail or scene message is 200 KB: not built on a caller's thread)."""
+        cid = self._channels.get(topic)
+        if cid is None:
+            schema = kind.get_schema()
+            cid = self._channel_id(topic, schema.name, schema.encoding, schema.data, "protobuf")
+        self._write(cid, topic, t_ns, lambda: build().encode())
 
     def _write_json(self, topic: str, schema: dict[str, Any], payload: Any, t_ns: int) -> None:
         cid = self._channels.get(topic)
@@ -450,7 +489,11 @@ class McapLogger:
                 self._publish_scene(t)
 
     def _publish_trail(self, t_ns: int) -> None:
-        self._write_fg("/uav/trail", trail_message(fg_messages(), self._trail, t_ns), t_ns)
+        poses = tuple(self._trail)  # the deque goes on changing; this copy is built later
+        fg = fg_messages()
+        self._write_fg_later(
+            "/uav/trail", fg.PosesInFrame, lambda: trail_message(fg, poses, t_ns), t_ns
+        )
         self._trail_published_ns = t_ns
 
     def _publish_scene(self, t_ns: int) -> None:
@@ -480,37 +523,91 @@ class McapLogger:
         with self._lock:
             if self._closed:
                 return
-            self._writer.attach(
-                create_time=time.time_ns(),
-                log_time=int(log_time_ns),
-                name=name,
-                media_type=media_type,
-                data=bytes(data),
-            )
-            self._dirty = True
+            writer, blob, t = self._writer, bytes(data), int(log_time_ns)
+
+            def attach_now() -> None:
+                writer.attach(
+                    create_time=time.time_ns(), log_time=t, name=name, media_type=media_type,
+                    data=blob,
+                )  # fmt: skip
+                self._dirty = True
+
+            self._request(attach_now, wait=False)
 
     # ---- flushing and closing -----------------------------------------------------------
     def _flush_loop(self) -> None:
-        while not self._stop.wait(self._flush_period_s):
-            self.flush(only_if_dirty=True)
+        """The writer thread: every call into the MCAP writer, in queue order; a flush every
+        ``flush_period_s`` when something new was written."""
+        period = self._flush_period_s
+        next_flush = time.monotonic() + period
+        while True:
+            try:
+                cid, data, t_ns = self._queue.get(timeout=max(next_flush - time.monotonic(), 0))
+            except queue.Empty:
+                self._stale_pending()
+                if self._dirty:
+                    self._dirty = False
+                    self._writer.flush()
+                next_flush = time.monotonic() + period
+                continue
+            if cid is None:
+                if data is None:
+                    return  # closing: everything queued before is written
+                data()  # a request (flush, attachment) in its place in the queue
+                continue
+            raw = data if isinstance(data, bytes) else data()
+            with self._lock:
+                self._queued_bytes -= len(data) if isinstance(data, bytes) else _DEFERRED_BYTES
+            # foxglove-sdk writes publish_time = log_time, as the log conventions want.
+            cid.log(raw, log_time=t_ns)
+            self._dirty = True
 
-    def flush(self, only_if_dirty: bool = False) -> None:
-        """Close the open chunk and push everything to the OS (survives a SIGKILL)."""
+    def _stale_pending(self) -> None:
         with self._lock:
-            if self._closed:
-                return
             if (
-                self._pending
+                not self._closed
+                and self._pending
                 and self._pending_since_ns is not None
                 and time.monotonic_ns() - self._pending_since_ns > 5_000_000_000
             ):
                 # No timed message in 5 s: stamp the queue with the logger's own clock.
                 self._clock_offset_ns = self._clock_offset_ns or -self._pending[0][0]
                 self._drain_pending()
+
+    def _request(self, fn: Any, wait: bool) -> None:
+        """Run ``fn`` on the writer thread after everything queued so far (lock held)."""
+        done = threading.Event()
+
+        def run() -> None:
+            try:
+                fn()
+            finally:
+                done.set()
+
+        self._queue.put((None, run, 0))
+        if wait and self._flusher.is_alive():
+            self._lock.release()
+            try:
+                done.wait()
+            finally:
+                self._lock.acquire()
+
+    def flush(self, only_if_dirty: bool = False) -> None:
+        """Write everything queued, close the open chunk and push it to the OS (survives a
+        SIGKILL); returns once done (the caller waits for the disk: not for a real-time
+        thread, which never needs to, the writer thread flushes by itself)."""
+        self._stale_pending()
+
+        def flush_now() -> None:
             if only_if_dirty and not self._dirty:
                 return
-            self._writer.flush()
             self._dirty = False
+            self._writer.flush()
+
+        with self._lock:
+            if self._closed:
+                return
+            self._request(flush_now, wait=True)
 
     @property
     def message_counts(self) -> dict[str, int]:
@@ -519,10 +616,9 @@ class McapLogger:
             return dict(self._counts)
 
     def close(self) -> None:
-        """Write the final trail, the summary section and indexes; close the file. Idempotent."""
+        """Write the final trail, everything queued, the summary section and indexes; close the
+        file. Idempotent."""
         self._stop.set()
-        if self._flusher.is_alive() and threading.current_thread() is not self._flusher:
-            self._flusher.join(timeout=5)
         with self._lock:
             if self._closed:
                 return
@@ -532,10 +628,35 @@ class McapLogger:
                 self._drain_pending()
             if self._trail and self._trail_published_ns != self._last_log_time_ns:
                 self._publish_trail(self._last_log_time_ns)
+            if self.dropped:
+                # Said once, at the end: while the disk stalled, a warning would have waited too.
+                lost = self.dropped
+                self.dropped = 0  # this warning itself must be written
+                self._log_text_at(
+                    self._last_log_time_ns,
+                    f"log writer: {lost} records dropped (more than "
+                    f"{QUEUE_MAX_BYTES >> 20} MB waited for the disk)",
+                    3,
+                    "uavmission",
+                )
+                self.dropped = lost
+            self._closed = True  # no more records: the writer thread drains the queue and ends
+            self._queue.put((None, None, 0))
+        if self._flusher.is_alive() and threading.current_thread() is not self._flusher:
+            self._flusher.join()
+        else:  # the writer thread never ran (or this is it): write the queue here
+            while True:
+                cid, data, t_ns = self._queue.get()
+                if cid is None:
+                    if data is None:
+                        break
+                    data()
+                    continue
+                cid.log(data if isinstance(data, bytes) else data(), log_time=t_ns)
+        with self._lock:
             for ch in self._channels.values():
                 ch.close()
             self._writer.close()
-            self._closed = True
             if self._server is not None:
                 self._server.stop()
                 self._server = None
