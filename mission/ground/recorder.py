@@ -230,9 +230,10 @@ class FlightRecorder:
                 and self._playing(self._last_instant)
             ):
                 assert self._t0 is not None
+                # The stamp goes to the vehicle's instant (due periods on); the plan's clock
+                # only one period: the content continues where the stream was.
                 retimed = (due - 1) * period_s
                 self._t0 += retimed
-                due = 1
             self._last_instant += due * period_s
             self._last_sent_wall_s = now_wall_s
             out = self._last_instant
