@@ -541,14 +541,16 @@ class McapLogger:
         period = self._flush_period_s
         next_flush = time.monotonic() + period
         while True:
-            try:
-                cid, data, t_ns = self._queue.get(timeout=max(next_flush - time.monotonic(), 0))
-            except queue.Empty:
+            if time.monotonic() >= next_flush:
+                # On time even while records keep coming (a busy queue never times out).
                 self._stale_pending()
                 if self._dirty:
                     self._dirty = False
                     self._writer.flush()
                 next_flush = time.monotonic() + period
+            try:
+                cid, data, t_ns = self._queue.get(timeout=max(next_flush - time.monotonic(), 0))
+            except queue.Empty:
                 continue
             if cid is None:
                 if data is None:
