@@ -46,6 +46,7 @@ def export_tree(ref: str, into: Path) -> Path | None:
         ).stdout
     except (OSError, subprocess.CalledProcessError):
         return None
+    into.mkdir(parents=True, exist_ok=True)
     subprocess.run(["tar", "-x", "-C", str(into)], input=data, check=True)
     return into
 
