@@ -1,6 +1,6 @@
 """Benchmark: tracking through a stall of the vehicle or of the ground, at a speed factor.
 
-Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/fly_stall.py [--speed 10] [--stall 4]
+Run: ``OMP_NUM_THREADS=1 .venv/bin/python bench/fly_stall.py [--speed 10] [--stall 6]
 [--who vehicle,ground] [--repeats 1] [--base main]``; ``--smoke``: one 1.5 s vehicle stall at
 speed 10, this tree only (about 20 s).
 
@@ -116,7 +116,7 @@ def run(tree: Path, speed: float, who: str, stall: float, out: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speed", type=float, default=10.0)
-    ap.add_argument("--stall", type=float, default=4.0, help="vehicle stall [wall s]")
+    ap.add_argument("--stall", type=float, default=6.0, help="vehicle stall [wall s]")
     ap.add_argument("--ground-stall", type=float, default=0.3, help="ground stall [wall s]")
     ap.add_argument("--who", default="vehicle,ground", help="what is stalled: vehicle, ground")
     ap.add_argument("--repeats", type=int, default=1)

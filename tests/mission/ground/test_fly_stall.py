@@ -75,7 +75,7 @@ def test_a_vehicle_heard_past_the_stream_re_times_the_plan(tmp_path: Path) -> No
 
 @pytest.mark.slow
 def test_a_vehicle_frozen_for_seconds_at_10x_is_not_flown_ahead_of_its_plan(tmp_path) -> None:
-    """Over UDP, the built-in vehicle at --speed 10 stopped (SIGSTOP) for 3.5 wall s mid-
+    """Over UDP, the built-in vehicle at --speed 10 stopped (SIGSTOP) for 6 wall s mid-
     trajectory while fly streams on. Before: the reference jumped 1.2-1.7 s ahead of the plan
     (4.5 m max on this 5 m/s square, 9 m in the hour). Bound: 0.5 m (measured 8-13 mm)."""
     from links.transport import UdpEndpoint
@@ -96,7 +96,7 @@ def test_a_vehicle_frozen_for_seconds_at_10x_is_not_flown_ahead_of_its_plan(tmp_
 
     def on_phase(phase: str) -> None:
         if phase == "trajectory":
-            cmd = f"sleep 0.3; kill -STOP {pid}; sleep 3.5; kill -CONT {pid}"
+            cmd = f"sleep 0.3; kill -STOP {pid}; sleep 6; kill -CONT {pid}"
             stopper.append(subprocess.Popen(["sh", "-c", cmd]))
 
     summaries: list = []
