@@ -52,7 +52,7 @@ class RecorderView:
 #: [vehicle s]: the clock estimate's own extrapolation (``link.EXTRAPOLATE_MAX_S``) plus the
 #: largest sampling lead (``link.LEAD_MAX_S``), as far as a normal setpoint ever goes.
 FALLBACK_AHEAD_MAX_S = 0.5
-#: A jump of the clock estimate past the stream by more than this re-times the plan
+#: A vehicle heard more than this past the newest instant streamed re-times the plan
 #: (``FlightRecorder.sample_instant``) [vehicle s].
 RETIME_AFTER_S = 0.25
 
@@ -197,8 +197,8 @@ class FlightRecorder:
         playback start moves by the instants not streamed, so the stream goes on from the
         instant it had reached. Judged on the vehicle time heard, not the estimate: right after
         a stall of this process the estimate is extrapolated 0.25 s ahead of what was heard,
-        and re-timing on it moved the plan under a vehicle that had waited. The
-        vehicle held that setpoint meanwhile (PX4 holds its last setpoint; so does the
+        and re-timing on it moved the plan under a vehicle that had waited. The vehicle held
+        the newest setpoint meanwhile (PX4 holds its last setpoint; so does the
         built-in vehicle past its extrapolation cap); jumping to the current instant would
         command a step of the whole gap's path (at 10x a 0.3 s gap of 7 m/s is 20 m), which
         the vehicle would chase at full tilt, outside the plan's MPC_* limits. The flight
@@ -240,8 +240,8 @@ class FlightRecorder:
         if retimed:
             self.logger.log_text(
                 None,
-                f"setpoint stream held {retimed:.2f} s of vehicle time (the clock estimate "
-                "jumped): the plan is re-timed and goes on from the instant it had reached",
+                f"setpoint stream held {retimed:.2f} s of vehicle time (the vehicle was heard "
+                "past it): the plan is re-timed and goes on from the instant it had reached",
                 "warning",
             )
         return out
