@@ -106,6 +106,8 @@ _SEVERITY_TO_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
 #: Bytes of records that may wait for the writer thread (a disk that stalls for seconds); past
 #: this a record is dropped and counted rather than blocking the caller.
 QUEUE_MAX_BYTES = 256 * 1024 * 1024
+#: Longest wait at the close for the writer thread to write what is queued [wall s].
+CLOSE_WAIT_S = 20.0
 #: The size a record built on the writer thread (trail, scene) is counted as [bytes].
 _DEFERRED_BYTES = 256 * 1024
 
@@ -645,7 +647,14 @@ class McapLogger:
             self._closed = True  # no more records: the writer thread drains the queue and ends
             self._queue.put((None, None, 0))
         if self._flusher.is_alive() and threading.current_thread() is not self._flusher:
-            self._flusher.join()
+            self._flusher.join(timeout=CLOSE_WAIT_S)
+            if self._flusher.is_alive():
+                # The disk has not taken a record for CLOSE_WAIT_S: give up rather than hang the
+                # process at its exit; the file, without its summary, is what recover_log reads.
+                print(f"log writer: {self.path} not closed: the disk did not take its last "
+                      f"records in {CLOSE_WAIT_S:.0f} s (recover it: python -m links.log "
+                      "recover)", file=sys.stderr)  # fmt: skip
+                return
         else:  # the writer thread never ran (or this is it): write the queue here
             while True:
                 cid, data, t_ns = self._queue.get()
