@@ -346,9 +346,18 @@ def test_ctrl_c_holds_lands_and_closes_the_log(tmp_path: Path, plan_path: Path) 
     assert "outcome: interrupted" in stdout
     texts = [m.data for _t, m in _messages(log, ["/log"])]
     assert any(b"interrupted by the user" in t for t in texts)
+    # HOLD may last less than one 50 Hz truth sample (the vehicle heartbeats the mode change
+    # at once, and fly commands LAND when it hears it): judge by the heartbeats fly received.
+    # PX4's custom_mode: main mode in bits 16-23 (6 OFFBOARD, 4 AUTO), sub mode in 24-31 (3
+    # LOITER, i.e. HOLD).
+    px4_modes = [
+        ((hb["custom_mode"] >> 16) & 0xFF, (hb["custom_mode"] >> 24) & 0xFF)
+        for hb in _json(log, "/mavlink/HEARTBEAT")
+    ]
+    assert (6, 0) in px4_modes, px4_modes
+    assert (4, 3) in px4_modes[px4_modes.index((6, 0)) :], px4_modes
     truth = _json(tmp_path / "int-vehicle.mcap", "/uav/state")
-    modes = [t["mode"] for t in truth]
-    assert "HOLD" in modes[modes.index("OFFBOARD") :] and truth[-1]["armed"] is False
+    assert truth[-1]["armed"] is False
 
 
 def test_newcomers_first_command_plans_and_flies_the_default_scenario(tmp_path: Path) -> None:
