@@ -8,7 +8,7 @@ plan comparison, plots) lives in ``mission.review``. Conventions: ``docs/logs.md
 """
 
 from links.logread import LogFile, LogMessage, open_log
-from links.replay.csvfiles import write_csv
+from links.replay.csvfiles import auto_jobs, write_csv
 from links.replay.udp import RestreamStats, iter_mavlink_frames, mavlink_frames, restream
 
 __all__ = [
@@ -16,6 +16,7 @@ __all__ = [
     "LogMessage",
     "ReplayLog",
     "RestreamStats",
+    "auto_jobs",
     "iter_mavlink_frames",
     "mavlink_frames",
     "open_log",

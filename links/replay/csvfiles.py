@@ -126,6 +126,33 @@ def _parallel_parts(log: LogFile, plans: list[BatchPlan], jobs: int) -> Iterator
         _WORKER.clear()
 
 
+#: Most workers ``auto_jobs`` picks: past this the writing process (one thread) is the limit.
+AUTO_JOBS_MAX = 4
+
+
+def auto_jobs(cores: int | None = None, load: float | None = None) -> int:
+    """Workers for ``--csv`` when the user does not say: the cores this process may use that
+    the 1-minute load average leaves free, at least 1, at most ``AUTO_JOBS_MAX``.
+
+    Why the load: on a quiet 2-core machine two workers turn a 5 M message log into CSV at
+    1.5x one process's rate (139k against 90k msg/s), but on a machine whose cores are busy
+    they were slower than one (47k against 63k), the parent and the workers competing for the
+    same core (GNU make's ``-l`` limits its jobs by the load average for the same reason).
+    ``cores``/``load`` default to ``os.sched_getaffinity`` and ``os.getloadavg``.
+    """
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+            os.cpu_count() or 1
+        )
+    if load is None:
+        try:
+            load = os.getloadavg()[0]
+        except OSError:  # not available: count every core as busy but ours
+            load = float(cores - 1)
+    free = int(cores - load + 0.5)
+    return max(1, min(free, cores, AUTO_JOBS_MAX))
+
+
 def write_csv(
     log: LogFile,
     out_dir: str | Path,

@@ -76,9 +76,12 @@ def register(app: typer.Typer) -> None:
         jobs: Annotated[
             int,
             typer.Option(
-                min=1, max=64, help="Worker processes for --csv (MCAP): chunks in parallel."
+                min=0,
+                max=64,
+                help="Worker processes for --csv (MCAP): chunks in parallel. 0 (default): "
+                "the cores the load average leaves free, 1 to 4.",
             ),
-        ] = 1,
+        ] = 0,
     ) -> None:
         """Summarise, plot, export or re-stream a flight log (MCAP or MAVLink .tlog)."""
         from links import replay
@@ -111,7 +114,7 @@ def register(app: typer.Typer) -> None:
             files = write_plots(log, plot, start, end, plan_p, plan_t)
             print(f"plots: {', '.join(str(f) for f in files)}")
         if csv is not None:
-            files = _write_csv(replay, log, csv, start, end, jobs)
+            files = _write_csv(replay, log, csv, start, end, jobs or replay.auto_jobs())
             print(f"csv: {len(files)} files in {csv}")
         if udp is not None:
             _restream(replay, log, udp, rate, start, end)

@@ -379,3 +379,13 @@ def test_timestamp_text_is_to_json_string(seconds: int, nanos: int) -> None:
         return
     assert timestamp_text(seconds, nanos) == want
     assert timestamp_text(seconds, nanos) == want  # from the kept parts
+
+
+def test_auto_jobs_counts_the_cores_the_load_leaves_free() -> None:
+    """``replay --csv`` without ``--jobs``: a worker per free core, 1 when the cores are busy."""
+    assert replay.auto_jobs(cores=2, load=0.1) == 2
+    assert replay.auto_jobs(cores=2, load=1.2) == 1  # one core busy elsewhere
+    assert replay.auto_jobs(cores=2, load=7.0) == 1  # never fewer than one
+    assert replay.auto_jobs(cores=1, load=0.0) == 1
+    assert replay.auto_jobs(cores=16, load=0.0) == replay.csvfiles.AUTO_JOBS_MAX
+    assert 1 <= replay.auto_jobs() <= replay.csvfiles.AUTO_JOBS_MAX
