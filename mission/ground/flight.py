@@ -15,9 +15,12 @@ commanded mode. Ctrl-C commands HOLD then LAND, waits for the disarm and raises
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from links.log import McapLogger
 from links.transport import Endpoint, open_endpoint
@@ -100,6 +103,7 @@ def fly(
     session.startup_allowance_s = startup_allowance_s
     link.start()
     outcome = "completed"
+    previous_sigint = _latch_sigint(session.interrupt)
     try:
         try:
             session.connect()
@@ -146,6 +150,8 @@ def fly(
             on_summary(summary)
         return summary
     finally:
+        if previous_sigint is not None:
+            signal.signal(signal.SIGINT, previous_sigint)
         if session.streamer is not None:
             session.streamer.stop()
         close_plan = getattr(plan.trajectory, "close", None)
@@ -155,3 +161,17 @@ def fly(
         session.status.close()
         link.close()
         logger.close()
+
+
+def _latch_sigint(event: threading.Event) -> Any:
+    """In the main thread: SIGINT sets ``event`` (the session turns it into KeyboardInterrupt at
+    a safe point, ``Session.poll_interrupt``) instead of raising wherever the thread is; returns
+    the handler to restore. Elsewhere (a fleet's flight threads) nothing changes: None."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def on_sigint(_signum: int, _frame: object) -> None:
+        event.set()
+
+    return signal.signal(signal.SIGINT, on_sigint)
+

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import threading
 import time
 from collections.abc import Callable
 
@@ -68,6 +69,9 @@ class Session:
         #: Number of uploaded mission items that fly to a position (mission mode).
         self.mission_items: int | None = None
         self.startup_allowance_s = 0.0
+        #: Set by ``fly``'s SIGINT handler; turned into KeyboardInterrupt by ``poll_interrupt``
+        #: in this thread's waiting loops, where no lock is held (see ``poll_interrupt``).
+        self.interrupt = threading.Event()
         self._outage_since: float | None = None
         #: The last link outage that ended: (start, length) in wall seconds (time.monotonic())
         #: and the phase it began in.
@@ -109,8 +113,23 @@ class Session:
         )
 
     # ---- waiting ------------------------------------------------------------------------
+    def poll_interrupt(self) -> None:
+        """Raise KeyboardInterrupt here if Ctrl-C was pressed since the last poll.
+
+        Why not Python's own KeyboardInterrupt: it is raised at whatever bytecode the main
+        thread runs, also between a lock's acquire and its ``with`` block (bpo-29988), and the
+        recorder's or the plan window's lock left held hangs the streamer and the landing that
+        Ctrl-C asks for (seen in long bench flights). Every waiting loop of a flight polls this
+        at least every 50 ms, so a Ctrl-C still acts at once.
+        """
+        if self.interrupt.is_set():
+            self.interrupt.clear()
+            raise KeyboardInterrupt
+
     def check_link(self) -> None:
-        """Raise if the watchdog fails, the link is silent too long or the streamer died."""
+        """Raise if Ctrl-C was pressed, the watchdog fails, the link is silent too long or the
+        streamer died."""
+        self.poll_interrupt()
         if self.watchdog is not None:
             self.watchdog()
         s = self.link.silence_s()
@@ -178,6 +197,7 @@ class Session:
         deadline = time.monotonic() + self.opts.connect_timeout_s + self.startup_allowance_s
         rejected_since: float | None = None
         while link.target is None or self.tel().heartbeat_count == 0:
+            self.poll_interrupt()
             if self.watchdog is not None:
                 self.watchdog()
             st = link.codec.stats

@@ -360,6 +360,48 @@ def test_ctrl_c_holds_lands_and_closes_the_log(tmp_path: Path, plan_path: Path) 
     assert truth[-1]["armed"] is False
 
 
+def test_a_second_ctrl_c_skips_the_landing_wait(tmp_path: Path, plan_path: Path) -> None:
+    """Both Ctrl-Cs act where fly polls for them (``Session.poll_interrupt``), the second one
+    inside the HOLD-and-land the first started: exit 130, "interrupted twice", log closed."""
+    log = tmp_path / "int2.mcap"
+    proc = subprocess.Popen(
+        [*UAVMISSION, "fly", str(plan_path), "--udp", "--speed", "2", "--log", str(log)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines: list[str] = []
+
+    def read() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            lines.append(line)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + 120
+        while not any(" trajectory " in x for x in lines):
+            assert time.monotonic() < deadline, "".join(lines)
+            assert proc.poll() is None, "".join(lines)
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.3)  # the vehicle lands in seconds at 2x: the second one finds it landing
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader.join(timeout=5)
+    err = "".join(lines)
+    assert proc.returncode == 130, err
+    assert "interrupted twice: landing commanded, not waited for" in err
+    assert "Traceback" not in err
+    texts = [m.data for _t, m in _messages(log, ["/log"])]  # closed: the reader checks CRCs
+    assert any(b"interrupted by the user" in t for t in texts)
+
+
 def test_newcomers_first_command_plans_and_flies_the_default_scenario(tmp_path: Path) -> None:
     """``uavmission fly --udp`` with no plan: the indoor scenario is planned (shipped DQN on the
     map), written beside the log under runs/, flown on the built-in vehicle (4x here)."""
