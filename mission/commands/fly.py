@@ -83,7 +83,8 @@ def _load_plan(path: Path) -> Any:
     block by block during the flight: ``mission.ground.plansource``, the attachment read when
     the log opens), an older one read whole (the decoded document dropped for a float32
     flight copy)."""
-    from mission.files.planjson import open_plan_stream, read_plan
+    from mission.files.planjson import read_plan
+    from mission.files.planstream import open_plan_stream
     from mission.ground import FlightPlan
     from mission.ground.plansource import StreamedTrajectory
     from mission.ground.types import flight_trajectory

@@ -251,7 +251,7 @@ def register(app: typer.Typer) -> None:
             starts.append((0.0, 0.0, 0.0))
             plan_docs.append(None)
             if spec.plan is not None:
-                from mission.files.planjson import read_plan_header
+                from mission.files.planstream import read_plan_header
 
                 # Where to start and the home: the header is enough (not the whole series).
                 doc = read_plan_header(spec.plan)

@@ -8,7 +8,7 @@ alignment) goes through :class:`PlanTrajectory`:
 * :class:`WholeTrajectory`: a :class:`mission.types.Trajectory` in memory (plan.json
   versions 1 and 2, and every caller that builds a plan in memory);
 * :class:`StreamedTrajectory`: a plan.json version 3 read forwards block after block
-  (``mission.files.planjson.open_plan_stream``), holding a bounded window of decoded blocks.
+  (``mission.files.planstream.open_plan_stream``), holding a bounded window of decoded blocks.
 
 The streamed window. The streamer samples ahead of the vehicle's clock (one uplink delay) and
 the recorder measures each LOCAL_POSITION_NED at its own, older, ``time_boot_ms``; both ask

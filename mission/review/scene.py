@@ -119,7 +119,7 @@ def scene_from_plan_json(data: bytes) -> Scene:
 def scene_from_plan_parts(
     waypoints_ned_m: np.ndarray, path_ned_m: np.ndarray, map_doc: dict[str, Any] | None
 ) -> Scene:
-    """The same scene from what a streaming reader has (``planjson.open_plan_stream``): the
+    """The same scene from what a streaming reader has (``planstream.open_plan_stream``): the
     waypoints, the (simplified) path and the map object."""
     notes: list[str] = []
     spec = None

@@ -22,11 +22,11 @@ from hypothesis import strategies as st
 from mission.errors import InputError
 from mission.files.planjson import (
     PlanDocument,
-    open_plan_stream,
     plan_to_dict,
     read_plan,
     write_plan,
 )
+from mission.files.planstream import open_plan_stream
 from mission.ground.plansource import StreamedTrajectory
 from mission.types import Trajectory
 
