@@ -307,8 +307,11 @@ def test_refusals_come_with_the_vehicle_reason(tmp_path: Path, plan_path: Path) 
         vehicle.stop()
 
 
-def test_ctrl_c_holds_lands_and_closes_the_log(tmp_path: Path, plan_path: Path) -> None:
-    log = tmp_path / "int.mcap"
+def _fly_into_the_trajectory(
+    tmp_path: Path, plan_path: Path, log: Path
+) -> tuple[subprocess.Popen[str], list[str], threading.Thread]:
+    """``fly PLAN --udp --speed 2`` as a child, returned once its stderr says the trajectory
+    started (stderr lines collected by a reader thread)."""
     proc = subprocess.Popen(
         [*UAVMISSION, "fly", str(plan_path), "--udp", "--speed", "2", "--log", str(log)],
         cwd=tmp_path,
@@ -325,12 +328,19 @@ def test_ctrl_c_holds_lands_and_closes_the_log(tmp_path: Path, plan_path: Path) 
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
+    deadline = time.monotonic() + 120
+    while not any(" trajectory " in x for x in lines):
+        if time.monotonic() > deadline or proc.poll() is not None:
+            proc.kill()
+            raise AssertionError("".join(lines))
+        time.sleep(0.1)
+    return proc, lines, reader
+
+
+def test_ctrl_c_holds_lands_and_closes_the_log(tmp_path: Path, plan_path: Path) -> None:
+    log = tmp_path / "int.mcap"
+    proc, lines, reader = _fly_into_the_trajectory(tmp_path, plan_path, log)
     try:
-        deadline = time.monotonic() + 120
-        while not any(" trajectory " in x for x in lines):
-            assert time.monotonic() < deadline, "".join(lines)
-            assert proc.poll() is None, "".join(lines)
-            time.sleep(0.1)
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=120)  # (communicate() would race the reader thread for stderr)
     finally:
@@ -364,28 +374,8 @@ def test_a_second_ctrl_c_skips_the_landing_wait(tmp_path: Path, plan_path: Path)
     """Both Ctrl-Cs act where fly polls for them (``Session.poll_interrupt``), the second one
     inside the HOLD-and-land the first started: exit 130, "interrupted twice", log closed."""
     log = tmp_path / "int2.mcap"
-    proc = subprocess.Popen(
-        [*UAVMISSION, "fly", str(plan_path), "--udp", "--speed", "2", "--log", str(log)],
-        cwd=tmp_path,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    lines: list[str] = []
-
-    def read() -> None:
-        assert proc.stderr is not None
-        for line in proc.stderr:
-            lines.append(line)
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
+    proc, lines, reader = _fly_into_the_trajectory(tmp_path, plan_path, log)
     try:
-        deadline = time.monotonic() + 120
-        while not any(" trajectory " in x for x in lines):
-            assert time.monotonic() < deadline, "".join(lines)
-            assert proc.poll() is None, "".join(lines)
-            time.sleep(0.1)
         proc.send_signal(signal.SIGINT)
         time.sleep(0.3)  # the vehicle lands in seconds at 2x: the second one finds it landing
         proc.send_signal(signal.SIGINT)
